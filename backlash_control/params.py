@@ -1,0 +1,380 @@
+"""Parameters: the one table of every node's parameters, and the ROS parameter-file reader.
+
+``config/testbench.yaml`` is a ROS 2 parameter file (``node: ros__parameters: ...``). The nodes read it
+through ``--ros-args --params-file``; the offline tools read it here, with the same rules: entries for
+``/**`` apply to every node, a node's own section overrides them, nested keys become dotted names
+(``model.J_motor``), and a double parameter must be written as a double (``10.0``, not ``10``), exactly
+as rclpy insists.
+
+Each parameter is described once, by a :class:`ParamSpec`; the nodes turn the same specs into
+``ParameterDescriptor`` s, so the offline check and the live check cannot drift apart.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from .errors import ConfigError
+
+#: Node names, as the executables name their nodes and the parameter file addresses them.
+PLANT = 'plant'
+OBSERVER = 'gear_torque_observer'
+CONTROLLER = 'speed_controller'
+COMPENSATOR = 'gear_torque_compensator'
+NODES = (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)
+
+_KINDS = {'double': float, 'integer': int, 'bool': bool, 'string': str, 'double_array': list}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: its ROS type, range and meaning.
+
+    ``default`` of ``None`` means required: a file that lacks it is an error. ``low``/``high`` are
+    inclusive bounds unless ``low_open``/``high_open`` say otherwise. ``choices`` restricts strings.
+    """
+
+    name: str
+    kind: str
+    description: str
+    unit: str = ''
+    default: Any = None
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple[str, ...] = ()
+    length: int | None = None
+    read_only: bool = False
+
+    def range_text(self) -> str:
+        """The admissible range in interval notation, for error messages."""
+        if self.low is None and self.high is None:
+            return 'any finite value'
+        lo = '-inf' if self.low is None else repr(self.low)
+        hi = 'inf' if self.high is None else repr(self.high)
+        left = '(' if self.low_open or self.low is None else '['
+        right = ')' if self.high_open or self.high is None else ']'
+        return f'{left}{lo}, {hi}{right}'
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` if it is admissible, else raise :class:`ValueError` saying why."""
+        if self.kind == 'double':
+            if isinstance(value, bool) or not isinstance(value, float):
+                raise ValueError(f'expected a double (write 10.0, not 10), got {value!r}')
+            self._check_number(value)
+        elif self.kind == 'integer':
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f'expected an integer, got {value!r}')
+            self._check_number(value)
+        elif self.kind == 'bool':
+            if not isinstance(value, bool):
+                raise ValueError(f'expected true or false, got {value!r}')
+        elif self.kind == 'string':
+            if not isinstance(value, str):
+                raise ValueError(f'expected a string, got {value!r}')
+            if self.choices and value not in self.choices:
+                raise ValueError(f'expected one of {", ".join(self.choices)}, got {value!r}')
+        elif self.kind == 'double_array':
+            if not isinstance(value, (list, tuple)) or not all(
+                    isinstance(v, float) and not isinstance(v, bool) for v in value):
+                raise ValueError(f'expected a list of doubles, got {value!r}')
+            if self.length is not None and len(value) != self.length:
+                raise ValueError(f'expected {self.length} values, got {len(value)}')
+            for v in value:
+                self._check_number(v)
+            value = list(value)
+        return value
+
+    def _check_number(self, value: float) -> None:
+        if not math.isfinite(value):
+            raise ValueError(f'must be finite, got {value!r}')
+        bad_low = self.low is not None and (value <= self.low if self.low_open else value < self.low)
+        bad_high = self.high is not None and (
+            value >= self.high if self.high_open else value > self.high)
+        if bad_low or bad_high:
+            raise ValueError(f'{value!r} is outside {self.range_text()}')
+
+
+def _inertia(name: str, what: str) -> ParamSpec:
+    return ParamSpec(name, 'double', what, 'kg*m^2', low=0.0, low_open=True)
+
+
+def _non_negative(name: str, what: str, unit: str) -> ParamSpec:
+    return ParamSpec(name, 'double', what, unit, low=0.0)
+
+
+#: What every node shares (the ``/**`` section): the nominal model and the control period.
+SHARED_SPECS = (
+    ParamSpec('control_period', 'double', 'control period Tc', 's', low=0.0, low_open=True,
+              high=1.0, read_only=True),
+    _inertia('model.J_motor', 'motor plus motor-side gear inertia Jm'),
+    _inertia('model.J_gear', 'load-side gear inertia Jg'),
+    _inertia('model.J_load', 'load inertia Jl'),
+    ParamSpec('model.K_shaft', 'double', 'shaft stiffness Ks', 'N*m/rad', low=0.0, low_open=True),
+    _non_negative('model.c_shaft', 'shaft damping cs', 'N*m*s/rad'),
+    ParamSpec('model.K_gear', 'double', 'gear mesh stiffness Kg in contact', 'N*m/rad', low=0.0,
+              low_open=True),
+    _non_negative('model.c_gear', 'gear mesh contact damping cg', 'N*m*s/rad'),
+    _non_negative('model.B_motor', 'motor viscous friction Bm', 'N*m*s/rad'),
+    _non_negative('model.B_load', 'load viscous friction Bl', 'N*m*s/rad'),
+    _non_negative('model.backlash', 'total backlash (dead-zone width) delta_theta', 'rad'),
+    ParamSpec('model.torque_limit', 'double', 'drive torque limit |Tm|', 'N*m', low=0.0,
+              low_open=True),
+)
+
+PLANT_SPECS = (
+    ParamSpec('backend', 'string', 'plant backend', choices=('sim',), default='sim',
+              read_only=True),
+    ParamSpec('substeps', 'integer', 'RK4 substeps per control period', low=1, high=10000,
+              default=10, read_only=True),
+    ParamSpec('rigid_gear', 'bool', 'simulate a rigid gear (two-inertia plant, no backlash)',
+              default=False, read_only=True),
+    ParamSpec('scenario.speed_reference', 'double', 'speed reference step height', 'rad/s'),
+    ParamSpec('scenario.reference_time', 'double', 'time of the speed reference step', 's',
+              low=0.0),
+    ParamSpec('scenario.disturbance_torque', 'double', 'load disturbance torque step', 'N*m'),
+    ParamSpec('scenario.disturbance_time', 'double', 'time of the load disturbance step', 's',
+              low=0.0),
+    ParamSpec('scenario.duration', 'double', 'length of the run', 's', low=0.0, low_open=True,
+              high=3600.0),
+)
+
+OBSERVER_SPECS = (
+    ParamSpec('bandwidth', 'double', 'gear torque observer bandwidth g', 'rad/s', low=0.0,
+              low_open=True),
+)
+
+CONTROLLER_SPECS = (
+    ParamSpec('gains_from_design', 'bool', 'design Kp, Ki, Kd by CDM from the model'),
+    ParamSpec('gamma', 'double_array', 'CDM stability indices (gamma1, gamma2, gamma3)', length=3,
+              low=1.0, low_open=True),
+    ParamSpec('adjust_Kd', 'bool', 'apply eq. (19) when eq. (17) holds'),
+    ParamSpec('Kd_margin', 'double', 'margin m of eq. (19), Kd = -(1 - m) Jmn', low=0.0, high=1.0,
+              high_open=True),
+    ParamSpec('Kp', 'double', 'proportional gain (manual gains)', 'N*m*s/rad', low=0.0,
+              high=1.0e6),
+    ParamSpec('Ki', 'double', 'integral gain (manual gains)', 'N*m/rad', low=0.0, high=1.0e9),
+    ParamSpec('Kd', 'double', 'derivative gain (manual gains)', 'N*m*s^2/rad', low=-1.0e3,
+              high=1.0e3),
+    ParamSpec('setpoint_weight', 'double', 'setpoint weight b of the proportional term', low=0.0,
+              high=1.0),
+    ParamSpec('derivative_filter', 'double', 'time constant of the first-order D-term filter', 's',
+              low=0.0, default=0.0),
+    ParamSpec('torque_limit', 'double', 'output saturation of Tm*', 'N*m', low=0.0, low_open=True),
+)
+
+COMPENSATOR_SPECS = (
+    ParamSpec('Kpf', 'double', 'gear torque compensation gain (0: off, 1: full)', low=0.0,
+              high=1.0),
+)
+
+NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
+    PLANT: SHARED_SPECS + PLANT_SPECS,
+    OBSERVER: SHARED_SPECS + OBSERVER_SPECS,
+    CONTROLLER: SHARED_SPECS + CONTROLLER_SPECS,
+    COMPENSATOR: SHARED_SPECS + COMPENSATOR_SPECS,
+}
+
+
+def _flatten(prefix: str, tree: Mapping[str, Any], out: dict[str, Any], where: str) -> None:
+    for key, value in tree.items():
+        if not isinstance(key, str):
+            raise ConfigError(f'{where}: parameter name {key!r} is not a string')
+        name = f'{prefix}.{key}' if prefix else key
+        if isinstance(value, Mapping):
+            _flatten(name, value, out, where)
+        else:
+            out[name] = value
+
+
+def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a ROS 2 parameter file into ``{node_pattern: {dotted_name: value}}``.
+
+    Raises :class:`ConfigError` naming the file (and the line, for YAML syntax errors).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f'{path}: cannot read parameter file: {exc.strerror or exc}') from exc
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        at = f' (line {mark.line + 1}, column {mark.column + 1})' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc)
+        raise ConfigError(f'{path}: not valid YAML{at}: {problem}') from exc
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f'{path}: expected a mapping of node names to ros__parameters')
+    nodes: dict[str, dict[str, Any]] = {}
+    for node, body in doc.items():
+        where = f'{path}: {node}'
+        if not isinstance(body, Mapping) or 'ros__parameters' not in body:
+            raise ConfigError(f'{where}: expected "ros__parameters:" under the node name')
+        params = body['ros__parameters']
+        if not isinstance(params, Mapping):
+            raise ConfigError(f'{where}.ros__parameters: expected a mapping of parameters')
+        flat: dict[str, Any] = {}
+        _flatten('', params, flat, where)
+        nodes[str(node)] = flat
+    return nodes
+
+
+def _matches(pattern: str, node: str) -> bool:
+    return pattern in ('/**', '/*', '**', '*') or pattern.lstrip('/') == node
+
+
+def node_values(file_nodes: Mapping[str, Mapping[str, Any]], node: str) -> dict[str, Any]:
+    """The raw values a node named ``node`` receives: wildcard sections first, its own after."""
+    out: dict[str, Any] = {}
+    for pattern in sorted(file_nodes, key=lambda p: p.lstrip('/') == node):
+        if _matches(pattern, node):
+            out.update(file_nodes[pattern])
+    return out
+
+
+def validate_node(node: str, values: Mapping[str, Any], source: str,
+                  specs: tuple[ParamSpec, ...] | None = None) -> dict[str, Any]:
+    """Check ``values`` against the node's specs; fill defaults; raise naming ``source`` and key.
+
+    Unknown keys are errors too: a misspelt ``Kfp`` must not silently leave ``Kpf`` at its default.
+    """
+    specs = NODE_SPECS[node] if specs is None else specs
+    known = {s.name: s for s in specs}
+    for key in values:
+        if key not in known:
+            raise ConfigError(f'{source}: {node}.{key}: unknown parameter '
+                              f'(known: {", ".join(sorted(known))})')
+    out: dict[str, Any] = {}
+    for spec in specs:
+        if spec.name not in values:
+            if spec.default is None:
+                raise ConfigError(f'{source}: {node}.{spec.name}: missing ({spec.description})')
+            out[spec.name] = spec.default
+            continue
+        try:
+            out[spec.name] = spec.check(values[spec.name])
+        except ValueError as exc:
+            raise ConfigError(f'{source}: {node}.{spec.name}: {exc}') from None
+    _check_combinations(node, out, source)
+    return out
+
+
+def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:
+    """Checks that involve more than one parameter."""
+    if node == OBSERVER:
+        nyquist = math.pi / p['control_period']
+        if p['bandwidth'] >= nyquist:
+            raise ConfigError(
+                f'{source}: {node}.bandwidth: {p["bandwidth"]!r} rad/s must be below the Nyquist '
+                f'rate pi/control_period = {nyquist:.6g} rad/s')
+    if node == CONTROLLER:
+        g1, g2, g3 = p['gamma']
+        if 1.0 - 1.0 / (g2 * g3) - 1.0 / (g1 * g2) <= 0.0:
+            raise ConfigError(f'{source}: {node}.gamma: {p["gamma"]!r} gives no CDM solution '
+                              '(needs 1/(g2*g3) + 1/(g1*g2) < 1)')
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """The testbench's mechanical model (Table 1), SI units, all referred to the motor side."""
+
+    J_motor: float
+    J_gear: float
+    J_load: float
+    K_shaft: float
+    K_gear: float
+    c_gear: float
+    c_shaft: float = 0.0
+    B_motor: float = 0.0
+    B_load: float = 0.0
+    backlash: float = 0.0
+    torque_limit: float = math.inf
+
+    @classmethod
+    def from_params(cls, p: Mapping[str, Any]) -> 'PlantModel':
+        """Build from validated node parameters (the ``model.*`` keys)."""
+        return cls(**{k[len('model.'):]: v for k, v in p.items() if k.startswith('model.')})
+
+    def with_(self, **changes: float) -> 'PlantModel':
+        """A copy with some values changed."""
+        return replace(self, **changes)
+
+    @property
+    def J_1(self) -> float:
+        """Motor-side inertia of the rigid two-inertia model, Jm + Jg (kg*m^2)."""
+        return self.J_motor + self.J_gear
+
+    @property
+    def omega_a(self) -> float:
+        """Anti-resonance frequency of the two-inertia model, sqrt(Ks/Jl) (rad/s)."""
+        return math.sqrt(self.K_shaft / self.J_load)
+
+    @property
+    def omega_r(self) -> float:
+        """Resonance frequency of the two-inertia model, sqrt(Ks (1/J1 + 1/Jl)) (rad/s)."""
+        return math.sqrt(self.K_shaft * (1.0 / self.J_1 + 1.0 / self.J_load))
+
+
+@dataclass(frozen=True)
+class TestbenchConfig:
+    """Validated parameters of all four nodes, as read from one parameter file."""
+
+    source: str
+    nodes: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def node(self, name: str) -> dict[str, Any]:
+        """The validated parameters of one node."""
+        return dict(self.nodes[name])
+
+    @property
+    def model(self) -> PlantModel:
+        """The nominal model (the design model, as the controller node sees it)."""
+        return PlantModel.from_params(self.nodes[CONTROLLER])
+
+    @property
+    def plant_model(self) -> PlantModel:
+        """The simulated bench (the plant node's view; equals the nominal one unless overridden)."""
+        return PlantModel.from_params(self.nodes[PLANT])
+
+    @property
+    def control_period(self) -> float:
+        """Tc in seconds."""
+        return self.nodes[CONTROLLER]['control_period']
+
+    def with_overrides(self, overrides: Mapping[str, Mapping[str, Any]]) -> 'TestbenchConfig':
+        """A copy with ``{node: {name: value}}`` applied and validated again."""
+        nodes = {}
+        for name, params in self.nodes.items():
+            merged = {**params, **overrides.get(name, {})}
+            nodes[name] = validate_node(name, merged, f'{self.source} (with overrides)')
+        return TestbenchConfig(self.source, nodes)
+
+
+def default_params_file() -> Path:
+    """``config/testbench.yaml`` of the source tree, or of the installed share directory."""
+    here = Path(__file__).resolve().parent.parent / 'config' / 'testbench.yaml'
+    if here.exists():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory('backlash_control')) / 'config' / 'testbench.yaml'
+    except Exception:  # noqa: BLE001 - no ament index: report the source-tree path
+        return here
+
+
+def load_config(path: str | Path | None = None) -> TestbenchConfig:
+    """Read and validate the parameters of every node from one parameter file."""
+    path = Path(path) if path is not None else default_params_file()
+    file_nodes = read_params_file(path)
+    known = set(NODES) | {'/**', '/*', '**', '*'}
+    for pattern in file_nodes:
+        if pattern not in known and pattern.lstrip('/') not in NODES:
+            raise ConfigError(f'{path}: {pattern}: no such node (nodes: {", ".join(NODES)})')
+    nodes = {n: validate_node(n, node_values(file_nodes, n), str(path)) for n in NODES}
+    return TestbenchConfig(str(path), nodes)

@@ -1,0 +1,56 @@
+# The testbench: Table 1 of Odai & Hori (2000) as reconstructed in shared/method.md §5, and the
+# controller settings. ROS 2 parameter-file form: every node is started with
+#   --ros-args --params-file config/testbench.yaml
+# and the offline tools (`backlash-testbench design|simulate|reproduce`) read the same file.
+# `/**` holds what every node shares: the nominal plant model and the control period. A node's own
+# section may override any of it (for example give `plant` a different J_gear to simulate a
+# mismatch between the bench and the design model).
+# SI units throughout: kg*m^2, N*m/rad, N*m*s/rad, rad, rad/s, N*m, s.
+/**:
+  ros__parameters:
+    control_period: 1.0e-4          # s, Tc (10 kHz)
+    model:
+      J_motor: 2.5e-3               # kg*m^2, motor + motor-side gear (Jm)
+      J_gear: 1.516e-3              # kg*m^2, load-side gear (Jg)
+      J_load: 2.921e-3              # kg*m^2, load (Jl)
+      K_shaft: 39.21                # N*m/rad, shaft stiffness (Ks)
+      c_shaft: 0.0                  # N*m*s/rad, shaft damping (cs)
+      K_gear: 2000.0                # N*m/rad, mesh stiffness in contact (Kg)
+      c_gear: 0.0515                # N*m*s/rad, mesh contact damping (cg)
+      B_motor: 0.0                  # N*m*s/rad, motor viscous friction (Bm)
+      B_load: 0.0                   # N*m*s/rad, load viscous friction (Bl)
+      backlash: 0.017453292519943295  # rad, total dead-zone width (1 deg); simulation only
+      torque_limit: 10.0            # N*m, drive torque limit (|Tm|)
+
+plant:
+  ros__parameters:
+    backend: sim                    # sim: lockstep simulation
+    substeps: 10                    # RK4 substeps per control period (the mesh is stiff)
+    rigid_gear: false               # true: two-inertia plant without backlash (Fig. 13)
+    scenario:
+      speed_reference: 20.0         # rad/s, step height
+      reference_time: 0.0           # s, step time
+      disturbance_torque: 1.0       # N*m, load disturbance step
+      disturbance_time: 0.15        # s
+      duration: 0.3                 # s
+
+gear_torque_observer:
+  ros__parameters:
+    bandwidth: 8000.0               # rad/s, observer bandwidth g (nominal Jm from model.J_motor)
+
+speed_controller:
+  ros__parameters:
+    gains_from_design: true         # true: CDM gains from the model; false: Kp, Ki, Kd below
+    gamma: [2.5, 2.0, 2.0]          # CDM stability indices (gamma1, gamma2, gamma3)
+    adjust_Kd: true                 # apply eq. (19) when eq. (17) says the 3-inertia loop is unstable
+    Kd_margin: 0.2                  # m in eq. (19): Kd = -(1 - m) * Jmn
+    Kp: 0.0                         # N*m*s/rad, used when gains_from_design is false
+    Ki: 0.0                         # N*m/rad
+    Kd: 0.0                         # N*m*s^2/rad
+    setpoint_weight: 0.3            # b in eq. (16)
+    derivative_filter: 0.0          # s, first-order filter time constant on the D term (0: none)
+    torque_limit: 10.0              # N*m, output saturation of Tm*
+
+gear_torque_compensator:
+  ros__parameters:
+    Kpf: 0.0                        # compensation gain, 0 (off) .. 1 (full); scenarios set it

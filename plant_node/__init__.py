@@ -1,0 +1,1 @@
+"""The testbench plant: the simulation model now, the hardware bridge node later."""

@@ -1,0 +1,28 @@
+"""ament_python package `backlash_control` (builds with colcon, installs with pip)."""
+from glob import glob
+
+from setuptools import setup
+
+PACKAGE = 'backlash_control'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=[PACKAGE, 'plant_node'],
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='backlash_control maintainers',
+    maintainer_email='maintainers@users.noreply.example',
+    description='Odai-Hori gear torque compensation testbench for a two-inertia system with backlash',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'backlash-testbench = backlash_control.cli:main',
+        ],
+    },
+)
