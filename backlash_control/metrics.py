@@ -26,7 +26,7 @@ Key names (stable; the README documents them):
 ``shaft_vib``
     RMS of the load speed wl in the band [0.7, 1.4] x wr around the shaft resonance, rad/s.
 ``saturation_fraction``
-    Fraction of steps whose motor torque command exceeds the torque limit.
+    Fraction of steps whose motor torque command is at or beyond the torque limit.
 """
 from __future__ import annotations
 
@@ -116,8 +116,9 @@ def compute_metrics(traj: Trajectory, period: float, omega_r: float, torque_limi
     after = contact[first:]
     out['gap_time_fraction'] = float(np.mean(~after)) if len(after) else 0.0
     out['shaft_vib'] = bandpass_rms(wl, period, SHAFT_BAND[0] * omega_r, SHAFT_BAND[1] * omega_r)
+    # At the limit counts: a controller that clips its own output to the drive limit saturates too.
     out['saturation_fraction'] = float(np.mean(np.abs(traj['motor_torque_command'])
-                                               > torque_limit))
+                                               >= torque_limit * (1.0 - 1e-9)))
     return {k: out[k] for k in METRIC_KEYS}
 
 

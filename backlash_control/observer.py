@@ -16,6 +16,10 @@ import math
 
 from .errors import InputError
 
+#: 'zoh': method.md's form (wm held over the period). 'momentum': filter the momentum balance
+#: Tm[k-1] - Jmn (wm[k] - wm[k-1]) / Tc, which is exact for a held torque whatever g Tc is.
+DISCRETIZATIONS = ('zoh', 'momentum')
+
 
 def _finite(name: str, value: float) -> float:
     value = float(value)
@@ -37,7 +41,12 @@ class GearTorqueObserver:
         Control period Tc (s).
     """
 
-    def __init__(self, J_motor_nominal: float, bandwidth: float, period: float):
+    def __init__(self, J_motor_nominal: float, bandwidth: float, period: float,
+                 discretization: str = 'zoh'):
+        if discretization not in DISCRETIZATIONS:
+            raise ValueError(f'gear torque observer: discretization must be one of '
+                             f'{", ".join(DISCRETIZATIONS)}, got {discretization!r}')
+        self.discretization = discretization
         for name, value in (('J_motor_nominal', J_motor_nominal), ('bandwidth', bandwidth),
                             ('period', period)):
             if not (math.isfinite(value) and value > 0.0):
@@ -65,6 +74,14 @@ class GearTorqueObserver:
         wm = _finite('omega_motor', omega_motor)
         tm_prev = _finite('applied_torque_prev', applied_torque_prev)
         gJ = self.bandwidth * self.J_motor_nominal
+        if self.discretization == 'momentum':
+            if self._omega_prev is not None:
+                # Average gear torque over the last period, exact for a held Tm (momentum balance).
+                measured = tm_prev - self.J_motor_nominal * (wm - self._omega_prev) / self.period
+                self._z = self._a * self._z + (1.0 - self._a) * measured
+            self._omega_prev = wm
+            self.estimate = self._z
+            return self.estimate
         z = self._z
         if self._omega_prev is not None:
             z = self._a * z + (1.0 - self._a) * (tm_prev + gJ * self._omega_prev)

@@ -147,6 +147,9 @@ PLANT_SPECS = (
 OBSERVER_SPECS = (
     ParamSpec('bandwidth', 'double', 'gear torque observer bandwidth g', 'rad/s', low=0.0,
               low_open=True),
+    ParamSpec('discretization', 'string',
+              'zoh: method.md form (wm held); momentum: filtered momentum balance, exact for a '
+              'held torque', choices=('zoh', 'momentum'), default='zoh'),
 )
 
 CONTROLLER_SPECS = (

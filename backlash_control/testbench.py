@@ -33,7 +33,8 @@ def build_plant(p: Mapping[str, Any]) -> ThreeInertiaPlant:
 
 def build_observer(p: Mapping[str, Any]) -> GearTorqueObserver:
     """The gear torque observer from validated ``gear_torque_observer`` parameters."""
-    return GearTorqueObserver(p['model.J_motor'], p['bandwidth'], p['control_period'])
+    return GearTorqueObserver(p['model.J_motor'], p['bandwidth'], p['control_period'],
+                              p['discretization'])
 
 
 def build_controller(p: Mapping[str, Any]) -> tuple[TwoDofPid, ControllerDesign]:

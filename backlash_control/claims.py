@@ -1,0 +1,126 @@
+"""The paper's claims (§3.2, §4, §6; method.md §6), checked against computed numbers.
+
+This is the only module that knows what the paper reports. Nothing else reads it: the design and the
+simulations compute their results, and here those results are compared with the paper's statements.
+Qualitative statements need a threshold to be checked; each criterion says which one it uses.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+#: What the paper states numerically (text of §3.2 and §6).
+PAPER_OMEGA_R = 152.0          # rad/s, "omega_r ~ 152 rad/s"
+PAPER_KPF_OPT = 0.74           # "Kpf which minimizes Z becomes 0.74"
+
+#: Thresholds that turn words into checks (our reading, stated in every criterion).
+FAR_MORE = 10.0                # "violent vibration": at least 10x the target's backlash vibration
+NOT_SUPPRESSED = 5.0           # "not sufficiently suppressed": still at least 5x the target's
+SEVERAL_FOLD = 3.0             # "well suppressed": at least 3x below Fig. 15
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One statement of the paper, the check applied, the numbers, and the verdict."""
+
+    id: str
+    source: str
+    statement: str
+    criterion: str
+    numbers: dict[str, Any]
+    reproduced: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _r(x: float) -> float:
+    return float(f'{x:.6g}')
+
+
+def design_claims(design: Mapping[str, Any]) -> list[Claim]:
+    """Claims about the design: wr, eq. (17), Kpf*, and the trends of Ep and Fr (Fig. 9)."""
+    curve = np.asarray(design['Z_curve'])
+    Ep, Fr = curve[:, 1], curve[:, 2]
+    return [
+        Claim('omega_r', '§3.2', 'the two-inertia resonance is about 152 rad/s',
+              f'|omega_r - {PAPER_OMEGA_R}| < 1 rad/s',
+              {'omega_r': _r(design['omega_r'])}, abs(design['omega_r'] - PAPER_OMEGA_R) < 1.0),
+        Claim('eq17', '§6', 'for Table 1, eq. (17) holds and Kd must be adjusted',
+              'CDM Kd < -Jm, and the 6th-order loop with the CDM Kd is not Hurwitz',
+              {'Kd_cdm': _r(design['Kd_cdm']), 'minus_J_motor': _r(design['Kd_limit_eq18']),
+               'three_inertia_stable_cdm': design['three_inertia_stable_cdm']},
+              bool(design['eq17_unstable'] and not design['three_inertia_stable_cdm'])),
+        Claim('eq19_stable', '§4', 'the Kd of eq. (19) makes the three-inertia loop stable',
+              '6th-order closed-loop polynomial with the adjusted Kd is Hurwitz',
+              {'Kd': _r(design['Kd']), 'polynomial': [_r(a) for a in
+                                                      design['three_inertia_polynomial']]},
+              bool(design['three_inertia_stable_adjusted'])),
+        Claim('Kpf_opt', '§3.2, Fig. 9', 'Kpf minimising Z(Kpf) is 0.74',
+              f'Kpf* rounds to {PAPER_KPF_OPT} (|Kpf* - {PAPER_KPF_OPT}| < 0.005)',
+              {'Kpf_opt': _r(design['Kpf_opt']),
+               'flat_band': [_r(x) for x in design['Kpf_flat_band']]},
+              abs(design['Kpf_opt'] - PAPER_KPF_OPT) < 0.005),
+        Claim('tradeoff_trends', '§3.2, Fig. 9',
+              'Ep (backlash) improves as Kpf grows; Fr (shaft information) improves as Kpf shrinks',
+              'Ep non-increasing and Fr decreasing in Kpf over the Z curve',
+              {'Ep_at_0': _r(Ep[0]), 'Ep_at_end': _r(Ep[-1]), 'Fr_at_0': _r(Fr[0]),
+               'Fr_at_end': _r(Fr[-1])},
+              bool(np.all(np.diff(Ep) <= 1e-12 * Ep[0]) and np.all(np.diff(Fr) < 0))),
+    ]
+
+
+def experiment_claims(m: Mapping[str, Mapping[str, Any]]) -> list[Claim]:
+    """Claims about Figs. 13-17 from the metrics of each case (``m['fig13']`` ...)."""
+    out: list[Claim] = []
+    need = {'fig13', 'fig14', 'fig15', 'fig16', 'fig17'}
+    if not need <= set(m):
+        return out
+    v = {k: m[k]['backlash_vib_speed'] for k in need}
+    vt = {k: m[k]['backlash_vib_torque'] for k in need}
+    sh = {k: m[k]['shaft_vib'] for k in need}
+    f13 = m['fig13']
+    out.append(Claim(
+        'fig13_target', 'Fig. 13', 'without backlash the CDM PID gives the target response',
+        'wl settles into the 2 % band before the disturbance, overshoot below 5 %',
+        {'settling_time_s': f13['settling_time_s'], 'overshoot_pct': _r(f13['overshoot_pct'])},
+        f13['settling_time_s'] is not None and f13['overshoot_pct'] < 5.0))
+    out.append(Claim(
+        'fig14_violent', 'Fig. 14', 'with backlash the same PID vibrates violently',
+        f'backlash vibration of wm at least {FAR_MORE:g}x that of Fig. 13',
+        {'fig14': _r(v['fig14']), 'fig13': _r(v['fig13']), 'ratio': _r(v['fig14'] / v['fig13'])},
+        v['fig14'] >= FAR_MORE * v['fig13']))
+    out.append(Claim(
+        'fig15_less_unstable', 'Fig. 15', 'adjusting Kd alone makes it less unstable than Fig. 14',
+        'backlash vibration of wm below that of Fig. 14',
+        {'fig15': _r(v['fig15']), 'fig14': _r(v['fig14'])}, v['fig15'] < v['fig14']))
+    out.append(Claim(
+        'fig15_not_suppressed', 'Fig. 15', 'but backlash vibration is not sufficiently suppressed',
+        f'backlash vibration of wm still at least {NOT_SUPPRESSED:g}x that of Fig. 13',
+        {'fig15': _r(v['fig15']), 'fig13': _r(v['fig13']), 'ratio': _r(v['fig15'] / v['fig13'])},
+        v['fig15'] >= NOT_SUPPRESSED * v['fig13']))
+    out.append(Claim(
+        'fig16_backlash_suppressed', 'Fig. 16', 'the compensator at Kpf* suppresses backlash vibration',
+        f'backlash vibration of wm at least {SEVERAL_FOLD:g}x below Fig. 15',
+        {'fig16': _r(v['fig16']), 'fig15': _r(v['fig15']), 'ratio': _r(v['fig15'] / v['fig16'])},
+        v['fig15'] >= SEVERAL_FOLD * v['fig16']))
+    out.append(Claim(
+        'fig16_shaft_remains', 'Fig. 16', 'some shaft (two-inertia) vibration remains at Kpf*',
+        'shaft vibration of wl above that of the target, Fig. 13',
+        {'fig16': _r(sh['fig16']), 'fig13': _r(sh['fig13'])}, sh['fig16'] > sh['fig13']))
+    out.append(Claim(
+        'fig17_backlash_larger_speed', 'Fig. 17', 'at Kpf = 0.5 backlash vibration is somewhat larger',
+        'backlash vibration of wm above that of Fig. 16',
+        {'fig17': _r(v['fig17']), 'fig16': _r(v['fig16'])}, v['fig17'] > v['fig16']))
+    out.append(Claim(
+        'fig17_backlash_larger_torque', 'Fig. 17',
+        'at Kpf = 0.5 backlash vibration is somewhat larger (seen in the motor torque)',
+        'backlash vibration of the applied torque above that of Fig. 16',
+        {'fig17': _r(vt['fig17']), 'fig16': _r(vt['fig16'])}, vt['fig17'] > vt['fig16']))
+    out.append(Claim(
+        'fig17_shaft_suppressed', 'Fig. 17', 'at Kpf = 0.5 shaft vibration is well suppressed',
+        'shaft vibration of wl below that of Fig. 16',
+        {'fig17': _r(sh['fig17']), 'fig16': _r(sh['fig16'])}, sh['fig17'] < sh['fig16']))
+    return out

@@ -1,0 +1,242 @@
+"""``backlash-testbench``: design, simulate and reproduce the paper's experiments.
+
+Every subcommand reads the parameter file (``--params``, default ``config/testbench.yaml``), prints a
+readable summary, or one JSON object with ``--json``, and exits non-zero with a one-line reason on bad
+input.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from . import __version__
+from .claims import design_claims, experiment_claims
+from .design import design_summary
+from .errors import BacklashControlError
+from .metrics import METRIC_KEYS, run_metrics
+from .params import CONTROLLER, OBSERVER, PLANT, TestbenchConfig, load_config
+from .scenarios import CASE_NAMES, CASES, case_config, get_case
+from .testbench import Trajectory, simulate
+
+
+def jsonable(value: Any) -> Any:
+    """Plain JSON values: non-finite floats become null, tuples lists, numpy scalars Python."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if hasattr(value, 'tolist'):
+        return jsonable(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def print_json(obj: Any) -> None:
+    print(json.dumps(jsonable(obj), indent=2, allow_nan=False))
+
+
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+# --------------------------------------------------------------------------- design
+def _design(config: TestbenchConfig) -> dict:
+    obs = config.node(OBSERVER)['bandwidth']
+    return design_summary(config.model, config.node(CONTROLLER), observer_bandwidth=obs)
+
+
+def _print_design(d: dict) -> None:
+    print('CDM PID on the two-inertia model (gamma = %s)' % ', '.join(f'{g:g}' for g in d['gamma']))
+    print(f'  Kp = {d["Kp"]:.6g} N*m*s/rad   Ki = {d["Ki"]:.6g} N*m/rad   '
+          f'Kd (CDM) = {d["Kd_cdm"]:.6g} N*m*s^2/rad')
+    print(f'  tau = Kp/Ki = {d["tau"] * 1e3:.4g} ms   wr = {d["omega_r"]:.5g} rad/s   '
+          f'wa = {d["omega_a"]:.5g} rad/s')
+    print(f'  gamma recomputed from the gains: {", ".join(f"{g:.4g}" for g in d["gamma_check"])}')
+    verdict = 'holds: the three-inertia loop is unstable' if d['eq17_unstable'] else 'does not hold'
+    print(f'Eq. (17) Kd < -Jm = {d["Kd_limit_eq18"]:.6g}: {verdict} '
+          f'(Hurwitz with CDM Kd: {"stable" if d["three_inertia_stable_cdm"] else "unstable"})')
+    if d['Kd_adjusted']:
+        print(f'  Eq. (19) adjusted Kd = {d["Kd"]:.6g} N*m*s^2/rad (Kp, Ki, tau kept); '
+              f'Hurwitz: {"stable" if d["three_inertia_stable_adjusted"] else "unstable"}')
+    else:
+        print(f'  Kd kept at {d["Kd"]:.6g}')
+    lo, hi = d['Kpf_flat_band']
+    print(f'Kpf* = {d["Kpf_opt"]:.4f} (ideal observer; Z = {d["Z_min"]:.5g}; '
+          f'Z within {d["Kpf_flat_tolerance"] * 100:g} % of its minimum for Kpf in [{lo:.3f}, {hi:.3f}])')
+    if 'Kpf_opt_observer' in d:
+        lo, hi = d['Kpf_flat_band_observer']
+        print(f'Kpf* = {d["Kpf_opt_observer"]:.4f} with the observer bandwidth '
+              f'{d["observer_bandwidth"]:g} rad/s (flat band [{lo:.3f}, {hi:.3f}])')
+
+
+def cmd_design(args) -> int:
+    config = load_config(args.params)
+    d = _design(config)
+    if args.plot:
+        from .plots import plot_design
+        _progress(f'wrote {plot_design(config.model, d["Kpf_opt"], d["Kpf_flat_band"], args.plot)}')
+    if args.json:
+        print_json(d)
+    else:
+        _print_design(d)
+    return 0
+
+
+# --------------------------------------------------------------------------- simulate
+def run_case(name: str, config: TestbenchConfig) -> tuple[Trajectory, dict]:
+    """Simulate one case offline; return the trajectory and its report entry."""
+    cc = case_config(name, config)
+    t0 = time.perf_counter()
+    traj = simulate(cc)
+    wall = time.perf_counter() - t0
+    metrics = run_metrics(traj, cc.node(PLANT))
+    _progress(f'simulated {name}: {traj.steps} steps in {wall:.2f} s')
+    return traj, {'scenario': name, 'title': get_case(name).title, 'steps': traj.steps,
+                  'Kpf': traj.info['Kpf'], 'gains': traj.info['gains'], 'metrics': metrics,
+                  'wall_s': wall}
+
+
+def _names(scenario: str) -> list[str]:
+    return list(CASE_NAMES) if scenario == 'all' else [get_case(scenario).name]
+
+
+def _print_metrics_table(entries: Sequence[dict]) -> None:
+    names = [e['scenario'] for e in entries]
+    print(f'{"metric":<22}' + ''.join(f'{n:>12}' for n in names))
+    for key in METRIC_KEYS:
+        cells = []
+        for e in entries:
+            v = e['metrics'][key]
+            cells.append(f'{"-":>12}' if v is None else f'{v:>12.4g}')
+        print(f'{key:<22}' + ''.join(cells))
+    print(f'{"Kpf":<22}' + ''.join(f'{e["Kpf"]:>12.4g}' for e in entries))
+    print(f'{"Kd":<22}' + ''.join(f'{e["gains"]["Kd"]:>12.4g}' for e in entries))
+
+
+def _plot_runs(runs: dict, config: TestbenchConfig, path) -> None:
+    from .plots import plot_responses
+    titles = {n: get_case(n).title for n in runs}
+    _progress(f'wrote {plot_responses(runs, titles, path, config.plant_model.torque_limit)}')
+
+
+def cmd_simulate(args) -> int:
+    config = load_config(args.params)
+    runs, entries = {}, []
+    for name in _names(args.scenario):
+        runs[name], entry = run_case(name, config)
+        entries.append(entry)
+    if args.plot:
+        _plot_runs(runs, config, args.plot)
+    if args.json:
+        print_json({'scenarios': {e['scenario']: e for e in entries}})
+    else:
+        _print_metrics_table(entries)
+    return 0
+
+
+# --------------------------------------------------------------------------- reproduce
+def reproduce(config: TestbenchConfig) -> tuple[dict, dict]:
+    """Design plus the five experiments plus the claims; returns (report, trajectories)."""
+    d = _design(config)
+    runs, entries = {}, {}
+    for case in CASES:
+        runs[case.name], entries[case.name] = run_case(case.name, config)
+    metrics = {n: e['metrics'] for n, e in entries.items()}
+    claims = design_claims(d) + experiment_claims(metrics)
+    report = {'design': d, 'scenarios': entries, 'claims': [c.as_dict() for c in claims],
+              'reproduced': sum(c.reproduced for c in claims), 'claims_total': len(claims)}
+    return report, runs
+
+
+def write_figures(config: TestbenchConfig, report: dict, runs: dict, folder) -> None:
+    """The README's images: Figs. 7-10, Fig. 9 alone, and one image per experiment."""
+    from .plots import plot_design, plot_responses, plot_tradeoff_only
+    folder = Path(folder)
+    d = report['design']
+    written = [plot_design(config.model, d['Kpf_opt'], d['Kpf_flat_band'], folder / 'design.png'),
+               plot_tradeoff_only(config.model, d['Kpf_opt'], d['Kpf_flat_band'],
+                                  folder / 'fig09.png')]
+    for name, traj in runs.items():
+        written.append(plot_responses({name: traj}, {name: get_case(name).title},
+                                      folder / f'{name}.png', config.plant_model.torque_limit))
+    for p in written:
+        _progress(f'wrote {p}')
+
+
+def cmd_reproduce(args) -> int:
+    config = load_config(args.params)
+    report, runs = reproduce(config)
+    if args.plot:
+        _plot_runs(runs, config, args.plot)
+    if args.figures:
+        write_figures(config, report, runs, args.figures)
+    if args.json:
+        print_json(report)
+        return 0
+    _print_design(report['design'])
+    print()
+    _print_metrics_table(list(report['scenarios'].values()))
+    print()
+    for c in report['claims']:
+        mark = 'REPRODUCED    ' if c['reproduced'] else 'NOT REPRODUCED'
+        nums = ', '.join(f'{k}={v}' for k, v in c['numbers'].items() if k != 'polynomial')
+        print(f'[{mark}] {c["source"]}: {c["statement"]}\n      check: {c["criterion"]}; {nums}')
+    print(f'\n{report["reproduced"]} of {report["claims_total"]} claims reproduced')
+    return 0
+
+
+# --------------------------------------------------------------------------- entry point
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='backlash-testbench',
+        description='Odai-Hori gear torque compensation on a two-inertia testbench with backlash.')
+    parser.add_argument('--version', action='version', version=f'%(prog)s {__version__}')
+    sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
+
+    def common(p):
+        p.add_argument('--params', metavar='FILE', help='ROS 2 parameter file '
+                       '(default: config/testbench.yaml)')
+        p.add_argument('--json', action='store_true', help='print one JSON object')
+
+    p = sub.add_parser('design', help='CDM gains, eq. (17)-(19), Z(Kpf) and Kpf*')
+    common(p)
+    p.add_argument('--plot', metavar='FILE', help='draw Figs. 7-10 into FILE (PNG)')
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser('simulate', help='run experiments offline and print their metrics')
+    common(p)
+    p.add_argument('--scenario', default='all', choices=list(CASE_NAMES) + ['all'],
+                   help='fig13 .. fig17, or all (default)')
+    p.add_argument('--plot', metavar='FILE', help='draw the step responses into FILE (PNG)')
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser('reproduce', help='design + the five experiments + the paper\'s claims')
+    common(p)
+    p.add_argument('--plot', metavar='FILE', help='draw the five step responses into FILE (PNG)')
+    p.add_argument('--figures', metavar='DIR',
+                   help='write the README figures (design, Fig. 9, Figs. 13-17) into DIR')
+    p.set_defaults(func=cmd_reproduce)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except BacklashControlError as exc:
+        print(f'backlash-testbench {args.command}: error: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'backlash-testbench {args.command}: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""Figures in the style of the paper: Figs. 7-10 (design) and Figs. 13-17 (responses).
+
+matplotlib with the Agg backend (no screen needed); every function writes one PNG (or any format
+matplotlib knows from the file name) and returns its path.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .design import E_response, F_response, tradeoff  # noqa: E402
+from .params import PlantModel  # noqa: E402
+from .testbench import Trajectory  # noqa: E402
+
+KPF_FAMILY = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches='tight')
+    plt.close(fig)
+    return path
+
+
+def _db(x):
+    with np.errstate(divide='ignore'):
+        return 20.0 * np.log10(np.abs(x))
+
+
+def plot_tradeoff(ax, model: PlantModel, Kpf_opt: float, band: Sequence[float]) -> None:
+    """Fig. 9: Ep, Fr (normalised by the one-inertia value) and Z against Kpf."""
+    ks = np.linspace(0.0, 0.99, 400)
+    Ep, Fr, Z = tradeoff(model, ks)
+    ax.plot(ks, Ep, label='Ep')
+    ax.plot(ks, Fr * model.J_1 * model.omega_r, label='Fr (Jm+Jg) wr')
+    ax.plot(ks, Z, label='Z', lw=2)
+    ax.axvspan(band[0], band[1], color='tab:green', alpha=0.12, label='Z within 1 % of min')
+    ax.axvline(Kpf_opt, color='k', ls='--', lw=1)
+    ax.annotate(f'Kpf* = {Kpf_opt:.3f}', (Kpf_opt, ax.get_ylim()[1] * 0.5), ha='left',
+                xytext=(5, 0), textcoords='offset points')
+    ax.set_yscale('log')
+    ax.set_xlabel('Kpf')
+    ax.set_title('Fig. 9  Ep, Fr and Z against Kpf')
+    ax.legend(fontsize=8)
+    ax.grid(True, which='both', alpha=0.3)
+
+
+def plot_design(model: PlantModel, Kpf_opt: float, band: Sequence[float], path) -> Path:
+    """Figs. 7-10 on one page: |E| and |F| for several Kpf, the trade-off, E and F at Kpf*."""
+    w = np.logspace(1, 5, 2000)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5))
+    ax = axes[0, 0]
+    for k in KPF_FAMILY:
+        ax.semilogx(w, _db(E_response(model, k, w)), label=f'Kpf = {k:g}')
+    ax.set_title('Fig. 7  |E(jw)| = |(Jmn+Jgn) s wm / Tm*|')
+    ax.set_ylabel('dB')
+    ax = axes[0, 1]
+    for k in KPF_FAMILY[:-1]:
+        ax.semilogx(w, _db(F_response(model, k, w)), label=f'Kpf = {k:g}')
+    ax.axvline(model.omega_r, color='k', ls=':', lw=1)
+    ax.set_title('Fig. 8  |F(jw)| = |wm / Ts|   (dotted: wr)')
+    ax.set_ylabel('dB re 1 rad/s per N*m')
+    plot_tradeoff(axes[1, 0], model, Kpf_opt, band)
+    ax = axes[1, 1]
+    ax.semilogx(w, _db(E_response(model, Kpf_opt, w)), label='|E|, dB')
+    ax.semilogx(w, _db(F_response(model, Kpf_opt, w) * model.J_1 * model.omega_r),
+                label='|F| (Jm+Jg) wr, dB')
+    ax.axvline(model.omega_r, color='k', ls=':', lw=1)
+    ax.set_title(f'Fig. 10  E and F at Kpf* = {Kpf_opt:.3f}')
+    for ax in (axes[0, 0], axes[0, 1], axes[1, 1]):
+        ax.set_xlabel('w (rad/s)')
+        ax.grid(True, which='both', alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle('Choice of Kpf (ideal observer, Kl = 1)')
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_tradeoff_only(model: PlantModel, Kpf_opt: float, band: Sequence[float], path) -> Path:
+    """Fig. 9 alone."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    plot_tradeoff(ax, model, Kpf_opt, band)
+    return _save(fig, path)
+
+
+def _response_axes(axs, name: str, traj: Trajectory, title: str, torque_limit: float) -> None:
+    t_ms = traj['time'] * 1e3
+    ax = axs[0]
+    ax.plot(t_ms, traj['speed_reference'], 'k:', lw=1, label='w*')
+    ax.plot(t_ms, traj['omega_motor'], lw=0.8, label='wm (motor)')
+    ax.plot(t_ms, traj['omega_load'], lw=1.4, label='wl (load)')
+    ax.set_ylabel('rad/s')
+    ax.set_title(f'{name}: {title}', fontsize=10)
+    ax.legend(fontsize=7, loc='lower right')
+    ax = axs[1]
+    ax.plot(t_ms, np.clip(traj['motor_torque_command'], -torque_limit, torque_limit), lw=0.8,
+            label='Tm applied')
+    ax.plot(t_ms, traj['gear_torque'], lw=0.8, label='Tg (mesh)')
+    ax.plot(t_ms, traj['gear_torque_estimate'], lw=0.8, ls='--', label='Tg estimate')
+    ax.set_ylabel('N*m')
+    ax.legend(fontsize=7, loc='lower right')
+    for a in axs:
+        a.grid(True, alpha=0.3)
+    axs[-1].set_xlabel('t (ms)')
+
+
+def plot_responses(runs: Mapping[str, Trajectory], titles: Mapping[str, str], path,
+                   torque_limit: float = np.inf) -> Path:
+    """Paper-style step responses (speeds above, torques below), one column per run."""
+    n = len(runs)
+    fig, axes = plt.subplots(2, n, figsize=(4.2 * n, 6.0), squeeze=False, sharex=True)
+    for j, (name, traj) in enumerate(runs.items()):
+        _response_axes(axes[:, j], name, traj, titles.get(name, ''), torque_limit)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -1,0 +1,70 @@
+"""The backlash-testbench command as a user runs it: a real process, its output and exit code."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from backlash_control.metrics import METRIC_KEYS
+
+from conftest import CONFIG
+
+EXE = shutil.which('backlash-testbench', path=str(Path(sys.executable).parent)) or 'backlash-testbench'
+
+
+def run(*args, check=True):
+    res = subprocess.run([EXE, *args], capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ, MPLBACKEND='Agg'))
+    if check:
+        assert res.returncode == 0, res.stderr
+    return res
+
+
+def test_help_lists_subcommands():
+    out = run('--help').stdout
+    for sub in ('design', 'simulate', 'reproduce'):
+        assert sub in out
+
+
+def test_design_json(tmp_path):
+    plot = tmp_path / 'design.png'
+    d = json.loads(run('design', '--json', '--plot', str(plot)).stdout)
+    for key in ('Kp', 'Ki', 'Kd_cdm', 'Kd', 'tau', 'omega_r', 'omega_a', 'eq17_unstable',
+                'Kpf_opt', 'Kpf_flat_band', 'Z_curve'):
+        assert key in d
+    assert d['eq17_unstable'] is True and d['Kd'] > -2.5e-3 > d['Kd_cdm']
+    assert all(len(row) == 4 for row in d['Z_curve'])
+    assert plot.stat().st_size > 10_000 and plot.read_bytes()[:4] == b'\x89PNG'
+
+
+def test_design_text():
+    out = run('design').stdout
+    assert 'Kpf*' in out and 'Eq. (17)' in out
+
+
+def test_simulate_json_one_scenario(tmp_path):
+    plot = tmp_path / 'fig13.png'
+    d = json.loads(run('simulate', '--scenario', 'fig13', '--json', '--plot', str(plot)).stdout)
+    entry = d['scenarios']['fig13']
+    assert tuple(entry['metrics']) == METRIC_KEYS and entry['steps'] == 3000
+    assert plot.exists()
+
+
+def test_bad_params_file_is_one_clear_line(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(CONFIG.read_text().replace('J_load: 2.921e-3', 'J_load: -1.0'))
+    res = run('simulate', '--params', str(bad), check=False)
+    assert res.returncode == 2
+    assert 'model.J_load' in res.stderr and str(bad) in res.stderr
+    assert 'Traceback' not in res.stderr
+
+
+def test_reproduce_json_marks_every_claim():
+    d = json.loads(run('reproduce', '--json').stdout)
+    assert set(d['scenarios']) == {'fig13', 'fig14', 'fig15', 'fig16', 'fig17'}
+    assert d['claims_total'] == len(d['claims']) >= 12
+    for c in d['claims']:
+        assert isinstance(c['reproduced'], bool) and c['numbers'] and c['criterion']

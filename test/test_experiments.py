@@ -1,0 +1,77 @@
+"""The paper's experiments on the default configuration: the robust claims of method.md §6."""
+import pytest
+
+from backlash_control.claims import design_claims, experiment_claims
+from backlash_control.design import design_summary
+from backlash_control.metrics import METRIC_KEYS, run_metrics
+from backlash_control.params import COMPENSATOR, CONTROLLER, PLANT
+from backlash_control.scenarios import CASE_NAMES, case_config, get_case
+from backlash_control.testbench import simulate
+
+
+@pytest.fixture(scope='module')
+def results(config):
+    out = {}
+    for name in CASE_NAMES:
+        cc = case_config(name, config)
+        traj = simulate(cc)
+        out[name] = (cc, traj, run_metrics(traj, cc.node(PLANT)))
+    return out
+
+
+def test_cases_configure_what_they_say(results, config):
+    cc13 = results['fig13'][0]
+    assert cc13.node(PLANT)['rigid_gear'] and not cc13.node(CONTROLLER)['adjust_Kd']
+    assert results['fig16'][0].node(COMPENSATOR)['Kpf'] == pytest.approx(0.7408, abs=1e-3)
+    assert results['fig17'][0].node(COMPENSATOR)['Kpf'] == 0.5
+    assert results['fig15'][1].info['gains']['Kd'] == pytest.approx(-0.8 * config.model.J_motor)
+    with pytest.raises(KeyError, match='fig18'):
+        get_case('fig18')
+
+
+def test_metrics_have_the_documented_keys(results):
+    for _, traj, m in results.values():
+        assert tuple(m) == METRIC_KEYS
+        assert traj.steps == 3000
+
+
+def test_rigid_gear_has_no_backlash_events(results):
+    m = results['fig13'][2]
+    assert m['tooth_impacts'] == 0 and m['gap_time_fraction'] == 0.0
+
+
+def test_fig14_vibrates_far_more_than_fig13(results):
+    assert results['fig14'][2]['backlash_vib_speed'] > 10 * results['fig13'][2]['backlash_vib_speed']
+    assert results['fig14'][2]['tooth_impacts'] > 10
+
+
+def test_compensator_cuts_backlash_vibration_several_fold(results):
+    assert results['fig15'][2]['backlash_vib_speed'] > 3 * results['fig16'][2]['backlash_vib_speed']
+    assert results['fig15'][2]['backlash_vib_torque'] > 3 * results['fig16'][2]['backlash_vib_torque']
+
+
+def test_more_shaft_vibration_at_Kpf_opt_than_at_half(results):
+    assert results['fig16'][2]['shaft_vib'] > results['fig17'][2]['shaft_vib']
+
+
+def test_disturbance_is_rejected(results):
+    for name in ('fig13', 'fig16', 'fig17'):
+        m = results[name][2]
+        assert m['recovery_time_s'] is not None and m['disturbance_dip'] > 0
+
+
+def test_claims_report_numbers(results, config):
+    d = design_summary(config.model, config.node(CONTROLLER))
+    claims = design_claims(d) + experiment_claims({n: r[2] for n, r in results.items()})
+    assert len(claims) >= 12
+    by_id = {c.id: c for c in claims}
+    assert by_id['Kpf_opt'].reproduced and by_id['eq17'].reproduced
+    assert by_id['fig14_violent'].reproduced and by_id['fig16_backlash_suppressed'].reproduced
+    assert all(c.numbers for c in claims)
+
+
+def test_offline_runs_are_deterministic(config):
+    cc = case_config('fig16', config)
+    a, b = simulate(cc), simulate(cc)
+    for col in a.columns:
+        assert (a[col] == b[col]).all()

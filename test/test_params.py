@@ -1,0 +1,121 @@
+"""The parameter file: ROS 2 form, clear errors naming the file and the key, rclpy's own reading."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from backlash_control.errors import ConfigError
+from backlash_control.params import (CONTROLLER, NODES, OBSERVER, PLANT, load_config, node_values,
+                                     read_params_file)
+
+from conftest import CONFIG
+
+
+def _write(tmp_path, text, name='bad.yaml'):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def _edit(tmp_path, old, new):
+    text = CONFIG.read_text()
+    assert old in text
+    return _write(tmp_path, text.replace(old, new, 1))
+
+
+def test_default_file_is_complete(config):
+    assert set(config.nodes) == set(NODES)
+    assert config.model.J_motor == 2.5e-3
+    assert config.node(OBSERVER)['bandwidth'] == 8000.0
+
+
+def test_broken_yaml_names_file_and_line(tmp_path):
+    path = _write(tmp_path, """\
+        /**:
+          ros__parameters:
+            control_period: [1.0e-4
+        """)
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    assert str(path) in str(e.value) and 'line' in str(e.value)
+
+
+@pytest.mark.parametrize('old, new, words', [
+    ('J_motor: 2.5e-3 ', 'J_motor: -2.5e-3 ', ['model.J_motor', 'outside']),
+    ('K_shaft: 39.21 ', 'K_shaft: .nan ', ['model.K_shaft', 'finite']),
+    ('K_gear: 2000.0 ', 'K_gear: .inf ', ['model.K_gear', 'finite']),
+    ('torque_limit: 10.0            # N*m, drive', 'torque_limit: 10            # N*m, drive',
+     ['model.torque_limit', 'double']),
+    ('Kpf: 0.0 ', 'Kpf: 1.5 ', ['gear_torque_compensator.Kpf', '[0.0, 1.0]']),
+    ('bandwidth: 8000.0 ', 'bandwidth: 40000.0 ', ['bandwidth', 'Nyquist']),
+    ('Kpf: 0.0 ', 'Kfp: 0.0 ', ['Kfp', 'unknown']),
+    ('gamma: [2.5, 2.0, 2.0]', 'gamma: [2.5, 2.0]', ['speed_controller.gamma', '3 values']),
+    ('gamma: [2.5, 2.0, 2.0]', 'gamma: [1.2, 1.2, 1.2]', ['speed_controller.gamma', 'CDM']),
+    ('backend: sim ', 'backend: drive ', ['plant.backend', 'sim']),
+])
+def test_bad_values_are_named(tmp_path, old, new, words):
+    path = _edit(tmp_path, old, new)
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    msg = str(e.value)
+    assert str(path) in msg
+    for w in words:
+        assert w in msg, msg
+
+
+def test_missing_key_is_named(tmp_path):
+    path = _edit(tmp_path, '      J_load: 2.921e-3              # kg*m^2, load (Jl)\n', '')
+    with pytest.raises(ConfigError, match=r'model\.J_load: missing'):
+        load_config(path)
+
+
+def test_missing_file_and_unknown_node(tmp_path):
+    with pytest.raises(ConfigError, match='cannot read'):
+        load_config(tmp_path / 'nope.yaml')
+    path = _write(tmp_path, CONFIG.read_text() + '\nobserver:\n  ros__parameters:\n    x: 1.0\n')
+    with pytest.raises(ConfigError, match='observer: no such node'):
+        load_config(path)
+
+
+def test_node_section_overrides_wildcard(tmp_path):
+    path = _edit(tmp_path, '    substeps: 10 ', '    model:\n      J_gear: 1.0e-3\n    substeps: 10 ')
+    cfg = load_config(path)
+    assert cfg.plant_model.J_gear == 1.0e-3
+    assert cfg.model.J_gear == 1.516e-3
+
+
+def test_offline_reading_equals_rclpy_reading(tmp_path):
+    """rclpy (rcl's YAML parser) and our reader give every node the same values."""
+    path = _edit(tmp_path, '    substeps: 10 ', '    model:\n      J_gear: 1.0e-3\n    substeps: 10 ')
+    script = textwrap.dedent("""
+        import json, sys
+        import rclpy
+        from rclpy.node import Node
+        rclpy.init(args=sys.argv)
+        out = {}
+        for name in sys.argv[1].split(','):
+            node = Node(name, automatically_declare_parameters_from_overrides=True)
+            out[name] = {k: p.value for k, p in node._parameter_overrides.items()}
+            for k, v in out[name].items():
+                if hasattr(v, 'tolist'):
+                    out[name][k] = v.tolist()
+                elif isinstance(v, (list, tuple)) or type(v).__name__ == 'array':
+                    out[name][k] = list(v)
+            node.destroy_node()
+        rclpy.shutdown()
+        print(json.dumps(out))
+    """)
+    env = dict(os.environ, ROS_DOMAIN_ID='201', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    res = subprocess.run([sys.executable, '-c', script, ','.join(NODES), '--ros-args',
+                          '--params-file', str(path)], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    from_rclpy = json.loads(res.stdout.strip().splitlines()[-1])
+    ours = read_params_file(path)
+    for name in NODES:
+        assert node_values(ours, name) == from_rclpy[name], name
+    assert from_rclpy[PLANT]['model.J_gear'] == 1.0e-3
+    assert from_rclpy[CONTROLLER]['model.J_gear'] == 1.516e-3
