@@ -23,6 +23,10 @@ setup(
     entry_points={
         'console_scripts': [
             'backlash-testbench = backlash_control.cli:main',
+            'plant_node = plant_node.node:main',
+            'gear_torque_observer = backlash_control.observer_node:main',
+            'speed_controller = backlash_control.controller_node:main',
+            'gear_torque_compensator = backlash_control.compensator_node:main',
         ],
     },
 )

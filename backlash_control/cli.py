@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -191,6 +192,33 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- run (ROS 2 nodes)
+def cmd_run(args) -> int:
+    from .launcher import run_nodes
+    from .testbench import trajectory_from_topics
+    config = load_config(args.params)
+    name = get_case(args.scenario).name
+    cc = case_config(name, config)
+    mode = 'composed' if args.composed else 'processes'
+    _progress(f'running {name} over DDS ({mode}, ROS_DOMAIN_ID='
+              f'{os.environ.get("ROS_DOMAIN_ID", "0")})')
+    result = run_nodes(cc, composed=args.composed, progress=_progress)
+    traj = trajectory_from_topics(result.topics, cc.control_period)
+    metrics = run_metrics(traj, cc.node(PLANT))
+    _progress(f'{name}: {result.steps} steps in {result.loop_wall_s:.2f} s '
+              f'({result.steps / result.loop_wall_s:,.0f} steps/s), {result.wall_s:.2f} s in all')
+    entry = {'scenario': name, 'title': get_case(name).title, 'mode': mode,
+             'steps': result.steps, 'Kpf': cc.node('gear_torque_compensator')['Kpf'],
+             'metrics': metrics, 'wall_s': result.wall_s, 'loop_wall_s': result.loop_wall_s,
+             'steps_per_s': result.steps / result.loop_wall_s,
+             'executables': result.executables, 'exit_codes': result.exit_codes}
+    if args.json:
+        print_json(entry)
+    else:
+        _print_metrics_table([{**entry, 'gains': {'Kd': float('nan')}}])
+    return 0
+
+
 # --------------------------------------------------------------------------- entry point
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -222,6 +250,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--figures', metavar='DIR',
                    help='write the README figures (design, Fig. 9, Figs. 13-17) into DIR')
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser('run', help='run one experiment with the four ROS 2 nodes over DDS')
+    common(p)
+    p.add_argument('--scenario', required=True, choices=list(CASE_NAMES))
+    p.add_argument('--composed', action='store_true',
+                   help='the four nodes in this process and one executor (default: processes)')
+    p.set_defaults(func=cmd_run)
     return parser
 
 

@@ -58,6 +58,16 @@ class GearTorqueObserver:
         self._a = math.exp(-self.bandwidth * self.period)
         self.reset()
 
+    def set_bandwidth(self, bandwidth: float) -> None:
+        """Change g between steps, keeping the current estimate (no jump in T_hat_g)."""
+        if not (math.isfinite(bandwidth) and bandwidth > 0.0):
+            raise ValueError(f'gear torque observer: bandwidth must be positive and finite, '
+                             f'got {bandwidth!r}')
+        if self.discretization == 'zoh' and self._omega_prev is not None:
+            self._z = self.estimate + bandwidth * self.J_motor_nominal * self._omega_prev
+        self.bandwidth = float(bandwidth)
+        self._a = math.exp(-self.bandwidth * self.period)
+
     def reset(self) -> None:
         """At rest: no torque, no estimate, no sample seen yet."""
         self._z = 0.0

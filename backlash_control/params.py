@@ -101,11 +101,11 @@ class ParamSpec:
 
 
 def _inertia(name: str, what: str) -> ParamSpec:
-    return ParamSpec(name, 'double', what, 'kg*m^2', low=0.0, low_open=True)
+    return ParamSpec(name, 'double', what, 'kg*m^2', low=0.0, low_open=True, read_only=True)
 
 
 def _non_negative(name: str, what: str, unit: str) -> ParamSpec:
-    return ParamSpec(name, 'double', what, unit, low=0.0)
+    return ParamSpec(name, 'double', what, unit, low=0.0, read_only=True)
 
 
 #: What every node shares (the ``/**`` section): the nominal model and the control period.
@@ -115,16 +115,17 @@ SHARED_SPECS = (
     _inertia('model.J_motor', 'motor plus motor-side gear inertia Jm'),
     _inertia('model.J_gear', 'load-side gear inertia Jg'),
     _inertia('model.J_load', 'load inertia Jl'),
-    ParamSpec('model.K_shaft', 'double', 'shaft stiffness Ks', 'N*m/rad', low=0.0, low_open=True),
+    ParamSpec('model.K_shaft', 'double', 'shaft stiffness Ks', 'N*m/rad', low=0.0, low_open=True,
+              read_only=True),
     _non_negative('model.c_shaft', 'shaft damping cs', 'N*m*s/rad'),
     ParamSpec('model.K_gear', 'double', 'gear mesh stiffness Kg in contact', 'N*m/rad', low=0.0,
-              low_open=True),
+              low_open=True, read_only=True),
     _non_negative('model.c_gear', 'gear mesh contact damping cg', 'N*m*s/rad'),
     _non_negative('model.B_motor', 'motor viscous friction Bm', 'N*m*s/rad'),
     _non_negative('model.B_load', 'load viscous friction Bl', 'N*m*s/rad'),
     _non_negative('model.backlash', 'total backlash (dead-zone width) delta_theta', 'rad'),
     ParamSpec('model.torque_limit', 'double', 'drive torque limit |Tm|', 'N*m', low=0.0,
-              low_open=True),
+              low_open=True, read_only=True),
 )
 
 PLANT_SPECS = (
@@ -149,7 +150,7 @@ OBSERVER_SPECS = (
               low_open=True),
     ParamSpec('discretization', 'string',
               'zoh: method.md form (wm held); momentum: filtered momentum balance, exact for a '
-              'held torque', choices=('zoh', 'momentum'), default='zoh'),
+              'held torque', choices=('zoh', 'momentum'), default='zoh', read_only=True),
 )
 
 CONTROLLER_SPECS = (

@@ -137,3 +137,40 @@ def simulate(config: TestbenchConfig, progress=None) -> Trajectory:
                       'setpoint_weight': design.gains.setpoint_weight},
             'Kpf': compensator.Kpf, 'rigid_gear': plant.rigid_gear}
     return Trajectory(rec.finish().columns, info)
+
+
+def trajectory_from_topics(topics: Mapping[str, list], period: float,
+                           info: dict[str, Any] | None = None) -> Trajectory:
+    """Rebuild the run's columns from the loop's messages, the i-th message of a topic being step i.
+
+    ``topics`` maps the loop's topic names to message lists; messages only need the fields of
+    sensor_msgs/JointState (``name``, ``position``, ``velocity``, ``effort``) and std_msgs/Float64
+    (``data``), so rclpy messages and messages read back from a bag serve alike. Only whole steps
+    (every topic present) are kept.
+    """
+    js = topics['joint_states']
+    floats = {c: topics[t] for c, t in (('speed_reference', 'speed_reference'),
+                                        ('load_torque', 'load_torque'),
+                                        ('gear_torque_estimate', 'gear_torque_estimate'),
+                                        ('torque_reference', 'torque_reference'),
+                                        ('motor_torque_command', 'motor_torque_command'))}
+    n = min([len(js)] + [len(v) for v in floats.values()])
+    if n == 0:
+        return Trajectory({c: np.zeros(0) for c in COLUMNS}, info or {})
+    order = list(js[0].name)
+    try:
+        im, ig, il = (order.index(j) for j in ('motor', 'gear', 'load'))
+    except ValueError:
+        raise ValueError(f'joint_states must name the joints motor, gear and load, got {order}')
+    pos = np.array([m.position for m in js[:n]], dtype=float)
+    vel = np.array([m.velocity for m in js[:n]], dtype=float)
+    eff = np.array([m.effort for m in js[:n]], dtype=float)
+    cols = {'time': np.arange(n) * period,
+            'theta_motor': pos[:, im], 'omega_motor': vel[:, im],
+            'theta_gear': pos[:, ig], 'omega_gear': vel[:, ig],
+            'theta_load': pos[:, il], 'omega_load': vel[:, il],
+            'applied_torque_prev': eff[:, im], 'gear_torque': eff[:, ig],
+            'shaft_torque': eff[:, il]}
+    for c, msgs in floats.items():
+        cols[c] = np.array([m.data for m in msgs[:n]], dtype=float)
+    return Trajectory({c: cols[c] for c in COLUMNS}, info or {})

@@ -1,0 +1,192 @@
+"""What every node of the testbench shares: topics, QoS, parameters from specs, and ``main``.
+
+This is the imperative shell. Nodes hold a core object (plant, observer, PID, compensator) and only
+move numbers between messages and that object.
+"""
+from __future__ import annotations
+
+import array
+import signal
+import sys
+from collections import deque
+from typing import Any, Callable, Iterable
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .errors import ConfigError
+from .params import NODE_SPECS, ParamSpec, validate_node
+
+# Topics of the loop (relative names: a namespace moves the whole bench).
+JOINT_STATES = 'joint_states'
+SPEED_REFERENCE = 'speed_reference'
+LOAD_TORQUE = 'load_torque'
+GEAR_TORQUE_ESTIMATE = 'gear_torque_estimate'
+TORQUE_REFERENCE = 'torque_reference'
+MOTOR_TORQUE_COMMAND = 'motor_torque_command'
+RUN_STATUS = 'testbench_status'
+JOINT_NAMES = ('motor', 'gear', 'load')
+
+#: Reliable and in order, so no step is lost; transient-local, so a subscriber whose match completes
+#: after the first message still receives it. In lockstep one message per topic is in flight.
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+_ROS_TYPES = {
+    'double': ParameterType.PARAMETER_DOUBLE,
+    'integer': ParameterType.PARAMETER_INTEGER,
+    'bool': ParameterType.PARAMETER_BOOL,
+    'string': ParameterType.PARAMETER_STRING,
+    'double_array': ParameterType.PARAMETER_DOUBLE_ARRAY,
+}
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """A ``ParameterDescriptor`` from a spec: description with unit, closed ranges, read-only."""
+    text = spec.description + (f' [{spec.unit}]' if spec.unit else '')
+    if spec.low is not None or spec.high is not None:
+        text += f'; range {spec.range_text()}'
+    if spec.choices:
+        text += f'; one of {", ".join(spec.choices)}'
+    d = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.kind], description=text,
+                            read_only=spec.read_only)
+    # ROS ranges are closed; open bounds (J > 0) are enforced by the validation instead.
+    closed = (spec.low is not None and spec.high is not None and not spec.low_open
+              and not spec.high_open)
+    if closed and spec.kind == 'double':
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
+                                                     to_value=float(spec.high), step=0.0)]
+    elif closed and spec.kind == 'integer':
+        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)]
+    return d
+
+
+def plain(value: Any) -> Any:
+    """rclpy parameter values as the offline validation expects them (arrays become lists)."""
+    if isinstance(value, (array.array, tuple)) or hasattr(value, 'tolist'):
+        return list(value.tolist() if hasattr(value, 'tolist') else value)
+    return value
+
+
+def declare_and_validate(node: Node, node_kind: str) -> dict[str, Any]:
+    """Declare every parameter of ``node_kind`` with its descriptor; return validated values.
+
+    Raises :class:`ConfigError` naming the node and the parameter when a value is missing, of the
+    wrong type, out of range or inconsistent with another.
+    """
+    specs = NODE_SPECS[node_kind]
+    name = node.get_name()
+    for spec in specs:
+        try:
+            if spec.default is None:
+                node.declare_parameter(spec.name, Parameter.Type.from_parameter_value(
+                    _placeholder(spec)), descriptor(spec))
+            else:
+                node.declare_parameter(spec.name, spec.default, descriptor(spec))
+        except ParameterException as exc:
+            raise ConfigError(f'{name}.{spec.name}: {exc}') from None
+        except Exception as exc:  # rclpy raises several unrelated types for a bad override
+            raise ConfigError(f'{name}.{spec.name}: {type(exc).__name__}: {exc}') from None
+    values = {}
+    for spec in specs:
+        try:
+            values[spec.name] = plain(node.get_parameter(spec.name).value)
+        except ParameterUninitializedException:
+            continue   # validate_node reports it as missing
+    return validate_node(node_kind, values, source=f'node {name}')
+
+
+def _placeholder(spec: ParamSpec):
+    return {'double': 0.0, 'integer': 0, 'bool': False, 'string': '',
+            'double_array': [0.0]}[spec.kind]
+
+
+def validating_callback(node_kind: str, current: dict[str, Any],
+                        accept: Callable[[dict[str, Any]], None]):
+    """An on-set-parameters callback: check the new values with the specs, then hand them over.
+
+    ``accept`` receives the full validated parameter set; it may raise ``ValueError`` to reject.
+    A rejected change leaves both the parameter and the active value as they were.
+    """
+    def callback(params: list[Parameter]) -> SetParametersResult:
+        proposed = dict(current)
+        for p in params:
+            proposed[p.name] = plain(p.value)
+        try:
+            validated = validate_node(node_kind, proposed, source='parameter change')
+            accept(validated)
+        except (ConfigError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        current.update(validated)
+        return SetParametersResult(successful=True)
+    return callback
+
+
+class Pairing:
+    """FIFO pairing of messages from several topics that belong to the same step.
+
+    In lockstep exactly one message per topic and step is in flight, and each topic is reliable and
+    in order, so the i-th message of every topic belongs to step i.
+    """
+
+    def __init__(self, names: Iterable[str], on_complete: Callable[..., None]):
+        self._queues = {n: deque() for n in names}
+        self._on_complete = on_complete
+
+    def put(self, name: str, value: Any) -> None:
+        self._queues[name].append(value)
+        if all(self._queues.values()):
+            self._on_complete(**{n: q.popleft() for n, q in self._queues.items()})
+
+    def pending(self) -> dict[str, int]:
+        return {n: len(q) for n, q in self._queues.items()}
+
+
+def make_executor(context=None):
+    """The executor every process uses: rclpy's EventsExecutor (far less overhead per message)."""
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
+
+
+def spin_nodes(nodes: list[Node], until: Callable[[], bool] | None = None) -> None:
+    """Spin ``nodes`` in one executor until shutdown (SIGINT, SIGTERM) or ``until()`` is true."""
+    executor = make_executor()
+    for n in nodes:
+        executor.add_node(n)
+    try:
+        while rclpy.ok() and not (until and until()):
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+
+
+def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
+    """``main`` of an executable: init with the command line (``--ros-args``), build, spin, clean up.
+
+    A bad parameter stops the node before it does anything, with one line naming the parameter and
+    exit code 2. SIGINT and SIGTERM stop it cleanly with exit code 0.
+    """
+    rclpy.init(args=sys.argv if args is None else args)
+    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    node = None
+    try:
+        node = factory()
+    except ConfigError as exc:
+        print(f'{executable}: parameter error: {exc}', file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        spin_nodes([node], until=getattr(node, 'finished', None))
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return getattr(node, 'exit_code', 0)

@@ -1,0 +1,65 @@
+"""Plant backends: what ``plant_node`` talks to — the simulated bench now, a drive later.
+
+The split follows ros2_control's hardware interface: ``read()`` returns what the sensors say at the
+current sample, ``write()`` hands over the commands for the next period. A backend owns the period;
+the node owns the loop and the scenario.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+from .model import ThreeInertiaPlant
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One sample of the bench, SI units.
+
+    ``positions`` and ``velocities`` are (motor, gear, load) in rad and rad/s. ``efforts`` are
+    (applied motor torque Tm held over the period that ended at this sample, gear mesh torque Tg,
+    shaft torque Ts), N*m; a real drive that cannot measure Tg or Ts reports NaN for them.
+    """
+
+    positions: tuple[float, float, float]
+    velocities: tuple[float, float, float]
+    efforts: tuple[float, float, float]
+
+
+@runtime_checkable
+class PlantBackend(Protocol):
+    """The hardware interface of the bench."""
+
+    period: float
+
+    def read(self) -> Measurement:
+        """The bench's state at the current sample."""
+
+    def write(self, motor_torque: float, load_torque: float) -> None:
+        """Commands for the next period: motor torque (saturated by the drive) and load torque."""
+
+    def close(self) -> None:
+        """Release the hardware (zero torque first)."""
+
+
+class SimBackend:
+    """The simulated bench in lockstep: ``write()`` integrates exactly one period."""
+
+    def __init__(self, plant: ThreeInertiaPlant, period: float):
+        self.plant = plant
+        self.period = float(period)
+
+    def read(self) -> Measurement:
+        s = self.plant.state()
+        return Measurement((s.theta_motor, s.theta_gear, s.theta_load),
+                           (s.omega_motor, s.omega_gear, s.omega_load),
+                           (self.plant.applied_torque, s.gear_torque, s.shaft_torque))
+
+    def write(self, motor_torque: float, load_torque: float) -> None:
+        self.plant.advance(motor_torque, load_torque, self.period)
+
+    def close(self) -> None:
+        pass
+
+
+BACKENDS = {'sim': SimBackend}
