@@ -100,7 +100,7 @@ def declare_and_validate(node: Node, node_kind: str) -> dict[str, Any]:
             values[spec.name] = plain(node.get_parameter(spec.name).value)
         except ParameterUninitializedException:
             continue   # validate_node reports it as missing
-    return validate_node(node_kind, values, source=f'node {name}')
+    return validate_node(node_kind, values, source='ROS parameters')
 
 
 def _placeholder(spec: ParamSpec):

@@ -17,3 +17,130 @@ def config():
 @pytest.fixture(scope='session')
 def model(config):
     return config.model
+
+
+# ------------------------------------------------------------------ processes on an isolated domain
+import itertools  # noqa: E402
+import os  # noqa: E402
+import random  # noqa: E402
+import shutil  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+_domains = itertools.count(random.Random(os.getpid()).randrange(1, 60))
+
+
+def bin_path(name):
+    """A console script of this environment (backlash-testbench, plant_node, ...)."""
+    return shutil.which(name, path=str(Path(sys.executable).parent)) or name
+
+
+class Spawned:
+    """Processes started by one test, each in its own session, all stopped at teardown."""
+
+    def __init__(self, env):
+        self.env = env
+        self.procs = []
+
+    def popen(self, args, **kwargs):
+        p = subprocess.Popen(args, env=self.env, start_new_session=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+        self.procs.append(p)
+        return p
+
+    def run(self, args, timeout=240):
+        p = self.popen(args)
+        try:
+            out, err = p.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.stop_all()
+            out, err = p.communicate()
+            raise AssertionError(f'{args} did not finish in {timeout} s:\n{err[-3000:]}')
+        return subprocess.CompletedProcess(args, p.returncode, out, err)
+
+    def stop_all(self):
+        for p in self.procs:
+            for sig in (signal.SIGINT, signal.SIGKILL):
+                try:
+                    os.killpg(p.pid, sig)
+                except ProcessLookupError:
+                    break
+                try:
+                    p.wait(10)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        # every descendant too: a node whose launcher was killed must not survive the test
+        for p in self.procs:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+@pytest.fixture
+def ros_env():
+    """An environment on a ROS domain of its own, discovery limited to this host."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next(_domains) % 100 + 1),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', MPLBACKEND='Agg')
+    return env
+
+
+@pytest.fixture
+def spawn(ros_env):
+    s = Spawned(ros_env)
+    yield s
+    s.stop_all()
+
+
+def wait_for_line(stream, needle, timeout):
+    """Read ``stream`` until a line contains ``needle``; return everything read."""
+    import selectors
+    sel = selectors.DefaultSelector()
+    sel.register(stream, selectors.EVENT_READ)
+    seen = ''
+    deadline = time.monotonic() + timeout
+    while needle not in seen:
+        left = deadline - time.monotonic()
+        if left <= 0 or not sel.select(left):
+            raise AssertionError(f'no {needle!r} within {timeout} s; got:\n{seen[-2000:]}')
+        line = stream.readline()
+        if not line:
+            raise AssertionError(f'stream closed before {needle!r}; got:\n{seen[-2000:]}')
+        seen += line
+    return seen
+
+
+def children_of(pid):
+    """PIDs whose parent is ``pid`` (from /proc)."""
+    out = []
+    for d in os.listdir('/proc'):
+        if d.isdigit():
+            try:
+                with open(f'/proc/{d}/stat') as f:
+                    fields = f.read().rsplit(')', 1)[1].split()
+                if int(fields[1]) == pid:
+                    out.append(int(d))
+            except OSError:
+                continue
+    return out
+
+
+def cmdline(pid):
+    try:
+        with open(f'/proc/{pid}/cmdline', 'rb') as f:
+            return f.read().replace(b'\0', b' ').decode(errors='replace')
+    except OSError:
+        return ''
+
+
+def assert_same_metrics(a, b, rel=1e-9):
+    """Two metric dicts agree to rounding (None where a metric is undefined in both)."""
+    assert a.keys() == b.keys()
+    for k in a:
+        if a[k] is None or b[k] is None:
+            assert a[k] is None and b[k] is None, k
+        else:
+            assert a[k] == pytest.approx(b[k], rel=rel, abs=1e-12), k

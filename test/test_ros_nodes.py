@@ -1,0 +1,149 @@
+"""The four nodes as real processes over real DDS, on a domain of the test's own."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from backlash_control.metrics import run_metrics
+from backlash_control.params import PLANT
+from backlash_control.scenarios import CASE_NAMES, case_config
+from backlash_control.testbench import simulate
+
+from conftest import (CONFIG, ROOT, assert_same_metrics, bin_path, children_of, cmdline,
+                      wait_for_line)
+
+EXE = bin_path('backlash-testbench')
+
+
+@pytest.fixture(scope='module')
+def offline(config):
+    out = {}
+    for name in CASE_NAMES:
+        cc = case_config(name, config)
+        out[name] = run_metrics(simulate(cc), cc.node(PLANT))
+    return out
+
+
+def _run(spawn, *args, timeout=240):
+    res = spawn.run([EXE, 'run', *args, '--json'], timeout=timeout)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(res.stdout)
+
+
+@pytest.mark.parametrize('scenario', CASE_NAMES)
+def test_processes_and_composed_equal_offline(spawn, offline, scenario):
+    procs = _run(spawn, '--scenario', scenario)
+    assert procs['steps'] == 3000 and procs['mode'] == 'processes'
+    assert_same_metrics(procs['metrics'], offline[scenario])
+    assert set(procs['exit_codes'].values()) == {0}
+    composed = _run(spawn, '--scenario', scenario, '--composed')
+    assert composed['mode'] == 'composed'
+    assert composed['metrics'] == procs['metrics']     # bit for bit
+
+
+def test_sigint_to_one_node_ends_the_run_cleanly(spawn, tmp_path):
+    long = tmp_path / 'long.yaml'
+    long.write_text(CONFIG.read_text().replace('duration: 0.3 ', 'duration: 30.0 '))
+    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--params', str(long)])
+    wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
+    time.sleep(1.0)                     # the loop is running
+    victims = [p for p in children_of(launcher.pid) if 'gear_torque_compensator' in cmdline(p)]
+    assert len(victims) == 1
+    nodes = children_of(launcher.pid)
+    os.kill(victims[0], signal.SIGINT)
+    try:
+        _, err = launcher.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail('the launcher hung after a node was stopped')
+    assert launcher.returncode != 0
+    assert 'node gear_torque_compensator exited with code 0 during the run, at step' in err
+    assert 'Traceback' not in err
+    time.sleep(0.5)
+    alive = [p for p in nodes if os.path.exists(f'/proc/{p}') and
+             open(f'/proc/{p}/stat').read().split()[2] != 'Z']
+    assert alive == [], 'nodes left running'
+
+
+def test_bad_parameter_stops_the_node_and_names_it(spawn):
+    exe = bin_path('gear_torque_observer')
+    res = spawn.run([exe, '--ros-args', '--params-file', str(CONFIG),
+                     '-p', 'gear_torque_observer:bandwidth:=-5.0'],
+                    timeout=60)
+    assert res.returncode == 2
+    assert 'bandwidth' in res.stderr and 'parameter error' in res.stderr
+    res = spawn.run([bin_path('speed_controller'), '--ros-args', '--params-file', str(CONFIG),
+                     '-p', 'speed_controller:setpoint_weight:=1'], timeout=60)
+    assert res.returncode == 2 and 'setpoint_weight' in res.stderr
+
+
+def test_launcher_reports_which_node_failed_to_start(spawn, tmp_path):
+    # A configuration that skipped the offline check reaches the nodes: the node must refuse it
+    # and the launcher must say which node and why.
+    script = textwrap.dedent(f"""
+        import sys
+        from backlash_control.launcher import LaunchError, run_nodes
+        from backlash_control.params import OBSERVER, TestbenchConfig, load_config
+        cfg = load_config({str(CONFIG)!r})
+        nodes = dict(cfg.nodes)
+        nodes[OBSERVER] = dict(nodes[OBSERVER], bandwidth=-5.0)
+        try:
+            run_nodes(TestbenchConfig('test', nodes), work_dir={str(tmp_path)!r})
+        except LaunchError as exc:
+            print(exc)
+            sys.exit(3)
+    """)
+    res = spawn.run([sys.executable, '-c', script], timeout=120)
+    assert res.returncode == 3, res.stderr
+    assert 'node gear_torque_observer exited with code 2 while starting' in res.stdout
+    assert 'bandwidth' in res.stdout
+
+
+def test_run_rejects_a_bad_file_before_starting_anything(spawn, tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(CONFIG.read_text().replace('Kpf: 0.0 ', 'Kpf: .nan '))
+    res = spawn.run([EXE, 'run', '--scenario', 'fig13', '--params', str(bad)], timeout=60)
+    assert res.returncode == 2 and 'gear_torque_compensator.Kpf' in res.stderr
+
+
+def test_colcon_build_and_ros2_run_layout(spawn, tmp_path, offline):
+    """Built by colcon as on a ROS install; executables found through the ament index."""
+    src = tmp_path / 'ws' / 'src' / 'backlash_control'
+    files = subprocess.run(['git', 'ls-files', '--cached', '--others', '--exclude-standard'],
+                           cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    for f in files:
+        if (ROOT / f).is_file():
+            (src / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / f, src / f)
+    build = subprocess.run([bin_path('colcon'), 'build', '--base-paths', 'src'],
+                           cwd=tmp_path / 'ws', capture_output=True, text=True, timeout=300,
+                           env=spawn.env)
+    assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
+    prefix = tmp_path / 'ws' / 'install' / 'backlash_control'
+    assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' /
+            'backlash_control').is_file()
+    assert (prefix / 'share' / 'backlash_control' / 'config' / 'testbench.yaml').is_file()
+    env = dict(spawn.env, AMENT_PREFIX_PATH=str(prefix),
+               PYTHONPATH=str(prefix / 'lib' / f'python{sys.version_info[0]}.{sys.version_info[1]}'
+                              / 'site-packages'))
+    lookup = subprocess.run([sys.executable, '-c', (
+        'from ament_index_python.packages import get_package_prefix;'
+        'print(get_package_prefix("backlash_control"))')], env=env, capture_output=True,
+        text=True, timeout=60)
+    assert lookup.stdout.strip() == str(prefix), lookup.stderr
+    for exe in ('plant_node', 'gear_torque_observer', 'speed_controller',
+                'gear_torque_compensator', 'backlash-testbench'):
+        assert os.access(prefix / 'lib' / 'backlash_control' / exe, os.X_OK), exe
+    spawn.env = env
+    res = spawn.run([str(prefix / 'lib' / 'backlash_control' / 'backlash-testbench'), 'run',
+                     '--scenario', 'fig13', '--json'], timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout)
+    assert out['executables']['plant'] == str(prefix / 'lib' / 'backlash_control' / 'plant_node')
+    assert_same_metrics(out['metrics'], offline['fig13'])
