@@ -19,13 +19,14 @@ $(STAMP): requirements.txt requirements-test.txt setup.py setup.cfg package.xml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/backlash-testbench reproduce --figures out/figures
+	$(BIN)/backlash-testbench reproduce --mode processes --figures out/figures
 
 test: $(STAMP)
 	$(PY) -m pytest -q test
 
 bench: $(STAMP)
 	$(PY) bench/bench_core.py
+	$(PY) bench/bench_ros.py
 
 docs: $(STAMP)
 	$(BIN)/backlash-testbench reproduce --figures docs > docs/reproduce.txt

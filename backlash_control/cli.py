@@ -17,12 +17,12 @@ from typing import Any, Sequence
 
 from . import __version__
 from .claims import design_claims, experiment_claims
-from .design import design_summary
+from .design import design_summary, speed_controller_design
 from .errors import BacklashControlError
 from .metrics import METRIC_KEYS, run_metrics
-from .params import CONTROLLER, OBSERVER, PLANT, TestbenchConfig, load_config
+from .params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig, load_config
 from .scenarios import CASE_NAMES, CASES, case_config, get_case
-from .testbench import Trajectory, simulate
+from .testbench import Trajectory, simulate, trajectory_from_topics
 
 
 def jsonable(value: Any) -> Any:
@@ -90,17 +90,37 @@ def cmd_design(args) -> int:
 
 
 # --------------------------------------------------------------------------- simulate
-def run_case(name: str, config: TestbenchConfig) -> tuple[Trajectory, dict]:
-    """Simulate one case offline; return the trajectory and its report entry."""
+MODES = ('offline', 'processes', 'composed')
+
+
+def run_case(name: str, config: TestbenchConfig, mode: str = 'offline') -> tuple[Trajectory, dict]:
+    """Run one case offline or over DDS; return the trajectory and its report entry.
+
+    Both paths use the same core objects, so the metrics agree to rounding.
+    """
     cc = case_config(name, config)
     t0 = time.perf_counter()
-    traj = simulate(cc)
+    extra: dict[str, Any] = {}
+    if mode == 'offline':
+        traj = simulate(cc)
+        loop_wall = time.perf_counter() - t0
+    else:
+        from .launcher import run_nodes
+        result = run_nodes(cc, composed=(mode == 'composed'), progress=_progress)
+        traj = trajectory_from_topics(result.topics, cc.control_period)
+        loop_wall = result.loop_wall_s
+        extra = {'executables': result.executables, 'exit_codes': result.exit_codes}
     wall = time.perf_counter() - t0
     metrics = run_metrics(traj, cc.node(PLANT))
-    _progress(f'simulated {name}: {traj.steps} steps in {wall:.2f} s')
-    return traj, {'scenario': name, 'title': get_case(name).title, 'steps': traj.steps,
-                  'Kpf': traj.info['Kpf'], 'gains': traj.info['gains'], 'metrics': metrics,
-                  'wall_s': wall}
+    _progress(f'{name} ({mode}): {traj.steps} steps in {loop_wall:.2f} s '
+              f'({traj.steps / loop_wall:,.0f} steps/s), {wall:.2f} s in all')
+    gains = speed_controller_design(cc.model, cc.node(CONTROLLER)).gains
+    return traj, {'scenario': name, 'title': get_case(name).title, 'mode': mode,
+                  'steps': traj.steps, 'Kpf': cc.node(COMPENSATOR)['Kpf'],
+                  'gains': {'Kp': gains.Kp, 'Ki': gains.Ki, 'Kd': gains.Kd,
+                            'setpoint_weight': gains.setpoint_weight},
+                  'metrics': metrics, 'wall_s': wall, 'loop_wall_s': loop_wall,
+                  'steps_per_s': traj.steps / loop_wall, **extra}
 
 
 def _names(scenario: str) -> list[str]:
@@ -142,12 +162,12 @@ def cmd_simulate(args) -> int:
 
 
 # --------------------------------------------------------------------------- reproduce
-def reproduce(config: TestbenchConfig) -> tuple[dict, dict]:
+def reproduce(config: TestbenchConfig, mode: str = 'offline') -> tuple[dict, dict]:
     """Design plus the five experiments plus the claims; returns (report, trajectories)."""
     d = _design(config)
     runs, entries = {}, {}
     for case in CASES:
-        runs[case.name], entries[case.name] = run_case(case.name, config)
+        runs[case.name], entries[case.name] = run_case(case.name, config, mode)
     metrics = {n: e['metrics'] for n, e in entries.items()}
     claims = design_claims(d) + experiment_claims(metrics)
     report = {'design': d, 'scenarios': entries, 'claims': [c.as_dict() for c in claims],
@@ -172,7 +192,7 @@ def write_figures(config: TestbenchConfig, report: dict, runs: dict, folder) -> 
 
 def cmd_reproduce(args) -> int:
     config = load_config(args.params)
-    report, runs = reproduce(config)
+    report, runs = reproduce(config, args.mode)
     if args.plot:
         _plot_runs(runs, config, args.plot)
     if args.figures:
@@ -194,28 +214,15 @@ def cmd_reproduce(args) -> int:
 
 # --------------------------------------------------------------------------- run (ROS 2 nodes)
 def cmd_run(args) -> int:
-    from .launcher import run_nodes
-    from .testbench import trajectory_from_topics
     config = load_config(args.params)
-    name = get_case(args.scenario).name
-    cc = case_config(name, config)
     mode = 'composed' if args.composed else 'processes'
-    _progress(f'running {name} over DDS ({mode}, ROS_DOMAIN_ID='
-              f'{os.environ.get("ROS_DOMAIN_ID", "0")})')
-    result = run_nodes(cc, composed=args.composed, progress=_progress)
-    traj = trajectory_from_topics(result.topics, cc.control_period)
-    metrics = run_metrics(traj, cc.node(PLANT))
-    _progress(f'{name}: {result.steps} steps in {result.loop_wall_s:.2f} s '
-              f'({result.steps / result.loop_wall_s:,.0f} steps/s), {result.wall_s:.2f} s in all')
-    entry = {'scenario': name, 'title': get_case(name).title, 'mode': mode,
-             'steps': result.steps, 'Kpf': cc.node('gear_torque_compensator')['Kpf'],
-             'metrics': metrics, 'wall_s': result.wall_s, 'loop_wall_s': result.loop_wall_s,
-             'steps_per_s': result.steps / result.loop_wall_s,
-             'executables': result.executables, 'exit_codes': result.exit_codes}
+    _progress(f'running {args.scenario} over DDS ({mode}, '
+              f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")})')
+    _, entry = run_case(args.scenario, config, mode)
     if args.json:
         print_json(entry)
     else:
-        _print_metrics_table([{**entry, 'gains': {'Kd': float('nan')}}])
+        _print_metrics_table([entry])
     return 0
 
 
@@ -249,6 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--plot', metavar='FILE', help='draw the five step responses into FILE (PNG)')
     p.add_argument('--figures', metavar='DIR',
                    help='write the README figures (design, Fig. 9, Figs. 13-17) into DIR')
+    p.add_argument('--mode', choices=MODES, default='offline',
+                   help='offline (default), or over DDS with the nodes as processes or composed')
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser('run', help='run one experiment with the four ROS 2 nodes over DDS')

@@ -132,19 +132,24 @@ class ThreeInertiaPlant:
         if not dt > 0.0 or not math.isfinite(dt):
             raise InputError(f'plant time step must be positive and finite, got {dt!r}')
         for name, value in (('torque_command', torque_command), ('load_torque', load_torque)):
-            if not np.all(np.isfinite(value)):
+            finite = math.isfinite(value) if self.batch is None else np.all(np.isfinite(value))
+            if not finite:
                 raise InputError(f'plant {name} must be finite, got {value!r}')
         Tm = self.saturate(torque_command)
-        h = dt / self.substeps
-        x = self._x
-        for _ in range(self.substeps):
-            k1 = self._rates(x, Tm, load_torque)
-            k2 = self._rates([a + 0.5 * h * b for a, b in zip(x, k1)], Tm, load_torque)
-            k3 = self._rates([a + 0.5 * h * b for a, b in zip(x, k2)], Tm, load_torque)
-            k4 = self._rates([a + h * b for a, b in zip(x, k3)], Tm, load_torque)
-            x = [a + (h / 6.0) * (b + 2.0 * c + 2.0 * d + e)
-                 for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
-        self._x = x
+        if self.batch is None and not self.rigid_gear:
+            self._x = _rk4_three_inertia(self._x, Tm, load_torque, dt, self.substeps,
+                                         self.model, self._half_gap)
+        else:
+            h = dt / self.substeps
+            x = self._x
+            for _ in range(self.substeps):
+                k1 = self._rates(x, Tm, load_torque)
+                k2 = self._rates([a + 0.5 * h * b for a, b in zip(x, k1)], Tm, load_torque)
+                k3 = self._rates([a + 0.5 * h * b for a, b in zip(x, k2)], Tm, load_torque)
+                k4 = self._rates([a + h * b for a, b in zip(x, k3)], Tm, load_torque)
+                x = [a + (h / 6.0) * (b + 2.0 * c + 2.0 * d + e)
+                     for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
+            self._x = x
         self.applied_torque = Tm
         self.time += dt
 
@@ -164,3 +169,42 @@ class ThreeInertiaPlant:
     def gear_deflection(self):
         """thm - thg (rad): inside the gap while |deflection| <= backlash/2."""
         return self._x[0] - self._x[2]
+
+
+def _rk4_three_inertia(x, Tm, Td, dt, substeps, m: PlantModel, half_gap):
+    """The scalar three-inertia RK4 of :meth:`ThreeInertiaPlant.advance`, written out on locals.
+
+    The same arithmetic as ``_rates`` in the same order (a test holds the two paths equal); it is
+    the plant's inner loop, four times per substep, so it avoids every list and attribute lookup.
+    """
+    Jm, Jg, Jl = m.J_motor, m.J_gear, m.J_load
+    Ks, cs, Kg, cg, Bm, Bl = m.K_shaft, m.c_shaft, m.K_gear, m.c_gear, m.B_motor, m.B_load
+    mesh = mesh_torque
+    h = dt / substeps
+    hh = 0.5 * h
+    h6 = h / 6.0
+    thm, wm, thg, wg, thl, wl = x
+
+    def rates(thm, wm, thg, wg, thl, wl):
+        Ts = Ks * (thg - thl) + cs * (wg - wl)
+        Tg = mesh(thm - thg, wm - wg, half_gap, Kg, cg)
+        return (Tm - Tg - Bm * wm) / Jm, (Tg - Ts) / Jg, (Ts - Td - Bl * wl) / Jl
+
+    for _ in range(substeps):
+        a1m, a1g, a1l = rates(thm, wm, thg, wg, thl, wl)
+        a2m, a2g, a2l = rates(thm + hh * wm, wm + hh * a1m, thg + hh * wg, wg + hh * a1g,
+                              thl + hh * wl, wl + hh * a1l)
+        v2m, v2g, v2l = wm + hh * a1m, wg + hh * a1g, wl + hh * a1l
+        a3m, a3g, a3l = rates(thm + hh * v2m, wm + hh * a2m, thg + hh * v2g, wg + hh * a2g,
+                              thl + hh * v2l, wl + hh * a2l)
+        v3m, v3g, v3l = wm + hh * a2m, wg + hh * a2g, wl + hh * a2l
+        a4m, a4g, a4l = rates(thm + h * v3m, wm + h * a3m, thg + h * v3g, wg + h * a3g,
+                              thl + h * v3l, wl + h * a3l)
+        v4m, v4g, v4l = wm + h * a3m, wg + h * a3g, wl + h * a3l
+        thm = thm + h6 * (wm + 2.0 * v2m + 2.0 * v3m + v4m)
+        thg = thg + h6 * (wg + 2.0 * v2g + 2.0 * v3g + v4g)
+        thl = thl + h6 * (wl + 2.0 * v2l + 2.0 * v3l + v4l)
+        wm = wm + h6 * (a1m + 2.0 * a2m + 2.0 * a3m + a4m)
+        wg = wg + h6 * (a1g + 2.0 * a2g + 2.0 * a3g + a4g)
+        wl = wl + h6 * (a1l + 2.0 * a2l + 2.0 * a3l + a4l)
+    return [thm, wm, thg, wg, thl, wl]

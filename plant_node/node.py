@@ -3,8 +3,7 @@
 
 Lockstep (backend ``sim``): the plant publishes sample k, waits for command k, applies it for one
 period, and only then publishes sample k+1 — so one message per topic is in flight and every node
-pairs its inputs by order alone. The run begins when ``~/start`` (std_srvs/Trigger) is called, or
-by itself with ``autostart`` once every loop topic has its publishers and subscribers.
+pairs its inputs by order alone. The run begins when ``~/start`` (std_srvs/Trigger) is called.
 """
 from __future__ import annotations
 
