@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import math
 import os
 import sys
@@ -93,10 +94,12 @@ def cmd_design(args) -> int:
 MODES = ('offline', 'processes', 'composed')
 
 
-def run_case(name: str, config: TestbenchConfig, mode: str = 'offline') -> tuple[Trajectory, dict]:
-    """Run one case offline or over DDS; return the trajectory and its report entry.
+def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
+             bag_dir: Path | None = None, compress: bool = False) -> tuple[Trajectory, dict]:
+    """Run one case offline or over DDS (recorded into ``bag_dir`` if given).
 
-    Both paths use the same core objects, so the metrics agree to rounding.
+    Returns the trajectory and its report entry. Both paths use the same core objects, so the
+    metrics agree to rounding.
     """
     cc = case_config(name, config)
     t0 = time.perf_counter()
@@ -105,22 +108,69 @@ def run_case(name: str, config: TestbenchConfig, mode: str = 'offline') -> tuple
         traj = simulate(cc)
         loop_wall = time.perf_counter() - t0
     else:
-        from .launcher import run_nodes
-        result = run_nodes(cc, composed=(mode == 'composed'), progress=_progress)
+        result = _run_over_dds(name, cc, mode, bag_dir, compress)
         traj = trajectory_from_topics(result.topics, cc.control_period)
         loop_wall = result.loop_wall_s
         extra = {'executables': result.executables, 'exit_codes': result.exit_codes}
+        if result.bag:
+            extra.update(bag=result.bag, recording=result.recording)
     wall = time.perf_counter() - t0
     metrics = run_metrics(traj, cc.node(PLANT))
     _progress(f'{name} ({mode}): {traj.steps} steps in {loop_wall:.2f} s '
               f'({traj.steps / loop_wall:,.0f} steps/s), {wall:.2f} s in all')
-    gains = speed_controller_design(cc.model, cc.node(CONTROLLER)).gains
-    return traj, {'scenario': name, 'title': get_case(name).title, 'mode': mode,
-                  'steps': traj.steps, 'Kpf': cc.node(COMPENSATOR)['Kpf'],
-                  'gains': {'Kp': gains.Kp, 'Ki': gains.Ki, 'Kd': gains.Kd,
-                            'setpoint_weight': gains.setpoint_weight},
-                  'metrics': metrics, 'wall_s': wall, 'loop_wall_s': loop_wall,
+    return traj, {**case_entry(name, cc, mode, traj.steps, metrics),
+                  'wall_s': wall, 'loop_wall_s': loop_wall,
                   'steps_per_s': traj.steps / loop_wall, **extra}
+
+
+def case_entry(name: str, cc: TestbenchConfig, mode: str, steps: int, metrics: dict) -> dict:
+    """The report entry of one run (``run --json``, ``report --json``, ``simulate --json``)."""
+    gains = speed_controller_design(cc.model, cc.node(CONTROLLER)).gains
+    return {'scenario': name, 'title': get_case(name).title if name in CASE_NAMES else name,
+            'mode': mode, 'steps': steps, 'Kpf': cc.node(COMPENSATOR)['Kpf'],
+            'gains': {'Kp': gains.Kp, 'Ki': gains.Ki, 'Kd': gains.Kd,
+                      'setpoint_weight': gains.setpoint_weight},
+            'metrics': metrics}
+
+
+def _run_over_dds(name: str, cc: TestbenchConfig, mode: str, bag_dir: Path | None,
+                  compress: bool = False):
+    """The nodes over DDS, recorded: the bag is finalized whatever happens, and checked."""
+    from .bag import META_PARAMS, META_RUN, BagError, BagRecorder
+    from .launcher import params_yaml, run_nodes
+    recorder = None
+    if bag_dir is not None:
+        recorder = BagRecorder(bag_dir, {
+            META_PARAMS: params_yaml(cc),
+            META_RUN: json.dumps({'scenario': name, 'mode': mode,
+                                  'control_period': cc.control_period,
+                                  'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
+                                  'backlash_control': __version__})}, compress=compress)
+    try:
+        result = run_nodes(cc, composed=(mode == 'composed'), progress=_progress,
+                           recorder=recorder,
+                           work_dir=None if recorder is None else recorder.path / 'logs')
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+            _progress(f'the bag holds the run up to this point: {recorder.path}')
+        raise
+    if recorder is None:
+        return result
+    recorder.close()
+    _progress(f'recorded {recorder.path}')
+    lost = []
+    for topic, c in result.recording.items():
+        ok = c['written'] == c['received'] and c['published'] in (None, c['written'])
+        _progress(f'  {topic:<24} published {"-" if c["published"] is None else c["published"]:>6}'
+                  f'  received {c["received"]:>6}  written {c["written"]:>6}'
+                  + ('' if ok else '  MISMATCH'))
+        if not ok:
+            lost.append(topic)
+    if lost:
+        raise BagError(f'{recorder.path}: recording does not match what was published on '
+                       f'{", ".join(lost)}')
+    return result
 
 
 def _names(scenario: str) -> list[str]:
@@ -162,12 +212,19 @@ def cmd_simulate(args) -> int:
 
 
 # --------------------------------------------------------------------------- reproduce
-def reproduce(config: TestbenchConfig, mode: str = 'offline') -> tuple[dict, dict]:
-    """Design plus the five experiments plus the claims; returns (report, trajectories)."""
+def reproduce(config: TestbenchConfig, mode: str = 'offline',
+              bag_root: Path | None = None) -> tuple[dict, dict]:
+    """Design plus the five experiments plus the claims; returns (report, trajectories).
+
+    Over DDS each experiment is recorded into a bag under ``bag_root`` (None: not recorded).
+    """
+    from .bag import default_bag_dir
     d = _design(config)
     runs, entries = {}, {}
     for case in CASES:
-        runs[case.name], entries[case.name] = run_case(case.name, config, mode)
+        bag = None if bag_root is None or mode == 'offline' else default_bag_dir(case.name,
+                                                                                  bag_root)
+        runs[case.name], entries[case.name] = run_case(case.name, config, mode, bag)
     metrics = {n: e['metrics'] for n, e in entries.items()}
     claims = design_claims(d) + experiment_claims(metrics)
     report = {'design': d, 'scenarios': entries, 'claims': [c.as_dict() for c in claims],
@@ -192,7 +249,7 @@ def write_figures(config: TestbenchConfig, report: dict, runs: dict, folder) -> 
 
 def cmd_reproduce(args) -> int:
     config = load_config(args.params)
-    report, runs = reproduce(config, args.mode)
+    report, runs = reproduce(config, args.mode, None if args.no_record else Path(args.bag_root))
     if args.plot:
         _plot_runs(runs, config, args.plot)
     if args.figures:
@@ -214,16 +271,74 @@ def cmd_reproduce(args) -> int:
 
 # --------------------------------------------------------------------------- run (ROS 2 nodes)
 def cmd_run(args) -> int:
+    from .bag import default_bag_dir
     config = load_config(args.params)
+    name = get_case(args.scenario).name
     mode = 'composed' if args.composed else 'processes'
-    _progress(f'running {args.scenario} over DDS ({mode}, '
-              f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")})')
-    _, entry = run_case(args.scenario, config, mode)
+    bag_dir = None if args.no_record else Path(args.bag_dir or default_bag_dir(name))
+    _progress(f'running {name} over DDS ({mode}, '
+              f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")})'
+              + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
+    _, entry = run_case(name, config, mode, bag_dir, args.compress)
     if args.json:
         print_json(entry)
     else:
         _print_metrics_table([entry])
     return 0
+
+
+# --------------------------------------------------------------------------- report / replay
+def load_recorded_run(bag: str, params: str | None = None):
+    """A bag read back: (RecordedRun, the run's configuration, its trajectory).
+
+    The configuration is the one recorded in the bag; ``params`` serves for bags without it.
+    """
+    from .bag import REQUIRED_TOPICS, BagError, check_run_topics, read_bag
+    run = read_bag(bag, topics=list(REQUIRED_TOPICS))
+    check_run_topics(run)
+    if run.params_yaml:
+        cc = load_config(f'{bag} (recorded parameters)', text=run.params_yaml)
+    elif params:
+        cc = load_config(params)
+    else:
+        raise BagError(f'{bag}: no backlash_control configuration recorded in the bag; '
+                       'give the parameter file of the run with --params FILE')
+    try:
+        traj = trajectory_from_topics(run.topics, cc.control_period)
+    except (ValueError, AttributeError, TypeError) as exc:
+        raise BagError(f'{bag}: the loop messages do not make a run: {exc}') from None
+    return run, cc, traj
+
+
+def cmd_report(args) -> int:
+    run, cc, traj = load_recorded_run(args.bag, args.params)
+    if traj.steps == 0:
+        from .bag import BagError
+        raise BagError(f'{args.bag}: the bag holds no complete step')
+    metrics = run_metrics(traj, cc.node(PLANT))
+    info = run.run_info
+    entry = {**case_entry(info.get('scenario', 'unknown'), cc, info.get('mode', 'bag'),
+                          traj.steps, metrics), 'bag': str(run.path)}
+    expected = max(1, round(cc.node(PLANT)['scenario.duration'] / cc.control_period))
+    entry['complete'] = traj.steps == expected
+    if not entry['complete']:
+        _progress(f'{args.bag}: incomplete run, {traj.steps} of {expected} steps recorded')
+    if args.plot:
+        from .plots import plot_responses
+        _progress(f'wrote {plot_responses({entry["scenario"]: traj}, {entry["scenario"]: entry["title"]}, args.plot, cc.plant_model.torque_limit)}')
+    if args.json:
+        print_json(entry)
+    else:
+        print(f'{run.path}: {entry["scenario"]} ({entry["title"]}), {traj.steps} steps')
+        _print_metrics_table([entry])
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from .replay import replay
+    return replay(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
+                  start_offset=args.start_offset, clock=args.clock, wait=args.wait,
+                  progress=_progress)
 
 
 # --------------------------------------------------------------------------- entry point
@@ -258,6 +373,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='write the README figures (design, Fig. 9, Figs. 13-17) into DIR')
     p.add_argument('--mode', choices=MODES, default='offline',
                    help='offline (default), or over DDS with the nodes as processes or composed')
+    p.add_argument('--bag-root', metavar='DIR', default='bags',
+                   help='over DDS, record each experiment into DIR/<YYYYmmdd-HHMMSS>_<scenario> '
+                   '(default: bags)')
+    p.add_argument('--no-record', action='store_true', help='over DDS, do not record bags')
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser('run', help='run one experiment with the four ROS 2 nodes over DDS')
@@ -265,13 +384,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--scenario', required=True, choices=list(CASE_NAMES))
     p.add_argument('--composed', action='store_true',
                    help='the four nodes in this process and one executor (default: processes)')
+    p.add_argument('--bag-dir', metavar='DIR',
+                   help='record into DIR (default: bags/<YYYYmmdd-HHMMSS>_<scenario>)')
+    p.add_argument('--no-record', action='store_true', help='do not record a bag')
+    p.add_argument('--compress', action='store_true', help='zstd-compress the bag\'s chunks')
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser('report', help='metrics and plots of a recorded run, from its bag')
+    p.add_argument('bag', metavar='BAG', help='the bag folder')
+    p.add_argument('--params', metavar='FILE',
+                   help='parameter file, for bags that do not carry their configuration')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--plot', metavar='FILE', help='draw the response into FILE (PNG)')
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser('replay', help='republish a recorded run with its recorded timing')
+    p.add_argument('bag', metavar='BAG', help='the bag folder')
+    p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
+    p.add_argument('--loop', action='store_true', help='start again at the end, until Ctrl-C')
+    p.add_argument('--topics', nargs='+', metavar='T', help='only these topics')
+    p.add_argument('--start-offset', type=float, default=0.0, metavar='S',
+                   help='skip the first S seconds of the bag')
+    p.add_argument('--clock', action='store_true',
+                   help='publish /clock from the recorded times (the recorded /clock is skipped)')
+    p.add_argument('--wait', type=float, default=0.0, metavar='S',
+                   help='wait up to S seconds for a subscriber on every replayed topic')
+    p.set_defaults(func=cmd_replay)
     return parser
+
+
+def _terminate(signum, frame):
+    raise SystemExit(128 + signum)   # unwinds like Ctrl-C: nodes stopped, bag finalized
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.func(args)
     except BacklashControlError as exc:

@@ -85,11 +85,16 @@ def _nested(flat: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def write_params_file(config: TestbenchConfig, path: Path) -> Path:
-    """Every node's validated parameters, explicitly, as a ROS 2 parameter file."""
+def params_yaml(config: TestbenchConfig) -> str:
+    """Every node's validated parameters, explicitly, as the text of a ROS 2 parameter file."""
     doc = {name: {'ros__parameters': _nested(config.node(name))} for name in NODES}
-    path.write_text('# effective parameters of this run, written by backlash-testbench run\n'
-                    + yaml.safe_dump(doc, sort_keys=False))
+    return ('# effective parameters of this run, written by backlash-testbench run\n'
+            + yaml.safe_dump(doc, sort_keys=False))
+
+
+def write_params_file(config: TestbenchConfig, path: Path) -> Path:
+    """:func:`params_yaml` into ``path``."""
+    path.write_text(params_yaml(config))
     return path
 
 
@@ -143,7 +148,7 @@ class NodeProcess:
 
 @dataclass
 class RunResult:
-    """What a run produced: per-topic messages, step count, timing, node exit codes."""
+    """What a run produced: per-topic messages, step count, timing, node exit codes, recording."""
 
     topics: dict[str, list]
     steps: int
@@ -151,6 +156,8 @@ class RunResult:
     loop_wall_s: float
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     executables: dict[str, str] = field(default_factory=dict)
+    bag: str | None = None
+    recording: dict[str, dict[str, int | None]] = field(default_factory=dict)
 
 
 def _describe_exit(code: int | None) -> str:
@@ -161,131 +168,265 @@ def _describe_exit(code: int | None) -> str:
     return f'exited with code {code}'
 
 
-def run_nodes(config: TestbenchConfig, composed: bool = False, work_dir: Path | None = None,
-              progress=None) -> RunResult:
-    """Run one configured scenario over DDS; raise :class:`LaunchError` naming a failed node."""
-    import rclpy
-    from rclpy.serialization import deserialize_message
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64, String
-    from std_srvs.srv import Trigger
+#: Topics recorded besides the loop: (topic, type, QoS kind).
+EXTRA_TOPICS = (
+    ('/clock', 'rosgraph_msgs/msg/Clock', 'loop'),
+    ('testbench_status', 'std_msgs/msg/String', 'status'),
+    ('/parameter_events', 'rcl_interfaces/msg/ParameterEvent', 'parameter_events'),
+    ('/rosout', 'rcl_interfaces/msg/Log', 'rosout'),
+)
 
-    from .ros_common import LOOP_QOS, RUN_STATUS, make_executor
 
-    t_start = time.perf_counter()
-    work_dir = Path(work_dir or tempfile.mkdtemp(prefix='backlash_run_'))
-    work_dir.mkdir(parents=True, exist_ok=True)
-    params_file = write_params_file(config, work_dir / 'params.yaml')
-    env = isolate_environment()
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
-    ros_args = ['--ros-args', '--params-file', str(params_file)]
-    steps = round(config.node(PLANT)['scenario.duration'] / config.node(PLANT)['control_period'])
-    steps = max(1, steps)
+def _rosbags_qos(profile):
+    """The rosbags QoS record of an rclpy QoSProfile (for the bag's offered_qos_profiles)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 
-    context = rclpy.Context()
-    rclpy.init(args=['backlash-testbench'] + (ros_args if composed else []), context=context)
-    processes: dict[str, NodeProcess] = {}
-    codes: dict[str, int | None] = {}
-    nodes = []
-    executor = None
-    types = {'sensor_msgs/msg/JointState': JointState, 'std_msgs/msg/Float64': Float64}
-    raw: dict[str, list[bytes]] = {t: [] for t, *_ in LOOP_GRAPH}
-    status = {'state': None}
-    executables: dict[str, str] = {}
-    try:
-        launcher = rclpy.create_node('testbench_launcher', context=context)
+    from .bag import qos
+    return qos(reliable=profile.reliability == ReliabilityPolicy.RELIABLE,
+               transient_local=profile.durability == DurabilityPolicy.TRANSIENT_LOCAL,
+               depth=profile.depth, keep_all=profile.history == HistoryPolicy.KEEP_ALL)
+
+
+class TestbenchRun:
+    """One run over DDS: start, match, run, watch, stop; optionally recorded to a bag."""
+
+    def __init__(self, config: TestbenchConfig, composed: bool = False,
+                 work_dir: Path | None = None, recorder=None, progress=None):
+        self.config = config
+        self.composed = composed
+        self.work_dir = Path(work_dir or tempfile.mkdtemp(prefix='backlash_run_'))
+        self.recorder = recorder
+        self.progress = progress or (lambda msg: None)
+        plant = config.node(PLANT)
+        self.steps = max(1, round(plant['scenario.duration'] / plant['control_period']))
+        self.period_ns = round(plant['control_period'] * 1e9)
+        self.processes: dict[str, NodeProcess] = {}
+        self.executables: dict[str, str] = {}
+        self.nodes: list = []
+        self.raw: dict[str, list[bytes]] = {t: [] for t, *_ in LOOP_GRAPH}
+        self.clock_count = 0
+        self.status: dict[str, Any] = {}
+        self._early: list | None = []
+
+    # ------------------------------------------------------------------ public
+    def run(self) -> RunResult:
+        import rclpy
+        from rclpy.serialization import deserialize_message
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+
+        t_start = time.perf_counter()
+        self.work_dir.mkdir(parents=True, exist_ok=True)
+        params_file = write_params_file(self.config, self.work_dir / 'params.yaml')
+        env = isolate_environment()
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        ros_args = ['--ros-args', '--params-file', str(params_file)]
+        self.context = rclpy.Context()
+        # Python's own SIGINT handling: Ctrl-C raises KeyboardInterrupt here, and the finally
+        # below stops the nodes and finalizes the bag.
+        rclpy.init(args=['backlash-testbench'] + (ros_args if self.composed else []),
+                   context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.executor = None
+        codes: dict[str, int | None] = {}
+        try:
+            self._create_launcher_node()
+            self._start_nodes(ros_args, env)
+            self._wait_matched(t_start)
+            if self.recorder is not None:
+                self._declare_bag_topics()
+            self._start_plant()
+            t_loop = time.perf_counter()
+            self._watch()
+            loop_wall = time.perf_counter() - t_loop
+        finally:
+            codes = {name: p.stop() for name, p in self.processes.items()}
+            if self.executor is not None:
+                self.executor.shutdown()
+            for n in self.nodes:
+                n.destroy_node()
+            rclpy.try_shutdown(context=self.context)
+        failed = {n: c for n, c in codes.items() if c not in (0, None)}
+        if failed:
+            raise LaunchError('the run completed but ' + ', '.join(
+                f'node {n} {_describe_exit(c)} on shutdown' for n, c in failed.items()))
+        types = {'sensor_msgs/msg/JointState': JointState, 'std_msgs/msg/Float64': Float64}
+        topics = {t: [deserialize_message(b, types[tn]) for b in self.raw[t]]
+                  for t, tn, *_ in LOOP_GRAPH}
+        result = RunResult(topics, self.steps, time.perf_counter() - t_start, loop_wall,
+                           exit_codes=codes, executables=self.executables)
+        if self.recorder is not None:
+            result.bag = str(self.recorder.path)
+            result.recording = self.recording_check()
+        return result
+
+    def recording_check(self) -> dict[str, dict[str, int | None]]:
+        """Per recorded topic: published (where the protocol fixes it), received, written."""
+        written = self.recorder.written()
+        published = self.published_counts()
+        return {t: {'published': published.get(t), 'received': self.recorder.received[t],
+                    'written': written[t]} for t in written}
+
+    def published_counts(self) -> dict[str, int | None]:
+        """Messages published per recorded topic, where the lockstep protocol fixes the number.
+
+        The plant publishes one sample per step and every other loop node one message per sample;
+        the plant's own step counter (``testbench_status``) confirms how many steps ran.
+        """
+        done = self.status.get('step', 0)
+        counts: dict[str, int | None] = {t: done for t, *_ in LOOP_GRAPH}
+        counts['/clock'] = done
+        return counts
+
+    # ------------------------------------------------------------------ steps
+    def _create_launcher_node(self) -> None:
+        import rclpy
+        from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
+                               qos_profile_parameter_events)
+        from rcl_interfaces.msg import Log, ParameterEvent
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64, String
+        from std_srvs.srv import Trigger
+
+        from .ros_common import LOOP_QOS, RUN_STATUS, make_executor
+
+        node = rclpy.create_node('testbench_launcher', context=self.context)
+        self.launcher = node
+        types = {'sensor_msgs/msg/JointState': JointState, 'std_msgs/msg/Float64': Float64}
+        rec = self.recorder
+        period_ns = self.period_ns
         for topic, type_name, *_ in LOOP_GRAPH:
-            launcher.create_subscription(types[type_name], topic, raw[topic].append, LOOP_QOS,
-                                         raw=True)
+            store = self.raw[topic]
+            if rec is None:
+                callback = store.append
+            else:
+                def callback(data, store=store, topic=topic):
+                    rec.write(topic, len(store) * period_ns, data)   # log time = sample time
+                    store.append(data)
+            node.create_subscription(types[type_name], topic, callback, LOOP_QOS, raw=True)
+        status_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        node.create_subscription(String, RUN_STATUS, self._on_status, status_qos, raw=True)
+        if rec is not None:
+            node.create_subscription(Clock, '/clock', self._on_clock, LOOP_QOS, raw=True)
+            node.create_subscription(ParameterEvent, '/parameter_events',
+                                     lambda d: self._record_now('/parameter_events', d),
+                                     qos_profile_parameter_events, raw=True)
+            rosout_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            node.create_subscription(Log, '/rosout', lambda d: self._record_now('/rosout', d),
+                                     rosout_qos, raw=True)
+        self.start_client = node.create_client(Trigger, '/plant/start')
+        self.executor = make_executor(self.context)
+        self.executor.add_node(node)
 
-        def on_status(msg):
-            status.update(json.loads(msg.data))
-        launcher.create_subscription(String, RUN_STATUS, on_status, QoSProfile(
-            depth=10, reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        start_client = launcher.create_client(Trigger, '/plant/start')
-        executor = make_executor(context)
-        executor.add_node(launcher)
+    def _on_status(self, data: bytes) -> None:
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import String
+        self.status.update(json.loads(deserialize_message(data, String).data))
+        self._record_now('testbench_status', data)
 
-        if composed:
-            nodes = _composed_nodes(context)
-            for n in nodes:
-                executor.add_node(n)
-            executables = {n: 'composed' for n in NODES}
+    def _on_clock(self, data: bytes) -> None:
+        self.recorder.write('/clock', self.clock_count * self.period_ns, data)
+        self.clock_count += 1
+
+    def _record_now(self, topic: str, data: bytes) -> None:
+        """Messages without a step of their own are logged at the latest sample time.
+
+        Those that arrive before the bag's topics are declared (start-up logs, the plant's first
+        status) wait in a buffer and are written at declaration.
+        """
+        if self.recorder is None:
+            return
+        t_ns = max(0, self.clock_count - 1) * self.period_ns
+        if self._early is not None:
+            self._early.append((topic, t_ns, data))
         else:
-            for name in NODES:
-                exe = find_executable(EXECUTABLES[name])
-                executables[name] = str(exe)
-                proc = NodeProcess(name, [str(exe)] + ros_args, work_dir / f'{name}.log')
-                proc.start(env)
-                processes[name] = proc
+            self.recorder.write(topic, t_ns, data)
 
-        def check_processes(phase: str) -> None:
-            for name, p in processes.items():
-                code = p.returncode()
-                if code is not None:
-                    tail = p.tail()
-                    raise LaunchError(f'node {name} {_describe_exit(code)} {phase}'
-                                      + (f':\n{tail}' if tail else ''))
+    def _start_nodes(self, ros_args: list[str], env: dict[str, str]) -> None:
+        if self.composed:
+            self.nodes = _composed_nodes(self.context)
+            for n in self.nodes:
+                self.executor.add_node(n)
+            self.executables = {n: 'composed' for n in NODES}
+            return
+        for name in NODES:
+            exe = find_executable(EXECUTABLES[name])
+            self.executables[name] = str(exe)
+            proc = NodeProcess(name, [str(exe)] + ros_args, self.work_dir / f'{name}.log')
+            proc.start(env)
+            self.processes[name] = proc
 
-        # 1. every process up, every loop topic matched, the start service there
+    def _check_processes(self, phase: str) -> None:
+        for name, p in self.processes.items():
+            code = p.returncode()
+            if code is not None:
+                tail = p.tail()
+                raise LaunchError(f'node {name} {_describe_exit(code)} {phase}'
+                                  + (f':\n{tail}' if tail else ''))
+
+    def _wait_matched(self, t_start: float) -> None:
+        """Every process up, every loop topic with its publishers and subscribers, start service."""
+        node = self.launcher
         deadline = time.monotonic() + START_TIMEOUT_S
         while True:
-            executor.spin_once(timeout_sec=0.05)
-            check_processes('while starting')
+            self.executor.spin_once(timeout_sec=0.05)
+            self._check_processes('while starting')
             missing = [t for t, _, pubs, subs in LOOP_GRAPH
-                       if launcher.count_publishers(t) < pubs
-                       or launcher.count_subscribers(t) < subs + 1]
-            if not missing and start_client.service_is_ready():
+                       if node.count_publishers(t) < pubs or node.count_subscribers(t) < subs + 1]
+            if not missing and self.start_client.service_is_ready():
                 break
             if time.monotonic() > deadline:
                 raise LaunchError(f'the nodes did not come up within {START_TIMEOUT_S:g} s '
-                                  f'(topics not matched: {", ".join(missing) or "none"}; '
-                                  f'plant start service ready: {start_client.service_is_ready()})')
-        if progress:
-            progress(f'all nodes up and matched after {time.perf_counter() - t_start:.2f} s')
+                                  f'(topics not matched: {", ".join(missing) or "none"}; plant '
+                                  f'start service ready: {self.start_client.service_is_ready()})')
+        self.progress(f'all nodes up and matched after {time.perf_counter() - t_start:.2f} s')
 
-        # 2. start the plant and watch the run
-        future = start_client.call_async(Trigger.Request())
+    def _declare_bag_topics(self) -> None:
+        """Bag connections with the QoS each topic's publishers offer."""
+        node = self.launcher
+        for topic, msgtype, *_ in tuple(LOOP_GRAPH) + EXTRA_TOPICS:
+            offered = [_rosbags_qos(i.qos_profile)
+                       for i in node.get_publishers_info_by_topic(topic)]
+            self.recorder.add_topic(topic, msgtype, offered)
+        early, self._early = self._early, None
+        for topic, t_ns, data in early:
+            self.recorder.write(topic, t_ns, data)
+
+    def _start_plant(self) -> None:
+        from std_srvs.srv import Trigger
+        future = self.start_client.call_async(Trigger.Request())
         while not future.done():
-            executor.spin_once(timeout_sec=0.05)
-            check_processes('while starting the run')
+            self.executor.spin_once(timeout_sec=0.05)
+            self._check_processes('while starting the run')
         if not future.result().success:
             raise LaunchError(f'plant refused to start: {future.result().message}')
-        t_loop = time.perf_counter()
+
+    def _watch(self) -> None:
+        steps = self.steps
         last_count, last_change = 0, time.monotonic()
         while True:
-            executor.spin_once(timeout_sec=0.05)
-            count = len(raw['motor_torque_command'])
-            if all(len(v) >= steps for v in raw.values()):
-                break
+            self.executor.spin_once(timeout_sec=0.05)
+            if (self.status.get('state') == 'done'
+                    and all(len(v) >= steps for v in self.raw.values())):
+                return
+            count = len(self.raw['motor_torque_command'])
             now = time.monotonic()
             if count != last_count:
                 last_count, last_change = count, now
-            check_processes(f'during the run, at step {count} of {steps}')
+            self._check_processes(f'during the run, at step {count} of {steps}')
             if now - last_change > STALL_TIMEOUT_S:
                 raise LaunchError(f'the run stalled at step {count} of {steps}: no message for '
-                                  f'{STALL_TIMEOUT_S:g} s (pending: '
-                                  + ', '.join(f'{t}={len(v)}' for t, v in raw.items()) + ')')
-        loop_wall = time.perf_counter() - t_loop
-        topics = {t: [deserialize_message(b, types[tn]) for b in raw[t]]
-                  for t, tn, *_ in LOOP_GRAPH}
-        result = RunResult(topics, steps, time.perf_counter() - t_start, loop_wall,
-                           executables=executables)
-    finally:
-        codes = {name: p.stop() for name, p in processes.items()}
-        if executor is not None:
-            executor.shutdown()
-        for n in nodes:
-            n.destroy_node()
-        rclpy.try_shutdown(context=context)
-    failed = {n: c for n, c in codes.items() if c not in (0, None)}
-    if failed:
-        raise LaunchError('the run completed but ' + ', '.join(
-            f'node {n} {_describe_exit(c)} on shutdown' for n, c in failed.items()))
-    result.exit_codes = codes
-    return result
+                                  f'{STALL_TIMEOUT_S:g} s (received: ' + ', '.join(
+                                      f'{t}={len(v)}' for t, v in self.raw.items()) + ')')
+
+
+def run_nodes(config: TestbenchConfig, composed: bool = False, work_dir: Path | None = None,
+              progress=None, recorder=None) -> RunResult:
+    """Run one configured scenario over DDS; raise :class:`LaunchError` naming a failed node."""
+    return TestbenchRun(config, composed, work_dir, recorder, progress).run()
 
 
 def _composed_nodes(context):

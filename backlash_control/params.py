@@ -206,6 +206,11 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f'{path}: cannot read parameter file: {exc.strerror or exc}') from exc
+    return parse_params_text(text, path)
+
+
+def parse_params_text(text: str, path: str | Path) -> dict[str, dict[str, Any]]:
+    """:func:`read_params_file` on text; ``path`` names its origin in error messages."""
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -372,10 +377,13 @@ def default_params_file() -> Path:
         return here
 
 
-def load_config(path: str | Path | None = None) -> TestbenchConfig:
-    """Read and validate the parameters of every node from one parameter file."""
+def load_config(path: str | Path | None = None, text: str | None = None) -> TestbenchConfig:
+    """Read and validate the parameters of every node from one parameter file.
+
+    With ``text``, parse that instead of reading the file (``path`` then only names the source).
+    """
     path = Path(path) if path is not None else default_params_file()
-    file_nodes = read_params_file(path)
+    file_nodes = read_params_file(path) if text is None else parse_params_text(text, path)
     known = set(NODES) | {'/**', '/*', '**', '*'}
     for pattern in file_nodes:
         if pattern not in known and pattern.lstrip('/') not in NODES:

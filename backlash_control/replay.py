@@ -1,0 +1,114 @@
+"""``backlash-testbench replay``: republish a bag's messages with their recorded spacing.
+
+Messages go out serialized, as they were recorded, on publishers with the QoS the recording's
+publishers offered (so a live node with the loop's transient-local subscriptions accepts them).
+"""
+from __future__ import annotations
+
+import importlib
+import time
+from pathlib import Path
+
+from rosbags.interfaces import QosDurability, QosReliability
+from rosbags.rosbag2 import Reader
+
+from .bag import BagError, read_bag
+from .errors import BacklashControlError
+
+
+def _message_class(msgtype: str):
+    pkg, kind, name = msgtype.split('/')
+    try:
+        return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+    except (ImportError, AttributeError):
+        raise BacklashControlError(f'message type {msgtype} is not installed here') from None
+
+
+def _qos_for(connection):
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    offered = list(getattr(connection.ext, 'offered_qos_profiles', []) or [])
+    reliable = not offered or any(q.reliability == QosReliability.RELIABLE for q in offered)
+    transient = any(q.durability == QosDurability.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=(ReliabilityPolicy.RELIABLE if reliable
+                                   else ReliabilityPolicy.BEST_EFFORT),
+                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient
+                                  else DurabilityPolicy.VOLATILE))
+
+
+def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
+           start_offset: float = 0.0, clock: bool = False, wait: float = 0.0,
+           progress=None) -> int:
+    """Publish the bag's messages in log-time order, paced by ``rate``; returns an exit code."""
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from rclpy.signals import SignalHandlerOptions
+    from rosgraph_msgs.msg import Clock
+
+    from .launcher import isolate_environment
+    from .ros_common import make_executor
+    import os
+
+    progress = progress or (lambda msg: None)
+    if not rate > 0:
+        raise BacklashControlError(f'--rate must be positive, got {rate}')
+    read_bag(bag, topics=[])          # validates the bag (metadata, readable) before anything
+    os.environ.update(isolate_environment())
+    wanted = None if topics is None else {'/' + t.lstrip('/') for t in topics}
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if (wanted is None or c.topic in wanted)
+                 and not (clock and c.topic == '/clock')]
+        missing = (wanted or set()) - {c.topic for c in reader.connections}
+        if missing:
+            raise BagError(f'{bag}: no topic {", ".join(sorted(missing))} in the bag '
+                           f'(topics: {", ".join(sorted(c.topic for c in reader.connections))})')
+        try:
+            messages = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages(connections=conns)]
+        except Exception as exc:  # noqa: BLE001
+            raise BagError(f'{bag}: cannot read the bag ({exc})') from None
+        start_ns = reader.start_time
+    if not messages:
+        raise BagError(f'{bag}: nothing to replay')
+    offset_ns = round(start_offset * 1e9)
+    messages = [m for m in messages if m[1] - start_ns >= offset_ns]
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node('testbench_replay', context=context)
+    executor = make_executor(context)
+    executor.add_node(node)
+    try:
+        pubs = {c.topic: node.create_publisher(_message_class(c.msgtype), c.topic, _qos_for(c))
+                for c in conns}
+        clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
+        deadline = time.monotonic() + wait
+        while wait > 0 and time.monotonic() < deadline and not all(
+                p.get_subscription_count() > 0 for p in pubs.values()):
+            executor.spin_once(timeout_sec=0.05)
+        count = 0
+        while True:
+            t0_bag = messages[0][1]
+            t0_wall = time.perf_counter()
+            for topic, t_ns, data in messages:
+                due = t0_wall + (t_ns - t0_bag) * 1e-9 / rate
+                delay = due - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                if clock_pub is not None:
+                    clock_pub.publish(Clock(clock=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9)))
+                pubs[topic].publish(data)
+                count += 1
+            if not loop:
+                break
+        # let reliable, transient-local deliveries finish before the publishers go away
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        progress(f'replayed {count} messages on {len(pubs)} topics from {bag}')
+    except KeyboardInterrupt:
+        progress('replay interrupted')
+        return 130
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return 0
