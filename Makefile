@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test bench docs clean
+.PHONY: install demo test bench docs reference-bags clean
 
 $(STAMP): requirements.txt requirements-test.txt setup.py setup.cfg package.xml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else \
@@ -30,6 +30,15 @@ bench: $(STAMP)
 
 docs: $(STAMP)
 	$(BIN)/backlash-testbench reproduce --figures docs > docs/reproduce.txt
+
+# One small recorded run per paper scenario, kept in the repository (bags/reference/).
+SCENARIOS := fig13 fig14 fig15 fig16 fig17
+reference-bags: $(STAMP)
+	rm -rf bags/reference
+	for s in $(SCENARIOS); do \
+	  $(BIN)/backlash-testbench run --scenario $$s --bag-dir bags/reference/$$s --compress || exit 1; \
+	  rm -rf bags/reference/$$s/logs; \
+	done
 
 clean:
 	rm -rf $(VENV) build install log out

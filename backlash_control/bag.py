@@ -183,7 +183,8 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> RecordedR
                 run.types[key] = c.msgtype
                 run.topics.setdefault(key, [])
                 run.log_times.setdefault(key, [])
-            for conn, t_ns, raw in reader.messages(connections=conns):
+            # (an empty list would mean every connection to rosbags)
+            for conn, t_ns, raw in (reader.messages(connections=conns) if conns else ()):
                 key = conn.topic.lstrip('/')
                 run.topics[key].append(TYPESTORE.deserialize_cdr(raw, conn.msgtype))
                 run.log_times[key].append(t_ns)

@@ -62,6 +62,8 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
         if missing:
             raise BagError(f'{bag}: no topic {", ".join(sorted(missing))} in the bag '
                            f'(topics: {", ".join(sorted(c.topic for c in reader.connections))})')
+        if not conns:
+            raise BagError(f'{bag}: nothing to replay')
         try:
             messages = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages(connections=conns)]
         except Exception as exc:  # noqa: BLE001

@@ -1,0 +1,300 @@
+"""Runs recorded to bags, read back with rosbags and the mcap library, reported and replayed."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from backlash_control.bag import BagError, read_bag
+from backlash_control.metrics import run_metrics
+from backlash_control.params import PLANT
+from backlash_control.scenarios import CASE_NAMES, case_config
+from backlash_control.testbench import simulate
+
+from conftest import CONFIG, ROOT, assert_same_metrics, bin_path, children_of, cmdline, wait_for_line
+
+EXE = bin_path('backlash-testbench')
+REFERENCE = ROOT / 'bags' / 'reference'
+LOOP_TOPICS = ('joint_states', 'speed_reference', 'load_torque', 'gear_torque_estimate',
+               'torque_reference', 'motor_torque_command')
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory):
+    """One fig17 run in processes, recorded (shared by the round-trip tests)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(60 + os.getpid() % 30),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    bag = tmp_path_factory.mktemp('rec') / 'fig17'
+    res = subprocess.run([EXE, 'run', '--scenario', 'fig17', '--bag-dir', str(bag), '--json'],
+                         capture_output=True, text=True, env=env, timeout=240,
+                         start_new_session=True)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return bag, json.loads(res.stdout), res.stderr
+
+
+def report(*args):
+    return subprocess.run([EXE, 'report', *map(str, args)], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_run_reports_its_bag_and_nothing_lost(recorded):
+    bag, out, err = recorded
+    assert out['bag'] == str(bag)
+    for topic in LOOP_TOPICS + ('/clock',):
+        c = out['recording'][topic]
+        assert c['published'] == c['received'] == c['written'] == 3000, topic
+    assert 'MISMATCH' not in err and 'published   3000' in err
+
+
+def test_bag_is_rosbag2_v9_mcap_with_types_qos_and_configuration(recorded):
+    bag, out, _ = recorded
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['version'] == 9 and meta['storage_identifier'] == 'mcap'
+    topics = {t['topic_metadata']['name']: t for t in meta['topics_with_message_count']}
+    for name in ['/' + t for t in LOOP_TOPICS] + ['/clock', '/rosout', '/parameter_events',
+                                                  '/testbench_status']:
+        assert name in topics, name
+    js = topics['/joint_states']
+    assert js['message_count'] == 3000
+    assert js['topic_metadata']['type'] == 'sensor_msgs/msg/JointState'
+    assert js['topic_metadata']['type_description_hash'].startswith('RIHS01_')
+    qos = js['topic_metadata']['offered_qos_profiles'][0]
+    assert qos['reliability'] == 'reliable' and qos['durability'] == 'transient_local'
+    custom = meta['custom_data']
+    assert 'gear_torque_compensator' in custom['backlash_control.params']
+    assert json.loads(custom['backlash_control.run'])['scenario'] == 'fig17'
+
+
+def test_log_time_is_simulation_time(recorded):
+    run = read_bag(recorded[0])
+    for topic in LOOP_TOPICS + ('clock',):
+        times = run.log_times[topic]
+        assert times == [k * 100_000 for k in range(3000)], topic
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in run.topics['joint_states']]
+    assert stamps == run.log_times['joint_states']
+
+
+def test_mcap_library_reads_the_bag(recorded):
+    from mcap.reader import make_reader
+    bag = recorded[0]
+    (mcap_file,) = bag.glob('*.mcap')
+    counts = {}
+    with open(mcap_file, 'rb') as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schemas = {s.name for s in summary.schemas.values()}
+        for _, channel, message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert {'sensor_msgs/msg/JointState', 'std_msgs/msg/Float64', 'rosgraph_msgs/msg/Clock'} <= schemas
+    assert all(s.encoding == 'ros2msg' for s in summary.schemas.values())
+    for topic in LOOP_TOPICS:
+        assert counts['/' + topic] == 3000
+
+
+def test_report_equals_the_live_run(recorded, tmp_path):
+    bag, out, _ = recorded
+    plot = tmp_path / 'report.png'
+    res = report(bag, '--json', '--plot', plot)
+    assert res.returncode == 0, res.stderr
+    rep = json.loads(res.stdout)
+    assert set(out) >= set(k for k in rep if k not in ('complete',))
+    for key in ('scenario', 'steps', 'Kpf', 'gains', 'mode'):
+        assert rep[key] == out[key], key
+    assert_same_metrics(rep['metrics'], out['metrics'], rel=0)
+    assert rep['complete'] is True
+    assert plot.read_bytes()[:4] == b'\x89PNG'
+
+
+@pytest.mark.parametrize('scenario', CASE_NAMES)
+def test_reference_bags_report_the_offline_metrics(scenario, config):
+    cc = case_config(scenario, config)
+    offline = run_metrics(simulate(cc), cc.node(PLANT))
+    res = report(REFERENCE / scenario, '--json')
+    assert res.returncode == 0, res.stderr
+    assert_same_metrics(json.loads(res.stdout)['metrics'], offline)
+
+
+def _copy(bag, tmp_path, name='copy'):
+    dst = tmp_path / name
+    shutil.copytree(bag, dst)
+    return dst, next(dst.glob('*.mcap'))
+
+
+def test_truncated_bag_is_rejected(recorded, tmp_path):
+    bag, mcap_file = _copy(recorded[0], tmp_path)
+    os.truncate(mcap_file, mcap_file.stat().st_size // 2)
+    res = report(bag)
+    assert res.returncode == 2 and 'truncated or corrupt' in res.stderr
+    assert 'Traceback' not in res.stderr
+
+
+def test_corrupt_bag_is_rejected(recorded, tmp_path):
+    bag, mcap_file = _copy(recorded[0], tmp_path)
+    data = bytearray(mcap_file.read_bytes())
+    data[:8] = b'NOTMCAP!'
+    mcap_file.write_bytes(bytes(data))
+    res = report(bag)
+    assert res.returncode == 2 and str(bag) in res.stderr and 'Traceback' not in res.stderr
+    (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information: [1, 2')
+    res = report(bag)
+    assert res.returncode == 2 and 'Traceback' not in res.stderr
+
+
+def test_unfinalized_and_missing_bags_are_rejected(recorded, tmp_path):
+    bag, _ = _copy(recorded[0], tmp_path)
+    (bag / 'metadata.yaml').unlink()
+    res = report(bag)
+    assert res.returncode == 2 and 'metadata.yaml' in res.stderr
+    res = report(tmp_path / 'nothing')
+    assert res.returncode == 2 and 'no such bag' in res.stderr
+
+
+def test_foreign_bags_are_rejected(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    String = ts.types['std_msgs/msg/String']
+    Float64 = ts.types['std_msgs/msg/Float64']
+    chatter = tmp_path / 'chatter'
+    with Writer(chatter, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection('/chatter', 'std_msgs/msg/String', typestore=ts)
+        w.write(c, 1, ts.serialize_cdr(String(data='hello'), 'std_msgs/msg/String'))
+    res = report(chatter)
+    assert res.returncode == 2 and '/joint_states' in res.stderr and 'missing' in res.stderr
+    wrong = tmp_path / 'wrong'
+    with Writer(wrong, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        for topic in LOOP_TOPICS:
+            c = w.add_connection('/' + topic, 'std_msgs/msg/Float64', typestore=ts)
+            w.write(c, 1, ts.serialize_cdr(Float64(data=1.0), 'std_msgs/msg/Float64'))
+    res = report(wrong)
+    assert res.returncode == 2 and 'has type std_msgs/msg/Float64' in res.stderr
+
+
+def test_existing_or_unwritable_bag_dir_is_refused_before_the_loop(spawn, tmp_path):
+    existing = tmp_path / 'there'
+    existing.mkdir()
+    t0 = time.monotonic()
+    res = spawn.run([EXE, 'run', '--scenario', 'fig13', '--bag-dir', str(existing)], timeout=60)
+    assert res.returncode == 2 and 'exists already' in res.stderr
+    assert 'all nodes up' not in res.stderr and time.monotonic() - t0 < 30
+    locked = tmp_path / 'locked'
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if os.access(locked, os.W_OK):   # root ignores permission bits: use a read-only path
+            target = Path('/proc/backlash_bag')
+        else:
+            target = locked / 'bag'
+        res = spawn.run([EXE, 'run', '--scenario', 'fig13', '--bag-dir', str(target)], timeout=60)
+        assert res.returncode == 2 and str(target.parent) in res.stderr
+        assert 'all nodes up' not in res.stderr
+    finally:
+        locked.chmod(0o700)
+
+
+def _long_params(tmp_path):
+    long = tmp_path / 'long.yaml'
+    long.write_text(CONFIG.read_text().replace('duration: 0.3 ', 'duration: 30.0 '))
+    return long
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_to_the_launcher_leaves_a_valid_bag(spawn, tmp_path, sig):
+    bag = tmp_path / 'bag'
+    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--params',
+                            str(_long_params(tmp_path)), '--bag-dir', str(bag)])
+    wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
+    time.sleep(1.5)
+    nodes = children_of(launcher.pid)
+    launcher.send_signal(sig)
+    _, err = launcher.communicate(timeout=60)
+    assert launcher.returncode == 128 + sig, err
+    assert 'Traceback' not in err
+    run = read_bag(bag)
+    n = len(run.topics['joint_states'])
+    assert 100 < n < 300000
+    assert abs(len(run.topics['motor_torque_command']) - n) <= 1
+    time.sleep(0.5)
+    assert not [p for p in nodes if os.path.exists(f'/proc/{p}')
+                and open(f'/proc/{p}/stat').read().split()[2] != 'Z']
+    res = report(bag, '--json')
+    assert res.returncode == 0 and json.loads(res.stdout)['complete'] is False
+
+
+def test_kill_9_of_a_node_leaves_a_readable_bag(spawn, tmp_path):
+    bag = tmp_path / 'bag'
+    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--params',
+                            str(_long_params(tmp_path)), '--bag-dir', str(bag)])
+    wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
+    time.sleep(1.5)
+    (victim,) = [p for p in children_of(launcher.pid) if 'gear_torque_observer' in cmdline(p)]
+    os.kill(victim, signal.SIGKILL)
+    _, err = launcher.communicate(timeout=60)
+    assert launcher.returncode != 0
+    assert 'node gear_torque_observer was killed by SIGKILL during the run' in err
+    assert f'the bag holds the run up to this point: {bag}' in err
+    run = read_bag(bag)
+    assert len(run.topics['joint_states']) > 100
+
+
+COLLECT = textwrap.dedent('''
+    import json, sys, time
+    import rclpy
+    from std_msgs.msg import Float64
+    from backlash_control.ros_common import LOOP_QOS, make_executor
+    n, out = int(sys.argv[1]), sys.argv[2]
+    rclpy.init()
+    node = rclpy.create_node('collect_estimates')
+    got = []
+    sub = node.create_subscription(Float64, 'gear_torque_estimate', lambda m: got.append(m.data),
+                                   LOOP_QOS)
+    ex = make_executor()
+    ex.add_node(node)
+    while sub.get_publisher_count() < 1:
+        ex.spin_once(timeout_sec=0.05)
+    print('ready', flush=True)
+    deadline = time.monotonic() + 120
+    while len(got) < n and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+    json.dump(got, open(out, 'w'))
+''')
+
+
+def test_replay_drives_a_live_observer(spawn, tmp_path):
+    """Recorded joint states into a live observer: it re-estimates the recorded gear torque."""
+    bag = REFERENCE / 'fig16'
+    recorded = read_bag(bag)
+    params = tmp_path / 'params.yaml'
+    params.write_text(recorded.params_yaml)
+    n = len(recorded.topics['joint_states'])
+    out = tmp_path / 'estimates.json'
+    observer = spawn.popen([bin_path('gear_torque_observer'), '--ros-args', '--params-file',
+                            str(params)])
+    collector = spawn.popen([sys.executable, '-c', COLLECT, str(n), str(out)])
+    wait_for_line(collector.stdout, 'ready', timeout=60)
+    res = spawn.run([EXE, 'replay', str(bag), '--topics', 'joint_states', '--rate', '0.2',
+                     '--wait', '30'], timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert f'replayed {n} messages on 1 topics' in res.stderr
+    collector.wait(timeout=120)
+    estimates = json.loads(out.read_text())
+    expected = [m.data for m in recorded.topics['gear_torque_estimate']]
+    assert len(estimates) == n
+    assert estimates == expected       # the same observer on the same samples, bit for bit
+    assert observer.poll() is None
+
+
+def test_replay_errors(tmp_path):
+    res = subprocess.run([EXE, 'replay', str(REFERENCE / 'fig13'), '--topics', 'nope'],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and '/nope' in res.stderr
+    res = subprocess.run([EXE, 'replay', str(tmp_path / 'none')], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 2 and 'no such bag' in res.stderr
