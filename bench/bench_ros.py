@@ -13,6 +13,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -79,12 +80,44 @@ def run(mode_args, scenario='fig16'):
     return json.loads(out.stdout)
 
 
+def recorder_throughput():
+    """Messages per second BagRecorder writes, on the real message mix of a recorded run."""
+    import tempfile
+
+    from rosbags.rosbag2 import Reader
+
+    from backlash_control.bag import BagRecorder
+    ref = Path(__file__).resolve().parent.parent / 'bags' / 'reference' / 'fig16'
+    with Reader(ref) as reader:
+        conns = [(c.topic, c.msgtype) for c in reader.connections]
+        msgs = [(c.topic, t, bytes(d)) for c, t, d in reader.messages()]
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = BagRecorder(Path(tmp) / 'bag')
+        for topic, msgtype in conns:
+            rec.add_topic(topic, msgtype)
+        t0 = time.perf_counter()
+        for topic, t, data in msgs:
+            rec.write(topic, t, data)
+        rec.close()
+        wall = time.perf_counter() - t0
+    return len(msgs) / wall, len(msgs)
+
+
 def main():
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', '97')
+    rate, n = recorder_throughput()
+    print(f'recorder throughput: {rate:,.0f} messages/s ({n} messages of a recorded fig16 run, '
+          'written and finalized)')
     hop = one_hop_latency()
-    procs = run([])
-    composed = run(['--composed'])
+    unrecorded = max((run(['--no-record']) for _ in range(2)), key=lambda r: r['steps_per_s'])
+    with tempfile.TemporaryDirectory() as tmp:
+        procs = max((run(['--bag-dir', f'{tmp}/bag{i}']) for i in range(2)),
+                    key=lambda r: r['steps_per_s'])
+    composed = run(['--composed', '--no-record'])
+    print(f'recording cost: {unrecorded["steps_per_s"]:,.0f} steps/s unrecorded, '
+          f'{procs["steps_per_s"]:,.0f} recorded -> step time ratio '
+          f'{unrecorded["steps_per_s"] / procs["steps_per_s"]:.2f} (aim: below 1.20; best of 2)')
     chain = 3 * hop
     step_p = 1.0 / procs['steps_per_s']
     print(f'one-hop DDS latency between two processes (median): {hop * 1e6:.0f} us '

@@ -80,16 +80,17 @@ class PlantNode(Node):
         t = stamp(k, self.period_ns)
         ref, dist = self.signals.at(k)
         m = self.backend.read()
-        self.pub_clock.publish(Clock(clock=t))
-        self.pub_ref.publish(Float64(data=ref))
-        self.pub_load.publish(Float64(data=dist))
         js = JointState()
         js.header.stamp = t
         js.name = list(JOINT_NAMES)
         js.position = list(m.positions)
         js.velocity = list(m.velocities)
         js.effort = list(m.efforts)
+        # What the loop waits for goes out first; /clock and load_torque are for the record.
+        self.pub_ref.publish(Float64(data=ref))
         self.pub_js.publish(js)
+        self.pub_load.publish(Float64(data=dist))
+        self.pub_clock.publish(Clock(clock=t))
 
     def on_command(self, msg: Float64) -> None:
         if self.state != 'running':
