@@ -95,7 +95,8 @@ MODES = ('offline', 'processes', 'composed')
 
 
 def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
-             bag_dir: Path | None = None, compress: bool = False) -> tuple[Trajectory, dict]:
+             bag_dir: Path | None = None, compress: bool = False,
+             retunes: Sequence = ()) -> tuple[Trajectory, dict]:
     """Run one case offline or over DDS (recorded into ``bag_dir`` if given).
 
     Returns the trajectory and its report entry. Both paths use the same core objects, so the
@@ -108,10 +109,11 @@ def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
         traj = simulate(cc)
         loop_wall = time.perf_counter() - t0
     else:
-        result = _run_over_dds(name, cc, mode, bag_dir, compress)
+        result = _run_over_dds(name, cc, mode, bag_dir, compress, retunes)
         traj = trajectory_from_topics(result.topics, cc.control_period)
         loop_wall = result.loop_wall_s
-        extra = {'executables': result.executables, 'exit_codes': result.exit_codes}
+        extra = {'executables': result.executables, 'exit_codes': result.exit_codes,
+                 'retunes': result.retunes}
         if result.bag:
             extra.update(bag=result.bag, recording=result.recording)
     wall = time.perf_counter() - t0
@@ -134,7 +136,7 @@ def case_entry(name: str, cc: TestbenchConfig, mode: str, steps: int, metrics: d
 
 
 def _run_over_dds(name: str, cc: TestbenchConfig, mode: str, bag_dir: Path | None,
-                  compress: bool = False):
+                  compress: bool = False, retunes: Sequence = ()):
     """The nodes over DDS, recorded: the bag is finalized whatever happens, and checked."""
     from .bag import META_PARAMS, META_RUN, BagError, BagRecorder
     from .launcher import params_yaml, run_nodes
@@ -148,7 +150,7 @@ def _run_over_dds(name: str, cc: TestbenchConfig, mode: str, bag_dir: Path | Non
                                   'backlash_control': __version__})}, compress=compress)
     try:
         result = run_nodes(cc, composed=(mode == 'composed'), progress=_progress,
-                           recorder=recorder,
+                           recorder=recorder, retunes=retunes,
                            work_dir=None if recorder is None else recorder.path / 'logs')
     except BaseException:
         if recorder is not None:
@@ -272,6 +274,8 @@ def cmd_reproduce(args) -> int:
 # --------------------------------------------------------------------------- run (ROS 2 nodes)
 def cmd_run(args) -> int:
     from .bag import default_bag_dir
+    from .launcher import Retune
+    retunes = [Retune.parse(text) for text in args.retune]
     config = load_config(args.params)
     name = get_case(args.scenario).name
     mode = 'composed' if args.composed else 'processes'
@@ -279,7 +283,7 @@ def cmd_run(args) -> int:
     _progress(f'running {name} over DDS ({mode}, '
               f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")})'
               + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
-    _, entry = run_case(name, config, mode, bag_dir, args.compress)
+    _, entry = run_case(name, config, mode, bag_dir, args.compress, retunes)
     if args.json:
         print_json(entry)
     else:
@@ -294,7 +298,7 @@ def load_recorded_run(bag: str, params: str | None = None):
     The configuration is the one recorded in the bag; ``params`` serves for bags without it.
     """
     from .bag import REQUIRED_TOPICS, BagError, check_run_topics, read_bag
-    run = read_bag(bag, topics=list(REQUIRED_TOPICS))
+    run = read_bag(bag, topics=list(REQUIRED_TOPICS) + ['parameter_events'])
     check_run_topics(run)
     if run.params_yaml:
         cc = load_config(f'{bag} (recorded parameters)', text=run.params_yaml)
@@ -317,21 +321,35 @@ def cmd_report(args) -> int:
         raise BagError(f'{args.bag}: the bag holds no complete step')
     metrics = run_metrics(traj, cc.node(PLANT))
     info = run.run_info
+    from .bag import parameter_changes
     entry = {**case_entry(info.get('scenario', 'unknown'), cc, info.get('mode', 'bag'),
                           traj.steps, metrics), 'bag': str(run.path)}
+    entry['parameter_changes'] = parameter_changes(
+        run.topics.get('parameter_events', []), run.log_times.get('parameter_events', []),
+        cc.nodes)
     expected = max(1, round(cc.node(PLANT)['scenario.duration'] / cc.control_period))
     entry['complete'] = traj.steps == expected
     if not entry['complete']:
         _progress(f'{args.bag}: incomplete run, {traj.steps} of {expected} steps recorded')
     if args.plot:
         from .plots import plot_responses
-        _progress(f'wrote {plot_responses({entry["scenario"]: traj}, {entry["scenario"]: entry["title"]}, args.plot, cc.plant_model.torque_limit)}')
+        path = plot_responses({entry['scenario']: traj}, {entry['scenario']: entry['title']},
+                              args.plot, cc.plant_model.torque_limit,
+                              marks={entry['scenario']: entry['parameter_changes']})
+        _progress(f'wrote {path}')
     if args.json:
         print_json(entry)
     else:
         print(f'{run.path}: {entry["scenario"]} ({entry["title"]}), {traj.steps} steps')
         _print_metrics_table([entry])
+        for c in entry['parameter_changes']:
+            print(f't = {c["time"]:.4f} s: {c["node"]}.{c["name"]}: {c["old"]} -> {c["new"]}')
     return 0
+
+
+def _cmd_param(args) -> int:
+    from .param_tool import cmd_param
+    return cmd_param(args)
 
 
 def cmd_replay(args) -> int:
@@ -388,7 +406,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help='record into DIR (default: bags/<YYYYmmdd-HHMMSS>_<scenario>)')
     p.add_argument('--no-record', action='store_true', help='do not record a bag')
     p.add_argument('--compress', action='store_true', help='zstd-compress the bag\'s chunks')
+    p.add_argument('--retune', action='append', default=[], metavar='TIME:NODE.NAME=VALUE',
+                   help='change a parameter through its node\'s parameter service at that '
+                   'simulation time (s), e.g. 0.2:gear_torque_compensator.Kpf=0.5; repeatable')
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser('param', help='get, set or list parameters of a running node')
+    p.add_argument('action', choices=('get', 'set', 'list'))
+    p.add_argument('node', metavar='NODE', help='node name, e.g. gear_torque_compensator')
+    p.add_argument('name', metavar='NAME', nargs='?', help='parameter name')
+    p.add_argument('value', metavar='VALUE', nargs='?', help='new value (set), parsed by the '
+                   'parameter\'s declared type')
+    p.add_argument('--timeout', type=float, default=10.0, metavar='S',
+                   help='how long to wait for the node\'s parameter services (default 10 s)')
+    p.set_defaults(func=_cmd_param)
 
     p = sub.add_parser('report', help='metrics and plots of a recorded run, from its bag')
     p.add_argument('bag', metavar='BAG', help='the bag folder')

@@ -7,24 +7,19 @@ from __future__ import annotations
 
 import sys
 
-from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from .errors import InputError
 from .params import COMPENSATOR
 from .ros_common import (GEAR_TORQUE_ESTIMATE, LOOP_QOS, MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE,
-                         Pairing, declare_and_validate, node_main, validating_callback)
-from .testbench import build_compensator
+                         BlockNode, Pairing, node_main)
+from .testbench import build_compensator, retune_compensator
 
 
-class GearTorqueCompensatorNode(Node):
+class GearTorqueCompensatorNode(BlockNode):
     def __init__(self, **kwargs):
-        super().__init__(COMPENSATOR, **kwargs)
-        self.params = declare_and_validate(self, COMPENSATOR)
+        super().__init__(COMPENSATOR, retune_compensator, **kwargs)
         self.compensator = build_compensator(self.params)
-        self._pending_Kpf = None
-        self.add_on_set_parameters_callback(
-            validating_callback(COMPENSATOR, self.params, self._accept))
         self.pairing = Pairing(('reference', 'estimate'), self.on_step)
         self.pub = self.create_publisher(Float64, MOTOR_TORQUE_COMMAND, LOOP_QOS)
         self.create_subscription(Float64, TORQUE_REFERENCE,
@@ -32,13 +27,8 @@ class GearTorqueCompensatorNode(Node):
         self.create_subscription(Float64, GEAR_TORQUE_ESTIMATE,
                                  lambda m: self.pairing.put('estimate', m.data), LOOP_QOS)
 
-    def _accept(self, p):
-        self._pending_Kpf = p['Kpf']
-
     def on_step(self, reference: float, estimate: float) -> None:
-        if self._pending_Kpf is not None:
-            self.compensator.set_Kpf(self._pending_Kpf)
-            self._pending_Kpf = None
+        self.apply_pending(self.compensator)
         try:
             out = self.compensator.update(reference, estimate)
         except InputError as exc:

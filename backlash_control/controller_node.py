@@ -1,36 +1,31 @@
 """Node ``speed_controller``: ``joint_states`` + ``speed_reference`` -> ``torque_reference`` (Tm*).
 
 A thin adapter around :class:`~backlash_control.pid.TwoDofPid`. Gains come from the parameters, or
-from the CDM design of the model (and eq. 19) when ``gains_from_design`` is true.
+from the CDM design of the model (and eq. 19) when ``gains_from_design`` is true. Live changes are
+rejected when they would make the three-inertia loop unstable (eq. 18, Hurwitz).
 """
 from __future__ import annotations
 
 import sys
 
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from .design import speed_controller_design
 from .errors import InputError
-from .params import CONTROLLER, PlantModel
-from .ros_common import (JOINT_STATES, LOOP_QOS, SPEED_REFERENCE, TORQUE_REFERENCE, Pairing,
-                         declare_and_validate, node_main, validating_callback)
-from .testbench import build_controller
+from .params import CONTROLLER
+from .ros_common import (JOINT_STATES, LOOP_QOS, SPEED_REFERENCE, TORQUE_REFERENCE, BlockNode,
+                         Pairing, node_main)
+from .testbench import build_controller, check_controller_change, retune_controller
 
 
-class SpeedControllerNode(Node):
+class SpeedControllerNode(BlockNode):
     def __init__(self, **kwargs):
-        super().__init__(CONTROLLER, **kwargs)
-        self.params = declare_and_validate(self, CONTROLLER)
+        super().__init__(CONTROLLER, retune_controller, check_controller_change, **kwargs)
         self.pid, design = build_controller(self.params)
         g = design.gains
         self.get_logger().info(
             f'gains ({design.source}): Kp={g.Kp:.6g} Ki={g.Ki:.6g} Kd={g.Kd:.6g} '
             f'b={g.setpoint_weight:g}' + ('; Kd adjusted by eq. (19)' if design.Kd_adjusted else ''))
-        self._pending = None
-        self.add_on_set_parameters_callback(
-            validating_callback(CONTROLLER, self.params, self._accept))
         self.pairing = Pairing(('state', 'reference'), self.on_step)
         self.pub = self.create_publisher(Float64, TORQUE_REFERENCE, LOOP_QOS)
         self.create_subscription(JointState, JOINT_STATES,
@@ -38,13 +33,8 @@ class SpeedControllerNode(Node):
         self.create_subscription(Float64, SPEED_REFERENCE,
                                  lambda m: self.pairing.put('reference', m.data), LOOP_QOS)
 
-    def _accept(self, p):
-        self._pending = speed_controller_design(PlantModel.from_params(p), p).gains
-
     def on_step(self, state: JointState, reference: float) -> None:
-        if self._pending is not None:
-            self.pid.set_gains(self._pending)
-            self._pending = None
+        self.apply_pending(self.pid)
         try:
             i = list(state.name).index('motor')
             out = self.pid.update(reference, state.velocity[i])

@@ -108,26 +108,34 @@ def closed_loop_polynomial(model: PlantModel, Kp: float, Ki: float, Kd: float,
 
 
 def is_hurwitz(poly) -> bool:
-    """True if every root of ``poly`` has a negative real part (Routh-Hurwitz, no root finding)."""
+    """True if every root of ``poly`` has a negative real part (Routh-Hurwitz, no root finding).
+
+    The variable is scaled first (s = w0 x with w0 = (a0/an)^(1/n)) so that coefficients spanning
+    many decades (1e-9 ... 1e6 for the testbench) do not swamp the Routh array; an entry that is
+    zero to rounding, relative to the terms it came from, counts as not strictly Hurwitz.
+    """
     a = np.trim_zeros(np.asarray(poly, dtype=float), 'f')
     if len(a) == 0 or not np.all(np.isfinite(a)):
         return False
     a = a / a[0]
     if np.any(a <= 0.0):
         return False
-    n = len(a)
-    rows = [a[0::2].copy(), a[1::2].copy()]
-    width = len(rows[0])
-    rows = [np.pad(r, (0, width - len(r))) for r in rows]
-    scale = np.max(np.abs(a))
-    for _ in range(n - 2):
-        upper, lower = rows[-2], rows[-1]
-        if lower[0] <= 1e-14 * scale:
+    n = len(a) - 1
+    if n == 0:
+        return True
+    w0 = a[-1] ** (1.0 / n)
+    a = a / w0 ** np.arange(n + 1)            # coefficient of x^(n-i) is a_i w0^(n-i) / w0^n
+    upper, lower = a[0::2].copy(), a[1::2].copy()
+    lower = np.pad(lower, (0, len(upper) - len(lower)))
+    for _ in range(n - 1):
+        if lower[0] <= 0.0:
             return False
-        new = np.zeros(width)
-        new[:-1] = (lower[0] * upper[1:] - upper[0] * lower[1:]) / lower[0]
-        rows.append(new)
-    return bool(all(r[0] > 0.0 for r in rows))
+        cross = lower[0] * upper[1:] - upper[0] * lower[1:]
+        size = np.abs(lower[0] * upper[1:]) + np.abs(upper[0] * lower[1:])
+        new = np.zeros_like(upper)
+        new[:-1] = np.where(np.abs(cross) <= 1e-12 * size, 0.0, cross) / lower[0]
+        upper, lower = lower, new
+    return bool(lower[0] > 0.0)
 
 
 def eq17_unstable(model: PlantModel, Kd: float) -> bool:
@@ -140,6 +148,21 @@ def adjusted_Kd(J_motor_nominal: float, margin: float) -> float:
     if not 0.0 <= margin < 1.0:
         raise DesignError(f'Kd margin must be in [0, 1), got {margin!r}')
     return -(1.0 - margin) * J_motor_nominal
+
+
+def check_stable(model: PlantModel, gains: PidGains) -> None:
+    """Raise :class:`DesignError` if the gains make the three-inertia loop unstable.
+
+    Eq. (18) first (Kd > -Jm), then the Hurwitz test of the whole 6th-order polynomial.
+    """
+    if gains.Kd <= -model.J_motor:
+        raise DesignError(f'Kd = {gains.Kd:.6g} breaks eq. (18): the three-inertia loop needs '
+                          f'Kd > -Jm = {-model.J_motor:.6g} N*m*s^2/rad')
+    poly = closed_loop_polynomial(model, gains.Kp, gains.Ki, gains.Kd)
+    if not is_hurwitz(poly):
+        raise DesignError(f'Kp = {gains.Kp:.6g}, Ki = {gains.Ki:.6g}, Kd = {gains.Kd:.6g} make the '
+                          'three-inertia loop unstable (its 6th-order closed-loop polynomial is '
+                          'not Hurwitz)')
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import math
 import os
 import signal
 import subprocess
@@ -146,6 +147,32 @@ class NodeProcess:
         return self.proc.returncode
 
 
+@dataclass(frozen=True)
+class Retune:
+    """A parameter change at a given simulation time: ``TIME:NODE.NAME=VALUE``."""
+
+    time: float
+    node: str
+    name: str
+    value: str
+
+    @classmethod
+    def parse(cls, text: str) -> 'Retune':
+        try:
+            when, rest = text.split(':', 1)
+            target, value = rest.split('=', 1)
+            node, name = target.split('.', 1)
+            t = float(when)
+        except ValueError:
+            raise LaunchError(f'--retune {text!r}: expected TIME:NODE.PARAMETER=VALUE, for '
+                              'example 0.2:gear_torque_compensator.Kpf=0.5') from None
+        if node not in NODES:
+            raise LaunchError(f'--retune {text!r}: no node {node!r} (nodes: {", ".join(NODES)})')
+        if not (math.isfinite(t) and t >= 0):
+            raise LaunchError(f'--retune {text!r}: the time must be >= 0 s')
+        return cls(t, node, name, value)
+
+
 @dataclass
 class RunResult:
     """What a run produced: per-topic messages, step count, timing, node exit codes, recording."""
@@ -158,6 +185,7 @@ class RunResult:
     executables: dict[str, str] = field(default_factory=dict)
     bag: str | None = None
     recording: dict[str, dict[str, int | None]] = field(default_factory=dict)
+    retunes: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _describe_exit(code: int | None) -> str:
@@ -191,8 +219,13 @@ class TestbenchRun:
     """One run over DDS: start, match, run, watch, stop; optionally recorded to a bag."""
 
     def __init__(self, config: TestbenchConfig, composed: bool = False,
-                 work_dir: Path | None = None, recorder=None, progress=None):
-        self.config = config
+                 work_dir: Path | None = None, recorder=None, progress=None,
+                 retunes: list[Retune] = ()):
+        period = config.node(PLANT)['control_period']
+        self.retunes = sorted(((round(r.time / period), r) for r in retunes),
+                              key=lambda sr: sr[0])
+        holds = sorted({k for k, _ in self.retunes if k > 0})
+        self.config = config.with_overrides({PLANT: {'hold_steps': holds}}) if holds else config
         self.composed = composed
         self.work_dir = Path(work_dir or tempfile.mkdtemp(prefix='backlash_run_'))
         self.recorder = recorder
@@ -207,6 +240,11 @@ class TestbenchRun:
         self.clock_count = 0
         self.status: dict[str, Any] = {}
         self._early: list | None = []
+        self._hold_step: int | None = None
+        self._next_retune = 0
+        self._param_clients: dict[str, Any] = {}
+        self.retune_results: list[dict[str, Any]] = []
+        self.parameter_events = 0
 
     # ------------------------------------------------------------------ public
     def run(self) -> RunResult:
@@ -235,6 +273,7 @@ class TestbenchRun:
             self._wait_matched(t_start)
             if self.recorder is not None:
                 self._declare_bag_topics()
+            self._apply_retunes(0)
             self._start_plant()
             t_loop = time.perf_counter()
             self._watch()
@@ -254,7 +293,8 @@ class TestbenchRun:
         topics = {t: [deserialize_message(b, types[tn]) for b in self.raw[t]]
                   for t, tn, *_ in LOOP_GRAPH}
         result = RunResult(topics, self.steps, time.perf_counter() - t_start, loop_wall,
-                           exit_codes=codes, executables=self.executables)
+                           exit_codes=codes, executables=self.executables,
+                           retunes=self.retune_results)
         if self.recorder is not None:
             result.bag = str(self.recorder.path)
             result.recording = self.recording_check()
@@ -311,8 +351,8 @@ class TestbenchRun:
         if rec is not None:
             node.create_subscription(Clock, '/clock', self._on_clock, LOOP_QOS, raw=True)
             node.create_subscription(ParameterEvent, '/parameter_events',
-                                     lambda d: self._record_now('/parameter_events', d),
-                                     qos_profile_parameter_events, raw=True)
+                                     self._on_parameter_event, qos_profile_parameter_events,
+                                     raw=True)
             rosout_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
             node.create_subscription(Log, '/rosout', lambda d: self._record_now('/rosout', d),
@@ -327,6 +367,10 @@ class TestbenchRun:
         self.status.update(json.loads(deserialize_message(data, String).data))
         self._record_now('testbench_status', data)
 
+    def _on_parameter_event(self, data: bytes) -> None:
+        self.parameter_events += 1
+        self._record_now('/parameter_events', data)
+
     def _on_clock(self, data: bytes) -> None:
         self.recorder.write('/clock', self.clock_count * self.period_ns, data)
         self.clock_count += 1
@@ -339,7 +383,8 @@ class TestbenchRun:
         """
         if self.recorder is None:
             return
-        t_ns = max(0, self.clock_count - 1) * self.period_ns
+        step = self._hold_step if self._hold_step is not None else max(0, self.clock_count - 1)
+        t_ns = step * self.period_ns
         if self._early is not None:
             self._early.append((topic, t_ns, data))
         else:
@@ -413,6 +458,12 @@ class TestbenchRun:
                     and all(len(v) >= steps for v in self.raw.values())):
                 return
             count = len(self.raw['motor_torque_command'])
+            if self.status.get('state') == 'held' and self._next_retune < len(self.retunes):
+                held = self.status['step']
+                if self.retunes[self._next_retune][0] == held:
+                    self._apply_retunes(held)
+                    self.status['state'] = 'resuming'
+                    self._start_plant()
             now = time.monotonic()
             if count != last_count:
                 last_count, last_change = count, now
@@ -423,10 +474,45 @@ class TestbenchRun:
                                       f'{t}={len(v)}' for t, v in self.raw.items()) + ')')
 
 
+    def _apply_retunes(self, step: int) -> None:
+        """Every change scheduled for ``step``, through the nodes' parameter services, while the
+        plant holds before that step; waits until each accepted change's parameter event is in."""
+        from .param_tool import ParamClient
+        self._hold_step = step
+        expected = self.parameter_events
+        while self._next_retune < len(self.retunes) and self.retunes[self._next_retune][0] == step:
+            r = self.retunes[self._next_retune][1]
+            self._next_retune += 1
+            client = self._param_clients.get(r.node)
+            if client is None:
+                client = ParamClient(self.launcher, self.executor, r.node,
+                                     check=lambda: self._check_processes('during a retune'))
+                client.wait_for_services()
+                self._param_clients[r.node] = client
+            try:
+                res = client.set(r.name, r.value)
+                ok, reason, old, new = res.successful, res.reason, res.old, res.new
+            except BacklashControlError as exc:
+                ok, reason, old, new = False, str(exc), None, None
+            expected += ok
+            self.retune_results.append({'time': step * self.period_ns * 1e-9, 'step': step,
+                                        'node': r.node, 'name': r.name, 'value': r.value,
+                                        'successful': ok, 'reason': reason, 'old': old,
+                                        'new': new})
+            word = f'accepted ({old} -> {new})' if ok else f'REJECTED: {reason}'
+            self.progress(f'retune at t = {step * self.period_ns * 1e-9:.4f} s (step {step}): '
+                          f'{r.node}.{r.name} = {r.value} {word}')
+        deadline = time.monotonic() + 5.0
+        while self.recorder is not None and self.parameter_events < expected \
+                and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+        self._hold_step = None
+
+
 def run_nodes(config: TestbenchConfig, composed: bool = False, work_dir: Path | None = None,
-              progress=None, recorder=None) -> RunResult:
+              progress=None, recorder=None, retunes: list[Retune] = ()) -> RunResult:
     """Run one configured scenario over DDS; raise :class:`LaunchError` naming a failed node."""
-    return TestbenchRun(config, composed, work_dir, recorder, progress).run()
+    return TestbenchRun(config, composed, work_dir, recorder, progress, retunes).run()
 
 
 def _composed_nodes(context):

@@ -1,42 +1,31 @@
 """Node ``gear_torque_observer``: ``joint_states`` -> ``gear_torque_estimate`` (std_msgs/Float64).
 
 A thin adapter around :class:`~backlash_control.observer.GearTorqueObserver`: wm is the velocity of
-joint ``motor``; the applied torque of the last period is that joint's effort.
+joint ``motor``; the applied torque of the last period is that joint's effort. ``bandwidth`` may be
+changed while running.
 """
 from __future__ import annotations
 
 import sys
 
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from .errors import InputError
 from .params import OBSERVER
-from .ros_common import (GEAR_TORQUE_ESTIMATE, JOINT_STATES, LOOP_QOS, declare_and_validate,
-                         node_main, validating_callback)
-from .testbench import build_observer
+from .ros_common import GEAR_TORQUE_ESTIMATE, JOINT_STATES, LOOP_QOS, BlockNode, node_main
+from .testbench import build_observer, retune_observer
 
 
-class GearTorqueObserverNode(Node):
+class GearTorqueObserverNode(BlockNode):
     def __init__(self, **kwargs):
-        super().__init__(OBSERVER, **kwargs)
-        self.params = declare_and_validate(self, OBSERVER)
+        super().__init__(OBSERVER, retune_observer, **kwargs)
         self.observer = build_observer(self.params)
-        self._pending = None
-        self.add_on_set_parameters_callback(
-            validating_callback(OBSERVER, self.params, self._accept))
         self.pub = self.create_publisher(Float64, GEAR_TORQUE_ESTIMATE, LOOP_QOS)
-        self.sub = self.create_subscription(JointState, JOINT_STATES, self.on_joint_states,
-                                            LOOP_QOS)
-
-    def _accept(self, p):
-        self._pending = p     # applied at the next step boundary, never mid-step
+        self.create_subscription(JointState, JOINT_STATES, self.on_joint_states, LOOP_QOS)
 
     def on_joint_states(self, msg: JointState) -> None:
-        if self._pending is not None:
-            self.observer.set_bandwidth(self._pending['bandwidth'])
-            self._pending = None
+        self.apply_pending(self.observer)
         try:
             i = list(msg.name).index('motor')
             estimate = self.observer.step(msg.velocity[i], msg.effort[i])

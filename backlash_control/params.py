@@ -27,7 +27,6 @@ CONTROLLER = 'speed_controller'
 COMPENSATOR = 'gear_torque_compensator'
 NODES = (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)
 
-_KINDS = {'double': float, 'integer': int, 'bool': bool, 'string': str, 'double_array': list}
 
 
 @dataclass(frozen=True)
@@ -88,6 +87,13 @@ class ParamSpec:
             for v in value:
                 self._check_number(v)
             value = list(value)
+        elif self.kind == 'integer_array':
+            if not isinstance(value, (list, tuple)) or not all(
+                    isinstance(v, int) and not isinstance(v, bool) for v in value):
+                raise ValueError(f'expected a list of integers, got {value!r}')
+            for v in value:
+                self._check_number(v)
+            value = list(value)
         return value
 
     def _check_number(self, value: float) -> None:
@@ -143,6 +149,8 @@ PLANT_SPECS = (
               low=0.0),
     ParamSpec('scenario.duration', 'double', 'length of the run', 's', low=0.0, low_open=True,
               high=3600.0),
+    ParamSpec('hold_steps', 'integer_array', 'steps before which the plant holds until ~/start is '
+              'called again (scheduled retunes)', low=1, default=[], read_only=True),
 )
 
 OBSERVER_SPECS = (

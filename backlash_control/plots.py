@@ -90,7 +90,8 @@ def plot_tradeoff_only(model: PlantModel, Kpf_opt: float, band: Sequence[float],
     return _save(fig, path)
 
 
-def _response_axes(axs, name: str, traj: Trajectory, title: str, torque_limit: float) -> None:
+def _response_axes(axs, name: str, traj: Trajectory, title: str, torque_limit: float,
+                   marks: Sequence[Mapping] = ()) -> None:
     t_ms = traj['time'] * 1e3
     ax = axs[0]
     ax.plot(t_ms, traj['speed_reference'], 'k:', lw=1, label='w*')
@@ -108,15 +109,28 @@ def _response_axes(axs, name: str, traj: Trajectory, title: str, torque_limit: f
     ax.legend(fontsize=7, loc='lower right')
     for a in axs:
         a.grid(True, alpha=0.3)
+        for m in marks:       # parameter changes, e.g. a live Kpf retune
+            a.axvline(m['time'] * 1e3, color='tab:red', ls='--', lw=1)
+    for m in marks:
+        axs[0].annotate(f'{m["name"]} = {m["new"]:.4g}' if isinstance(m['new'], float)
+                        else f'{m["name"]} = {m["new"]}', (m['time'] * 1e3, 1.0),
+                        xycoords=('data', 'axes fraction'), rotation=90, va='top', ha='right',
+                        fontsize=7, color='tab:red',
+                        bbox=dict(facecolor='white', edgecolor='none', alpha=0.8, pad=1))
     axs[-1].set_xlabel('t (ms)')
 
 
 def plot_responses(runs: Mapping[str, Trajectory], titles: Mapping[str, str], path,
-                   torque_limit: float = np.inf) -> Path:
-    """Paper-style step responses (speeds above, torques below), one column per run."""
+                   torque_limit: float = np.inf,
+                   marks: Mapping[str, Sequence[Mapping]] | None = None) -> Path:
+    """Paper-style step responses (speeds above, torques below), one column per run.
+
+    ``marks[name]`` lists parameter changes (``time`` in s, ``name``, ``new``) to draw as lines.
+    """
     n = len(runs)
     fig, axes = plt.subplots(2, n, figsize=(4.2 * n, 6.0), squeeze=False, sharex=True)
     for j, (name, traj) in enumerate(runs.items()):
-        _response_axes(axes[:, j], name, traj, titles.get(name, ''), torque_limit)
+        _response_axes(axes[:, j], name, traj, titles.get(name, ''), torque_limit,
+                       (marks or {}).get(name, ()))
     fig.tight_layout()
     return _save(fig, path)

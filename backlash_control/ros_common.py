@@ -45,6 +45,7 @@ _ROS_TYPES = {
     'bool': ParameterType.PARAMETER_BOOL,
     'string': ParameterType.PARAMETER_STRING,
     'double_array': ParameterType.PARAMETER_DOUBLE_ARRAY,
+    'integer_array': ParameterType.PARAMETER_INTEGER_ARRAY,
 }
 
 
@@ -85,7 +86,7 @@ def declare_and_validate(node: Node, node_kind: str) -> dict[str, Any]:
     name = node.get_name()
     for spec in specs:
         try:
-            if spec.default is None:
+            if spec.default is None or spec.default == []:   # rclpy cannot type an empty list
                 node.declare_parameter(spec.name, Parameter.Type.from_parameter_value(
                     _placeholder(spec)), descriptor(spec))
             else:
@@ -105,7 +106,7 @@ def declare_and_validate(node: Node, node_kind: str) -> dict[str, Any]:
 
 def _placeholder(spec: ParamSpec):
     return {'double': 0.0, 'integer': 0, 'bool': False, 'string': '',
-            'double_array': [0.0]}[spec.kind]
+            'double_array': [0.0], 'integer_array': [0]}[spec.kind]
 
 
 def validating_callback(node_kind: str, current: dict[str, Any],
@@ -127,6 +128,36 @@ def validating_callback(node_kind: str, current: dict[str, Any],
         current.update(validated)
         return SetParametersResult(successful=True)
     return callback
+
+
+class BlockNode(Node):
+    """A node around one core block: its parameters declared from the specs and validated, and
+    accepted live changes handed to the block at the next step boundary, never mid-step.
+
+    ``retune(block, params)`` applies a validated parameter set; ``check(params)`` may raise
+    ``ValueError`` to reject a change the specs allow but the design does not (the reason reaches
+    the caller of set_parameters). A rejected change leaves parameter and block as they were.
+    """
+
+    def __init__(self, kind: str, retune: Callable[[Any, dict], None],
+                 check: Callable[[dict], None] | None = None, **kwargs):
+        super().__init__(kind, **kwargs)
+        self.params = declare_and_validate(self, kind)
+        self._retune = retune
+        self._check = check
+        self._pending: dict[str, Any] | None = None
+        self.add_on_set_parameters_callback(validating_callback(kind, self.params, self._accept))
+
+    def _accept(self, params: dict[str, Any]) -> None:
+        if self._check is not None:
+            self._check(params)
+        self._pending = params
+
+    def apply_pending(self, block: Any) -> None:
+        """Call at the start of a step: the latest accepted change takes effect now."""
+        if self._pending is not None:
+            self._retune(block, self._pending)
+            self._pending = None
 
 
 class Pairing:

@@ -19,7 +19,7 @@ import numpy as np
 from plant_node.model import ThreeInertiaPlant
 
 from .compensator import GearTorqueCompensator, ideal_gear_torque_ratio
-from .design import ControllerDesign, speed_controller_design
+from .design import ControllerDesign, check_stable, speed_controller_design
 from .observer import GearTorqueObserver
 from .params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, PlantModel, TestbenchConfig
 from .pid import TwoDofPid
@@ -48,6 +48,27 @@ def build_compensator(p: Mapping[str, Any]) -> GearTorqueCompensator:
     """The compensator from validated ``gear_torque_compensator`` parameters (Kb from the model)."""
     return GearTorqueCompensator(p['Kpf'], ideal_gear_torque_ratio(p['model.J_motor'],
                                                                    p['model.J_gear']))
+
+
+# Live retuning: how validated new parameters reach a running block (applied between steps).
+def retune_observer(observer: GearTorqueObserver, p: Mapping[str, Any]) -> None:
+    observer.set_bandwidth(p['bandwidth'])
+
+
+def retune_controller(pid: TwoDofPid, p: Mapping[str, Any]) -> None:
+    pid.set_gains(speed_controller_design(PlantModel.from_params(p), p).gains)
+    pid.torque_limit = p['torque_limit']
+    pid.derivative_filter = p['derivative_filter']
+
+
+def retune_compensator(compensator: GearTorqueCompensator, p: Mapping[str, Any]) -> None:
+    compensator.set_Kpf(p['Kpf'])
+
+
+def check_controller_change(p: Mapping[str, Any]) -> None:
+    """A live change of the speed controller must leave the three-inertia loop stable."""
+    model = PlantModel.from_params(p)
+    check_stable(model, speed_controller_design(model, p).gains)
 
 
 @dataclass(frozen=True)

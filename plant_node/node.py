@@ -4,6 +4,9 @@
 Lockstep (backend ``sim``): the plant publishes sample k, waits for command k, applies it for one
 period, and only then publishes sample k+1 — so one message per topic is in flight and every node
 pairs its inputs by order alone. The run begins when ``~/start`` (std_srvs/Trigger) is called.
+Before each step listed in ``hold_steps`` the plant holds (status ``held``) until ``~/start`` is
+called again: the launcher changes parameters there, so a scheduled retune takes effect exactly at
+that step whatever the DDS latency.
 """
 from __future__ import annotations
 
@@ -47,6 +50,7 @@ class PlantNode(Node):
         self.signals = ScenarioSignals.from_params(p)
         self.period_ns = round(p['control_period'] * 1e9)
         self.step = 0
+        self.hold_steps = set(p['hold_steps'])
         self.state = 'ready'
         self.rejected_commands = 0
         self.pub_clock = self.create_publisher(Clock, '/clock', LOOP_QOS)
@@ -66,13 +70,14 @@ class PlantNode(Node):
             'rejected_commands': self.rejected_commands})))
 
     def on_start(self, request, response):
-        if self.state != 'ready':
+        if self.state not in ('ready', 'held'):
             response.success, response.message = False, f'already {self.state}'
             return response
         self.state = 'running'
         self.publish_status()
         self.publish_sample()
-        response.success, response.message = True, f'running {self.signals.steps} steps'
+        response.success = True
+        response.message = f'running from step {self.step} of {self.signals.steps}'
         return response
 
     def publish_sample(self) -> None:
@@ -109,7 +114,10 @@ class PlantNode(Node):
             self.get_logger().error(f'step {self.step}: {exc}')
             return
         self.step += 1
-        if self.step < self.signals.steps:
+        if self.step in self.hold_steps and self.step < self.signals.steps:
+            self.state = 'held'
+            self.publish_status()
+        elif self.step < self.signals.steps:
             self.publish_sample()
         else:
             self.state = 'done'

@@ -39,9 +39,16 @@ def test_impedance_algebra_matches_closed_forms(model):
 
 def test_hurwitz_agrees_with_roots(model):
     rng = np.random.default_rng(1)
-    for _ in range(200):
-        poly = np.poly(rng.normal(size=5) + 1j * 0)  # real roots, either sign
-        assert d.is_hurwitz(poly) == bool(np.all(np.roots(poly).real < 0))
+    for _ in range(2000):
+        # roots spread over five decades, real or in complex pairs, some unstable
+        k = int(rng.integers(1, 5))
+        mags = np.exp(rng.uniform(-3, 8, size=k))
+        sign = np.where(rng.random(k) < 0.15, 1.0, -1.0)
+        roots = []
+        for r, pair in zip(sign * mags, rng.random(k) < 0.5):
+            roots += [r + 2j * abs(r), r - 2j * abs(r)] if pair else [r]
+        poly = np.real(np.poly(roots))
+        assert d.is_hurwitz(poly) == bool(np.all(np.real(roots) < 0)), roots
     g = d.cdm_gains(model)
     for Kd in (g.Kd, d.adjusted_Kd(model.J_motor, 0.2)):
         poly = d.closed_loop_polynomial(model, g.Kp, g.Ki, Kd)

@@ -1,0 +1,158 @@
+"""Live retuning: validated, applied at a step boundary, recorded, reported; param get/set/list."""
+import json
+
+import pytest
+
+from backlash_control.bag import read_bag
+from backlash_control.design import DesignError, check_stable
+from backlash_control.pid import PidGains
+from backlash_control.params import CONTROLLER
+from backlash_control.testbench import build_controller, check_controller_change, retune_controller
+
+from conftest import CONFIG, ROOT, assert_same_metrics, bin_path, wait_for_line
+
+EXE = bin_path('backlash-testbench')
+REFERENCE = ROOT / 'bags' / 'reference' / 'fig16'
+BAD = [
+    ('gear_torque_compensator.Kpf=1.5', 'out of range'),
+    ('gear_torque_compensator.Kpf=nan', 'out of range'),
+    ('gear_torque_compensator.Kpf=abc', 'is not a value for Kpf'),
+    ('speed_controller.adjust_Kd=false', 'breaks eq. (18)'),
+    ('speed_controller.Kd=-0.01', ''),          # ignored: gains come from the design
+    ('gear_torque_observer.bandwidth=1e6', 'Nyquist'),
+    ('gear_torque_compensator.control_period=0.001', 'read-only'),
+    ('gear_torque_compensator.no_such=1', 'has no parameter'),
+]
+
+
+def _first_difference(a, b):
+    for i, (x, y) in enumerate(zip(a, b)):
+        if x != y:
+            return i
+    return None
+
+
+@pytest.fixture(scope='module')
+def retuned(tmp_path_factory):
+    import os
+    import subprocess
+    bag = tmp_path_factory.mktemp('retune') / 'bag'
+    args = [EXE, 'run', '--scenario', 'fig16', '--bag-dir', str(bag), '--json',
+            '--retune', '0.2:gear_torque_compensator.Kpf=0.5']
+    for i, (change, _) in enumerate(BAD):
+        args += ['--retune', f'{0.25 + 0.001 * i:.3f}:{change}']
+    env = dict(os.environ, ROS_DOMAIN_ID=str(30 + os.getpid() % 30),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    res = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300,
+                         start_new_session=True)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return bag, json.loads(res.stdout), res.stderr
+
+
+def test_change_takes_effect_exactly_at_its_step(retuned):
+    bag, out, _ = retuned
+    changed, unchanged = read_bag(bag), read_bag(REFERENCE)
+    cmd_a = [m.data for m in changed.topics['motor_torque_command']]
+    cmd_b = [m.data for m in unchanged.topics['motor_torque_command']]
+    assert len(cmd_a) == len(cmd_b) == 3000
+    assert _first_difference(cmd_a, cmd_b) == 2000          # Tm[2000] already uses Kpf = 0.5
+    vel_a = [tuple(m.velocity) for m in changed.topics['joint_states']]
+    vel_b = [tuple(m.velocity) for m in unchanged.topics['joint_states']]
+    assert _first_difference(vel_a, vel_b) == 2001          # the plant feels it one period later
+    assert out['retunes'][0] == {'time': 0.2, 'step': 2000, 'node': 'gear_torque_compensator',
+                                 'name': 'Kpf', 'value': '0.5', 'successful': True, 'reason': '',
+                                 'old': pytest.approx(0.7408, abs=1e-3), 'new': 0.5}
+
+
+def test_bad_values_are_rejected_with_reasons_and_no_step_is_lost(retuned):
+    bag, out, err = retuned
+    results = out['retunes'][1:]
+    assert len(results) == len(BAD)
+    for (change, reason), r in zip(BAD, results):
+        if change.startswith('speed_controller.Kd'):
+            continue
+        assert not r['successful'], change
+        assert reason in r['reason'], (change, r['reason'])
+        assert 'REJECTED' in err
+    assert out['steps'] == 3000
+    for topic, c in out['recording'].items():
+        assert c['received'] == c['written'], topic
+    assert out['recording']['joint_states']['written'] == 3000
+
+
+def test_rejected_changes_leave_the_run_untouched(retuned, spawn, tmp_path):
+    # The same run with only the accepted Kpf change: every loop message must be identical, so
+    # no rejected value reached a block (and the accepted manual Kd, unused while the gains come
+    # from the design, changed nothing either).
+    bag, out, _ = retuned
+    kd = [r for r in out['retunes'] if r['name'] == 'Kd'][0]
+    assert kd['successful'] and kd['new'] == -0.01
+    only = tmp_path / 'only'
+    res = spawn.run([EXE, 'run', '--scenario', 'fig16', '--bag-dir', str(only),
+                     '--retune', '0.2:gear_torque_compensator.Kpf=0.5'], timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    a, b = read_bag(bag), read_bag(only)
+
+    def js(run):
+        return [(tuple(m.position), tuple(m.velocity), tuple(m.effort))
+                for m in run.topics['joint_states']]
+    assert js(a) == js(b)
+    for topic in ('gear_torque_estimate', 'torque_reference', 'motor_torque_command'):
+        assert [m.data for m in a.topics[topic]] == [m.data for m in b.topics[topic]], topic
+
+
+def test_change_is_in_the_bag_and_the_report(retuned, tmp_path):
+    import subprocess
+    bag, out, _ = retuned
+    run = read_bag(bag, topics=['parameter_events'])
+    changed = [(e.node, p.name) for e in run.topics['parameter_events'] for p in e.changed_parameters]
+    assert ('/gear_torque_compensator', 'Kpf') in changed
+    plot = tmp_path / 'r.png'
+    res = subprocess.run([EXE, 'report', str(bag), '--json', '--plot', str(plot)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    rep = json.loads(res.stdout)
+    kpf = [c for c in rep['parameter_changes'] if c['name'] == 'Kpf']
+    assert kpf == [{'time': 0.2, 'node': 'gear_torque_compensator', 'name': 'Kpf',
+                    'old': pytest.approx(0.7408, abs=1e-3), 'new': 0.5}]
+    assert_same_metrics(rep['metrics'], out['metrics'], rel=0)
+    assert plot.exists()
+
+
+def test_param_cli_against_a_running_node(spawn):
+    node = spawn.popen([bin_path('gear_torque_compensator'), '--ros-args', '--params-file',
+                        str(CONFIG)])
+
+    def param(*args):
+        return spawn.run([EXE, 'param', *args], timeout=60)
+
+    res = param('list', 'gear_torque_compensator')
+    assert res.returncode == 0 and 'Kpf' in res.stdout.split() and 'model.J_motor' in res.stdout
+    res = param('set', 'gear_torque_compensator', 'Kpf', '1')        # an integer for a double
+    assert res.returncode == 0, res.stderr
+    assert '0.0 -> 1.0' in res.stdout
+    assert param('get', 'gear_torque_compensator', 'Kpf').stdout.strip() == '1.0'
+    res = param('set', 'gear_torque_compensator', 'Kpf', '2')
+    assert res.returncode == 1 and 'rejected' in res.stdout and 'Max: 1.0' in res.stdout
+    assert param('get', 'gear_torque_compensator', 'Kpf').stdout.strip() == '1.0'
+    res = param('set', 'gear_torque_compensator', 'Kpf', 'x')
+    assert res.returncode == 1 and 'is not a value' in res.stdout
+    res = param('get', 'gear_torque_compensator', 'nope')
+    assert res.returncode == 2 and 'has no parameter' in res.stderr
+    res = param('get', 'no_such_node', 'Kpf', '--timeout', '2')
+    assert res.returncode == 2 and 'no node /no_such_node' in res.stderr
+    assert node.poll() is None
+
+
+def test_controller_change_checks_stability(config):
+    p = config.node(CONTROLLER)
+    check_controller_change(p)                               # eq. (19) Kd: stable
+    with pytest.raises(DesignError, match=r'eq\. \(18\)'):
+        check_controller_change({**p, 'adjust_Kd': False})   # CDM Kd < -Jm
+    # Collocated PID with non-negative gains on this passive plant is stable whenever eq. (18)
+    # holds, so the Hurwitz stage only bites on gains the parameter ranges already forbid.
+    with pytest.raises(DesignError, match='Hurwitz'):
+        check_stable(config.model, PidGains(Kp=-0.1, Ki=14.0, Kd=-0.002))
+    pid, _ = build_controller(p)
+    retune_controller(pid, {**p, 'setpoint_weight': 0.7, 'torque_limit': 5.0})
+    assert pid.gains.setpoint_weight == 0.7 and pid.torque_limit == 5.0
