@@ -113,7 +113,9 @@ def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
         traj = trajectory_from_topics(result.topics, cc.control_period)
         loop_wall = result.loop_wall_s
         extra = {'executables': result.executables, 'exit_codes': result.exit_codes,
-                 'retunes': result.retunes}
+                 'retunes': result.retunes,
+                 'parameter_changes': [{k: r[k] for k in ('time', 'node', 'name', 'old', 'new')}
+                                       for r in result.retunes if r['successful']]}
         if result.bag:
             extra.update(bag=result.bag, recording=result.recording)
     wall = time.perf_counter() - t0

@@ -281,6 +281,7 @@ class TestbenchRun:
         finally:
             codes = {name: p.stop() for name, p in self.processes.items()}
             if self.executor is not None:
+                self._drain()
                 self.executor.shutdown()
             for n in self.nodes:
                 n.destroy_node()
@@ -306,6 +307,22 @@ class TestbenchRun:
         published = self.published_counts()
         return {t: {'published': published.get(t), 'received': self.recorder.received[t],
                     'written': written[t]} for t in written}
+
+    def _drain(self, quiet_s: float = 0.1, limit_s: float = 1.0) -> None:
+        """Take in what is still in flight (a run cut short by a signal), until quiet."""
+        if self.recorder is None:
+            return
+        end = time.monotonic() + limit_s
+        last = sum(self.recorder.received.values())
+        quiet_until = time.monotonic() + quiet_s
+        while time.monotonic() < min(end, quiet_until):
+            try:
+                self.executor.spin_once(timeout_sec=0.02)
+            except Exception:  # noqa: BLE001 - a context already shut down has nothing left
+                return
+            now_count = sum(self.recorder.received.values())
+            if now_count != last:
+                last, quiet_until = now_count, time.monotonic() + quiet_s
 
     def published_counts(self) -> dict[str, int | None]:
         """Messages published per recorded topic, where the lockstep protocol fixes the number.
