@@ -135,20 +135,9 @@ def _show(value: Any) -> str:
 
 def cmd_param(args) -> int:
     """``backlash-testbench param get|set|list NODE [NAME] [VALUE]``."""
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
+    from .ros_common import tool_session
 
-    from .launcher import isolate_environment
-    from .ros_common import make_executor
-    import os
-
-    os.environ.update(isolate_environment())
-    context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node('testbench_param', context=context)
-    executor = make_executor(context)
-    executor.add_node(node)
-    try:
+    with tool_session('testbench_param') as (node, executor):
         client = ParamClient(node, executor, args.node)
         client.wait_for_services(args.timeout)
         if args.action == 'list':
@@ -168,7 +157,3 @@ def cmd_param(args) -> int:
             return 1
         print(f'set /{result.node} {result.name}: {_show(result.old)} -> {_show(result.new)}')
         return 0
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)

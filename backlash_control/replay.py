@@ -40,20 +40,12 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
            start_offset: float = 0.0, clock: bool = False, wait: float = 0.0,
            progress=None) -> int:
     """Publish the bag's messages in log-time order, paced by ``rate``; returns an exit code."""
-    import rclpy
-    from builtin_interfaces.msg import Time
-    from rclpy.signals import SignalHandlerOptions
-    from rosgraph_msgs.msg import Clock
-
-    from .launcher import isolate_environment
-    from .ros_common import make_executor
-    import os
+    from .ros_common import tool_session
 
     progress = progress or (lambda msg: None)
     if not rate > 0:
         raise BacklashControlError(f'--rate must be positive, got {rate}')
     read_bag(bag, topics=[])          # validates the bag (metadata, readable) before anything
-    os.environ.update(isolate_environment())
     wanted = None if topics is None else {'/' + t.lstrip('/') for t in topics}
     with Reader(bag) as reader:
         conns = [c for c in reader.connections if (wanted is None or c.topic in wanted)
@@ -73,44 +65,43 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
         raise BagError(f'{bag}: nothing to replay')
     offset_ns = round(start_offset * 1e9)
     messages = [m for m in messages if m[1] - start_ns >= offset_ns]
-    context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node('testbench_replay', context=context)
-    executor = make_executor(context)
-    executor.add_node(node)
-    try:
-        pubs = {c.topic: node.create_publisher(_message_class(c.msgtype), c.topic, _qos_for(c))
-                for c in conns}
-        clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
-        deadline = time.monotonic() + wait
-        while wait > 0 and time.monotonic() < deadline and not all(
-                p.get_subscription_count() > 0 for p in pubs.values()):
-            executor.spin_once(timeout_sec=0.05)
-        count = 0
-        while True:
-            t0_bag = messages[0][1]
-            t0_wall = time.perf_counter()
-            for topic, t_ns, data in messages:
-                due = t0_wall + (t_ns - t0_bag) * 1e-9 / rate
-                delay = due - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-                if clock_pub is not None:
-                    clock_pub.publish(Clock(clock=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9)))
-                pubs[topic].publish(data)
-                count += 1
-            if not loop:
-                break
-        # let reliable, transient-local deliveries finish before the publishers go away
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-        progress(f'replayed {count} messages on {len(pubs)} topics from {bag}')
-    except KeyboardInterrupt:
-        progress('replay interrupted')
-        return 130
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+    with tool_session('testbench_replay') as (node, executor):
+        try:
+            return _publish(node, executor, conns, messages, rate, loop, clock, wait, bag,
+                            progress)
+        except KeyboardInterrupt:
+            progress('replay interrupted')
+            return 130
+
+
+def _publish(node, executor, conns, messages, rate, loop, clock, wait, bag, progress) -> int:
+    """Publish ``messages`` (topic, log time ns, data) paced by ``rate``; returns 0."""
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+    pubs = {c.topic: node.create_publisher(_message_class(c.msgtype), c.topic, _qos_for(c))
+            for c in conns}
+    clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
+    deadline = time.monotonic() + wait
+    while wait > 0 and time.monotonic() < deadline and not all(
+            p.get_subscription_count() > 0 for p in pubs.values()):
+        executor.spin_once(timeout_sec=0.05)
+    count = 0
+    while True:
+        t0_bag = messages[0][1]
+        t0_wall = time.perf_counter()
+        for topic, t_ns, data in messages:
+            delay = t0_wall + (t_ns - t0_bag) * 1e-9 / rate - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            if clock_pub is not None:
+                clock_pub.publish(Clock(clock=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9)))
+            pubs[topic].publish(data)
+            count += 1
+        if not loop:
+            break
+    # let reliable, transient-local deliveries finish before the publishers go away
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    progress(f'replayed {count} messages on {len(pubs)} topics from {bag}')
     return 0

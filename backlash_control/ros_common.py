@@ -6,9 +6,11 @@ move numbers between messages and that object.
 from __future__ import annotations
 
 import array
+import os
 import signal
 import sys
 from collections import deque
+from contextlib import contextmanager
 from typing import Any, Callable, Iterable
 
 import rclpy
@@ -19,6 +21,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from .errors import ConfigError
 from .params import NODE_SPECS, ParamSpec, validate_node
@@ -184,6 +187,26 @@ def make_executor(context=None):
     """The executor every process uses: rclpy's EventsExecutor (far less overhead per message)."""
     from rclpy.experimental import EventsExecutor
     return EventsExecutor(context=context)
+
+
+@contextmanager
+def tool_session(node_name: str):
+    """A command-line tool's own ROS context: one node and its executor, discovery kept to this
+    host unless the user chose otherwise, Python's own SIGINT handling (Ctrl-C raises
+    KeyboardInterrupt); everything is torn down on exit."""
+    from .launcher import isolate_environment
+    os.environ.update(isolate_environment())
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(node_name, context=context)
+    executor = make_executor(context)
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
 
 
 def spin_nodes(nodes: list[Node], until: Callable[[], bool] | None = None) -> None:
