@@ -21,7 +21,8 @@ from .claims import design_claims, experiment_claims
 from .design import design_summary, speed_controller_design
 from .errors import BacklashControlError
 from .metrics import METRIC_KEYS, run_metrics
-from .params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig, load_config
+from .params import (COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig, load_config,
+                     parse_setting)
 from .scenarios import CASE_NAMES, CASES, case_config, get_case
 from .testbench import Trajectory, simulate, trajectory_from_topics
 
@@ -110,10 +111,11 @@ def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
         loop_wall = time.perf_counter() - t0
     else:
         result = _run_over_dds(name, cc, mode, bag_dir, compress, retunes)
-        traj = trajectory_from_topics(result.topics, cc.control_period)
+        traj = trajectory_from_topics(result.topics, cc.control_period,
+                                      lockstep=cc.node(PLANT)['backend'] == 'sim')
         loop_wall = result.loop_wall_s
         extra = {'executables': result.executables, 'exit_codes': result.exit_codes,
-                 'retunes': result.retunes,
+                 'bridge': result.bridge, 'retunes': result.retunes,
                  'parameter_changes': [{k: r[k] for k in ('time', 'node', 'name', 'old', 'new')}
                                        for r in result.retunes if r['successful']]}
         if result.bag:
@@ -122,6 +124,13 @@ def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
     metrics = run_metrics(traj, cc.node(PLANT))
     _progress(f'{name} ({mode}): {traj.steps} steps in {loop_wall:.2f} s '
               f'({traj.steps / loop_wall:,.0f} steps/s), {wall:.2f} s in all')
+    timing = extra.get('bridge', {}).get('timing')
+    if timing:
+        _progress(f'  wall clock: {timing["achieved_rate_hz"]:.1f} Hz achieved (target '
+                  f'{1 / timing["period_target_s"]:g} Hz), period p50 '
+                  f'{timing["period_p50_s"] * 1e6:.0f} us, jitter p99 '
+                  f'{timing["jitter_p99_s"] * 1e6:.0f} us, max {timing["jitter_max_s"] * 1e6:.0f} '
+                  f'us, missed deadlines {timing["missed_deadlines"]}')
     return traj, {**case_entry(name, cc, mode, traj.steps, metrics),
                   'wall_s': wall, 'loop_wall_s': loop_wall,
                   'steps_per_s': traj.steps / loop_wall, **extra}
@@ -279,6 +288,12 @@ def cmd_run(args) -> int:
     from .launcher import Retune
     retunes = [Retune.parse(text) for text in args.retune]
     config = load_config(args.params)
+    if args.set:                     # all at once: they are checked together
+        overrides: dict[str, dict[str, Any]] = {}
+        for text in args.set:
+            for node, values in parse_setting(text).items():
+                overrides.setdefault(node, {}).update(values)
+        config = config.with_overrides(overrides)
     name = get_case(args.scenario).name
     mode = 'composed' if args.composed else 'processes'
     bag_dir = None if args.no_record else Path(args.bag_dir or default_bag_dir(name))
@@ -310,7 +325,8 @@ def load_recorded_run(bag: str, params: str | None = None):
         raise BagError(f'{bag}: no backlash_control configuration recorded in the bag; '
                        'give the parameter file of the run with --params FILE')
     try:
-        traj = trajectory_from_topics(run.topics, cc.control_period)
+        traj = trajectory_from_topics(run.topics, cc.control_period,
+                                      lockstep=cc.node(PLANT)['backend'] == 'sim')
     except (ValueError, AttributeError, TypeError) as exc:
         raise BagError(f'{bag}: the loop messages do not make a run: {exc}') from None
     return run, cc, traj
@@ -408,6 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='record into DIR (default: bags/<YYYYmmdd-HHMMSS>_<scenario>)')
     p.add_argument('--no-record', action='store_true', help='do not record a bag')
     p.add_argument('--compress', action='store_true', help='zstd-compress the bag\'s chunks')
+    p.add_argument('--set', action='append', default=[], metavar='NODE.NAME=VALUE',
+                   help='override a parameter of the file for this run (*.NAME: every node), '
+                   'e.g. plant.backend=sim_realtime; repeatable')
     p.add_argument('--retune', action='append', default=[], metavar='TIME:NODE.NAME=VALUE',
                    help='change a parameter through its node\'s parameter service at that '
                    'simulation time (s), e.g. 0.2:gear_torque_compensator.Kpf=0.5; repeatable')

@@ -186,6 +186,7 @@ class RunResult:
     bag: str | None = None
     recording: dict[str, dict[str, int | None]] = field(default_factory=dict)
     retunes: list[dict[str, Any]] = field(default_factory=list)
+    bridge: dict[str, Any] = field(default_factory=dict)
 
 
 def _describe_exit(code: int | None) -> str:
@@ -202,6 +203,7 @@ EXTRA_TOPICS = (
     ('testbench_status', 'std_msgs/msg/String', 'status'),
     ('/parameter_events', 'rcl_interfaces/msg/ParameterEvent', 'parameter_events'),
     ('/rosout', 'rcl_interfaces/msg/Log', 'rosout'),
+    ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'status'),
 )
 
 
@@ -232,6 +234,9 @@ class TestbenchRun:
         self.progress = progress or (lambda msg: None)
         plant = config.node(PLANT)
         self.steps = max(1, round(plant['scenario.duration'] / plant['control_period']))
+        self.lockstep = plant['backend'] == 'sim'
+        self.grace_s = 0.0 if self.lockstep else min(
+            5.0, 0.5 + plant['watchdog_periods'] * plant['control_period'])
         self.period_ns = round(plant['control_period'] * 1e9)
         self.processes: dict[str, NodeProcess] = {}
         self.executables: dict[str, str] = {}
@@ -295,7 +300,10 @@ class TestbenchRun:
                   for t, tn, *_ in LOOP_GRAPH}
         result = RunResult(topics, self.steps, time.perf_counter() - t_start, loop_wall,
                            exit_codes=codes, executables=self.executables,
-                           retunes=self.retune_results)
+                           retunes=self.retune_results,
+                           bridge={k: self.status.get(k) for k in (
+                               'backend', 'fault', 'rejected_commands', 'missing_commands',
+                               'limited_commands', 'timing')})
         if self.recorder is not None:
             result.bag = str(self.recorder.path)
             result.recording = self.recording_check()
@@ -331,6 +339,9 @@ class TestbenchRun:
         the plant's own step counter (``testbench_status``) confirms how many steps ran.
         """
         done = self.status.get('step', 0)
+        if not self.lockstep:   # on the wall clock only the plant's own output is fixed
+            plant_topics = ('joint_states', 'speed_reference', 'load_torque', '/clock')
+            return {t: done for t in plant_topics}
         counts: dict[str, int | None] = {t: done for t, *_ in LOOP_GRAPH}
         counts['/clock'] = done
         return counts
@@ -365,6 +376,11 @@ class TestbenchRun:
         status_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
         node.create_subscription(String, RUN_STATUS, self._on_status, status_qos, raw=True)
+        if rec is not None:
+            from diagnostic_msgs.msg import DiagnosticArray
+            node.create_subscription(DiagnosticArray, '/diagnostics',
+                                     lambda d: self._record_now('/diagnostics', d), status_qos,
+                                     raw=True)
         if rec is not None:
             node.create_subscription(Clock, '/clock', self._on_clock, LOOP_QOS, raw=True)
             node.create_subscription(ParameterEvent, '/parameter_events',
@@ -426,8 +442,23 @@ class TestbenchRun:
             code = p.returncode()
             if code is not None:
                 tail = p.tail()
+                bridge = ''
+                if self.grace_s and name != PLANT and self.status.get('state') == 'running':
+                    bridge = self._await_bridge_reaction()
                 raise LaunchError(f'node {name} {_describe_exit(code)} {phase}'
-                                  + (f':\n{tail}' if tail else ''))
+                                  + (f':\n{tail}' if tail else '') + bridge)
+
+    def _await_bridge_reaction(self) -> str:
+        """A controller died on a wall-clock bench: keep recording until the bridge's safety
+        has reacted (or the grace time is over), and say what it did."""
+        end = time.monotonic() + self.grace_s
+        while time.monotonic() < end and not self.status.get('fault'):
+            self.executor.spin_once(timeout_sec=0.02)
+        fault = self.status.get('fault')
+        if fault:
+            return (f"\nthe bridge tripped at step {self.status.get('step')}: {fault}; it "
+                    "commands zero torque until ~/reset_fault")
+        return f"\nthe bridge reported no fault within {self.grace_s:g} s"
 
     def _wait_matched(self, t_start: float) -> None:
         """Every process up, every loop topic with its publishers and subscribers, start service."""
@@ -471,8 +502,9 @@ class TestbenchRun:
         last_count, last_change = 0, time.monotonic()
         while True:
             self.executor.spin_once(timeout_sec=0.05)
-            if (self.status.get('state') == 'done'
-                    and all(len(v) >= steps for v in self.raw.values())):
+            if self.status.get('state') == 'done' and (
+                    all(len(v) >= steps for v in self.raw.values()) if self.lockstep
+                    else len(self.raw['joint_states']) >= self.status.get('step', steps)):
                 return
             count = len(self.raw['motor_torque_command'])
             if self.status.get('state') == 'held' and self._next_retune < len(self.retunes):

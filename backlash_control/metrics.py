@@ -20,9 +20,10 @@ Key names (stable; the README documents them):
 ``backlash_vib_torque``
     Same for the applied motor torque, N*m.
 ``tooth_impacts``
-    Number of times the gear re-enters contact from the gap.
+    Number of times the gear re-enters contact from the gap (``None`` where the gear side is not
+    measured, as on a CiA 402 drive).
 ``gap_time_fraction``
-    Fraction of the run after the first contact spent inside the gap.
+    Fraction of the run after the first contact spent inside the gap (``None`` likewise).
 ``shaft_vib``
     RMS of the load speed wl in the band [0.7, 1.4] x wr around the shaft resonance, rad/s.
 ``saturation_fraction``
@@ -106,19 +107,25 @@ def compute_metrics(traj: Trajectory, period: float, omega_r: float, torque_limi
     else:
         out['disturbance_dip'] = 0.0
         out['recovery_time_s'] = None
+    command = traj['motor_torque_command']
+    command = command[np.isfinite(command)]        # the last one of a wall-clock run is unknown
     out['backlash_vib_speed'] = highpass_rms(wm, period, BACKLASH_BAND_EDGE)
-    out['backlash_vib_torque'] = highpass_rms(traj['motor_torque_command'].clip(
-        -torque_limit, torque_limit), period, BACKLASH_BAND_EDGE)
+    out['backlash_vib_torque'] = highpass_rms(command.clip(-torque_limit, torque_limit), period,
+                                              BACKLASH_BAND_EDGE)
     deflection = traj['theta_motor'] - traj['theta_gear']
-    contact = np.abs(deflection) > half_gap
-    out['tooth_impacts'] = int(np.count_nonzero(contact[1:] & ~contact[:-1]))
-    first = np.argmax(contact) if np.any(contact) else len(contact)
-    after = contact[first:]
-    out['gap_time_fraction'] = float(np.mean(~after)) if len(after) else 0.0
+    if np.all(np.isfinite(deflection)):
+        contact = np.abs(deflection) > half_gap
+        out['tooth_impacts'] = int(np.count_nonzero(contact[1:] & ~contact[:-1]))
+        first = np.argmax(contact) if np.any(contact) else len(contact)
+        after = contact[first:]
+        out['gap_time_fraction'] = float(np.mean(~after)) if len(after) else 0.0
+    else:          # a drive measures the motor and the load, not the gear: unknown
+        out['tooth_impacts'] = None
+        out['gap_time_fraction'] = None
     out['shaft_vib'] = bandpass_rms(wl, period, SHAFT_BAND[0] * omega_r, SHAFT_BAND[1] * omega_r)
     # At the limit counts: a controller that clips its own output to the drive limit saturates too.
-    out['saturation_fraction'] = float(np.mean(np.abs(traj['motor_torque_command'])
-                                               >= torque_limit * (1.0 - 1e-9)))
+    out['saturation_fraction'] = (float(np.mean(np.abs(command) >= torque_limit * (1.0 - 1e-9)))
+                                  if len(command) else 0.0)
     return {k: out[k] for k in METRIC_KEYS}
 
 

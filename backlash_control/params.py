@@ -135,8 +135,26 @@ SHARED_SPECS = (
 )
 
 PLANT_SPECS = (
-    ParamSpec('backend', 'string', 'plant backend', choices=('sim',), default='sim',
+    ParamSpec('backend', 'string', 'plant backend: sim (lockstep simulation), sim_realtime '
+              '(simulation on the wall clock), cia402 (CANopen CiA 402 drive)',
+              choices=('sim', 'sim_realtime', 'cia402'), default='sim', read_only=True),
+    ParamSpec('speed_limit', 'double', 'any measured joint speed beyond this trips a fault',
+              'rad/s', low=0.0, low_open=True, default=1000.0, read_only=True),
+    ParamSpec('watchdog_periods', 'integer', 'wall-clock backends: watchdog_periods x '
+              'control_period of wall time without a fresh finite command (after the first one) '
+              'trips the watchdog fault', low=1, high=1000000, default=10, read_only=True),
+    ParamSpec('can.interface', 'string', 'python-can interface (socketcan on a bench, virtual '
+              'for the emulated drive)', default='virtual', read_only=True),
+    ParamSpec('can.channel', 'string', 'CAN channel (can0 ...)', default='backlash_vcan',
               read_only=True),
+    ParamSpec('can.bitrate', 'integer', 'CAN bit rate', 'bit/s', low=10000, high=1000000,
+              default=1000000, read_only=True),
+    ParamSpec('can.node_id', 'integer', 'CANopen node id of the drive', low=1, high=127,
+              default=1, read_only=True),
+    ParamSpec('can.eds_file', 'string', "the drive's EDS file ('' for the built-in emulated "
+              'drive dictionary)', default='', read_only=True),
+    ParamSpec('can.emulate_drive', 'bool', 'start the emulated drive (the simulated bench behind '
+              'a CiA 402 object dictionary) on the same bus', default=True, read_only=True),
     ParamSpec('substeps', 'integer', 'RK4 substeps per control period', low=1, high=10000,
               default=10, read_only=True),
     ParamSpec('rigid_gear', 'bool', 'simulate a rigid gear (two-inertia plant, no backlash)',
@@ -371,6 +389,36 @@ class TestbenchConfig:
             merged = {**params, **overrides.get(name, {})}
             nodes[name] = validate_node(name, merged, f'{self.source} (with overrides)')
         return TestbenchConfig(self.source, nodes)
+
+
+def parse_setting(text: str) -> dict[str, dict[str, Any]]:
+    """``NODE.NAME=VALUE`` (``*.NAME`` for every node that has NAME) as overrides.
+
+    VALUE is read as a YAML scalar; an integer given for a double parameter is taken as a double.
+    """
+    try:
+        target, raw = text.split('=', 1)
+        node, name = target.split('.', 1)
+    except ValueError:
+        raise ConfigError(f'--set {text!r}: expected NODE.NAME=VALUE, for example '
+                          'plant.backend=sim_realtime or *.control_period=0.001') from None
+    nodes = NODES if node == '*' else (node,)
+    if node != '*' and node not in NODES:
+        raise ConfigError(f'--set {text!r}: no node {node!r} (nodes: {", ".join(NODES)})')
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        value = raw
+    out: dict[str, dict[str, Any]] = {}
+    for n in nodes:
+        spec = next((sp for sp in NODE_SPECS[n] if sp.name == name), None)
+        if spec is None:
+            continue
+        v = float(value) if spec.kind == 'double' and type(value) is int else value
+        out[n] = {name: v}
+    if not out:
+        raise ConfigError(f'--set {text!r}: no node has a parameter {name!r}')
+    return out
 
 
 def default_params_file() -> Path:

@@ -23,7 +23,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from .errors import ConfigError
+from .errors import BacklashControlError, ConfigError
 from .params import NODE_SPECS, ParamSpec, validate_node
 
 # Topics of the loop (relative names: a namespace moves the whole bench).
@@ -236,6 +236,10 @@ def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
         node = factory()
     except ConfigError as exc:
         print(f'{executable}: parameter error: {exc}', file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    except BacklashControlError as exc:       # e.g. a drive that cannot be brought up
+        print(f'{executable}: error: {exc}', file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
     try:

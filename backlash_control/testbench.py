@@ -161,20 +161,22 @@ def simulate(config: TestbenchConfig, progress=None) -> Trajectory:
 
 
 def trajectory_from_topics(topics: Mapping[str, list], period: float,
-                           info: dict[str, Any] | None = None) -> Trajectory:
+                           info: dict[str, Any] | None = None, lockstep: bool = True) -> Trajectory:
     """Rebuild the run's columns from the loop's messages, the i-th message of a topic being step i.
 
     ``topics`` maps the loop's topic names to message lists; messages only need the fields of
     sensor_msgs/JointState (``name``, ``position``, ``velocity``, ``effort``) and std_msgs/Float64
     (``data``), so rclpy messages and messages read back from a bag serve alike. Only whole steps
     (every topic present) are kept.
+
+    On the wall clock (``lockstep=False``) the controllers' messages do not belong to a step, so
+    the command column is the torque the bridge applied over each period (the next sample's
+    motor effort) and the estimate and the torque reference are NaN.
     """
     js = topics['joint_states']
-    floats = {c: topics[t] for c, t in (('speed_reference', 'speed_reference'),
-                                        ('load_torque', 'load_torque'),
-                                        ('gear_torque_estimate', 'gear_torque_estimate'),
-                                        ('torque_reference', 'torque_reference'),
-                                        ('motor_torque_command', 'motor_torque_command'))}
+    names = ('speed_reference', 'load_torque', 'gear_torque_estimate', 'torque_reference',
+             'motor_torque_command') if lockstep else ('speed_reference', 'load_torque')
+    floats = {c: topics[c] for c in names}
     n = min([len(js)] + [len(v) for v in floats.values()])
     if n == 0:
         return Trajectory({c: np.zeros(0) for c in COLUMNS}, info or {})
@@ -194,4 +196,9 @@ def trajectory_from_topics(topics: Mapping[str, list], period: float,
             'shaft_torque': eff[:, il]}
     for c, msgs in floats.items():
         cols[c] = np.array([m.data for m in msgs[:n]], dtype=float)
+    if not lockstep:
+        applied = np.append(eff[1:, im], np.nan)
+        cols['motor_torque_command'] = applied
+        cols['gear_torque_estimate'] = np.full(n, np.nan)
+        cols['torque_reference'] = np.full(n, np.nan)
     return Trajectory({c: cols[c] for c in COLUMNS}, info or {})

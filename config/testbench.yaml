@@ -24,7 +24,16 @@
 
 plant:
   ros__parameters:
-    backend: sim                    # sim: lockstep simulation
+    backend: sim                    # sim: lockstep simulation; sim_realtime; cia402
+    speed_limit: 1000.0             # rad/s, a faster joint trips the bridge's fault
+    watchdog_periods: 10            # wall-clock backends: no fresh command for this long -> fault
+    can:                            # backend cia402 (CANopen CiA 402, cyclic synchronous torque)
+      interface: virtual            # python-can interface: socketcan on a bench
+      channel: backlash_vcan        # can0 ...
+      bitrate: 1000000              # bit/s
+      node_id: 1
+      eds_file: ''                  # the drive's EDS; '' = the built-in emulated drive
+      emulate_drive: true           # run the emulated drive on the same bus (no hardware)
     substeps: 10                    # RK4 substeps per control period (the mesh is stiff)
     rigid_gear: false               # true: two-inertia plant without backlash (Fig. 13)
     scenario:

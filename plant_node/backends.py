@@ -35,15 +35,25 @@ class PlantBackend(Protocol):
     def read(self) -> Measurement:
         """The bench's state at the current sample."""
 
-    def write(self, motor_torque: float, load_torque: float) -> None:
-        """Commands for the next period: motor torque (saturated by the drive) and load torque."""
+    def write(self, motor_torque: float, load_torque: float, enabled: bool = True) -> None:
+        """Commands for the next period: motor torque (saturated by the drive) and load torque.
+
+        ``enabled=False``: the bridge is in a fault; the drive must apply no torque.
+        """
+
+    def reset(self) -> None:
+        """Back to normal operation after a fault (the drive's own fault reset, if any)."""
+
+    def faulted(self) -> bool:
+        """True while the drive itself reports a fault."""
 
     def close(self) -> None:
         """Release the hardware (zero torque first)."""
 
 
 class SimBackend:
-    """The simulated bench in lockstep: ``write()`` integrates exactly one period."""
+    """The simulated bench: ``write()`` integrates exactly one period (backends ``sim``, lockstep,
+    and ``sim_realtime``, on the wall clock)."""
 
     def __init__(self, plant: ThreeInertiaPlant, period: float):
         self.plant = plant
@@ -55,11 +65,14 @@ class SimBackend:
                            (s.omega_motor, s.omega_gear, s.omega_load),
                            (self.plant.applied_torque, s.gear_torque, s.shaft_torque))
 
-    def write(self, motor_torque: float, load_torque: float) -> None:
-        self.plant.advance(motor_torque, load_torque, self.period)
+    def write(self, motor_torque: float, load_torque: float, enabled: bool = True) -> None:
+        self.plant.advance(motor_torque if enabled else 0.0, load_torque, self.period)
+
+    def reset(self) -> None:
+        pass
+
+    def faulted(self) -> bool:
+        return False
 
     def close(self) -> None:
         pass
-
-
-BACKENDS = {'sim': SimBackend}

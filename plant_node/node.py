@@ -1,20 +1,31 @@
-"""Node ``plant``: the bench. Publishes ``joint_states``, ``speed_reference``, ``load_torque`` and
-``/clock``; applies ``motor_torque_command``; plays the scenario.
+"""Node ``plant``: the bench or its hardware bridge. Publishes ``joint_states``, ``speed_reference``,
+``load_torque``, ``/clock`` and ``/diagnostics``; applies ``motor_torque_command``; plays the
+scenario; keeps the machine safe whatever the controllers send.
 
-Lockstep (backend ``sim``): the plant publishes sample k, waits for command k, applies it for one
-period, and only then publishes sample k+1 — so one message per topic is in flight and every node
-pairs its inputs by order alone. The run begins when ``~/start`` (std_srvs/Trigger) is called.
-Before each step listed in ``hold_steps`` the plant holds (status ``held``) until ``~/start`` is
-called again: the launcher changes parameters there, so a scheduled retune takes effect exactly at
-that step whatever the DDS latency.
+Backends (parameter ``backend``):
+
+- ``sim`` — lockstep: the plant publishes sample k, waits for command k, applies it for one period,
+  and only then publishes sample k+1, so every node pairs its inputs by order alone.
+- ``sim_realtime`` and ``cia402`` — the wall clock at the control rate, as hardware runs: at each
+  period the plant publishes the sample and applies the latest command it has, fresh or not.
+
+The run begins when ``~/start`` (std_srvs/Trigger) is called. Before each step listed in
+``hold_steps`` a lockstep plant holds (status ``held``) until ``~/start`` is called again: the
+launcher changes parameters there, so a scheduled retune takes effect exactly at that step.
+
+Safety (``plant_node.safety``): torque limit, speed limit, command watchdog, NaN rejection; a fault
+is published on ``/diagnostics`` and in ``testbench_status``, and only ``~/reset_fault`` clears it.
 """
 from __future__ import annotations
 
 import json
-import math
+import statistics
 import sys
+import threading
+import time
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -23,16 +34,18 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
 from backlash_control.errors import InputError
-from backlash_control.params import PLANT
+from backlash_control.params import PLANT, PlantModel
 from backlash_control.ros_common import (JOINT_NAMES, JOINT_STATES, LOAD_TORQUE, LOOP_QOS,
                                          MOTOR_TORQUE_COMMAND, RUN_STATUS, SPEED_REFERENCE,
                                          declare_and_validate, node_main)
 from backlash_control.testbench import ScenarioSignals, build_plant
 
-from .backends import BACKENDS, PlantBackend
+from .backends import PlantBackend, SimBackend
+from .safety import SafetySupervisor
 
 STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DIAGNOSTICS = '/diagnostics'
 
 
 def stamp(step: int, period_ns: int) -> Time:
@@ -41,45 +54,146 @@ def stamp(step: int, period_ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
+def make_backend(p) -> PlantBackend:
+    """The backend the ``backend`` parameter names, from validated plant parameters."""
+    if p['backend'] in ('sim', 'sim_realtime'):
+        return SimBackend(build_plant(p), p['control_period'])
+    from .cia402 import Cia402Backend
+    backend = Cia402Backend(PlantModel.from_params(p), p['control_period'],
+                            interface=p['can.interface'], channel=p['can.channel'],
+                            bitrate=p['can.bitrate'], node_id=p['can.node_id'],
+                            eds_file=p['can.eds_file'], emulate=p['can.emulate_drive'],
+                            substeps=p['substeps'], rigid_gear=p['rigid_gear'])
+    try:
+        backend.enable()
+    except Exception:
+        backend.close()
+        raise
+    return backend
+
+
+def timing_summary(ticks: list[float], lateness: list[float], period: float) -> dict:
+    """Achieved period and jitter (p50/p99/max, s) and missed deadlines of a wall-clock run."""
+    if len(ticks) < 2:
+        return {}
+    periods = sorted(b - a for a, b in zip(ticks, ticks[1:]))
+    late = sorted(lateness)
+
+    def q(xs, f):
+        return xs[min(len(xs) - 1, int(f * len(xs)))]
+    return {'period_target_s': period, 'period_p50_s': q(periods, 0.5),
+            'period_p99_s': q(periods, 0.99), 'period_max_s': periods[-1],
+            'jitter_p50_s': q(late, 0.5), 'jitter_p99_s': q(late, 0.99), 'jitter_max_s': late[-1],
+            'achieved_rate_hz': (len(ticks) - 1) / (ticks[-1] - ticks[0]),
+            'missed_deadlines': sum(1 for x in lateness if x > period),
+            'mean_period_s': statistics.fmean(periods)}
+
+
 class PlantNode(Node):
     def __init__(self, **kwargs):
         super().__init__(PLANT, **kwargs)
         self.params = declare_and_validate(self, PLANT)
         p = self.params
-        self.backend: PlantBackend = BACKENDS[p['backend']](build_plant(p), p['control_period'])
+        self.lockstep = p['backend'] == 'sim'
         self.signals = ScenarioSignals.from_params(p)
-        self.period_ns = round(p['control_period'] * 1e9)
+        self.period = p['control_period']
+        self.period_ns = round(self.period * 1e9)
         self.step = 0
         self.hold_steps = set(p['hold_steps'])
         self.state = 'ready'
-        self.rejected_commands = 0
+        self.safety = SafetySupervisor(
+            p['model.torque_limit'], p['speed_limit'],
+            None if self.lockstep else p['watchdog_periods'] * self.period)
+        self.timing: dict = {}
+        self._latest: float | None = None        # wall-clock backends: the newest command
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._reported_fault: str | None = None
+        self._speeds = (0.0, 0.0, 0.0)             # last measured, for the speed limit
         self.pub_clock = self.create_publisher(Clock, '/clock', LOOP_QOS)
         self.pub_ref = self.create_publisher(Float64, SPEED_REFERENCE, LOOP_QOS)
         self.pub_load = self.create_publisher(Float64, LOAD_TORQUE, LOOP_QOS)
         self.pub_js = self.create_publisher(JointState, JOINT_STATES, LOOP_QOS)
         self.pub_status = self.create_publisher(String, RUN_STATUS, STATUS_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, STATUS_QOS)
+        self.backend: PlantBackend = make_backend(p)
         self.create_subscription(Float64, MOTOR_TORQUE_COMMAND, self.on_command, LOOP_QOS)
         self.create_service(Trigger, '~/start', self.on_start)
+        self.create_service(Trigger, '~/reset_fault', self.on_reset_fault)
+        if not self.lockstep:
+            self.create_timer(0.5, self.publish_diagnostics)
         self.publish_status()
+        self.publish_diagnostics()
         self.get_logger().info(f'backend {p["backend"]}: {self.signals.steps} steps of '
-                               f'{p["control_period"]:g} s, waiting for ~/start')
+                               f'{self.period:g} s, waiting for ~/start')
 
+    # ------------------------------------------------------------------ reporting
     def publish_status(self) -> None:
+        c = self.safety.counters
         self.pub_status.publish(String(data=json.dumps({
             'state': self.state, 'step': self.step, 'steps': self.signals.steps,
-            'rejected_commands': self.rejected_commands})))
+            'backend': self.params['backend'], 'fault': self.safety.fault,
+            'rejected_commands': c.rejected_nonfinite, 'missing_commands': c.missing,
+            'limited_commands': c.limited, 'timing': self.timing})))
 
+    def publish_diagnostics(self) -> None:
+        s = self.safety
+        c = s.counters
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.ERROR if s.fault else DiagnosticStatus.OK,
+            name='plant: safety', hardware_id=self.params['backend'],
+            message=s.fault or 'ok',
+            values=[KeyValue(key=k, value=str(v)) for k, v in (
+                ('step', self.step), ('state', self.state),
+                ('rejected_nonfinite_commands', c.rejected_nonfinite),
+                ('missing_commands', c.missing), ('limited_commands', c.limited),
+                ('faults', '; '.join(c.faults)))])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = stamp(self.step, self.period_ns)
+        self.pub_diag.publish(msg)
+
+    def _report_fault(self) -> None:
+        """Log, publish and put in the status a fault the first time it is seen."""
+        if self.safety.fault and self.safety.fault != self._reported_fault:
+            self._reported_fault = self.safety.fault
+            self.get_logger().error(f'FAULT at step {self.step}: {self.safety.fault}; zero torque '
+                                    'until ~/reset_fault')
+            self.publish_diagnostics()
+            self.publish_status()
+
+    # ------------------------------------------------------------------ services
     def on_start(self, request, response):
         if self.state not in ('ready', 'held'):
             response.success, response.message = False, f'already {self.state}'
             return response
         self.state = 'running'
         self.publish_status()
-        self.publish_sample()
+        if self.lockstep:
+            self.publish_sample()
+        else:
+            self._thread = threading.Thread(target=self._wall_clock_loop, name='plant_loop',
+                                            daemon=True)
+            self._thread.start()
         response.success = True
         response.message = f'running from step {self.step} of {self.signals.steps}'
         return response
 
+    def on_reset_fault(self, request, response):
+        cleared = self.safety.reset()
+        try:
+            self.backend.reset()
+        except Exception as exc:  # noqa: BLE001 - report the drive's refusal
+            response.success, response.message = False, f'drive reset failed: {exc}'
+            return response
+        self._reported_fault = None
+        self.get_logger().info(f'fault reset by request (was: {cleared})')
+        self.publish_diagnostics()
+        self.publish_status()
+        response.success, response.message = True, f'cleared: {cleared}'
+        return response
+
+    # ------------------------------------------------------------------ the loop
     def publish_sample(self) -> None:
         k = self.step
         t = stamp(k, self.period_ns)
@@ -96,20 +210,27 @@ class PlantNode(Node):
         self.pub_js.publish(js)
         self.pub_load.publish(Float64(data=dist))
         self.pub_clock.publish(Clock(clock=t))
+        self._speeds = m.velocities
+
+    def _apply(self, command: float | None) -> None:
+        """One period: the supervisor's torque (or none, in a fault) to the backend."""
+        torque = self.safety.command(command, self._speeds, time.perf_counter())
+        if self.backend.faulted():
+            self.safety.trip('drive fault (statusword)')
+        _, dist = self.signals.at(self.step)
+        self.backend.write(torque, dist, enabled=self.safety.fault is None)
+        self._report_fault()
 
     def on_command(self, msg: Float64) -> None:
+        if not self.lockstep:
+            with self._lock:
+                self._latest = msg.data
+            return
         if self.state != 'running':
             self.get_logger().warning(f'motor_torque_command while {self.state}: ignored')
             return
-        command = msg.data
-        if not math.isfinite(command):
-            self.rejected_commands += 1
-            self.get_logger().error(f'step {self.step}: non-finite command {command!r} '
-                                    'rejected, zero torque applied')
-            command = 0.0
-        _, dist = self.signals.at(self.step)
         try:
-            self.backend.write(command, dist)
+            self._apply(msg.data)
         except InputError as exc:
             self.get_logger().error(f'step {self.step}: {exc}')
             return
@@ -120,11 +241,49 @@ class PlantNode(Node):
         elif self.step < self.signals.steps:
             self.publish_sample()
         else:
-            self.state = 'done'
-            self.publish_status()
-            self.get_logger().info(f'run complete: {self.step} steps')
+            self._finish()
+
+    def _wall_clock_loop(self) -> None:
+        """Wall-clock backends: sample, then the latest fresh command (or none), every period."""
+        ticks, lateness = [], []
+        t0 = time.perf_counter()
+        try:
+            while self.step < self.signals.steps and not self._stop.is_set():
+                deadline = t0 + self.step * self.period
+                delay = deadline - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                now = time.perf_counter()
+                ticks.append(now)
+                lateness.append(max(0.0, now - deadline))
+                self.publish_sample()
+                with self._lock:
+                    command, self._latest = self._latest, None
+                self._apply(command)
+                self.step += 1
+        except Exception as exc:  # noqa: BLE001 - the bridge must report, not die silently
+            self.safety.trip(f'bridge error: {type(exc).__name__}: {exc}')
+            self._report_fault()
+        self.timing = timing_summary(ticks, lateness, self.period)
+        self._finish()
+
+    def _finish(self) -> None:
+        self.state = 'done'
+        self.publish_status()
+        self.publish_diagnostics()
+        extra = ''
+        if self.timing:
+            t = self.timing
+            extra = (f'; achieved {t["achieved_rate_hz"]:.1f} Hz, period p50 '
+                     f'{t["period_p50_s"] * 1e6:.0f} us, jitter p99 {t["jitter_p99_s"] * 1e6:.0f} '
+                     f'us, max {t["jitter_max_s"] * 1e6:.0f} us, missed deadlines '
+                     f'{t["missed_deadlines"]}')
+        self.get_logger().info(f'run complete: {self.step} steps{extra}')
 
     def destroy_node(self):
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
         self.backend.close()
         return super().destroy_node()
 
