@@ -55,6 +55,10 @@ def isolate_environment(env: dict[str, str] | None = None) -> dict[str, str]:
     unless the user chose otherwise (a demo must not talk to the rest of a LAN)."""
     env = dict(os.environ if env is None else env)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    # Fast DDS's shared-memory transport: a participant killed with SIGKILL can leave the others
+    # blocked in publish until its lease expires, which would freeze the bridge exactly when its
+    # watchdog must act. UDP loopback costs no measurable speed here (see README).
+    env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
     return env
 
 
@@ -263,7 +267,7 @@ class TestbenchRun:
         self.work_dir.mkdir(parents=True, exist_ok=True)
         params_file = write_params_file(self.config, self.work_dir / 'params.yaml')
         env = isolate_environment()
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        os.environ.update(env)
         ros_args = ['--ros-args', '--params-file', str(params_file)]
         self.context = rclpy.Context()
         # Python's own SIGINT handling: Ctrl-C raises KeyboardInterrupt here, and the finally
@@ -455,6 +459,9 @@ class TestbenchRun:
         while time.monotonic() < end and not self.status.get('fault'):
             self.executor.spin_once(timeout_sec=0.02)
         fault = self.status.get('fault')
+        end = time.monotonic() + 0.25          # and a little of what follows, for the record
+        while fault and time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
         if fault:
             return (f"\nthe bridge tripped at step {self.status.get('step')}: {fault}; it "
                     "commands zero torque until ~/reset_fault")

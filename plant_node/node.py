@@ -19,6 +19,7 @@ is published on ``/diagnostics`` and in ``testbench_status``, and only ``~/reset
 from __future__ import annotations
 
 import json
+import math
 import statistics
 import sys
 import threading
@@ -72,12 +73,15 @@ def make_backend(p) -> PlantBackend:
     return backend
 
 
-def timing_summary(ticks: list[float], lateness: list[float], period: float) -> dict:
-    """Achieved period and jitter (p50/p99/max, s) and missed deadlines of a wall-clock run."""
+def timing_summary(ticks: list[float], lateness: list[float], period: float,
+                   work: list[float] = ()) -> dict:
+    """Achieved period and jitter (p50/p99/max, s), missed deadlines, and the time one period's
+    work (sample out, command in) took, of a wall-clock run."""
     if len(ticks) < 2:
         return {}
     periods = sorted(b - a for a, b in zip(ticks, ticks[1:]))
     late = sorted(lateness)
+    busy = sorted(work) or [math.nan]
 
     def q(xs, f):
         return xs[min(len(xs) - 1, int(f * len(xs)))]
@@ -86,7 +90,8 @@ def timing_summary(ticks: list[float], lateness: list[float], period: float) -> 
             'jitter_p50_s': q(late, 0.5), 'jitter_p99_s': q(late, 0.99), 'jitter_max_s': late[-1],
             'achieved_rate_hz': (len(ticks) - 1) / (ticks[-1] - ticks[0]),
             'missed_deadlines': sum(1 for x in lateness if x > period),
-            'mean_period_s': statistics.fmean(periods)}
+            'mean_period_s': statistics.fmean(periods),
+            'work_p50_s': q(busy, 0.5), 'work_p99_s': q(busy, 0.99)}
 
 
 class PlantNode(Node):
@@ -172,6 +177,10 @@ class PlantNode(Node):
         if self.lockstep:
             self.publish_sample()
         else:
+            # The loop thread shares the GIL with the executor and, on CAN, python-can's
+            # notifier threads: hand it over every 0.2 ms, not every 5 ms (CPython's default),
+            # or a period can wait a whole switch interval.
+            sys.setswitchinterval(2e-4)
             self._thread = threading.Thread(target=self._wall_clock_loop, name='plant_loop',
                                             daemon=True)
             self._thread.start()
@@ -245,7 +254,7 @@ class PlantNode(Node):
 
     def _wall_clock_loop(self) -> None:
         """Wall-clock backends: sample, then the latest fresh command (or none), every period."""
-        ticks, lateness = [], []
+        ticks, lateness, work = [], [], []
         t0 = time.perf_counter()
         try:
             while self.step < self.signals.steps and not self._stop.is_set():
@@ -260,12 +269,16 @@ class PlantNode(Node):
                 with self._lock:
                     command, self._latest = self._latest, None
                 self._apply(command)
+                work.append(time.perf_counter() - now)
                 self.step += 1
         except Exception as exc:  # noqa: BLE001 - the bridge must report, not die silently
+            if not self.context.ok():
+                return            # shutting down (SIGINT/SIGTERM): nothing left to publish to
             self.safety.trip(f'bridge error: {type(exc).__name__}: {exc}')
             self._report_fault()
-        self.timing = timing_summary(ticks, lateness, self.period)
-        self._finish()
+        self.timing = timing_summary(ticks, lateness, self.period, work)
+        if self.context.ok():
+            self._finish()
 
     def _finish(self) -> None:
         self.state = 'done'

@@ -1,0 +1,153 @@
+"""The hardware bridge over DDS: wall-clock backends, the watchdog, reactions, CiA 402 closing the
+loop. Wall-clock runs are not deterministic; each check states its tolerance."""
+import json
+import os
+import signal
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from backlash_control.bag import read_bag
+
+from conftest import CONFIG, bin_path, children_of, cmdline, wait_for_line
+
+EXE = bin_path('backlash-testbench')
+AT_1KHZ = ['--set', '*.control_period=0.001', '--set', 'gear_torque_observer.bandwidth=2000.0']
+
+
+def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
+    bag = tmp_path / 'bag'
+    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--set', 'plant.backend=sim_realtime',
+                            '--set', 'plant.scenario.duration=20.0', *AT_1KHZ,
+                            '--bag-dir', str(bag)])
+    wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
+    time.sleep(1.5)
+    (victim,) = [p for p in children_of(launcher.pid) if 'gear_torque_compensator' in cmdline(p)]
+    os.kill(victim, signal.SIGKILL)
+    try:
+        _, err = launcher.communicate(timeout=60)
+    except Exception:
+        pytest.fail('the launcher hung after the compensator was killed')
+    assert launcher.returncode != 0
+    assert 'node gear_torque_compensator was killed by SIGKILL during the run' in err
+    assert 'the bridge tripped at step' in err and 'watchdog' in err
+    run = read_bag(bag, topics=['joint_states', 'diagnostics'])
+    faulted = [s for d in run.topics['diagnostics'] for s in d.status if s.level == 2]
+    assert faulted and faulted[0].message.startswith('watchdog')
+    # "no fresh motor_torque_command for X ms (limit 10 ms)": the bridge trips at the first period
+    # past the limit; allow one period and 5 ms of wall-clock lateness on this busy machine.
+    silent_ms = float(faulted[0].message.split(' for ')[1].split(' ms')[0])
+    assert 10.0 < silent_ms <= 10.0 + 1.0 + 5.0, faulted[0].message
+    fault_step = int({v.key: v.value for v in faulted[0].values}['step'])
+    applied = np.array([m.effort[0] for m in run.topics['joint_states']])
+    # effort[k] is the torque applied over the period before sample k
+    assert np.all(applied[fault_step + 1:] == 0.0)
+    assert np.any(applied[:fault_step] != 0.0)
+    assert len(applied) > fault_step + 5                     # recorded past the trip
+
+
+REACTIONS = textwrap.dedent('''
+    import json, sys, time
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    from std_srvs.srv import Trigger
+    from backlash_control.ros_common import LOOP_QOS, make_executor
+    from plant_node.node import STATUS_QOS
+    rclpy.init()
+    node = rclpy.create_node('reactions')
+    ex = make_executor()
+    ex.add_node(node)
+    applied, diags = [], []
+    node.create_subscription(JointState, 'joint_states', lambda m: applied.append(m.effort[0]),
+                             LOOP_QOS)
+    node.create_subscription(DiagnosticArray, '/diagnostics',
+                             lambda m: diags.append(m.status[0]), STATUS_QOS)
+    pub = node.create_publisher(Float64, 'motor_torque_command', LOOP_QOS)
+    start = node.create_client(Trigger, '/plant/start')
+    reset = node.create_client(Trigger, '/plant/reset_fault')
+    def spin(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.002)
+    def call(client):
+        while not client.service_is_ready():
+            spin(0.05)
+        f = client.call_async(Trigger.Request())
+        while not f.done():
+            spin(0.01)
+        return f.result()
+    while pub.get_subscription_count() < 1:
+        spin(0.05)
+    call(start)
+    def feed(value, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            pub.publish(Float64(data=value))
+            spin(0.002)
+    out = {}
+    feed(2.0, 0.3); out['normal'] = applied[-1]
+    feed(float('nan'), 0.005); out['after_nan'] = applied[-1]
+    feed(2.0, 0.2)
+    feed(50.0, 0.3); out['over_limit'] = applied[-1]
+    spin(0.5); out['stale'] = applied[-1]
+    spin(0.6)
+    lvl = lambda s: s.level if isinstance(s.level, int) else ord(s.level)
+    out['diag_fault'] = [(lvl(s), s.message, {v.key: v.value for v in s.values}) for s in diags]
+    r = call(reset); out['reset'] = (r.success, r.message)
+    feed(1.0, 0.6); out['after_reset'] = applied[-1]
+    out['diag_last'] = [(lvl(s), s.message) for s in diags[-3:]]
+    print(json.dumps(out))
+''')
+
+
+def test_nan_over_limit_and_stale_commands(spawn, tmp_path):
+    plant = spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(CONFIG),
+                         '-p', 'plant:backend:=sim_realtime', '-p', 'plant:control_period:=0.002',
+                         '-p', 'plant:scenario.duration:=30.0', '-p', 'plant:watchdog_periods:=25',
+                         '-p', 'plant:scenario.speed_reference:=0.0',
+                         '-p', 'plant:scenario.disturbance_torque:=0.0'])
+    res = spawn.run([sys.executable, '-c', REACTIONS], timeout=120)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out['normal'] == 2.0
+    assert out['after_nan'] == 2.0                       # NaN rejected: the last good one held
+    assert out['over_limit'] == 10.0                     # clipped to the torque limit
+    assert out['stale'] == 0.0                           # 50 ms without a command: watchdog
+    errors = [d for d in out['diag_fault'] if d[0] == 2]
+    assert errors and errors[-1][1].startswith('watchdog')
+    values = errors[-1][2]
+    assert int(values['rejected_nonfinite_commands']) >= 1
+    assert int(values['limited_commands']) >= 10
+    assert out['reset'][0] and 'watchdog' in out['reset'][1]
+    assert out['after_reset'] == 1.0                     # cleared only by the explicit reset
+    assert out['diag_last'][-1] == [0, 'ok']
+    assert plant.poll() is None
+
+
+def _run(spawn, backend):
+    res = spawn.run([EXE, 'run', '--scenario', 'fig17', '--set', f'plant.backend={backend}',
+                     *AT_1KHZ, '--no-record', '--json'], timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(res.stdout)
+
+
+def test_fig17_over_cia402_matches_sim_realtime(spawn):
+    """Both at 1 kHz on the wall clock. Late commands make every such run a little different
+    (seen here: overshoot 13-34 %, dip 3.7-3.9 rad/s), so the tolerance is that spread:
+    the dip within 25 %, the overshoot within 30 points, both loops closed (no fault,
+    the load within 10 % of the reference before the disturbance)."""
+    sim = _run(spawn, 'sim_realtime')
+    can = _run(spawn, 'cia402')
+    for out in (sim, can):
+        assert out['bridge']['fault'] is None
+        assert out['bridge']['timing']['achieved_rate_hz'] > 500
+    a, b = sim['metrics'], can['metrics']
+    assert b['disturbance_dip'] == pytest.approx(a['disturbance_dip'], rel=0.25)
+    assert abs(b['overshoot_pct'] - a['overshoot_pct']) < 30
+    assert b['tooth_impacts'] is None and a['tooth_impacts'] > 0   # the drive cannot see the gear
+    assert can['bridge']['backend'] == 'cia402'

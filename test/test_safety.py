@@ -1,0 +1,126 @@
+"""The bridge's safety supervisor and the CiA 402 drive against the emulated drive (no ROS)."""
+import math
+
+import pytest
+
+from plant_node.safety import SafetySupervisor
+
+
+def test_nonfinite_commands_are_rejected_counted_and_held():
+    s = SafetySupervisor(10.0, 100.0, watchdog_timeout=0.01)
+    assert s.command(2.0, now=0.0) == 2.0
+    for bad in (math.nan, math.inf, -math.inf):
+        assert s.command(bad, now=0.001) == 2.0           # treated as missing: last good held
+    assert s.counters.rejected_nonfinite == 3 and s.counters.missing == 3
+    assert s.fault is None
+
+
+def test_over_limit_commands_are_clipped_and_counted():
+    s = SafetySupervisor(10.0, 100.0, watchdog_timeout=0.01)
+    assert s.command(50.0) == 10.0 and s.command(-1e9) == -10.0
+    assert s.counters.limited == 2 and s.fault is None
+
+
+def test_watchdog_arms_at_the_first_command_and_latches():
+    s = SafetySupervisor(10.0, 100.0, watchdog_timeout=0.010)
+    for k in range(100):                                  # nothing yet: not armed, zero torque
+        assert s.command(None, now=k * 1e-3) == 0.0
+    assert s.fault is None
+    assert s.command(3.0, now=0.100) == 3.0
+    assert s.command(None, now=0.105) == 3.0              # stale but within the timeout: held
+    assert s.command(None, now=0.1115) == 0.0             # 11.5 ms without a command: tripped
+    assert s.fault.startswith('watchdog')
+    assert s.command(4.0, now=0.112) == 0.0               # a fault never clears by itself
+    assert s.command(4.0, now=5.0) == 0.0
+    assert s.reset().startswith('watchdog') and s.fault is None
+    assert s.command(4.0, now=5.001) == 4.0
+
+
+def test_overspeed_trips():
+    s = SafetySupervisor(10.0, 100.0, watchdog_timeout=None)
+    assert s.command(1.0, speeds=(50.0, math.nan, -99.0)) == 1.0
+    assert s.command(1.0, speeds=(101.0, 0.0, 0.0)) == 0.0
+    assert 'overspeed' in s.fault and s.counters.faults == [s.fault]
+
+
+def test_lockstep_supervisor_has_no_watchdog_and_zero_for_missing():
+    s = SafetySupervisor(10.0, 100.0, watchdog_timeout=None)
+    assert s.command(2.0) == 2.0
+    assert s.command(math.nan, now=100.0) == 0.0 and s.fault is None
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError):
+        SafetySupervisor(0.0, 100.0, None)
+    with pytest.raises(ValueError):
+        SafetySupervisor(10.0, 100.0, 0.0)
+
+
+# ------------------------------------------------------------------ CiA 402
+@pytest.fixture
+def drive(model, request):
+    from plant_node.cia402 import Cia402Backend
+    backend = Cia402Backend(model, 1e-3, channel=f'test_{request.node.name[:40]}')
+    yield backend
+    backend.close()
+
+
+def test_cia402_state_machine_reaches_operation_enabled(drive):
+    drive.enable()
+    assert drive.transitions == ['SWITCH ON DISABLED', 'READY TO SWITCH ON', 'SWITCHED ON',
+                                 'OPERATION ENABLED']
+    assert drive.state == 'OPERATION ENABLED'
+    assert drive.emulator.state == 'OPERATION ENABLED' and drive.emulator.mode == 10
+
+
+
+def test_cia402_closes_the_loop_in_cyclic_synchronous_torque(drive, model):
+    import time
+    drive.enable()
+    syncs0 = drive.emulator.syncs
+    for _ in range(100):
+        drive.write(1.0, 0.0)
+        time.sleep(0.002)
+    time.sleep(0.02)
+    m = drive.read()
+    n = drive.emulator.syncs - syncs0
+    assert n == 100
+    assert m.efforts[0] == pytest.approx(1.0, abs=0.01)           # torque actual, per mille
+    assert math.isnan(m.positions[1]) and math.isnan(m.efforts[1])   # gear side not measured
+    s = drive.emulator.plant.state()
+    assert m.velocities[0] == pytest.approx(s.omega_motor, abs=1e-5)  # 2^20 counts per rev
+    assert m.velocities[2] == pytest.approx(s.omega_load, abs=1e-5)
+    assert s.omega_load > 1.0                                      # the bench moved
+
+
+def test_cia402_fault_quick_stop_and_reset(drive):
+    import time
+    drive.enable()
+    drive.emulator.inject_fault()
+    drive.write(1.0, 0.0)
+    time.sleep(0.02)
+    assert drive.faulted() and drive.state == 'FAULT'
+    syncs = drive.emulator.syncs
+    drive.write(5.0, 0.0)
+    time.sleep(0.02)
+    assert drive.emulator.plant.applied_torque == 0.0 and drive.emulator.syncs > syncs
+    drive.reset()
+    assert drive.state == 'OPERATION ENABLED' and not drive.faulted()
+    drive.write(0.0, 0.0, enabled=False)
+    time.sleep(0.02)
+    assert drive.state == 'QUICK STOP ACTIVE'
+    drive.write(3.0, 0.0, enabled=False)
+    time.sleep(0.02)
+    assert drive.emulator.plant.applied_torque == 0.0
+    drive.reset()
+    assert drive.state == 'OPERATION ENABLED'
+
+
+def test_cia402_unreachable_drive_is_a_clear_error(model):
+    from plant_node.cia402 import Cia402Backend, DriveError
+    backend = Cia402Backend(model, 1e-3, channel='test_nobody', emulate=False)
+    try:
+        with pytest.raises(DriveError, match='bring-up failed'):
+            backend.enable(timeout=1.0)
+    finally:
+        backend.close()
