@@ -143,6 +143,9 @@ PLANT_SPECS = (
     ParamSpec('watchdog_periods', 'integer', 'wall-clock backends: watchdog_periods x '
               'control_period of wall time without a fresh finite command (after the first one) '
               'trips the watchdog fault', low=1, high=1000000, default=10, read_only=True),
+    ParamSpec('rt_priority', 'integer', 'wall-clock backends: SCHED_FIFO priority of the plant '
+              'loop thread (1-99; 0: ordinary scheduling); needs CAP_SYS_NICE, else a warning',
+              low=0, high=99, default=0, read_only=True),
     ParamSpec('can.interface', 'string', 'python-can interface (socketcan on a bench, virtual '
               'for the emulated drive)', default='virtual', read_only=True),
     ParamSpec('can.channel', 'string', 'CAN channel (can0 ...)', default='backlash_vcan',
@@ -153,6 +156,9 @@ PLANT_SPECS = (
               default=1, read_only=True),
     ParamSpec('can.eds_file', 'string', "the drive's EDS file ('' for the built-in emulated "
               'drive dictionary)', default='', read_only=True),
+    ParamSpec('can.lockstep', 'bool', 'step the (emulated) drive in lockstep with the '
+              'controllers, one SYNC per command, instead of on the wall clock: deterministic, '
+              'for comparing the CAN path with the simulation', default=False, read_only=True),
     ParamSpec('can.emulate_drive', 'bool', 'start the emulated drive (the simulated bench behind '
               'a CiA 402 object dictionary) on the same bus', default=True, read_only=True),
     ParamSpec('substeps', 'integer', 'RK4 substeps per control period', low=1, high=10000,

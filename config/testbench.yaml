@@ -27,6 +27,7 @@ plant:
     backend: sim                    # sim: lockstep simulation; sim_realtime; cia402
     speed_limit: 1000.0             # rad/s, a faster joint trips the bridge's fault
     watchdog_periods: 10            # wall-clock backends: no fresh command for this long -> fault
+    rt_priority: 0                  # wall-clock backends: SCHED_FIFO priority of the loop (0: off)
     can:                            # backend cia402 (CANopen CiA 402, cyclic synchronous torque)
       interface: virtual            # python-can interface: socketcan on a bench
       channel: backlash_vcan        # can0 ...
@@ -34,6 +35,7 @@ plant:
       node_id: 1
       eds_file: ''                  # the drive's EDS; '' = the built-in emulated drive
       emulate_drive: true           # run the emulated drive on the same bus (no hardware)
+      lockstep: false               # true: one SYNC per command, no wall clock (deterministic)
     substeps: 10                    # RK4 substeps per control period (the mesh is stiff)
     rigid_gear: false               # true: two-inertia plant without backlash (Fig. 13)
     scenario:

@@ -237,8 +237,10 @@ class Cia402Backend:
     def __init__(self, model: PlantModel, period: float, interface: str = 'virtual',
                  channel: str = 'backlash_vcan', bitrate: int = 1_000_000, node_id: int = 1,
                  eds_file: str = '', emulate: bool = True, substeps: int = 10,
-                 rigid_gear: bool = False):
+                 rigid_gear: bool = False, lockstep: bool = False):
         self.period = float(period)
+        self.lockstep = lockstep
+        self._awaiting = False
         self.rated = model.torque_limit
         self.network = canopen.Network()
         self.emulator_network = None
@@ -343,11 +345,25 @@ class Cia402Backend:
         ENABLED for QUICK STOP ACTIVE and applies no torque until :meth:`reset`.
         """
         cw = State402.CW_OPERATION_ENABLED if enabled else State402.CW_QUICK_STOP
+        last = self.drive.tpdo[3]
+        with last.receive_condition:
+            last.is_received = False           # the answer to this SYNC is the next TPDO3
         self._send(cw, motor_torque if enabled else 0.0, load_torque)
         self.network.sync.transmit()
+        self._awaiting = True
 
     def read(self) -> Measurement:
-        """Motor and load encoders and the torque actual; the gear side is not measured (NaN)."""
+        """Motor and load encoders and the torque actual; the gear side is not measured (NaN).
+
+        In lockstep, waits for the drive's answer to the last SYNC (TPDO3 comes last).
+        """
+        if self.lockstep and self._awaiting:
+            last = self.drive.tpdo[3]
+            with last.receive_condition:
+                if not last.is_received and not last.receive_condition.wait_for(
+                        lambda: last.is_received, timeout=1.0):
+                    raise DriveError('CiA 402: no TPDO from the drive within 1 s of SYNC')
+            self._awaiting = False
         v = self.drive.tpdo_values
         tm = v.get(0x6077, 0) * self.rated / 1000.0
         pos = (v.get(0x6064, 0) / COUNTS_PER_RAD, math.nan, v.get(0x2000, 0) / COUNTS_PER_RAD)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import statistics
 import sys
 import threading
@@ -61,6 +62,7 @@ def make_backend(p) -> PlantBackend:
         return SimBackend(build_plant(p), p['control_period'])
     from .cia402 import Cia402Backend
     backend = Cia402Backend(PlantModel.from_params(p), p['control_period'],
+                            lockstep=p['can.lockstep'],
                             interface=p['can.interface'], channel=p['can.channel'],
                             bitrate=p['can.bitrate'], node_id=p['can.node_id'],
                             eds_file=p['can.eds_file'], emulate=p['can.emulate_drive'],
@@ -99,7 +101,7 @@ class PlantNode(Node):
         super().__init__(PLANT, **kwargs)
         self.params = declare_and_validate(self, PLANT)
         p = self.params
-        self.lockstep = p['backend'] == 'sim'
+        self.lockstep = p['backend'] == 'sim' or (p['backend'] == 'cia402' and p['can.lockstep'])
         self.signals = ScenarioSignals.from_params(p)
         self.period = p['control_period']
         self.period_ns = round(self.period * 1e9)
@@ -255,6 +257,13 @@ class PlantNode(Node):
     def _wall_clock_loop(self) -> None:
         """Wall-clock backends: sample, then the latest fresh command (or none), every period."""
         ticks, lateness, work = [], [], []
+        prio = self.params['rt_priority']
+        if prio:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            except (OSError, AttributeError) as exc:
+                self.get_logger().warning(f'rt_priority {prio}: SCHED_FIFO refused ({exc}); '
+                                          'running with ordinary scheduling')
         t0 = time.perf_counter()
         try:
             while self.step < self.signals.steps and not self._stop.is_set():

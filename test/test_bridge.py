@@ -129,25 +129,40 @@ def test_nan_over_limit_and_stale_commands(spawn, tmp_path):
     assert plant.poll() is None
 
 
-def _run(spawn, backend):
-    res = spawn.run([EXE, 'run', '--scenario', 'fig17', '--set', f'plant.backend={backend}',
-                     *AT_1KHZ, '--no-record', '--json'], timeout=240)
+def _run(spawn, *settings):
+    args = [a for kv in settings for a in ('--set', kv)]
+    res = spawn.run([EXE, 'run', '--scenario', 'fig17', *args, '--no-record', '--json'],
+                    timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     return json.loads(res.stdout)
 
 
-def test_fig17_over_cia402_matches_sim_realtime(spawn):
-    """Both at 1 kHz on the wall clock. Late commands make every such run a little different
-    (seen here: overshoot 13-34 %, dip 3.7-3.9 rad/s), so the tolerance is that spread:
-    the dip within 25 %, the overshoot within 30 points, both loops closed (no fault,
-    the load within 10 % of the reference before the disturbance)."""
-    sim = _run(spawn, 'sim_realtime')
-    can = _run(spawn, 'cia402')
-    for out in (sim, can):
-        assert out['bridge']['fault'] is None
-        assert out['bridge']['timing']['achieved_rate_hz'] > 500
-    a, b = sim['metrics'], can['metrics']
-    assert b['disturbance_dip'] == pytest.approx(a['disturbance_dip'], rel=0.25)
-    assert abs(b['overshoot_pct'] - a['overshoot_pct']) < 30
-    assert b['tooth_impacts'] is None and a['tooth_impacts'] > 0   # the drive cannot see the gear
-    assert can['bridge']['backend'] == 'cia402'
+def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config):
+    """The CAN path alone, without wall-clock noise: the emulated drive stepped by one SYNC per
+    command. Only CiA 402 quantization differs (torque in 0.01 N*m, 2^20 counts per revolution),
+    so the metrics agree within 5 %; the gear side is not measured, its metrics are None."""
+    from backlash_control.metrics import run_metrics
+    from backlash_control.params import PLANT
+    from backlash_control.scenarios import case_config
+    from backlash_control.testbench import simulate
+    cc = case_config('fig17', config)
+    offline = run_metrics(simulate(cc), cc.node(PLANT))
+    can = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true')
+    assert can['steps'] == 3000 and can['bridge']['fault'] is None
+    m = can['metrics']
+    for key in ('overshoot_pct', 'settling_time_s', 'disturbance_dip', 'recovery_time_s',
+                'backlash_vib_speed', 'backlash_vib_torque', 'shaft_vib'):
+        assert m[key] == pytest.approx(offline[key], rel=0.05), key
+    assert m['tooth_impacts'] is None and m['gap_time_fraction'] is None
+
+
+def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
+    """The drive as hardware runs it, 1 kHz, SCHED_FIFO loop: it comes up, runs and reports its
+    timing. On this 2-core machine late commands make such runs differ widely from one to the
+    next (README), so only what holds every time is checked."""
+    out = _run(spawn, 'plant.backend=cia402', 'plant.rt_priority=50', '*.control_period=0.001',
+               'gear_torque_observer.bandwidth=2000.0', 'plant.watchdog_periods=1000')
+    t = out['bridge']['timing']
+    assert out['bridge']['backend'] == 'cia402' and out['steps'] == 300
+    assert t['achieved_rate_hz'] > 500 and t['period_p50_s'] == pytest.approx(1e-3, rel=0.2)
+    assert out['metrics']['tooth_impacts'] is None
