@@ -27,6 +27,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/bench_core.py
 	$(PY) bench/bench_ros.py
+	$(PY) bench/bench_bridge.py
 
 docs: $(STAMP)
 	$(BIN)/backlash-testbench reproduce --figures docs > docs/reproduce.txt

@@ -201,13 +201,13 @@ def _describe_exit(code: int | None) -> str:
     return f'exited with code {code}'
 
 
-#: Topics recorded besides the loop: (topic, type, QoS kind).
+#: Topics recorded besides the loop: (topic, type).
 EXTRA_TOPICS = (
-    ('/clock', 'rosgraph_msgs/msg/Clock', 'loop'),
-    ('testbench_status', 'std_msgs/msg/String', 'status'),
-    ('/parameter_events', 'rcl_interfaces/msg/ParameterEvent', 'parameter_events'),
-    ('/rosout', 'rcl_interfaces/msg/Log', 'rosout'),
-    ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'status'),
+    ('/clock', 'rosgraph_msgs/msg/Clock'),
+    ('testbench_status', 'std_msgs/msg/String'),
+    ('/parameter_events', 'rcl_interfaces/msg/ParameterEvent'),
+    ('/rosout', 'rcl_interfaces/msg/Log'),
+    ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray'),
 )
 
 
@@ -320,19 +320,22 @@ class TestbenchRun:
         return {t: {'published': published.get(t), 'received': self.recorder.received[t],
                     'written': written[t]} for t in written}
 
-    def _drain(self, quiet_s: float = 0.1, limit_s: float = 1.0) -> None:
+    def _drain(self, quiet_s: float = 0.1, limit_s: float = 1.0, always: bool = False) -> None:
         """Take in what is still in flight (a run cut short by a signal), until quiet."""
-        if self.recorder is None:
+        if self.recorder is None and not always:
             return
+
+        def received():
+            return sum(len(v) for v in self.raw.values())
         end = time.monotonic() + limit_s
-        last = sum(self.recorder.received.values())
+        last = received()
         quiet_until = time.monotonic() + quiet_s
         while time.monotonic() < min(end, quiet_until):
             try:
                 self.executor.spin_once(timeout_sec=0.02)
             except Exception:  # noqa: BLE001 - a context already shut down has nothing left
                 return
-            now_count = sum(self.recorder.received.values())
+            now_count = received()
             if now_count != last:
                 last, quiet_until = now_count, time.monotonic() + quiet_s
 
@@ -509,10 +512,19 @@ class TestbenchRun:
         last_count, last_change = 0, time.monotonic()
         while True:
             self.executor.spin_once(timeout_sec=0.05)
-            if self.status.get('state') == 'done' and (
-                    all(len(v) >= steps for v in self.raw.values()) if self.lockstep
-                    else len(self.raw['joint_states']) >= self.status.get('step', steps)):
-                return
+            if self.status.get('state') == 'done':
+                if self.lockstep and all(len(v) >= steps for v in self.raw.values()):
+                    return
+                if not self.lockstep:
+                    # On the wall clock nothing waits for the launcher: take what is still in
+                    # flight, then report what did not arrive (the recording check fails then).
+                    self._drain(quiet_s=0.3, limit_s=5.0, always=True)
+                    lost = self.status.get('step', 0) - len(self.raw['joint_states'])
+                    if lost > 0:
+                        self.progress(f'warning: the launcher missed {lost} of '
+                                      f'{self.status.get("step")} samples of this wall-clock '
+                                      'run; its metrics come from a record with gaps')
+                    return
             count = len(self.raw['motor_torque_command'])
             if self.status.get('state') == 'held' and self._next_retune < len(self.retunes):
                 held = self.status['step']

@@ -37,8 +37,9 @@ RUN_STATUS = 'testbench_status'
 JOINT_NAMES = ('motor', 'gear', 'load')
 
 #: Reliable and in order, so no step is lost; transient-local, so a subscriber whose match completes
-#: after the first message still receives it. In lockstep one message per topic is in flight.
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+#: after the first message still receives it. In lockstep one message per topic is in flight; on
+#: the wall clock the depth absorbs a slow reader's hiccups (10 kHz: 0.1 s).
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 

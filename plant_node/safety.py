@@ -72,7 +72,7 @@ class SafetySupervisor:
             if (self.watchdog_timeout is not None and self._last_fresh is not None
                     and now - self._last_fresh > self.watchdog_timeout):
                 self.trip(f'watchdog: no fresh motor_torque_command for '
-                          f'{(now - self._last_fresh) * 1e3:.1f} ms '
+                          f'{(now - self._last_fresh) * 1e3:.3f} ms '
                           f'(limit {self.watchdog_timeout * 1e3:g} ms)')
         else:
             c.commands += 1
