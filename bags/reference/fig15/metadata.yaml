@@ -7,17 +7,20 @@ rosbag2_bagfile_information:
       \    J_motor: 0.0025\n      J_gear: 0.001516\n      J_load: 0.002921\n     \
       \ K_shaft: 39.21\n      c_shaft: 0.0\n      K_gear: 2000.0\n      c_gear: 0.0515\n\
       \      B_motor: 0.0\n      B_load: 0.0\n      backlash: 0.017453292519943295\n\
-      \      torque_limit: 10.0\n    backend: sim\n    substeps: 10\n    rigid_gear:
-      false\n    scenario:\n      speed_reference: 20.0\n      reference_time: 0.0\n\
-      \      disturbance_torque: 1.0\n      disturbance_time: 0.15\n      duration:
-      0.3\ngear_torque_observer:\n  ros__parameters:\n    control_period: 0.0001\n\
-      \    model:\n      J_motor: 0.0025\n      J_gear: 0.001516\n      J_load: 0.002921\n\
+      \      torque_limit: 10.0\n    backend: sim\n    speed_limit: 1000.0\n    watchdog_periods:
+      10\n    rt_priority: 0\n    can:\n      interface: virtual\n      channel: backlash_vcan\n\
+      \      bitrate: 1000000\n      node_id: 1\n      eds_file: ''\n      lockstep:
+      false\n      emulate_drive: true\n    substeps: 10\n    rigid_gear: false\n\
+      \    scenario:\n      speed_reference: 20.0\n      reference_time: 0.0\n   \
+      \   disturbance_torque: 1.0\n      disturbance_time: 0.15\n      duration: 0.3\n\
+      \    hold_steps: []\ngear_torque_observer:\n  ros__parameters:\n    control_period:
+      0.0001\n    model:\n      J_motor: 0.0025\n      J_gear: 0.001516\n      J_load:
+      0.002921\n      K_shaft: 39.21\n      c_shaft: 0.0\n      K_gear: 2000.0\n \
+      \     c_gear: 0.0515\n      B_motor: 0.0\n      B_load: 0.0\n      backlash:
+      0.017453292519943295\n      torque_limit: 10.0\n    bandwidth: 8000.0\n    discretization:
+      zoh\nspeed_controller:\n  ros__parameters:\n    control_period: 0.0001\n   \
+      \ model:\n      J_motor: 0.0025\n      J_gear: 0.001516\n      J_load: 0.002921\n\
       \      K_shaft: 39.21\n      c_shaft: 0.0\n      K_gear: 2000.0\n      c_gear:
-      0.0515\n      B_motor: 0.0\n      B_load: 0.0\n      backlash: 0.017453292519943295\n\
-      \      torque_limit: 10.0\n    bandwidth: 8000.0\n    discretization: zoh\n\
-      speed_controller:\n  ros__parameters:\n    control_period: 0.0001\n    model:\n\
-      \      J_motor: 0.0025\n      J_gear: 0.001516\n      J_load: 0.002921\n   \
-      \   K_shaft: 39.21\n      c_shaft: 0.0\n      K_gear: 2000.0\n      c_gear:
       0.0515\n      B_motor: 0.0\n      B_load: 0.0\n      backlash: 0.017453292519943295\n\
       \      torque_limit: 10.0\n    gains_from_design: true\n    gamma:\n    - 2.5\n\
       \    - 2.0\n    - 2.0\n    adjust_Kd: true\n    Kd_margin: 0.2\n    Kp: 0.0\n\
@@ -29,17 +32,17 @@ rosbag2_bagfile_information:
       0.0\n      backlash: 0.017453292519943295\n      torque_limit: 10.0\n    Kpf:
       0.0\n"
     backlash_control.run: '{"scenario": "fig15", "mode": "processes", "control_period":
-      0.0001, "started": "2026-12-13T10:12:35+0000", "backlash_control": "0.1.0"}'
+      0.0001, "started": "2026-12-13T11:01:08+0000", "backlash_control": "0.1.0"}'
   duration:
     nanoseconds: 299900000
   files:
   - duration:
       nanoseconds: 299900000
-    message_count: 21005
+    message_count: 21007
     path: fig15.mcap
     starting_time:
       nanoseconds_since_epoch: 0
-  message_count: 21005
+  message_count: 21007
   relative_file_paths:
   - fig15.mcap
   ros_distro: rosbags
@@ -397,4 +400,27 @@ rosbag2_bagfile_information:
       type: rcl_interfaces/msg/Log
       type_description_hash: 
         RIHS01_e28ce254ca8abc06abf92773b74602cdbf116ed34fbaf294fb9f81da9f318eac
+  - message_count: 2
+    topic_metadata:
+      name: /diagnostics
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 0
+          sec: 0
+        depth: 0
+        durability: transient_local
+        history: keep_last
+        lifespan:
+          nsec: 0
+          sec: 0
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 0
+          sec: 0
+        reliability: reliable
+      serialization_format: cdr
+      type: diagnostic_msgs/msg/DiagnosticArray
+      type_description_hash: 
+        RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
   version: 9
