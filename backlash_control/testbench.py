@@ -184,7 +184,8 @@ def trajectory_from_topics(topics: Mapping[str, list], period: float,
     try:
         im, ig, il = (order.index(j) for j in ('motor', 'gear', 'load'))
     except ValueError:
-        raise ValueError(f'joint_states must name the joints motor, gear and load, got {order}')
+        raise ValueError(f'joint_states must name the joints motor, gear and load, '
+                         f'got {order}') from None
     pos = np.array([m.position for m in js[:n]], dtype=float)
     vel = np.array([m.velocity for m in js[:n]], dtype=float)
     eff = np.array([m.effort for m in js[:n]], dtype=float)

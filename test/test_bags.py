@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from backlash_control.bag import BagError, read_bag
+from backlash_control.bag import read_bag
 from backlash_control.metrics import run_metrics
 from backlash_control.params import PLANT
 from backlash_control.scenarios import CASE_NAMES, case_config

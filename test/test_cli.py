@@ -6,7 +6,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 
 from backlash_control.metrics import METRIC_KEYS
 

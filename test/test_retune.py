@@ -9,7 +9,7 @@ from backlash_control.pid import PidGains
 from backlash_control.params import CONTROLLER
 from backlash_control.testbench import build_controller, check_controller_change, retune_controller
 
-from conftest import CONFIG, ROOT, assert_same_metrics, bin_path, wait_for_line
+from conftest import CONFIG, ROOT, assert_same_metrics, bin_path
 
 EXE = bin_path('backlash-testbench')
 REFERENCE = ROOT / 'bags' / 'reference' / 'fig16'
