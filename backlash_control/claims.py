@@ -72,55 +72,61 @@ def design_claims(design: Mapping[str, Any]) -> list[Claim]:
     ]
 
 
+def _label(case: str) -> str:
+    return f'Fig. {case[3:]}'
+
+
+def _compared(cid: str, source: str, statement: str, quantity, larger: str, smaller: str,
+              factor: float | None) -> Claim:
+    """The claim that ``larger``'s quantity exceeds ``smaller``'s (at least ``factor`` times)."""
+    name, values = quantity
+    a, b = values[larger], values[smaller]
+    numbers = {larger: _r(a), smaller: _r(b)}
+    if factor is None:
+        return Claim(cid, source, statement,
+                     f'{name} of {_label(larger)} above that of {_label(smaller)}', numbers, a > b)
+    numbers['ratio'] = _r(a / b)
+    return Claim(cid, source, statement,
+                 f'{name} of {_label(larger)} at least {factor:g}x that of {_label(smaller)}',
+                 numbers, a >= factor * b)
+
+
 def experiment_claims(m: Mapping[str, Mapping[str, Any]]) -> list[Claim]:
     """Claims about Figs. 13-17 from the metrics of each case (``m['fig13']`` ...)."""
     out: list[Claim] = []
     need = {'fig13', 'fig14', 'fig15', 'fig16', 'fig17'}
     if not need <= set(m):
         return out
-    v = {k: m[k]['backlash_vib_speed'] for k in need}
-    vt = {k: m[k]['backlash_vib_torque'] for k in need}
-    sh = {k: m[k]['shaft_vib'] for k in need}
+    speed = ('backlash vibration in wm', {k: m[k]['backlash_vib_speed'] for k in need})
+    torque = ('backlash vibration in the applied torque',
+              {k: m[k]['backlash_vib_torque'] for k in need})
+    shaft = ('shaft vibration in wl', {k: m[k]['shaft_vib'] for k in need})
     f13 = m['fig13']
     out.append(Claim(
         'fig13_target', 'Fig. 13', 'without backlash the CDM PID gives the target response',
         'wl settles into the 2 % band before the disturbance, overshoot below 5 %',
         {'settling_time_s': f13['settling_time_s'], 'overshoot_pct': _r(f13['overshoot_pct'])},
         f13['settling_time_s'] is not None and f13['overshoot_pct'] < 5.0))
-    out.append(Claim(
-        'fig14_violent', 'Fig. 14', 'with backlash the same PID vibrates violently',
-        f'backlash vibration of wm at least {FAR_MORE:g}x that of Fig. 13',
-        {'fig14': _r(v['fig14']), 'fig13': _r(v['fig13']), 'ratio': _r(v['fig14'] / v['fig13'])},
-        v['fig14'] >= FAR_MORE * v['fig13']))
-    out.append(Claim(
-        'fig15_less_unstable', 'Fig. 15', 'adjusting Kd alone makes it less unstable than Fig. 14',
-        'backlash vibration of wm below that of Fig. 14',
-        {'fig15': _r(v['fig15']), 'fig14': _r(v['fig14'])}, v['fig15'] < v['fig14']))
-    out.append(Claim(
-        'fig15_not_suppressed', 'Fig. 15', 'but backlash vibration is not sufficiently suppressed',
-        f'backlash vibration of wm still at least {NOT_SUPPRESSED:g}x that of Fig. 13',
-        {'fig15': _r(v['fig15']), 'fig13': _r(v['fig13']), 'ratio': _r(v['fig15'] / v['fig13'])},
-        v['fig15'] >= NOT_SUPPRESSED * v['fig13']))
-    out.append(Claim(
-        'fig16_backlash_suppressed', 'Fig. 16', 'the compensator at Kpf* suppresses backlash vibration',
-        f'backlash vibration of wm at least {SEVERAL_FOLD:g}x below Fig. 15',
-        {'fig16': _r(v['fig16']), 'fig15': _r(v['fig15']), 'ratio': _r(v['fig15'] / v['fig16'])},
-        v['fig15'] >= SEVERAL_FOLD * v['fig16']))
-    out.append(Claim(
-        'fig16_shaft_remains', 'Fig. 16', 'some shaft (two-inertia) vibration remains at Kpf*',
-        'shaft vibration of wl above that of the target, Fig. 13',
-        {'fig16': _r(sh['fig16']), 'fig13': _r(sh['fig13'])}, sh['fig16'] > sh['fig13']))
-    out.append(Claim(
-        'fig17_backlash_larger_speed', 'Fig. 17', 'at Kpf = 0.5 backlash vibration is somewhat larger',
-        'backlash vibration of wm above that of Fig. 16',
-        {'fig17': _r(v['fig17']), 'fig16': _r(v['fig16'])}, v['fig17'] > v['fig16']))
-    out.append(Claim(
-        'fig17_backlash_larger_torque', 'Fig. 17',
-        'at Kpf = 0.5 backlash vibration is somewhat larger (seen in the motor torque)',
-        'backlash vibration of the applied torque above that of Fig. 16',
-        {'fig17': _r(vt['fig17']), 'fig16': _r(vt['fig16'])}, vt['fig17'] > vt['fig16']))
-    out.append(Claim(
-        'fig17_shaft_suppressed', 'Fig. 17', 'at Kpf = 0.5 shaft vibration is well suppressed',
-        'shaft vibration of wl below that of Fig. 16',
-        {'fig17': _r(sh['fig17']), 'fig16': _r(sh['fig16'])}, sh['fig17'] < sh['fig16']))
+    for cid, source, statement, quantity, larger, smaller, factor in (
+            ('fig14_violent', 'Fig. 14', 'with backlash the same PID vibrates violently',
+             speed, 'fig14', 'fig13', FAR_MORE),
+            ('fig15_less_unstable', 'Fig. 15',
+             'adjusting Kd alone makes it less unstable than Fig. 14', speed, 'fig14', 'fig15',
+             None),
+            ('fig15_not_suppressed', 'Fig. 15',
+             'but backlash vibration is not sufficiently suppressed', speed, 'fig15', 'fig13',
+             NOT_SUPPRESSED),
+            ('fig16_backlash_suppressed', 'Fig. 16',
+             'the compensator at Kpf* suppresses backlash vibration', speed, 'fig15', 'fig16',
+             SEVERAL_FOLD),
+            ('fig16_shaft_remains', 'Fig. 16',
+             'some shaft (two-inertia) vibration remains at Kpf*', shaft, 'fig16', 'fig13', None),
+            ('fig17_backlash_larger_speed', 'Fig. 17',
+             'at Kpf = 0.5 backlash vibration is somewhat larger', speed, 'fig17', 'fig16', None),
+            ('fig17_backlash_larger_torque', 'Fig. 17',
+             'at Kpf = 0.5 backlash vibration is somewhat larger (seen in the motor torque)',
+             torque, 'fig17', 'fig16', None),
+            ('fig17_shaft_suppressed', 'Fig. 17',
+             'at Kpf = 0.5 shaft vibration is well suppressed', shaft, 'fig16', 'fig17', None)):
+        out.append(_compared(cid, source, statement, quantity, larger, smaller, factor))
     return out
