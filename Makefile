@@ -30,7 +30,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_bridge.py
 
 docs: $(STAMP)
-	$(BIN)/backlash-testbench reproduce --figures docs > docs/reproduce.txt
+	$(BIN)/backlash-testbench reproduce --sensitivity --figures docs > docs/reproduce.txt
 
 # One small recorded run per paper scenario, kept in the repository (bags/reference/).
 SCENARIOS := fig13 fig14 fig15 fig16 fig17

@@ -245,6 +245,41 @@ def reproduce(config: TestbenchConfig, mode: str = 'offline',
     return report, runs
 
 
+#: What the sensitivity sweep varies: (label, overrides on top of the file).
+SENSITIVITY = (
+    ('as configured', {}),
+    ('observer momentum form', {OBSERVER: {'discretization': 'momentum'}}),
+    ('observer g = 4000 rad/s', {OBSERVER: {'bandwidth': 4000.0}}),
+    ('observer g = 16000 rad/s', {OBSERVER: {'bandwidth': 16000.0}}),
+    ('Tc = 0.2 ms', {n: {'control_period': 2e-4} for n in
+                      (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)}),
+    ('Tc = 0.05 ms', {n: {'control_period': 5e-5} for n in
+                      (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)}),
+    ('mesh damping cg / 2', {n: {'model.c_gear': 0.0515 / 2} for n in
+                             (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)}),
+)
+
+
+def sensitivity(config: TestbenchConfig) -> list[dict]:
+    """The paper's claims under variations of sampling, observer and mesh (offline)."""
+    rows = []
+    for label, overrides in SENSITIVITY:
+        try:
+            cfg = config.with_overrides(overrides)
+        except BacklashControlError as exc:
+            rows.append({'variation': label, 'error': str(exc)})
+            continue
+        d = _design(cfg)
+        metrics = {c.name: run_metrics(simulate(case_config(c.name, cfg)),
+                                       case_config(c.name, cfg).node(PLANT)) for c in CASES}
+        claims = design_claims(d) + experiment_claims(metrics)
+        rows.append({'variation': label, 'Kpf_opt': d['Kpf_opt'],
+                     'reproduced': sum(c.reproduced for c in claims), 'total': len(claims),
+                     'not_reproduced': [c.id for c in claims if not c.reproduced]})
+        _progress(f'sensitivity: {label}: {rows[-1]["reproduced"]} of {len(claims)} claims')
+    return rows
+
+
 def write_figures(config: TestbenchConfig, report: dict, runs: dict, folder) -> None:
     """The README's images: Figs. 7-10, Fig. 9 alone, and one image per experiment."""
     from .plots import plot_design, plot_responses, plot_tradeoff_only
@@ -263,6 +298,8 @@ def write_figures(config: TestbenchConfig, report: dict, runs: dict, folder) -> 
 def cmd_reproduce(args) -> int:
     config = load_config(args.params)
     report, runs = reproduce(config, args.mode, None if args.no_record else Path(args.bag_root))
+    if args.sensitivity:
+        report['sensitivity'] = sensitivity(config)
     if args.plot:
         _plot_runs(runs, config, args.plot)
     if args.figures:
@@ -279,6 +316,12 @@ def cmd_reproduce(args) -> int:
         nums = ', '.join(f'{k}={v}' for k, v in c['numbers'].items() if k != 'polynomial')
         print(f'[{mark}] {c["source"]}: {c["statement"]}\n      check: {c["criterion"]}; {nums}')
     print(f'\n{report["reproduced"]} of {report["claims_total"]} claims reproduced')
+    for row in report.get('sensitivity', []):
+        if 'error' in row:
+            print(f'  {row["variation"]:<30} not run: {row["error"]}')
+        else:
+            print(f'  {row["variation"]:<30} Kpf* {row["Kpf_opt"]:.3f}  {row["reproduced"]:>2} of '
+                  f'{row["total"]} reproduced; not: {", ".join(row["not_reproduced"]) or "-"}')
     return 0
 
 
@@ -413,6 +456,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='over DDS, record each experiment into DIR/<YYYYmmdd-HHMMSS>_<scenario> '
                    '(default: bags)')
     p.add_argument('--no-record', action='store_true', help='over DDS, do not record bags')
+    p.add_argument('--sensitivity', action='store_true',
+                   help='also check the claims offline under other observer settings, control '
+                   'periods and mesh damping')
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser('run', help='run one experiment with the four ROS 2 nodes over DDS')

@@ -67,3 +67,14 @@ def test_reproduce_json_marks_every_claim():
     assert d['claims_total'] == len(d['claims']) >= 12
     for c in d['claims']:
         assert isinstance(c['reproduced'], bool) and c['numbers'] and c['criterion']
+
+
+def test_reproduce_sensitivity_rows():
+    d = json.loads(run('reproduce', '--json', '--sensitivity').stdout)
+    rows = d['sensitivity']
+    assert rows[0]['variation'] == 'as configured'
+    assert rows[0]['reproduced'] == d['reproduced']
+    assert len(rows) >= 5 and all('not_reproduced' in r or 'error' in r for r in rows)
+    # the mesh damping moves Kpf*: the paper's 0.74 depends on it (method.md §3)
+    damped = [r for r in rows if 'damping' in r['variation']][0]
+    assert damped['Kpf_opt'] > rows[0]['Kpf_opt'] + 0.05
