@@ -245,18 +245,19 @@ def reproduce(config: TestbenchConfig, mode: str = 'offline',
     return report, runs
 
 
-#: What the sensitivity sweep varies: (label, overrides on top of the file).
+def _everywhere(name: str, value) -> dict[str, dict[str, Any]]:
+    return {n: {name: value} for n in (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)}
+
+
+#: What the sensitivity sweep varies: (label, overrides for a configuration).
 SENSITIVITY = (
-    ('as configured', {}),
-    ('observer momentum form', {OBSERVER: {'discretization': 'momentum'}}),
-    ('observer g = 4000 rad/s', {OBSERVER: {'bandwidth': 4000.0}}),
-    ('observer g = 16000 rad/s', {OBSERVER: {'bandwidth': 16000.0}}),
-    ('Tc = 0.2 ms', {n: {'control_period': 2e-4} for n in
-                      (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)}),
-    ('Tc = 0.05 ms', {n: {'control_period': 5e-5} for n in
-                      (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)}),
-    ('mesh damping cg / 2', {n: {'model.c_gear': 0.0515 / 2} for n in
-                             (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)}),
+    ('as configured', lambda c: {}),
+    ('observer momentum form', lambda c: {OBSERVER: {'discretization': 'momentum'}}),
+    ('observer g / 2', lambda c: {OBSERVER: {'bandwidth': c.node(OBSERVER)['bandwidth'] / 2}}),
+    ('observer g x 2', lambda c: {OBSERVER: {'bandwidth': c.node(OBSERVER)['bandwidth'] * 2}}),
+    ('Tc x 2', lambda c: _everywhere('control_period', c.control_period * 2)),
+    ('Tc / 2', lambda c: _everywhere('control_period', c.control_period / 2)),
+    ('mesh damping cg / 2', lambda c: _everywhere('model.c_gear', c.model.c_gear / 2)),
 )
 
 
@@ -265,7 +266,7 @@ def sensitivity(config: TestbenchConfig) -> list[dict]:
     rows = []
     for label, overrides in SENSITIVITY:
         try:
-            cfg = config.with_overrides(overrides)
+            cfg = config.with_overrides(overrides(config))
         except BacklashControlError as exc:
             rows.append({'variation': label, 'error': str(exc)})
             continue
