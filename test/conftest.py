@@ -38,13 +38,19 @@ def bin_path(name):
 
 
 class Spawned:
-    """Processes started by one test, each in its own session, all stopped at teardown."""
+    """Processes started by one test, each in its own session, all stopped at teardown.
 
-    def __init__(self, env):
+    They run in ``cwd`` (a temporary folder), so a run's default ``bags/`` lands there, not in
+    the repository.
+    """
+
+    def __init__(self, env, cwd):
         self.env = env
+        self.cwd = cwd
         self.procs = []
 
     def popen(self, args, **kwargs):
+        kwargs.setdefault('cwd', self.cwd)
         p = subprocess.Popen(args, env=self.env, start_new_session=True,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
         self.procs.append(p)
@@ -89,8 +95,8 @@ def ros_env():
 
 
 @pytest.fixture
-def spawn(ros_env):
-    s = Spawned(ros_env)
+def spawn(ros_env, tmp_path_factory):
+    s = Spawned(ros_env, tmp_path_factory.mktemp('cwd'))
     yield s
     s.stop_all()
 

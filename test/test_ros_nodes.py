@@ -31,7 +31,7 @@ def offline(config):
 
 
 def _run(spawn, *args, timeout=240):
-    res = spawn.run([EXE, 'run', *args, '--json'], timeout=timeout)
+    res = spawn.run([EXE, 'run', *args, '--no-record', '--json'], timeout=timeout)
     assert res.returncode == 0, res.stderr[-3000:]
     return json.loads(res.stdout)
 
@@ -141,7 +141,7 @@ def test_colcon_build_and_ros2_run_layout(spawn, tmp_path, offline):
         assert os.access(prefix / 'lib' / 'backlash_control' / exe, os.X_OK), exe
     spawn.env = env
     res = spawn.run([str(prefix / 'lib' / 'backlash_control' / 'backlash-testbench'), 'run',
-                     '--scenario', 'fig13', '--json'], timeout=240)
+                     '--scenario', 'fig13', '--no-record', '--json'], timeout=240)
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout)
     assert out['executables']['plant'] == str(prefix / 'lib' / 'backlash_control' / 'plant_node')
