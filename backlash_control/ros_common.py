@@ -210,14 +210,14 @@ def tool_session(node_name: str):
         rclpy.try_shutdown(context=context)
 
 
-def spin_nodes(nodes: list[Node], until: Callable[[], bool] | None = None) -> None:
-    """Spin ``nodes`` in one executor until shutdown (SIGINT, SIGTERM) or ``until()`` is true."""
+def spin_nodes(nodes: list[Node]) -> None:
+    """Spin ``nodes`` in one executor until shutdown (SIGINT, SIGTERM)."""
     executor = make_executor()
     for n in nodes:
         executor.add_node(n)
     try:
-        while rclpy.ok() and not (until and until()):
-            executor.spin_once(timeout_sec=0.1)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)   # EventsExecutor.spin() busy-waits here
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -244,8 +244,8 @@ def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
         rclpy.try_shutdown()
         return 2
     try:
-        spin_nodes([node], until=getattr(node, 'finished', None))
+        spin_nodes([node])
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    return getattr(node, 'exit_code', 0)
+    return 0

@@ -157,7 +157,7 @@ def simulate(config: TestbenchConfig, progress=None) -> Trajectory:
     info = {'gains': {'Kp': design.gains.Kp, 'Ki': design.gains.Ki, 'Kd': design.gains.Kd,
                       'setpoint_weight': design.gains.setpoint_weight},
             'Kpf': compensator.Kpf, 'rigid_gear': plant.rigid_gear}
-    return Trajectory(rec.finish().columns, info)
+    return rec.finish(info)
 
 
 def trajectory_from_topics(topics: Mapping[str, list], period: float,
