@@ -110,7 +110,9 @@ def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
         traj = simulate(cc)
         loop_wall = time.perf_counter() - t0
     else:
-        result = _run_over_dds(name, cc, mode, bag_dir, compress, retunes)
+        from .launcher import run_recorded
+        result = run_recorded(name, cc, composed=(mode == 'composed'), bag_dir=bag_dir,
+                              compress=compress, retunes=retunes, progress=_progress)
         traj = trajectory_from_topics(result.topics, cc.control_period,
                                       lockstep=cc.node(PLANT)['backend'] == 'sim')
         loop_wall = result.loop_wall_s
@@ -144,46 +146,6 @@ def case_entry(name: str, cc: TestbenchConfig, mode: str, steps: int, metrics: d
             'gains': {'Kp': gains.Kp, 'Ki': gains.Ki, 'Kd': gains.Kd,
                       'setpoint_weight': gains.setpoint_weight},
             'metrics': metrics}
-
-
-def _run_over_dds(name: str, cc: TestbenchConfig, mode: str, bag_dir: Path | None,
-                  compress: bool = False, retunes: Sequence = ()):
-    """The nodes over DDS, recorded: the bag is finalized whatever happens, and checked."""
-    from .bag import META_PARAMS, META_RUN, BagError, BagRecorder
-    from .launcher import params_yaml, run_nodes
-    recorder = None
-    if bag_dir is not None:
-        recorder = BagRecorder(bag_dir, {
-            META_PARAMS: params_yaml(cc),
-            META_RUN: json.dumps({'scenario': name, 'mode': mode,
-                                  'control_period': cc.control_period,
-                                  'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
-                                  'backlash_control': __version__})}, compress=compress)
-    try:
-        result = run_nodes(cc, composed=(mode == 'composed'), progress=_progress,
-                           recorder=recorder, retunes=retunes,
-                           work_dir=None if recorder is None else recorder.path / 'logs')
-    except BaseException:
-        if recorder is not None:
-            recorder.close()
-            _progress(f'the bag holds the run up to this point: {recorder.path}')
-        raise
-    if recorder is None:
-        return result
-    recorder.close()
-    _progress(f'recorded {recorder.path}')
-    lost = []
-    for topic, c in result.recording.items():
-        ok = c['written'] == c['received'] and c['published'] in (None, c['written'])
-        _progress(f'  {topic:<24} published {"-" if c["published"] is None else c["published"]:>6}'
-                  f'  received {c["received"]:>6}  written {c["written"]:>6}'
-                  + ('' if ok else '  MISMATCH'))
-        if not ok:
-            lost.append(topic)
-    if lost:
-        raise BagError(f'{recorder.path}: recording does not match what was published on '
-                       f'{", ".join(lost)}')
-    return result
 
 
 def _names(scenario: str) -> list[str]:

@@ -583,6 +583,53 @@ def run_nodes(config: TestbenchConfig, composed: bool = False, work_dir: Path | 
     return TestbenchRun(config, composed, work_dir, recorder, progress, retunes).run()
 
 
+def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
+                 bag_dir: Path | None = None, compress: bool = False, retunes=(),
+                 progress=None) -> RunResult:
+    """:func:`run_nodes`, recorded into ``bag_dir`` (None: not recorded).
+
+    The bag is finalized whatever happens; afterwards each topic's published, received and
+    written counts are printed and must agree, else :class:`~backlash_control.bag.BagError`.
+    """
+    from . import __version__
+    from .bag import META_PARAMS, META_RUN, BagError, BagRecorder
+    progress = progress or (lambda msg: None)
+    recorder = None
+    if bag_dir is not None:
+        recorder = BagRecorder(bag_dir, {
+            META_PARAMS: params_yaml(config),
+            META_RUN: json.dumps({'scenario': name,
+                                  'mode': 'composed' if composed else 'processes',
+                                  'control_period': config.control_period,
+                                  'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
+                                  'backlash_control': __version__})}, compress=compress)
+    try:
+        result = run_nodes(config, composed=composed, progress=progress, recorder=recorder,
+                           retunes=retunes,
+                           work_dir=None if recorder is None else recorder.path / 'logs')
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+            progress(f'the bag holds the run up to this point: {recorder.path}')
+        raise
+    if recorder is None:
+        return result
+    recorder.close()
+    progress(f'recorded {recorder.path}')
+    lost = []
+    for topic, c in result.recording.items():
+        ok = c['written'] == c['received'] and c['published'] in (None, c['written'])
+        progress(f'  {topic:<24} published {"-" if c["published"] is None else c["published"]:>6}'
+                 f'  received {c["received"]:>6}  written {c["written"]:>6}'
+                 + ('' if ok else '  MISMATCH'))
+        if not ok:
+            lost.append(topic)
+    if lost:
+        raise BagError(f'{recorder.path}: recording does not match what was published on '
+                       f'{", ".join(lost)}')
+    return result
+
+
 def _composed_nodes(context):
     """The same four node classes, in this process."""
     from plant_node.node import PlantNode
