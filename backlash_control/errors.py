@@ -15,3 +15,7 @@ class InputError(BacklashControlError, ValueError):
 
 class DesignError(BacklashControlError, ValueError):
     """The design cannot be carried out for the given plant (for example a non-positive inertia)."""
+
+
+class IdentificationError(BacklashControlError, ValueError):
+    """Recorded data cannot be used for identification (names the bag and what is missing)."""

@@ -173,6 +173,24 @@ PLANT_SPECS = (
               low=0.0),
     ParamSpec('scenario.duration', 'double', 'length of the run', 's', low=0.0, low_open=True,
               high=3600.0),
+    ParamSpec('scenario.excitation.kind', 'string', 'identification excitation: none, chirp '
+              '(log torque sweep), prbs (binary torque sequence), reversal (speed triangle whose '
+              'torque crosses the backlash)', choices=('none', 'chirp', 'prbs', 'reversal'),
+              default='none'),
+    ParamSpec('scenario.excitation.start', 'double', 'time the excitation begins (after the '
+              'speed bias and the preload have settled)', 's', low=0.0, default=0.0),
+    ParamSpec('scenario.excitation.torque_amplitude', 'double', 'chirp/prbs: amplitude of the '
+              'torque added to the command', 'N*m', low=0.0, default=0.0),
+    ParamSpec('scenario.excitation.frequency_low', 'double', 'chirp/prbs: lowest excited '
+              'frequency', 'Hz', low=0.0, low_open=True, default=1.0),
+    ParamSpec('scenario.excitation.frequency_high', 'double', 'chirp/prbs: highest excited '
+              'frequency (below the Nyquist frequency)', 'Hz', low=0.0, low_open=True,
+              default=500.0),
+    ParamSpec('scenario.excitation.speed_amplitude', 'double', 'reversal: amplitude of the speed '
+              'triangle added to the reference', 'rad/s', low=0.0, default=0.0),
+    ParamSpec('scenario.excitation.reversal_period', 'double', 'reversal: period of the speed '
+              'triangle (two torque reversals per period)', 's', low=0.0, low_open=True,
+              default=1.0),
     ParamSpec('hold_steps', 'integer_array', 'steps before which the plant holds until ~/start is '
               'called again (scheduled retunes)', low=1, default=[], read_only=True),
 )
@@ -314,6 +332,18 @@ def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:
             raise ConfigError(
                 f'{source}: {node}.bandwidth: {p["bandwidth"]!r} rad/s must be below the Nyquist '
                 f'rate pi/control_period = {nyquist:.6g} rad/s')
+    if node == PLANT:
+        nyquist_hz = 0.5 / p['control_period']
+        lo, hi = p['scenario.excitation.frequency_low'], p['scenario.excitation.frequency_high']
+        if not lo < hi < nyquist_hz:
+            raise ConfigError(
+                f'{source}: {node}.scenario.excitation: frequency_low {lo!r} Hz < frequency_high '
+                f'{hi!r} Hz < Nyquist frequency {nyquist_hz:g} Hz must hold')
+        if p['scenario.excitation.start'] >= p['scenario.duration'] and \
+                p['scenario.excitation.kind'] != 'none':
+            raise ConfigError(f'{source}: {node}.scenario.excitation.start: '
+                              f'{p["scenario.excitation.start"]!r} s is not before the end of the '
+                              f'run ({p["scenario.duration"]!r} s)')
     if node == CONTROLLER:
         g1, g2, g3 = p['gamma']
         if 1.0 - 1.0 / (g2 * g3) - 1.0 / (g1 * g2) <= 0.0:

@@ -3,11 +3,12 @@
 One step k (t_k = k Tc), in the order the distributed run follows too:
 
 1. the plant reports its state at t_k and the torque Tm[k-1] it applied over the last period;
-2. the scenario gives the speed reference w*[k] and the load torque Td[k];
+2. the scenario gives the speed reference w*[k], the load torque Td[k] and, in an
+   identification experiment, an excitation torque that the bridge adds to the command;
 3. the observer takes wm[k] and Tm[k-1] and estimates T_hat_g[k];
 4. the PID computes Tm*[k] from w*[k] and wm[k];
 5. the compensator pairs Tm*[k] with T_hat_g[k] into the command Tm[k];
-6. the plant applies Tm[k] (saturated) and Td[k] for one period.
+6. the plant applies Tm[k] (plus the excitation, saturated) and Td[k] for one period.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from plant_node.model import ThreeInertiaPlant
 
 from .compensator import GearTorqueCompensator, ideal_gear_torque_ratio
 from .design import ControllerDesign, check_stable, speed_controller_design
+from .excitation import Excitation
 from .observer import GearTorqueObserver
 from .params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, PlantModel, TestbenchConfig
 from .pid import TwoDofPid
@@ -73,7 +75,8 @@ def check_controller_change(p: Mapping[str, Any]) -> None:
 
 @dataclass(frozen=True)
 class ScenarioSignals:
-    """Speed reference and load torque as functions of the step index (exact, no float drift)."""
+    """Speed reference, load torque and excitation as functions of the step index (exact, no
+    float drift)."""
 
     period: float
     speed_reference: float
@@ -81,20 +84,29 @@ class ScenarioSignals:
     disturbance_torque: float
     disturbance_step: int
     steps: int
+    excitation: Excitation | None = None
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any]) -> 'ScenarioSignals':
         """From validated ``plant`` parameters (``scenario.*`` and ``control_period``)."""
         Tc = p['control_period']
+        exc = Excitation.from_params(p)
         return cls(Tc, p['scenario.speed_reference'], round(p['scenario.reference_time'] / Tc),
                    p['scenario.disturbance_torque'], round(p['scenario.disturbance_time'] / Tc),
-                   max(1, round(p['scenario.duration'] / Tc)))
+                   max(1, round(p['scenario.duration'] / Tc)),
+                   None if exc.kind == 'none' else exc)
 
     def at(self, k: int) -> tuple[float, float]:
         """(w*[k] in rad/s, Td[k] in N*m)."""
         ref = self.speed_reference if k >= self.reference_step else 0.0
         dist = self.disturbance_torque if k >= self.disturbance_step else 0.0
+        if self.excitation is not None:
+            ref += self.excitation.speed_offset(k)
         return ref, dist
+
+    def torque_offset(self, k: int) -> float:
+        """Excitation torque (N*m) the bridge adds to the command of period k."""
+        return 0.0 if self.excitation is None else self.excitation.torque(k)
 
 
 #: Columns of a recorded run, one value per step, SI units.
@@ -151,7 +163,7 @@ def simulate(config: TestbenchConfig, progress=None) -> Trajectory:
         rec.add(k * Tc, ref, dist, s.theta_motor, s.omega_motor, s.theta_gear, s.omega_gear,
                 s.theta_load, s.omega_load, s.gear_torque, s.shaft_torque, tm_prev, tg_hat,
                 tm_star, tm_cmd)
-        plant.advance(tm_cmd, dist, Tc)
+        plant.advance(tm_cmd + signals.torque_offset(k), dist, Tc)
         if progress is not None:
             progress(k + 1, signals.steps)
     info = {'gains': {'Kp': design.gains.Kp, 'Ki': design.gains.Ki, 'Kd': design.gains.Kd,

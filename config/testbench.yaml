@@ -44,6 +44,14 @@ plant:
       disturbance_torque: 1.0       # N*m, load disturbance step
       disturbance_time: 0.15        # s
       duration: 0.3                 # s
+      excitation:                   # identification experiments (backlash-testbench excite)
+        kind: none                  # none, chirp, prbs (torque added to the command), reversal
+        start: 0.0                  # s, when it begins (after the bias and preload settle)
+        torque_amplitude: 0.0       # N*m, chirp/prbs
+        frequency_low: 1.0          # Hz, chirp/prbs band
+        frequency_high: 500.0       # Hz
+        speed_amplitude: 0.0        # rad/s, reversal: triangle on the speed reference
+        reversal_period: 1.0        # s, reversal: two torque reversals per period
 
 gear_torque_observer:
   ros__parameters:

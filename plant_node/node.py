@@ -225,6 +225,8 @@ class PlantNode(Node):
 
     def _apply(self, command: float | None) -> None:
         """One period: the supervisor's torque (or none, in a fault) to the backend."""
+        if command is not None:     # the experiment's torque offset; NaN stays NaN (rejected)
+            command = command + self.signals.torque_offset(self.step)
         torque = self.safety.command(command, self._speeds, time.perf_counter())
         if self.backend.faulted():
             self.safety.trip('drive fault (statusword)')
