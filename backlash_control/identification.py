@@ -39,6 +39,8 @@ from .testbench import Trajectory
 
 #: A quantity whose relative standard uncertainty exceeds this is reported as not determined.
 MAX_RELATIVE_STD = 0.10
+#: The load response is fitted where it is within this factor (60 dB) of its peak.
+LOAD_RANGE = 1e-3
 #: Bins whose input amplitude is below this fraction of the band's median are not used.
 MIN_INPUT_FRACTION = 0.05
 
@@ -138,6 +140,16 @@ def measured_response(traj: Trajectory, excitation: Excitation, source: str = ''
         raise IdentificationError(f'{source}: the run carries no excitation '
                                   f'(torque_amplitude {excitation.torque_amplitude:g} N*m)')
     return FrequencyResponse(f[use], Ym[use] / U[use], Yl[use] / U[use], excitation.period, source)
+
+
+def contact_loss(traj: Trajectory, excitation: Excitation) -> float | None:
+    """Fraction of the excitation window with the gear out of contact (zero mesh torque), or
+    None where the bench does not measure the gear torque (a drive)."""
+    first, last = excitation_window(excitation, traj.steps)
+    tg = traj['gear_torque'][first:last]
+    if len(tg) == 0 or not np.all(np.isfinite(tg)):
+        return None
+    return float(np.mean(tg == 0.0))
 
 
 # --------------------------------------------------------------------------- model response
@@ -291,7 +303,7 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
     weight /= np.sqrt(np.mean(weight ** 2))
     # The load response falls as 1/w^3 past the resonance and drowns in leakage; use it where it
     # is within 60 dB of its peak.
-    load_ok = np.abs(Hl) > 1e-3 * np.max(np.abs(Hl))
+    load_ok = np.abs(Hl) > LOAD_RANGE * np.max(np.abs(Hl))
     start_d = {'J_1': start.J_1, **{n: getattr(start, n) for n in _FULL}}
     linear = np.array([n in _LINEAR for n in names])
     scale = np.array([max(1e-3 * math.sqrt(start.K_shaft * start.J_load), 1e-12) if lin else
@@ -326,7 +338,8 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
                              for n, lin in zip(names, linear)]))
 
     def from_log(lv):
-        v = np.exp(lv)
+        with np.errstate(over='ignore'):      # a trial step far out: an infinite residual
+            v = np.exp(lv)
         return np.where(linear, v / scale, np.log(v / np.where(linear, 1.0, scale)))
 
     if np.any(free):
@@ -632,6 +645,12 @@ def identify(experiments: Sequence[Experiment], prior: PlantModel) -> Identifica
                 responses.append(measured_response(e.trajectory, e.excitation, e.source))
             except IdentificationError as exc:
                 notes.append(str(exc))
+                continue
+            lost = contact_loss(e.trajectory, e.excitation)
+            if lost:
+                notes.append(f'{e.source}: the gear was out of contact {lost:.1%} of the window: '
+                             'the linear model does not hold there (raise the preload or lower '
+                             'the torque amplitude)')
         elif kind == 'reversal':
             reversals.append(e)
         else:

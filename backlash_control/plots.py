@@ -134,3 +134,109 @@ def plot_responses(runs: Mapping[str, Trajectory], titles: Mapping[str, str], pa
                        (marks or {}).get(name, ()))
     fig.tight_layout()
     return _save(fig, path)
+
+
+def plot_identification(result, path) -> Path:
+    """Measured against fitted frequency responses (wm/Tm, wl/Tm), and the backlash plateaus."""
+    from .identification import LOAD_RANGE, model_response
+    fit = result.fit
+    rows = 2 if result.backlash else 1
+    fig, axes = plt.subplots(rows, 2, figsize=(13, 4.6 * rows), squeeze=False)
+    if fit is not None:
+        for r in fit.responses:
+            f = r.frequency_hz
+            gm, gl = model_response(fit.model, f, r.period, fit.rigid)
+            used_load = np.abs(r.load) > LOAD_RANGE * np.max(np.abs(r.load))
+            for col, (meas, model, what, used) in enumerate((
+                    (r.motor, gm, 'wm/Tm', np.ones(len(f), bool)),
+                    (r.load, gl, 'wl/Tm', used_load))):
+                ax = axes[0, col]
+                ax.semilogx(f[used], _db(meas[used]), '.', ms=2, alpha=0.5,
+                            label=f'measured ({r.source})')
+                if not np.all(used):
+                    ax.semilogx(f[~used], _db(meas[~used]), '.', ms=2, color='0.75',
+                                label='measured, not fitted (60 dB below the peak)')
+                ax.semilogx(f, _db(model), lw=1.5, label='fitted '
+                            + ('two-inertia' if fit.rigid else 'three-inertia') + ' model')
+                ax.set_title(f'{what}  (dB re 1 rad/s per N*m)')
+                ax.set_xlabel('frequency (Hz)')
+                ax.grid(True, which='both', alpha=0.3)
+                ax.legend(fontsize=8)
+        m = fit.model
+        for ax in axes[0]:
+            for w, lab in ((m.omega_a, 'wa'), (m.omega_r, 'wr')):
+                ax.axvline(w / (2 * np.pi), color='k', ls=':', lw=0.8)
+                ax.annotate(lab, (w / (2 * np.pi), 0.95), xycoords=('data', 'axes fraction'),
+                            fontsize=8)
+    else:
+        for ax in axes[0]:
+            ax.text(0.5, 0.5, 'no chirp or PRBS run', ha='center', transform=ax.transAxes)
+    if result.backlash:
+        ax = axes[1, 0]
+        for b in result.backlash:
+            ax.plot(b.time, b.gap * 1e3, lw=0.8, label=f'thm - thl - Ts/Ks ({b.source})')
+            for t0, t1, level in b.plateaus:
+                ax.hlines(level * 1e3, t0, t1, color='k', lw=2)
+        est = result.estimates['backlash']
+        ax.set_title('backlash: gap coordinate and its plateaus; dtheta = '
+                     + (f'{est.value * 1e3:.3f} +/- {est.std * 1e3:.2g} mrad' if est.determined
+                        else 'not determined'))
+        ax.set_xlabel('time (s)')
+        ax.set_ylabel('mrad')
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+        ax = axes[1, 1]
+        ax.axis('off')
+        lines = [f'{n:<9} ' + (f'{e.value:.5g} +/- {e.std:.2g} {e.unit}' if e.determined
+                               else 'not determined')
+                 for n, e in result.estimates.items()]
+        ax.text(0.0, 1.0, '\n'.join(lines), va='top', family='monospace', fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_sweep(table: dict, parameter: str, path, model: PlantModel | None = None,
+               Kpf_opt: float | None = None) -> Path:
+    """The measured trade-off of a sweep; for a Kpf sweep over the design's Z(Kpf) (Fig. 9)."""
+    x = np.array(table['values'], dtype=float)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 8), sharex=True)
+    series = (('backlash_vib_speed', 'backlash vibration: wm above 600 rad/s (rad/s rms)'),
+              ('backlash_vib_torque', 'backlash vibration: Tm above 600 rad/s (N*m rms)'),
+              ('shaft_vib', 'shaft vibration: wl around wr (rad/s rms)'))
+    for key, label in series:
+        y = np.array([np.nan if v is None else v for v in table[key]], dtype=float)
+        top.plot(x, y, 'o-', label=label)
+    top.set_yscale('log')
+    top.set_title(f'measured on the bench: one recorded run per value of {parameter}')
+    top.grid(True, which='both', alpha=0.3)
+    top.legend(fontsize=8)
+    if 'measured_index' in table:
+        y = np.array([np.nan if v is None else v for v in table['measured_index']], dtype=float)
+        bottom.plot(x, y, 'o-', color='tab:red',
+                    label=f'measured index: backlash x shaft vibration, relative to {x[0]:g}')
+        if np.any(np.isfinite(y)):
+            best = x[int(np.nanargmin(y))]
+            bottom.axvline(best, color='tab:red', ls=':', lw=1)
+            bottom.annotate(f'measured best {best:g}', (best, 0.05),
+                            xycoords=('data', 'axes fraction'), xytext=(5, 0),
+                            textcoords='offset points', color='tab:red')
+    if model is not None:
+        ks = np.linspace(max(0.0, x.min()), min(0.99, x.max()), 300)
+        Z = tradeoff(model, ks)[2]
+        z0 = tradeoff(model, [x[0]])[2][0] if x[0] < 1.0 else Z[0]
+        bottom.plot(ks, Z / z0, lw=2, label=f'design Z(Kpf) (eq. 14), relative to {x[0]:g}')
+        if Kpf_opt is not None:
+            for ax in (top, bottom):
+                ax.axvline(Kpf_opt, color='k', ls='--', lw=1)
+            bottom.annotate(f'Kpf* = {Kpf_opt:.3f}', (Kpf_opt, 0.9),
+                            xycoords=('data', 'axes fraction'), xytext=(5, 0),
+                            textcoords='offset points')
+    if 'measured_index' in table or model is not None:
+        bottom.set_yscale('log')
+        bottom.set_title('the trade-off: measured index over the design\'s Z (Fig. 9)')
+        bottom.legend(fontsize=8)
+        bottom.grid(True, which='both', alpha=0.3)
+    else:
+        bottom.axis('off')
+    bottom.set_xlabel(parameter)
+    return _save(fig, path)
