@@ -5,9 +5,11 @@ Three kinds, each riding on the scenario's speed bias (``scenario.speed_referenc
 friction):
 
 ``chirp``
-    A logarithmic torque sweep from ``frequency_low`` to ``frequency_high`` (Hz) over the excitation
-    window, amplitude ``torque_amplitude`` (N*m), added to the controllers' command by the bridge
-    (a drive's torque offset). Gives the frequency response around the resonances.
+    A logarithmic torque sweep from ``frequency_low`` to ``frequency_high`` (Hz) over the first
+    90 % of the excitation window, amplitude ``torque_amplitude`` (N*m), added to the controllers'
+    command by the bridge (a drive's torque offset); the last 10 % are quiet, so that the ringing
+    of the modes dies out inside the window and its transform holds the whole response. Gives the
+    frequency response around the resonances.
 ``prbs``
     A maximum-length pseudo-random binary sequence of +/- ``torque_amplitude``, bit time about
     1/(2.5 ``frequency_high``), one period at least 1/``frequency_low`` long, repeated.
@@ -77,6 +79,14 @@ class Excitation:
         """Length of the excitation window (s)."""
         return max(0, self.end_step - self.start_step) * self.period
 
+    #: Fraction of a chirp's window left quiet at its end.
+    CHIRP_TAIL = 0.1
+
+    @property
+    def sweep_s(self) -> float:
+        """Length of the chirp's sweep (s): the window less its quiet tail."""
+        return self.window_s * (1.0 - self.CHIRP_TAIL)
+
     @property
     def prbs_period_steps(self) -> int:
         """Steps in one PRBS period (kind ``prbs`` only)."""
@@ -88,7 +98,10 @@ class Excitation:
         if j < 0 or k >= self.end_step:
             return 0.0
         if self.kind == 'chirp':
-            return self.torque_amplitude * math.sin(self._chirp_phase(j * self.period))
+            t = j * self.period
+            if t >= self.sweep_s:
+                return 0.0
+            return self.torque_amplitude * math.sin(self._chirp_phase(t))
         if self.kind == 'prbs':
             return self.torque_amplitude * float(self._prbs[(j // self._prbs_bit) % len(self._prbs)])
         return 0.0
@@ -107,6 +120,6 @@ class Excitation:
         return self.speed_amplitude * (1.0 - 4.0 * abs(phase - 0.5))
 
     def _chirp_phase(self, t: float) -> float:
-        f0, f1, T = self.frequency_low, self.frequency_high, self.window_s
+        f0, f1, T = self.frequency_low, self.frequency_high, self.sweep_s
         rate = math.log(f1 / f0) / T
         return 2.0 * math.pi * f0 * (math.exp(rate * t) - 1.0) / rate

@@ -272,8 +272,18 @@ def _start(features: dict[str, float], prior: PlantModel) -> PlantModel:
         Kg = (J1 - Jm) * wga ** 2
     else:
         Jm, Kg = J1 * prior.J_motor / prior.J_1, prior.K_gear
-    return prior.with_(J_motor=Jm, J_gear=J1 - Jm, J_load=Jl, K_shaft=Ks, K_gear=Kg,
-                       c_shaft=0.0, B_load=0.0, B_motor=0.0)
+    return _sane(prior.with_(J_motor=Jm, J_gear=J1 - Jm, J_load=Jl, K_shaft=Ks, K_gear=Kg,
+                             c_shaft=0.0, B_load=0.0, B_motor=0.0), prior)
+
+
+def _sane(model: PlantModel, prior: PlantModel) -> PlantModel:
+    """``model`` with every non-finite or non-positive stiffness or inertia (features of a
+    response that shows little) replaced by the prior's."""
+    bad = {n: getattr(prior, n) for n in ('J_motor', 'J_gear', 'J_load', 'K_shaft', 'K_gear')
+           if not (math.isfinite(getattr(model, n)) and getattr(model, n) > 0.0)}
+    bad.update({n: getattr(prior, n) for n in ('c_gear', 'c_shaft', 'B_load')
+                if not (math.isfinite(getattr(model, n)) and getattr(model, n) >= 0.0)})
+    return model.with_(**bad) if bad else model
 
 
 def _model_from(names: Sequence[str], values: Sequence[float], base: PlantModel) -> PlantModel:
@@ -289,6 +299,19 @@ def mode_frequencies(model: PlantModel, rigid: bool = False) -> np.ndarray:
     A, _, _ = _linear_model(model, rigid)
     w = np.abs(np.linalg.eigvals(A).imag)
     return np.unique(np.round(w[w > 1e-6], 6))
+
+
+def _solve(fun, x0: np.ndarray, **options) -> np.ndarray:
+    """``scipy.optimize.least_squares`` from ``x0``, kept only if it lowers a finite cost (a
+    response that shows little can leave the model at a point with infinite residuals)."""
+    with np.errstate(all='ignore'):
+        r0 = fun(x0)
+        if not np.all(np.isfinite(r0)):
+            return x0
+        sol = least_squares(fun, x0, **options)
+    if np.all(np.isfinite(sol.fun)) and np.sum(sol.fun ** 2) < np.sum(r0 ** 2):
+        return sol.x
+    return x0
 
 
 def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.ndarray,
@@ -334,18 +357,18 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
     # start at a few per cent of critical, because an undamped model has infinite peaks and the
     # log error around them is all false minima; the magnitude alone first (no phase wraps).
     floor = 0.05 * math.sqrt(start.K_shaft * start.J_load)
-    log_v = np.log(np.array([max(start_d[n], floor) if lin else start_d[n]
-                             for n, lin in zip(names, linear)]))
+    with np.errstate(divide='ignore'):           # a held zero stays zero (log 0 = -inf)
+        log_v = np.log(np.array([max(start_d[n], floor) if lin and n not in fixed else
+                                 start_d[n] for n, lin in zip(names, linear)]))
 
     def from_log(lv):
-        with np.errstate(over='ignore'):      # a trial step far out: an infinite residual
+        with np.errstate(all='ignore'):             # a trial step far out: an inf residual
             v = np.exp(lv)
-        return np.where(linear, v / scale, np.log(v / np.where(linear, 1.0, scale)))
+            return np.where(linear, v / scale, np.log(v / np.where(linear, 1.0, scale)))
 
     if np.any(free):
-        log_v[free] = least_squares(on(free, log_v, from_log, False), log_v[free],
-                                    method='lm').x
-        log_v[free] = least_squares(on(free, log_v, from_log), log_v[free], method='lm').x
+        log_v[free] = _solve(on(free, log_v, from_log, False), log_v[free], method='lm')
+        log_v[free] = _solve(on(free, log_v, from_log), log_v[free], method='lm')
     p = from_log(log_v)
     for i, n in enumerate(names):      # what was held stays exactly as given (zero included)
         if not free[i] and linear[i]:
@@ -354,10 +377,8 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
     # trust region crawls along a bound, so it is capped and kept only if it improves the fit.
     if np.any(free & linear):
         lower = np.where(linear, 0.0, -np.inf)[free]
-        sol = least_squares(on(free, p, lambda q: q), p[free], bounds=(lower, np.inf),
-                            method='trf', max_nfev=50 * int(np.count_nonzero(free)))
-        if np.sum(sol.fun ** 2) < np.sum(residuals(p) ** 2):
-            p[free] = sol.x
+        p[free] = _solve(on(free, p, lambda q: q), p[free], bounds=(lower, np.inf),
+                         method='trf', max_nfev=50 * int(np.count_nonzero(free)))
     fun = residuals(p)
     values = values_of(p)
     # Uncertainty in the coordinates q = log(value) (positive) and value/scale (may be zero):
@@ -368,10 +389,16 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
         up, down = p.copy(), p.copy()
         up[i] += h
         down[i] = max(down[i] - h, 0.0) if linear[i] else down[i] - h
-        jac[:, i] = (residuals(up) - residuals(down)) / (up[i] - down[i])
+        with np.errstate(invalid='ignore'):
+            jac[:, i] = (residuals(up) - residuals(down)) / (up[i] - down[i])
     s2 = float(np.sum(fun ** 2)) / max(1, len(fun) - len(names))
     to_si = np.where(linear, scale, values)
-    cov = np.linalg.pinv(jac.T @ jac) * s2 * np.outer(to_si, to_si)
+    try:
+        if not np.all(np.isfinite(jac)):
+            raise np.linalg.LinAlgError('non-finite Jacobian')
+        cov = np.linalg.pinv(jac.T @ jac) * s2 * np.outer(to_si, to_si)
+    except np.linalg.LinAlgError:       # the data say nothing here: no finite uncertainty
+        cov = np.full((len(names), len(names)), np.inf)
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     return values, std, cov, float(math.sqrt(np.mean(fun ** 2)))
 
@@ -416,9 +443,9 @@ def fit_response(responses: Sequence[FrequencyResponse], prior: PlantModel,
     # The three-inertia start: the two-inertia fit for J1, Jl, Ks, the split and the mesh
     # stiffness from the features (as in the first start).
     ratio = start.J_motor / start.J_1
-    start3 = two.with_(J_motor=ratio * two.J_1, J_gear=(1 - ratio) * two.J_1,
-                       K_gear=start.K_gear * (1 - ratio) * two.J_1 / start.J_gear,
-                       c_gear=prior.c_gear)
+    start3 = _sane(two.with_(J_motor=ratio * two.J_1, J_gear=(1 - ratio) * two.J_1,
+                             K_gear=start.K_gear * (1 - ratio) * two.J_1 / start.J_gear,
+                             c_gear=prior.c_gear), prior)
     # The mesh part with the shaft part held, then everything together.
     values, *_ = _least_squares(_FULL, start3, False, f, Hm, Hl, period,
                                 fixed=('J_load', 'K_shaft', 'c_shaft', 'B_load'))
