@@ -29,8 +29,18 @@ bench: $(STAMP)
 	$(PY) bench/bench_ros.py
 	$(PY) bench/bench_bridge.py
 
+# A worn gear on the simulated bench (more backlash, a softer, less damped mesh), identified from
+# its own recorded experiments, and a Kpf sweep on the nominal bench.
+WORN := --set plant.model.backlash=0.026 --set plant.model.K_gear=1500.0 --set plant.model.c_gear=0.035
 docs: $(STAMP)
 	$(BIN)/backlash-testbench reproduce --sensitivity --figures docs > docs/reproduce.txt
+	rm -rf out/docs-bags
+	$(BIN)/backlash-testbench excite --kind chirp --composed $(WORN) --bag-dir out/docs-bags/chirp
+	$(BIN)/backlash-testbench excite --kind reversal --composed $(WORN) --bag-dir out/docs-bags/reversal
+	$(BIN)/backlash-testbench identify out/docs-bags/chirp out/docs-bags/reversal \
+	  --write-params docs/identified.yaml --plot docs/identify.png > docs/identify.txt
+	$(BIN)/backlash-testbench sweep --param gear_torque_compensator.Kpf --values 0:1:0.05 \
+	  --scenario fig16 --composed --bag-root out/docs-bags --plot docs/sweep.png > docs/sweep.txt
 
 # One small recorded run per paper scenario, kept in the repository (bags/reference/).
 SCENARIOS := fig13 fig14 fig15 fig16 fig17

@@ -332,7 +332,7 @@ def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:
             raise ConfigError(
                 f'{source}: {node}.bandwidth: {p["bandwidth"]!r} rad/s must be below the Nyquist '
                 f'rate pi/control_period = {nyquist:.6g} rad/s')
-    if node == PLANT:
+    if node == PLANT and p['scenario.excitation.kind'] in ('chirp', 'prbs'):
         nyquist_hz = 0.5 / p['control_period']
         lo, hi = p['scenario.excitation.frequency_low'], p['scenario.excitation.frequency_high']
         if not lo < hi < nyquist_hz:

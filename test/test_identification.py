@@ -70,10 +70,13 @@ def test_bad_excitation_parameters_are_named(config):
         config.with_overrides({PLANT: {'scenario.excitation.kind': 'chirp',
                                        'scenario.excitation.frequency_low': 600.0}})
     with pytest.raises(ConfigError, match='Nyquist'):
-        config.with_overrides({PLANT: {'scenario.excitation.frequency_high': 6000.0}})
+        config.with_overrides({PLANT: {'scenario.excitation.kind': 'chirp',
+                                       'scenario.excitation.frequency_high': 6000.0}})
     with pytest.raises(ConfigError, match='excitation.start'):
         config.with_overrides({PLANT: {'scenario.excitation.kind': 'prbs',
                                        'scenario.excitation.start': 5.0}})
+    # a wall-clock bench at 1 kHz runs its scenarios with the (unused) default band
+    config.with_overrides({'plant': {'control_period': 1e-3}})
     with pytest.raises(ConfigError, match='excitation.kind'):
         config.with_overrides({PLANT: {'scenario.excitation.kind': 'sine'}})
 
