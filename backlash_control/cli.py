@@ -445,8 +445,9 @@ def cmd_identify(args) -> int:
         template_text = template.read_text()
     except OSError as exc:
         raise ConfigError(f'{template}: cannot read the template parameter file: {exc}') from None
-    text = identified_params_text(template_text, result, [str(b) for b in args.bags],
-                                  str(template))
+    shown = os.path.relpath(template) if not str(os.path.relpath(template)).startswith('..') \
+        else str(template)
+    text = identified_params_text(template_text, result, [str(b) for b in args.bags], shown)
     identified = load_config(f'{template} (identified)', text=text)
     design = _design(identified)
     missing = [n for n in KPF_NEEDS if not result.estimates[n].determined]

@@ -7,7 +7,8 @@ import time
 import numpy as np
 
 from backlash_control.design import optimal_Kpf, tradeoff
-from backlash_control.params import load_config
+from backlash_control.identification import Experiment, identify
+from backlash_control.params import PLANT, load_config
 from backlash_control.scenarios import CASE_NAMES, case_config
 from backlash_control.testbench import simulate
 
@@ -37,6 +38,14 @@ def main():
     substeps = cfgs[0].node('plant')['substeps']
     print(f'five offline scenarios ({steps} steps, {substeps} RK4 substeps): {t:.2f} s '
           f'({steps / t:,.0f} steps/s; target: a few seconds in all)')
+    chirp = case_config('fig16', config).with_overrides({PLANT: {
+        'scenario.disturbance_torque': 1.0, 'scenario.disturbance_time': 0.0,
+        'scenario.duration': 4.5, 'scenario.excitation.kind': 'chirp',
+        'scenario.excitation.start': 0.5, 'scenario.excitation.torque_amplitude': 0.2,
+        'scenario.excitation.frequency_low': 2.0, 'scenario.excitation.frequency_high': 500.0}})
+    run = Experiment(simulate(chirp), chirp.node(PLANT), 'chirp')
+    t = best_of(lambda: identify([run], model), repeat=3)
+    print(f'identify from a 4 s chirp (2,000 bins, 8-parameter fit, uncertainties): {t:.2f} s')
 
 
 if __name__ == '__main__':
