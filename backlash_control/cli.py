@@ -371,8 +371,8 @@ def _excitation_overrides(args, config: TestbenchConfig) -> dict[str, Any]:
 
 def cmd_excite(args) -> int:
     from .bag import default_bag_dir
-    from .identification import contact_loss
     from .excitation import Excitation
+    from .identification import contact_loss
     config = load_config(args.params)
     overrides = _settings(args.set)
     overrides.setdefault(PLANT, {}).update(_excitation_overrides(args, config))
@@ -432,7 +432,8 @@ KPF_NEEDS = ('J_motor', 'J_gear', 'K_gear', 'c_gear', 'J_load', 'K_shaft')
 
 
 def cmd_identify(args) -> int:
-    from .identification import Experiment, IdentificationError, identified_params_text, identify
+    from .errors import IdentificationError
+    from .identification import Experiment, identified_params_text, identify
     from .params import default_params_file
     experiments, prior = [], None
     for bag in args.bags:

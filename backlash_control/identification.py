@@ -34,7 +34,7 @@ from scipy.signal import savgol_filter
 
 from .errors import IdentificationError
 from .excitation import Excitation
-from .params import PLANT, PlantModel, TestbenchConfig
+from .params import PlantModel
 from .testbench import Trajectory
 
 #: A quantity whose relative standard uncertainty exceeds this is reported as not determined.
@@ -202,7 +202,7 @@ def model_response(model: PlantModel, frequency_hz, period: float,
 #: Fitted parameters of each model (positive ones on a log scale).
 _FULL = ('J_motor', 'J_gear', 'J_load', 'K_shaft', 'K_gear', 'c_gear', 'c_shaft', 'B_load')
 _RIGID = ('J_1', 'J_load', 'K_shaft', 'c_shaft', 'B_load')
-_LINEAR = ('c_shaft', 'B_load')       # may be zero: fitted as scale * p^2 (Levenberg-Marquardt)
+_LINEAR = ('c_shaft', 'B_load')       # may be zero: linear scale, bounded at zero
 
 
 @dataclass
@@ -248,7 +248,7 @@ def _features(fr: FrequencyResponse) -> dict[str, float]:
     low = w < 0.5 * wa if np.isfinite(wa) else np.arange(len(w)) < max(3, len(w) // 50)
     if np.count_nonzero(low) < 3:
         low = np.arange(len(w)) < 3
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide='ignore', invalid='ignore'):
         shape = np.abs(1 - (w / wa) ** 2) / np.abs(1 - (w / wr) ** 2)
     out['J_total'] = float(np.median(shape[low] / jw_mag[low]))
     return out
@@ -413,10 +413,11 @@ def fit_response(responses: Sequence[FrequencyResponse], prior: PlantModel,
                  rigid: bool | None = None) -> ResponseFit:
     """Fit the linear bench to measured responses (see the module docstring).
 
-    First the two-inertia model (J1, Jl, Ks, cs, Bl), which needs only the band around the
-    resonance. Then, when the data reach well past that resonance (``rigid=None``; ``False``
-    forces it), the three-inertia model started from it and from the mesh mode seen in the data;
-    it is kept if it explains the data clearly better (rms log error below 70 %).
+    First the two-inertia model (J1, Jl, Ks, cs, Bl) below the mesh anti-resonance. Then, when
+    the data reach well past the shaft resonance (``rigid=None``; ``False`` forces it), the
+    three-inertia model, started from that fit and the mesh features of the data: the mesh part
+    with the shaft part held first, then everything. It is kept if it explains the data clearly
+    better (rms log error below 70 % of the two-inertia model's on the same bins).
     """
     responses = list(responses)
     main = max(responses, key=lambda r: len(r.frequency_hz))
