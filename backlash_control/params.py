@@ -451,6 +451,8 @@ def parse_setting(text: str) -> dict[str, dict[str, Any]]:
         if spec is None:
             continue
         v = float(value) if spec.kind == 'double' and type(value) is int else value
+        if spec.kind == 'string' and not isinstance(value, str):
+            v = raw.strip()               # a channel '0' or a node name '1' stays text
         out[n] = {name: v}
     if not out:
         raise ConfigError(f'--set {text!r}: no node has a parameter {name!r}')

@@ -3,7 +3,8 @@
     make bench
 
 ``sim_realtime`` with all four nodes as processes, 30 s at 1 kHz and at the paper's 10 kHz,
-with and without a SCHED_FIFO plant loop: achieved rate, period and jitter (lateness against the
+with and without a SCHED_FIFO plant loop, and ``cia402`` at 1 kHz with the emulated drive in the
+bridge's process and in a process of its own: achieved rate, period and jitter (lateness against the
 schedule) p50/p99/max, missed deadlines (ticks later than one period), periods without a fresh
 command, and the time one period's work takes.
 """
@@ -16,12 +17,23 @@ from pathlib import Path
 EXE = Path(sys.executable).parent / 'backlash-testbench'
 
 
-def run(rate_hz, rt_priority, seconds=30.0):
+#: The bridge's backends on the wall clock: the simulated bench, and CiA 402 with the emulated
+#: drive in the bridge's process (virtual bus) or as a process of its own (UDP loopback).
+BACKENDS = {
+    'sim_realtime': ('plant.backend=sim_realtime',),
+    'cia402, drive in-process': ('plant.backend=cia402', 'plant.can.interface=virtual'),
+    'cia402, drive process': ('plant.backend=cia402', 'plant.can.interface=backlash_udp',
+                              'plant.can.channel=0'),
+}
+
+
+def run(rate_hz, rt_priority, seconds=30.0, backend=BACKENDS['sim_realtime']):
     period = 1.0 / rate_hz
     bandwidth = min(8000.0, 0.6 * 3.14159 / period)
+    sets = [a for b in backend for a in ('--set', b)]
     out = subprocess.run(
-        [str(EXE), 'run', '--scenario', 'fig17', '--no-record', '--json',
-         '--set', 'plant.backend=sim_realtime', '--set', f'*.control_period={period!r}',
+        [str(EXE), 'run', '--scenario', 'fig17', '--no-record', '--json', *sets,
+         '--set', f'*.control_period={period!r}',
          '--set', f'gear_torque_observer.bandwidth={bandwidth!r}',
          '--set', f'plant.scenario.duration={seconds!r}', '--set', 'plant.watchdog_periods=1000000',
          '--set', f'plant.rt_priority={rt_priority}'],
@@ -35,20 +47,21 @@ def main():
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', '96')
     seconds = float(os.environ.get('BENCH_BRIDGE_SECONDS', '30'))
-    for rate in (1000, 10000):
-        for prio in (0, 50):
-            r, err = run(rate, prio, seconds)
-            label = f'sim_realtime {rate / 1000:g} kHz, {seconds:g} s, ' + (
-                f'SCHED_FIFO {prio}' if prio else 'ordinary scheduling')
-            if r is None:
-                print(f'{label}: failed: {err}')
-                continue
-            t, b = r['bridge']['timing'], r['bridge']
-            print(f'{label}: achieved {t["achieved_rate_hz"]:,.0f} Hz, period p50 '
-                  f'{t["period_p50_s"] * 1e6:.0f} us p99 {t["period_p99_s"] * 1e6:.0f} us, jitter '
-                  f'p99 {t["jitter_p99_s"] * 1e6:.0f} us max {t["jitter_max_s"] * 1e6:.0f} us, '
-                  f'missed deadlines {t["missed_deadlines"]} of {r["steps"]}, periods without a '
-                  f'fresh command {b["missing_commands"]}, work p50 {t["work_p50_s"] * 1e6:.0f} us')
+    cases = [('sim_realtime', rate, prio) for rate in (1000, 10000) for prio in (0, 50)]
+    cases += [(name, 1000, 50) for name in BACKENDS if name != 'sim_realtime']
+    for name, rate, prio in cases:
+        r, err = run(rate, prio, seconds, BACKENDS[name])
+        label = f'{name} {rate / 1000:g} kHz, {seconds:g} s, ' + (
+            f'SCHED_FIFO {prio}' if prio else 'ordinary scheduling')
+        if r is None:
+            print(f'{label}: failed: {err}')
+            continue
+        t, b = r['bridge']['timing'], r['bridge']
+        print(f'{label}: achieved {t["achieved_rate_hz"]:,.0f} Hz, period p50 '
+              f'{t["period_p50_s"] * 1e6:.0f} us p99 {t["period_p99_s"] * 1e6:.0f} us, jitter '
+              f'p99 {t["jitter_p99_s"] * 1e6:.0f} us max {t["jitter_max_s"] * 1e6:.0f} us, '
+              f'missed deadlines {t["missed_deadlines"]} of {r["steps"]}, periods without a '
+              f'fresh command {b["missing_commands"]}, work p50 {t["work_p50_s"] * 1e6:.0f} us')
 
 
 if __name__ == '__main__':

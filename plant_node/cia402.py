@@ -34,6 +34,9 @@ from backlash_control.params import PlantModel
 from .backends import Measurement
 from .model import ThreeInertiaPlant
 
+#: ``can.interface`` of the two-process bus (:mod:`plant_node.udp_can`): with ``emulate``, the
+#: emulated drive runs as a process of its own.
+UDP_INTERFACE = 'backlash_udp'
 COUNTS_PER_REV = 2 ** 20
 COUNTS_PER_RAD = COUNTS_PER_REV / (2.0 * math.pi)
 CST_MODE = 10      # modes of operation: cyclic synchronous torque
@@ -231,13 +234,14 @@ class Cia402Backend:
     eds_file : str
         The drive's EDS; empty for the built-in dictionary of the emulated drive.
     emulate : bool
-        Start the emulated drive on the same (virtual) bus, in this process.
+        Start the emulated drive on the same bus: in this process on the ``virtual`` bus, as a
+        process of its own on ``backlash_udp`` (channel: this side's UDP port, 0 for any).
     """
 
     def __init__(self, model: PlantModel, period: float, interface: str = 'virtual',
                  channel: str = 'backlash_vcan', bitrate: int = 1_000_000, node_id: int = 1,
                  eds_file: str = '', emulate: bool = True, substeps: int = 10,
-                 rigid_gear: bool = False, lockstep: bool = False):
+                 rigid_gear: bool = False, lockstep: bool = False, rt_priority: int = 0):
         self.period = float(period)
         self.lockstep = lockstep
         self._awaiting = False
@@ -245,9 +249,19 @@ class Cia402Backend:
         self.network = canopen.Network()
         self.emulator_network = None
         self.emulator = None
+        self.emulator_process = None
         try:
-            self.network.connect(interface=interface, channel=channel, bitrate=bitrate,
-                                 receive_own_messages=False)
+            if interface == UDP_INTERFACE:
+                from .udp_can import UdpLoopbackBus
+                self.network = canopen.Network(UdpLoopbackBus(channel if not emulate else '0'))
+                self.network.connect()
+                if emulate:
+                    self._start_emulator_process(model, node_id, substeps, rigid_gear,
+                                                 rt_priority)
+                    emulate = False
+            else:
+                self.network.connect(interface=interface, channel=channel, bitrate=bitrate,
+                                     receive_own_messages=False)
             if emulate:
                 self.emulator_network = canopen.Network()
                 self.emulator_network.connect(interface=interface, channel=channel,
@@ -262,6 +276,25 @@ class Cia402Backend:
             raise DriveError(f'CiA 402: cannot open {interface} channel {channel!r}: {exc}') from None
         self.transitions: list[str] = []
         self._last = None
+
+    def _start_emulator_process(self, model: PlantModel, node_id: int, substeps: int,
+                                rigid_gear: bool, rt_priority: int) -> None:
+        """The emulated drive as a process of its own on the UDP bus; wait for its hello."""
+        import dataclasses
+        import json
+        import subprocess
+        import sys
+        bus = self.network.bus
+        args = [sys.executable, '-m', 'plant_node.emulated_drive', '--peer', str(bus.port),
+                '--node-id', str(node_id), '--period', repr(self.period),
+                '--substeps', str(substeps), '--model',
+                json.dumps(dataclasses.asdict(model)), '--rt-priority', str(rt_priority)]
+        if rigid_gear:
+            args.append('--rigid-gear')
+        # stdin is its lifeline: when this process goes, the pipe closes and the drive exits.
+        self.emulator_process = subprocess.Popen(args, stdin=subprocess.PIPE)
+        if not bus.wait_for_peer(10.0):
+            raise DriveError('CiA 402: the emulated drive process did not start within 10 s')
 
     # -------------------------------------------------------------- bring-up and shutdown
     def enable(self, timeout: float = 5.0) -> None:
@@ -324,6 +357,13 @@ class Cia402Backend:
                     net.disconnect()
                 except Exception:  # noqa: BLE001
                     pass
+        proc = getattr(self, 'emulator_process', None)
+        if proc is not None:
+            proc.stdin.close()
+            try:
+                proc.wait(5.0)
+            except Exception:  # noqa: BLE001 - it must not outlive the bridge
+                proc.kill()
 
     # -------------------------------------------------------------- cyclic exchange
     def _send(self, controlword: int, torque: float, load: float) -> None:

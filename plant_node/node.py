@@ -66,7 +66,8 @@ def make_backend(p) -> PlantBackend:
                             interface=p['can.interface'], channel=p['can.channel'],
                             bitrate=p['can.bitrate'], node_id=p['can.node_id'],
                             eds_file=p['can.eds_file'], emulate=p['can.emulate_drive'],
-                            substeps=p['substeps'], rigid_gear=p['rigid_gear'])
+                            substeps=p['substeps'], rigid_gear=p['rigid_gear'],
+                            rt_priority=p['rt_priority'])
     try:
         backend.enable()
     except Exception:

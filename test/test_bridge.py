@@ -137,23 +137,32 @@ def _run(spawn, *settings):
     return json.loads(res.stdout)
 
 
-def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config):
+@pytest.mark.parametrize('bus', [
+    ('plant.can.interface=virtual',),                          # the drive in the bridge's process
+    ('plant.can.interface=backlash_udp', 'plant.can.channel=0'),   # the drive as a process
+], ids=['in-process', 'drive-process'])
+def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus):
     """The CAN path alone, without wall-clock noise: the emulated drive stepped by one SYNC per
-    command. Only CiA 402 quantization differs (torque in 0.01 N*m, 2^20 counts per revolution),
-    so the metrics agree within 5 %; the gear side is not measured, its metrics are None."""
+    command, in the bridge's process (python-can's virtual bus) or in a process of its own
+    (UDP on the loopback). Only CiA 402 quantization differs (torque in 0.01 N*m, 2^20 counts per
+    revolution), so the metrics agree within 5 %; the gear side is not measured, its metrics are
+    None."""
     from backlash_control.metrics import run_metrics
     from backlash_control.params import PLANT
     from backlash_control.scenarios import case_config
     from backlash_control.testbench import simulate
     cc = case_config('fig17', config)
     offline = run_metrics(simulate(cc), cc.node(PLANT))
-    can = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true')
+    can = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true', *bus)
     assert can['steps'] == 3000 and can['bridge']['fault'] is None
     m = can['metrics']
     for key in ('overshoot_pct', 'settling_time_s', 'disturbance_dip', 'recovery_time_s',
                 'backlash_vib_speed', 'backlash_vib_torque', 'shaft_vib'):
         assert m[key] == pytest.approx(offline[key], rel=0.05), key
     assert m['tooth_impacts'] is None and m['gap_time_fraction'] is None
+    # the drive process went with the bridge
+    assert not [p for p in os.listdir('/proc') if p.isdigit()
+                and 'plant_node.emulated_drive' in cmdline(int(p))]
 
 
 def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
@@ -166,3 +175,31 @@ def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
     assert out['bridge']['backend'] == 'cia402' and out['steps'] == 300
     assert t['achieved_rate_hz'] > 500 and t['period_p50_s'] == pytest.approx(1e-3, rel=0.2)
     assert out['metrics']['tooth_impacts'] is None
+
+
+def test_udp_loopback_bus_carries_frames_between_two_ends():
+    import can
+
+    from plant_node.udp_can import UdpLoopbackBus
+    a = UdpLoopbackBus('0')                          # learns its peer from the hello
+    b = UdpLoopbackBus(f'0:{a.port}')
+    try:
+        with pytest.raises(can.CanOperationError, match='no peer'):
+            a.send(can.Message(arbitration_id=0x80, data=b'', is_extended_id=False))
+        b.hello()
+        assert a.wait_for_peer(2.0)
+        sent = can.Message(arbitration_id=0x201, data=bytes([0x0F, 0, 0xE8, 0x03]),
+                           is_extended_id=False)
+        a.send(sent)
+        got = b.recv(2.0)
+        assert got.arbitration_id == 0x201 and bytes(got.data) == bytes(sent.data)
+        assert not got.is_extended_id and got.dlc == 4
+        b.send(can.Message(arbitration_id=0x1ABCDE, data=b'\x01', is_extended_id=True))
+        back = a.recv(2.0)
+        assert back.is_extended_id and back.arbitration_id == 0x1ABCDE
+        assert a.recv(0.05) is None
+    finally:
+        a.shutdown()
+        b.shutdown()
+    with pytest.raises(ValueError, match='backlash_udp channel'):
+        UdpLoopbackBus('can0')
