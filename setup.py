@@ -28,5 +28,7 @@ setup(
             'speed_controller = backlash_control.controller_node:main',
             'gear_torque_compensator = backlash_control.compensator_node:main',
         ],
+        # python-can finds the two-process bus by its interface name
+        'can.interface': ['backlash_udp = plant_node.udp_can:UdpLoopbackBus'],
     },
 )

@@ -203,3 +203,6 @@ def test_udp_loopback_bus_carries_frames_between_two_ends():
         b.shutdown()
     with pytest.raises(ValueError, match='backlash_udp channel'):
         UdpLoopbackBus('can0')
+    plugin = can.Bus(interface='backlash_udp', channel='0')     # the entry point of setup.py
+    assert isinstance(plugin, UdpLoopbackBus)
+    plugin.shutdown()
