@@ -211,7 +211,9 @@ def test_signal_to_the_launcher_leaves_a_valid_bag(spawn, tmp_path, sig):
     launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--params',
                             str(_long_params(tmp_path)), '--bag-dir', str(bag)])
     wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
-    time.sleep(1.5)
+    # long enough for some hundred steps even across one lost-datagram stall (Fast DDS recovers
+    # a reliable sample at its next heartbeat, up to ~3 s later; seen once in CI)
+    time.sleep(4.0)
     nodes = children_of(launcher.pid)
     launcher.send_signal(sig)
     _, err = launcher.communicate(timeout=60)
@@ -235,7 +237,9 @@ def test_kill_9_of_a_node_leaves_a_readable_bag(spawn, tmp_path):
     launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--params',
                             str(_long_params(tmp_path)), '--bag-dir', str(bag)])
     wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
-    time.sleep(1.5)
+    # long enough for some hundred steps even across one lost-datagram stall (Fast DDS recovers
+    # a reliable sample at its next heartbeat, up to ~3 s later; seen once in CI)
+    time.sleep(4.0)
     (victim,) = [p for p in children_of(launcher.pid) if 'gear_torque_observer' in cmdline(p)]
     os.kill(victim, signal.SIGKILL)
     _, err = launcher.communicate(timeout=60)

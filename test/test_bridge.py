@@ -173,7 +173,9 @@ def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
                'gear_torque_observer.bandwidth=2000.0', 'plant.watchdog_periods=1000')
     t = out['bridge']['timing']
     assert out['bridge']['backend'] == 'cia402' and out['steps'] == 300
-    assert t['achieved_rate_hz'] > 500 and t['period_p50_s'] == pytest.approx(1e-3, rel=0.2)
+    # the mean rate holds; single periods do not (a late tick is followed by quick ones that
+    # catch up with the schedule, so the median period can sit well below 1 ms)
+    assert t['achieved_rate_hz'] == pytest.approx(1000.0, rel=0.2)
     assert out['metrics']['tooth_impacts'] is None
 
 
