@@ -332,18 +332,18 @@ def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:
             raise ConfigError(
                 f'{source}: {node}.bandwidth: {p["bandwidth"]!r} rad/s must be below the Nyquist '
                 f'rate pi/control_period = {nyquist:.6g} rad/s')
-    if node == PLANT and p['scenario.excitation.kind'] in ('chirp', 'prbs'):
+    kind = p.get('scenario.excitation.kind', 'none')
+    if node == PLANT and kind in ('chirp', 'prbs'):
         nyquist_hz = 0.5 / p['control_period']
         lo, hi = p['scenario.excitation.frequency_low'], p['scenario.excitation.frequency_high']
         if not lo < hi < nyquist_hz:
             raise ConfigError(
                 f'{source}: {node}.scenario.excitation: frequency_low {lo!r} Hz < frequency_high '
                 f'{hi!r} Hz < Nyquist frequency {nyquist_hz:g} Hz must hold')
-        if p['scenario.excitation.start'] >= p['scenario.duration'] and \
-                p['scenario.excitation.kind'] != 'none':
-            raise ConfigError(f'{source}: {node}.scenario.excitation.start: '
-                              f'{p["scenario.excitation.start"]!r} s is not before the end of the '
-                              f'run ({p["scenario.duration"]!r} s)')
+    if node == PLANT and kind != 'none' and p['scenario.excitation.start'] >= p['scenario.duration']:
+        raise ConfigError(f'{source}: {node}.scenario.excitation.start: '
+                          f'{p["scenario.excitation.start"]!r} s is not before the end of the run '
+                          f'({p["scenario.duration"]!r} s)')
     if node == CONTROLLER:
         g1, g2, g3 = p['gamma']
         if 1.0 - 1.0 / (g2 * g3) - 1.0 / (g1 * g2) <= 0.0:
