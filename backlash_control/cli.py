@@ -103,18 +103,26 @@ MODES = ('offline', 'processes', 'composed')
 
 def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
              bag_dir: Path | None = None, compress: bool = False,
-             retunes: Sequence = (), overrides: dict | None = None,
-             label: str | None = None, quiet: bool = False) -> tuple[Trajectory, dict]:
+             retunes: Sequence = (), overrides: dict | None = None) -> tuple[Trajectory, dict]:
     """Run one case offline or over DDS (recorded into ``bag_dir`` if given).
 
-    ``overrides`` (``{node: {name: value}}``) apply after the case's own settings; ``label``
-    names the run in the bag and the report (default: the case). Returns the trajectory and its
-    report entry. Both paths use the same core objects, so the metrics agree to rounding.
+    ``overrides`` (``{node: {name: value}}``) apply after the case's own settings. Returns the
+    trajectory and its report entry (see :func:`run_config`).
     """
     cc = case_config(name, config)
     if overrides:
         cc = cc.with_overrides(overrides)
-    name = label or name
+    return run_config(name, cc, mode, bag_dir, compress, retunes)
+
+
+def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
+               bag_dir: Path | None = None, compress: bool = False,
+               retunes: Sequence = (), quiet: bool = False) -> tuple[Trajectory, dict]:
+    """Run one complete configuration ``cc`` offline or over DDS; ``name`` names it in the bag
+    and the report. Both paths use the same core objects, so the metrics agree to rounding.
+
+    ``quiet``: report only what went wrong (a run inside a longer job).
+    """
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
     if mode == 'offline':
@@ -246,8 +254,8 @@ def sensitivity(config: TestbenchConfig) -> list[dict]:
             rows.append({'variation': label, 'error': str(exc)})
             continue
         d = _design(cfg)
-        metrics = {c.name: run_metrics(simulate(case_config(c.name, cfg)),
-                                       case_config(c.name, cfg).node(PLANT)) for c in CASES}
+        metrics = {c.name: run_config(c.name, case_config(c.name, cfg), quiet=True)[1]['metrics']
+                   for c in CASES}
         claims = design_claims(d) + experiment_claims(metrics)
         rows.append({'variation': label, 'Kpf_opt': d['Kpf_opt'],
                      'reproduced': sum(c.reproduced for c in claims), 'total': len(claims),
@@ -381,9 +389,9 @@ def cmd_excite(args) -> int:
     bag_dir = None if args.no_record else Path(args.bag_dir or default_bag_dir(label))
     _progress(f'identification experiment {args.kind} with the {args.scenario} controllers over '
               f'DDS ({mode})' + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
-    traj, entry = run_case(args.scenario, config, mode, bag_dir, overrides=overrides,
-                           label=label)
-    p = case_config(args.scenario, config).with_overrides(overrides).node(PLANT)
+    cc = case_config(args.scenario, config).with_overrides(overrides)
+    traj, entry = run_config(label, cc, mode, bag_dir)
+    p = cc.node(PLANT)
     exc = Excitation.from_params(p)
     summary = {'kind': args.kind, 'bag': entry.get('bag'), 'steps': traj.steps,
                'excitation': {k[len('scenario.'):]: v for k, v in p.items()
@@ -515,19 +523,17 @@ def cmd_sweep(args) -> int:
     config = load_config(args.params)
     values = parse_values(args.values)
     name = get_case(args.scenario).name
-    try:
-        node, pname = args.param.split('.', 1)
-    except ValueError:
+    if '.' not in args.param:
         raise ConfigError(f'--param {args.param!r}: expected NODE.NAME, for example '
-                          'gear_torque_compensator.Kpf') from None
+                          'gear_torque_compensator.Kpf')
+    pname = args.param.split('.', 1)[1]
     base = _settings(args.set)
-    settings = []
-    for v in values:               # all checked before the first run
+    configs = []
+    for v in values:               # all built, hence checked, before the first run
         o = {n: dict(p) for n, p in base.items()}
         for n, p in parse_setting(f'{args.param}={v!r}').items():
             o.setdefault(n, {}).update(p)
-        case_config(name, config).with_overrides(o)
-        settings.append(o)
+        configs.append(case_config(name, config).with_overrides(o))
     mode = 'composed' if args.composed else 'processes'
     stamp = datetime.datetime.now().strftime('%Y%m%d-%H%M%S')
     folder = Path(args.bag_root) / f'{stamp}_sweep_{name}_{pname}'
@@ -535,11 +541,10 @@ def cmd_sweep(args) -> int:
     bar = tqdm(total=len(values), desc=f'sweep {args.param}', unit='run', file=sys.stderr,
                dynamic_ncols=True)
     try:
-        for i, (v, o) in enumerate(zip(values, settings)):
+        for i, (v, cc) in enumerate(zip(values, configs)):
             bar.set_postfix_str(f'{pname}={v:g}')
             bag = None if args.no_record else folder / f'{i:02d}_{pname}_{v:g}'
-            _, entry = run_case(name, config, mode, bag, overrides=o,
-                                label=f'{name}_{pname}_{v:g}', quiet=True)
+            _, entry = run_config(f'{name}_{pname}_{v:g}', cc, mode, bag, quiet=True)
             entry['value'] = v
             entries.append(entry)
             bar.update(1)
