@@ -106,9 +106,9 @@ class Excitation:
             return self.torque_amplitude * float(self._prbs[(j // self._prbs_bit) % len(self._prbs)])
         return 0.0
 
-    def torque_array(self, steps: int) -> np.ndarray:
-        """:meth:`torque` for k = 0 .. steps - 1."""
-        return np.array([self.torque(k) for k in range(steps)])
+    def torque_array(self, stop: int, start: int = 0) -> np.ndarray:
+        """:meth:`torque` for k = start .. stop - 1."""
+        return np.array([self.torque(k) for k in range(start, stop)])
 
     def speed_offset(self, k: int) -> float:
         """Speed (rad/s) added to the speed reference at step k (kind ``reversal``)."""

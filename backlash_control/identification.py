@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -124,7 +125,7 @@ def measured_response(traj: Trajectory, excitation: Excitation, source: str = ''
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(ym)) and np.all(np.isfinite(yl))):
         raise IdentificationError(f'{source}: non-finite samples in the excitation window')
     # The excitation itself (regenerated from the recorded parameters) says which bins carry it.
-    r = np.array([excitation.torque(k) for k in range(first, last)])
+    r = excitation.torque_array(last, first)
     U, Ym, Yl, R = (np.fft.rfft(x - np.mean(x)) for x in (u, ym, yl, r))
     f = np.fft.rfftfreq(n, excitation.period)
     in_band = (f >= excitation.frequency_low) & (f <= excitation.frequency_high)
@@ -616,7 +617,7 @@ class Experiment:
     plant_params: Mapping[str, Any]
     source: str
 
-    @property
+    @cached_property
     def excitation(self) -> Excitation:
         return Excitation.from_params(self.plant_params)
 

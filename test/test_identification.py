@@ -108,15 +108,20 @@ def _offline(config, truth, **scenario):
     return Experiment(simulate(cc), cc.node(PLANT), str(scenario.get('excitation.kind'))), cc
 
 
+def _chirp(config, truth, duration, low=2.0, high=500.0, amplitude=0.2):
+    """:func:`_offline` chirp run, the gear preloaded with 1 N*m."""
+    return _offline(config, truth, **{'disturbance_torque': 1.0, 'duration': duration,
+                                      'excitation.kind': 'chirp',
+                                      'excitation.torque_amplitude': amplitude,
+                                      'excitation.frequency_low': low,
+                                      'excitation.frequency_high': high})
+
+
 def test_measured_response_is_the_sampled_model(config):
     # In contact (preloaded) the bench is linear: the measured response must be the zero-order-
     # hold model of the true plant, which fixes the alignment of torque and speed samples.
     truth = _true_config(config, seed=3)
-    e, cc = _offline(config, truth, **{'disturbance_torque': 1.0, 'duration': 2.5,
-                                       'excitation.kind': 'chirp',
-                                       'excitation.torque_amplitude': 0.2,
-                                       'excitation.frequency_low': 2.0,
-                                       'excitation.frequency_high': 500.0})
+    e, cc = _chirp(config, truth, 2.5)
     fr = measured_response(e.trajectory, e.excitation, 'offline')
     gm, gl = model_response(cc.plant_model, fr.frequency_hz, fr.period)
     err = np.abs(np.log(fr.motor / gm))
@@ -127,22 +132,14 @@ def test_measured_response_is_the_sampled_model(config):
 
 
 def test_too_little_excitation_is_reported_not_guessed(config):
-    narrow, _ = _offline(config, {}, **{'disturbance_torque': 1.0, 'duration': 1.5,
-                                         'excitation.kind': 'chirp',
-                                         'excitation.torque_amplitude': 0.2,
-                                         'excitation.frequency_low': 40.0,
-                                         'excitation.frequency_high': 120.0})
+    narrow, _ = _chirp(config, {}, 1.5, low=40.0, high=120.0)
     res = identify([narrow], config.model)
     for n in ('J_1', 'J_load', 'K_shaft'):
         assert not res.estimates[n].determined and 'anti-resonance' in res.estimates[n].reason
     for n in ('J_motor', 'J_gear', 'K_gear', 'c_gear'):
         assert not res.estimates[n].determined and res.estimates[n].value is None
     assert 'no reversal run' in res.estimates['backlash'].reason
-    low, _ = _offline(config, {}, **{'disturbance_torque': 1.0, 'duration': 2.0,
-                                      'excitation.kind': 'chirp',
-                                      'excitation.torque_amplitude': 0.2,
-                                      'excitation.frequency_low': 2.0,
-                                      'excitation.frequency_high': 60.0})
+    low, _ = _chirp(config, {}, 2.0, high=60.0)
     res = identify([low], config.model)
     assert res.estimates['J_1'].determined and res.estimates['K_shaft'].determined
     assert 'mesh mode' in res.estimates['K_gear'].reason        # not reached below 60 Hz
@@ -161,11 +158,7 @@ def test_too_little_excitation_is_reported_not_guessed(config):
 
 def test_identified_file_replaces_the_design_model_only(config):
     truth = _true_config(config, seed=11)
-    chirp, _ = _offline(config, truth, **{'disturbance_torque': 1.0, 'duration': 2.5,
-                                          'excitation.kind': 'chirp',
-                                          'excitation.torque_amplitude': 0.2,
-                                          'excitation.frequency_low': 2.0,
-                                          'excitation.frequency_high': 500.0})
+    chirp, _ = _chirp(config, truth, 2.5)
     res = identify([chirp], config.model)
     template = yaml.safe_load(CONFIG.read_text())
     template['plant']['ros__parameters']['model'] = {'J_load': truth['model.J_load']}
