@@ -22,6 +22,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from . import interrupts
 from .errors import BacklashControlError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -116,9 +117,13 @@ class BagRecorder:
         self.received[topic] = 0
 
     def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        """One serialized message with its log time (ns)."""
-        self.received[topic] += 1
-        self._writer.write(self._connections[topic], log_time_ns, data)
+        """One serialized message with its log time (ns); a signal waits until it is written."""
+        interrupts.enter()          # the hot path: no context manager
+        try:
+            self.received[topic] += 1
+            self._writer.write(self._connections[topic], log_time_ns, data)
+        finally:
+            interrupts.leave()
 
     def set_custom(self, key: str, value: str) -> None:
         self._writer.set_custom_data(key, value)
@@ -130,10 +135,11 @@ class BagRecorder:
     def close(self) -> dict[str, int]:
         """Write the summary, the index and metadata.yaml; return messages written per topic."""
         if not self.closed:
-            counts = self.written()
-            self._writer.close()
-            self.closed = True
-            self._final = counts
+            with interrupts.atomic():   # a second Ctrl-C must not leave the bag half finalized
+                counts = self.written()
+                self._writer.close()
+                self.closed = True
+                self._final = counts
         return self._final
 
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import math
 import os
 import sys
@@ -16,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from . import __version__
+from . import __version__, interrupts
 from .claims import design_claims, experiment_claims
 from .design import design_summary, speed_controller_design
 from .errors import BacklashControlError, ConfigError
@@ -824,14 +823,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _terminate(signum, frame):
-    raise SystemExit(128 + signum)   # unwinds like Ctrl-C: nodes stopped, bag finalized
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    signal.signal(signal.SIGTERM, _terminate)
+    interrupts.install()         # Ctrl-C and SIGTERM unwind: nodes stopped, bag finalized
     try:
         return args.func(args)
     except BacklashControlError as exc:

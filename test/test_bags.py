@@ -304,3 +304,24 @@ def test_replay_errors(tmp_path):
     res = subprocess.run([EXE, 'replay', str(tmp_path / 'none')], capture_output=True, text=True,
                          timeout=60)
     assert res.returncode == 2 and 'no such bag' in res.stderr
+
+
+def test_a_signal_waits_for_the_section_it_arrives_in():
+    """SIGTERM inside a bag write ends the command after the write, never inside it."""
+    from backlash_control import interrupts
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    interrupts.install()
+    done = []
+    try:
+        with pytest.raises(SystemExit) as exit_:
+            with interrupts.atomic():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)                    # the handler has run by now: deferred
+                done.append('the rest of the write')
+        assert done and exit_.value.code == 128 + signal.SIGTERM
+        with pytest.raises(KeyboardInterrupt):     # outside a section: at once
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+    finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
