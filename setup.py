@@ -1,14 +1,14 @@
 """ament_python package `backlash_control` (builds with colcon, installs with pip)."""
 from glob import glob
 
-from setuptools import setup
+from setuptools import find_packages, setup
 
 PACKAGE = 'backlash_control'
 
 setup(
     name=PACKAGE,
     version='0.1.0',
-    packages=[PACKAGE, 'plant_node'],
+    packages=find_packages(include=[PACKAGE, PACKAGE + '.*', 'plant_node']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
@@ -24,9 +24,9 @@ setup(
         'console_scripts': [
             'backlash-testbench = backlash_control.cli:main',
             'plant_node = plant_node.node:main',
-            'gear_torque_observer = backlash_control.observer_node:main',
-            'speed_controller = backlash_control.controller_node:main',
-            'gear_torque_compensator = backlash_control.compensator_node:main',
+            'gear_torque_observer = backlash_control.ros.observer_node:main',
+            'speed_controller = backlash_control.ros.controller_node:main',
+            'gear_torque_compensator = backlash_control.ros.compensator_node:main',
         ],
         # python-can finds the two-process bus by its interface name
         'can.interface': ['backlash_udp = plant_node.udp_can:UdpLoopbackBus'],

@@ -6,11 +6,11 @@ import time
 
 import numpy as np
 
-from backlash_control.design import optimal_Kpf, tradeoff
-from backlash_control.identification import Experiment, identify
+from backlash_control.core.design import optimal_Kpf, tradeoff
+from backlash_control.core.identification import Experiment, identify
 from backlash_control.params import PLANT, load_config
-from backlash_control.scenarios import CASE_NAMES, case_config
-from backlash_control.testbench import simulate
+from backlash_control.params.scenarios import CASE_NAMES, case_config
+from backlash_control.params.wiring import simulate
 
 
 def best_of(fn, repeat=5):

@@ -20,11 +20,12 @@ from pathlib import Path
 ECHO = r'''
 import rclpy
 from std_msgs.msg import Float64
-from backlash_control.ros_common import LOOP_QOS, make_executor
+from backlash_control.ros.block_node import make_executor
+from backlash_control.ros.interfaces import LOOP_QOS
 rclpy.init()
 node = rclpy.create_node('bench_echo')
-pub = node.create_publisher(Float64, 'pong', LOOP_QOS)
-node.create_subscription(Float64, 'ping', lambda m: pub.publish(m), LOOP_QOS)
+pub = node.create_publisher(Float64, 'pong', LOOP_QOS.to_rclpy())
+node.create_subscription(Float64, 'ping', lambda m: pub.publish(m), LOOP_QOS.to_rclpy())
 ex = make_executor()
 ex.add_node(node)
 try:
@@ -39,14 +40,15 @@ def one_hop_latency(n=3000):
     import rclpy
     from std_msgs.msg import Float64
 
-    from backlash_control.ros_common import LOOP_QOS, make_executor
+    from backlash_control.ros.block_node import make_executor
+    from backlash_control.ros.interfaces import LOOP_QOS
     echo = subprocess.Popen([sys.executable, '-c', ECHO], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     rclpy.init()
     node = rclpy.create_node('bench_ping')
     got = []
-    pub = node.create_publisher(Float64, 'ping', LOOP_QOS)
-    node.create_subscription(Float64, 'pong', lambda m: got.append(time.perf_counter()), LOOP_QOS)
+    pub = node.create_publisher(Float64, 'ping', LOOP_QOS.to_rclpy())
+    node.create_subscription(Float64, 'pong', lambda m: got.append(time.perf_counter()), LOOP_QOS.to_rclpy())
     ex = make_executor()
     ex.add_node(node)
     try:
@@ -86,7 +88,7 @@ def recorder_throughput():
 
     from rosbags.rosbag2 import Reader
 
-    from backlash_control.bag import BagRecorder
+    from backlash_control.tools.bag import BagRecorder
     ref = Path(__file__).resolve().parent.parent / 'bags' / 'reference' / 'fig16'
     with Reader(ref) as reader:
         conns = [(c.topic, c.msgtype) for c in reader.connections]

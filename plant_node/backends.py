@@ -1,4 +1,4 @@
-"""Plant backends: what ``plant_node`` talks to — the simulated bench now, a drive later.
+"""Plant backends: what ``plant_node`` talks to — the simulated bench or a CiA 402 drive.
 
 The split follows ros2_control's hardware interface: ``read()`` returns what the sensors say at the
 current sample, ``write()`` hands over the commands for the next period. A backend owns the period;
@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from .model import ThreeInertiaPlant
+from backlash_control.core.plant import ThreeInertiaPlant
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,10 @@ class PlantBackend(Protocol):
 
     def close(self) -> None:
         """Release the hardware (zero torque first)."""
+
+
+#: Backends on the wall clock (the others are stepped in lockstep by the controllers).
+WALL_CLOCK_BACKENDS = ('sim_realtime', 'cia402')
 
 
 class SimBackend:

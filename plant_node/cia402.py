@@ -1,224 +1,29 @@
-"""CANopen CiA 402 servo drive in cyclic synchronous torque mode, with the ``canopen`` and
-``python-can`` libraries — and an emulated drive (the simulated bench behind a CiA 402 object
-dictionary) for tests and for trying the bridge without hardware.
+"""CANopen CiA 402 servo drive in cyclic synchronous torque mode, the bridge side, with the
+``canopen`` and ``python-can`` libraries.
 
-Process data (the drive's default mapping; ``drive_object_dictionary`` builds it, a real drive's
-EDS must map the same objects):
-
-- RPDO1 (0x200 + id, synchronous): controlword 0x6040, target torque 0x6071, and, on the emulated
-  drive only, the emulated load torque 0x2002;
-- TPDO1 (0x180 + id, on SYNC): statusword 0x6041, torque actual 0x6077, modes display 0x6061;
-- TPDO2 (0x280 + id, on SYNC): position actual 0x6064, velocity actual 0x606C (motor);
-- TPDO3 (0x380 + id, on SYNC): load-side encoder position 0x2000 and velocity 0x2001.
-
-Units: torques in per mille of the rated torque 0x6076 (mN*m); positions in increments,
-``COUNTS_PER_REV`` per revolution; velocities in increments per second.
-
-Each period the bridge writes RPDO1 and sends SYNC; on SYNC the drive applies the target torque it
-holds (if OPERATION ENABLED), and answers with TPDO1-3.
+The object dictionary and units are :mod:`plant_node.drive_dictionary`; the emulated drive (the
+simulated bench behind that dictionary, for tests and for trying the bridge without hardware) is
+:mod:`plant_node.emulated_drive`. Each period the bridge writes RPDO1 and sends SYNC; on SYNC the
+drive applies the target torque it holds (if OPERATION ENABLED), and answers with TPDO1-3.
 """
 from __future__ import annotations
 
 import math
-import threading
 import time
 
 import canopen
-from canopen.objectdictionary import (INTEGER8, INTEGER16, INTEGER32, UNSIGNED8, UNSIGNED16,
-                                      UNSIGNED32, ODRecord, ODVariable)
 from canopen.profiles.p402 import BaseNode402, State402
 
+from backlash_control.core.model import PlantModel
 from backlash_control.errors import BacklashControlError
-from backlash_control.params import PlantModel
 
 from .backends import Measurement
-from .model import ThreeInertiaPlant
-
-#: ``can.interface`` of the two-process bus (:mod:`plant_node.udp_can`): with ``emulate``, the
-#: emulated drive runs as a process of its own.
-UDP_INTERFACE = 'backlash_udp'
-COUNTS_PER_REV = 2 ** 20
-COUNTS_PER_RAD = COUNTS_PER_REV / (2.0 * math.pi)
-CST_MODE = 10      # modes of operation: cyclic synchronous torque
-NAN3 = (math.nan, math.nan, math.nan)
-
+from .drive_dictionary import COUNTS_PER_RAD, CST_MODE, UDP_INTERFACE, drive_object_dictionary
 
 class DriveError(BacklashControlError):
     """The drive did not reach a state, reported a fault, or cannot be reached on the bus."""
 
 
-# --------------------------------------------------------------------------- object dictionary
-def _var(index, sub, name, dtype, access='rw', default=0):
-    v = ODVariable(name, index, sub)
-    v.data_type = dtype
-    v.access_type = access
-    v.default = default
-    return v
-
-
-def _pdo_records(od, comm_index, map_index, cob_id, entries, trans_type=1):
-    comm = ODRecord(f'PDO communication 0x{comm_index:04X}', comm_index)
-    comm.add_member(_var(comm_index, 0, 'highest sub-index', UNSIGNED8, 'ro', 5))
-    comm.add_member(_var(comm_index, 1, 'COB-ID', UNSIGNED32, 'rw', cob_id))
-    comm.add_member(_var(comm_index, 2, 'transmission type', UNSIGNED8, 'rw', trans_type))
-    comm.add_member(_var(comm_index, 3, 'inhibit time', UNSIGNED16, 'rw', 0))
-    comm.add_member(_var(comm_index, 5, 'event timer', UNSIGNED16, 'rw', 0))
-    od.add_object(comm)
-    mapping = ODRecord(f'PDO mapping 0x{map_index:04X}', map_index)
-    mapping.add_member(_var(map_index, 0, 'number of entries', UNSIGNED8, 'rw', len(entries)))
-    for i in range(1, 9):
-        value = 0
-        if i <= len(entries):
-            index, bits = entries[i - 1]
-            value = (index << 16) | bits
-        mapping.add_member(_var(map_index, i, f'entry {i}', UNSIGNED32, 'rw', value))
-    od.add_object(mapping)
-
-
-def drive_object_dictionary(node_id: int, rated_torque: float) -> canopen.ObjectDictionary:
-    """The emulated drive's object dictionary (CiA 402, CST), rated torque in N*m."""
-    od = canopen.ObjectDictionary()
-    od.node_id = node_id
-    for v in (_var(0x1000, 0, 'Device type', UNSIGNED32, 'ro', 0x00020192),
-              _var(0x1001, 0, 'Error register', UNSIGNED8, 'ro', 0),
-              _var(0x603F, 0, 'Error code', UNSIGNED16, 'ro', 0),
-              _var(0x6040, 0, 'Controlword', UNSIGNED16, 'rw', 0),
-              _var(0x6041, 0, 'Statusword', UNSIGNED16, 'ro', 0x0040),
-              _var(0x6060, 0, 'Modes of operation', INTEGER8, 'rw', 0),
-              _var(0x6061, 0, 'Modes of operation display', INTEGER8, 'ro', 0),
-              _var(0x6064, 0, 'Position actual value', INTEGER32, 'ro', 0),
-              _var(0x606C, 0, 'Velocity actual value', INTEGER32, 'ro', 0),
-              _var(0x6071, 0, 'Target torque', INTEGER16, 'rw', 0),
-              _var(0x6076, 0, 'Motor rated torque', UNSIGNED32, 'rw',
-                   int(round(rated_torque * 1000))),
-              _var(0x6077, 0, 'Torque actual value', INTEGER16, 'ro', 0),
-              _var(0x6502, 0, 'Supported drive modes', UNSIGNED32, 'ro', 1 << (CST_MODE - 1)),
-              _var(0x2000, 0, 'Load encoder position', INTEGER32, 'ro', 0),
-              _var(0x2001, 0, 'Load encoder velocity', INTEGER32, 'ro', 0),
-              _var(0x2002, 0, 'Emulated load torque', INTEGER16, 'rw', 0)):
-        od.add_object(v)
-    _pdo_records(od, 0x1400, 0x1600, 0x200 + node_id, [(0x6040, 16), (0x6071, 16),
-                                                        (0x2002, 16)])
-    _pdo_records(od, 0x1800, 0x1A00, 0x180 + node_id, [(0x6041, 16), (0x6077, 16),
-                                                        (0x6061, 8)])
-    _pdo_records(od, 0x1801, 0x1A01, 0x280 + node_id, [(0x6064, 32), (0x606C, 32)])
-    _pdo_records(od, 0x1802, 0x1A02, 0x380 + node_id, [(0x2000, 32), (0x2001, 32)])
-    for i in (1, 2, 3):   # unused PDOs disabled (bit 31)
-        _pdo_records(od, 0x1400 + i, 0x1600 + i, 0x80000000 | (0x200 + 0x100 * i + node_id), [])
-    _pdo_records(od, 0x1803, 0x1A03, 0x80000000 | (0x480 + node_id), [])
-    return od
-
-
-# --------------------------------------------------------------------------- emulated drive
-class EmulatedDrive:
-    """The simulated bench behind a CiA 402 drive's object dictionary (canopen ``LocalNode``).
-
-    Implements the CiA 402 state machine on controlword writes, cyclic synchronous torque on SYNC
-    (one period of the simulated bench per SYNC) and a fault that only a fault reset clears.
-    """
-
-    def __init__(self, network: canopen.Network, node_id: int, model: PlantModel,
-                 period: float, substeps: int = 10, rigid_gear: bool = False):
-        self.od = drive_object_dictionary(node_id, model.torque_limit)
-        self.node = canopen.LocalNode(node_id, self.od)
-        network.add_node(self.node)
-        self.node.tpdo.read(from_od=True)
-        self.node.rpdo.read(from_od=True)
-        self.node.rpdo[1].add_callback(self._on_rpdo)
-        network.subscribe(0x80, self._on_sync)
-        self.plant = ThreeInertiaPlant(model, substeps=substeps, rigid_gear=rigid_gear)
-        self.period = period
-        self.rated = model.torque_limit
-        self.state = 'SWITCH ON DISABLED'
-        self.controlword = 0
-        self.target = 0
-        self.load = 0
-        self.mode = 0
-        self.fault_code = 0
-        self.syncs = 0
-        self._lock = threading.Lock()
-        self.node.add_write_callback(self._on_sdo_write)
-        self._publish_status()
-
-    STATUS = {'SWITCH ON DISABLED': 0x0040, 'READY TO SWITCH ON': 0x0021,
-              'SWITCHED ON': 0x0023, 'OPERATION ENABLED': 0x0027, 'QUICK STOP ACTIVE': 0x0007,
-              'FAULT': 0x0008}
-
-    def _on_sdo_write(self, index, subindex, od, data):
-        if index == 0x6040:
-            self._command(int.from_bytes(data, 'little'))
-        elif index == 0x6060:
-            self.mode = int.from_bytes(data, 'little', signed=True)
-            self.node.tpdo[1]['Modes of operation display'].raw = self.mode
-            self.node.set_data(0x6061, 0, data)
-
-    def _on_rpdo(self, pdo_map) -> None:
-        with self._lock:
-            self._command(pdo_map['Controlword'].raw)
-            self.target = pdo_map['Target torque'].raw
-            self.load = pdo_map['Emulated load torque'].raw
-
-    def _command(self, cw: int) -> None:
-        """The CiA 402 state machine (transitions 2-12, 15, 16)."""
-        previous, self.controlword = self.controlword, cw
-        s = self.state
-        if s == 'FAULT':
-            if cw & 0x80 and not previous & 0x80:            # fault reset, rising edge
-                self.state, self.fault_code = 'SWITCH ON DISABLED', 0
-        elif cw & 0x02 == 0:                                # disable voltage
-            self.state = 'SWITCH ON DISABLED'
-        elif cw & 0x04 == 0:                                # quick stop
-            if s == 'OPERATION ENABLED':
-                self.state = 'QUICK STOP ACTIVE'
-            elif s != 'QUICK STOP ACTIVE':
-                self.state = 'SWITCH ON DISABLED'
-        elif cw & 0x0F == 0x06:                             # shutdown
-            if s in ('SWITCH ON DISABLED', 'SWITCHED ON', 'OPERATION ENABLED'):
-                self.state = 'READY TO SWITCH ON'
-        elif cw & 0x0F == 0x07:                             # switch on
-            if s in ('READY TO SWITCH ON', 'OPERATION ENABLED'):
-                self.state = 'SWITCHED ON'
-        elif cw & 0x0F == 0x0F:                             # enable operation
-            if s in ('SWITCHED ON', 'QUICK STOP ACTIVE'):
-                self.state = 'OPERATION ENABLED'
-        self._publish_status()
-
-    def inject_fault(self, code: int = 0x7500) -> None:
-        """Make the drive fault (for tests): torque off until a fault reset."""
-        with self._lock:
-            self.state, self.fault_code = 'FAULT', code
-            self._publish_status()
-
-    def _publish_status(self) -> None:
-        sw = self.STATUS[self.state] | (0x0200 if self.state != 'FAULT' else 0)   # bit 9: remote
-        self.node.tpdo[1]['Statusword'].raw = sw
-        self.node.set_data(0x6041, 0, sw.to_bytes(2, 'little'))
-
-    def _on_sync(self, can_id, data, timestamp) -> None:
-        with self._lock:
-            enabled = self.state == 'OPERATION ENABLED' and self.mode == CST_MODE
-            torque = self.target * self.rated / 1000.0 if enabled else 0.0
-            load = self.load * self.rated / 1000.0
-            self.plant.advance(torque, load, self.period)
-            s = self.plant.state()
-            t = self.node.tpdo
-            t[1]['Torque actual value'].raw = int(round(self.plant.applied_torque * 1000.0
-                                                        / self.rated))
-            t[1]['Modes of operation display'].raw = self.mode
-            t[2]['Position actual value'].raw = _counts(s.theta_motor)
-            t[2]['Velocity actual value'].raw = _counts(s.omega_motor)
-            t[3]['Load encoder position'].raw = _counts(s.theta_load)
-            t[3]['Load encoder velocity'].raw = _counts(s.omega_load)
-            self.syncs += 1
-        for i in (1, 2, 3):
-            t[i].transmit()
-
-
-def _counts(rad: float) -> int:
-    return max(-2 ** 31, min(2 ** 31 - 1, int(round(rad * COUNTS_PER_RAD))))
-
-
-# --------------------------------------------------------------------------- the bridge side
 class Cia402Backend:
     """The bench through a CiA 402 drive: enable, then torque out and positions in, per SYNC.
 
@@ -266,6 +71,7 @@ class Cia402Backend:
                 self.emulator_network = canopen.Network()
                 self.emulator_network.connect(interface=interface, channel=channel,
                                               bitrate=bitrate)
+                from .emulated_drive import EmulatedDrive
                 self.emulator = EmulatedDrive(self.emulator_network, node_id, model, period,
                                               substeps, rigid_gear)
             od = eds_file or drive_object_dictionary(node_id, model.torque_limit)

@@ -1,8 +1,10 @@
-"""The emulated CiA 402 drive in a process of its own, on a :mod:`plant_node.udp_can` bus.
+"""The emulated CiA 402 drive: the simulated bench behind a drive's object dictionary.
 
-Started by the bridge (``can.interface: backlash_udp`` with ``can.emulate_drive: true``); it says
-hello to the bridge's port, serves until its standard input closes (the bridge went away) or it
-gets SIGTERM, and exits. Not meant to be run by hand.
+:class:`EmulatedDrive` serves on any canopen network: in the bridge's process on python-can's
+``virtual`` bus, or as a process of its own (:func:`main`) on a :mod:`plant_node.udp_can` bus. The
+process is started by the bridge (``can.interface: backlash_udp`` with ``can.emulate_drive: true``);
+it says hello to the bridge's port, serves until its standard input closes (the bridge went away)
+or it gets SIGTERM, and exits. Not meant to be run by hand.
 """
 from __future__ import annotations
 
@@ -15,10 +17,115 @@ import threading
 
 import canopen
 
-from backlash_control.params import PlantModel
+from backlash_control.core.model import PlantModel
+from backlash_control.core.plant import ThreeInertiaPlant
 
-from .cia402 import EmulatedDrive
+from .drive_dictionary import CST_MODE, counts, drive_object_dictionary
 from .udp_can import UdpLoopbackBus
+
+
+class EmulatedDrive:
+    """The simulated bench behind a CiA 402 drive's object dictionary (canopen ``LocalNode``).
+
+    Implements the CiA 402 state machine on controlword writes, cyclic synchronous torque on SYNC
+    (one period of the simulated bench per SYNC) and a fault that only a fault reset clears.
+    """
+
+    def __init__(self, network: canopen.Network, node_id: int, model: PlantModel,
+                 period: float, substeps: int = 10, rigid_gear: bool = False):
+        self.od = drive_object_dictionary(node_id, model.torque_limit)
+        self.node = canopen.LocalNode(node_id, self.od)
+        network.add_node(self.node)
+        self.node.tpdo.read(from_od=True)
+        self.node.rpdo.read(from_od=True)
+        self.node.rpdo[1].add_callback(self._on_rpdo)
+        network.subscribe(0x80, self._on_sync)
+        self.plant = ThreeInertiaPlant(model, substeps=substeps, rigid_gear=rigid_gear)
+        self.period = period
+        self.rated = model.torque_limit
+        self.state = 'SWITCH ON DISABLED'
+        self.controlword = 0
+        self.target = 0
+        self.load = 0
+        self.mode = 0
+        self.fault_code = 0
+        self.syncs = 0
+        self._lock = threading.Lock()
+        self.node.add_write_callback(self._on_sdo_write)
+        self._publish_status()
+
+    STATUS = {'SWITCH ON DISABLED': 0x0040, 'READY TO SWITCH ON': 0x0021,
+              'SWITCHED ON': 0x0023, 'OPERATION ENABLED': 0x0027, 'QUICK STOP ACTIVE': 0x0007,
+              'FAULT': 0x0008}
+
+    def _on_sdo_write(self, index, subindex, od, data):
+        if index == 0x6040:
+            self._command(int.from_bytes(data, 'little'))
+        elif index == 0x6060:
+            self.mode = int.from_bytes(data, 'little', signed=True)
+            self.node.tpdo[1]['Modes of operation display'].raw = self.mode
+            self.node.set_data(0x6061, 0, data)
+
+    def _on_rpdo(self, pdo_map) -> None:
+        with self._lock:
+            self._command(pdo_map['Controlword'].raw)
+            self.target = pdo_map['Target torque'].raw
+            self.load = pdo_map['Emulated load torque'].raw
+
+    def _command(self, cw: int) -> None:
+        """The CiA 402 state machine (transitions 2-12, 15, 16)."""
+        previous, self.controlword = self.controlword, cw
+        s = self.state
+        if s == 'FAULT':
+            if cw & 0x80 and not previous & 0x80:            # fault reset, rising edge
+                self.state, self.fault_code = 'SWITCH ON DISABLED', 0
+        elif cw & 0x02 == 0:                                # disable voltage
+            self.state = 'SWITCH ON DISABLED'
+        elif cw & 0x04 == 0:                                # quick stop
+            if s == 'OPERATION ENABLED':
+                self.state = 'QUICK STOP ACTIVE'
+            elif s != 'QUICK STOP ACTIVE':
+                self.state = 'SWITCH ON DISABLED'
+        elif cw & 0x0F == 0x06:                             # shutdown
+            if s in ('SWITCH ON DISABLED', 'SWITCHED ON', 'OPERATION ENABLED'):
+                self.state = 'READY TO SWITCH ON'
+        elif cw & 0x0F == 0x07:                             # switch on
+            if s in ('READY TO SWITCH ON', 'OPERATION ENABLED'):
+                self.state = 'SWITCHED ON'
+        elif cw & 0x0F == 0x0F:                             # enable operation
+            if s in ('SWITCHED ON', 'QUICK STOP ACTIVE'):
+                self.state = 'OPERATION ENABLED'
+        self._publish_status()
+
+    def inject_fault(self, code: int = 0x7500) -> None:
+        """Make the drive fault (for tests): torque off until a fault reset."""
+        with self._lock:
+            self.state, self.fault_code = 'FAULT', code
+            self._publish_status()
+
+    def _publish_status(self) -> None:
+        sw = self.STATUS[self.state] | (0x0200 if self.state != 'FAULT' else 0)   # bit 9: remote
+        self.node.tpdo[1]['Statusword'].raw = sw
+        self.node.set_data(0x6041, 0, sw.to_bytes(2, 'little'))
+
+    def _on_sync(self, can_id, data, timestamp) -> None:
+        with self._lock:
+            enabled = self.state == 'OPERATION ENABLED' and self.mode == CST_MODE
+            torque = self.target * self.rated / 1000.0 if enabled else 0.0
+            load = self.load * self.rated / 1000.0
+            self.plant.advance(torque, load, self.period)
+            s = self.plant.state()
+            t = self.node.tpdo
+            t[1]['Torque actual value'].raw = int(round(self.plant.applied_torque * 1000.0
+                                                        / self.rated))
+            t[1]['Modes of operation display'].raw = self.mode
+            t[2]['Position actual value'].raw = counts(s.theta_motor)
+            t[2]['Velocity actual value'].raw = counts(s.omega_motor)
+            t[3]['Load encoder position'].raw = counts(s.theta_load)
+            t[3]['Load encoder velocity'].raw = counts(s.omega_load)
+            self.syncs += 1
+        for i in (1, 2, 3):
+            t[i].transmit()
 
 
 def main(argv=None) -> int:

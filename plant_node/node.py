@@ -19,9 +19,6 @@ is published on ``/diagnostics`` and in ``testbench_status``, and only ``~/reset
 from __future__ import annotations
 
 import json
-import math
-import os
-import statistics
 import sys
 import threading
 import time
@@ -29,30 +26,30 @@ import time
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
+from backlash_control.core.loop import ScenarioSignals
+from backlash_control.core.model import PlantModel
+from backlash_control.core.timebase import period_ns
 from backlash_control.errors import InputError
-from backlash_control.params import PLANT, PlantModel
-from backlash_control.ros_common import (JOINT_NAMES, JOINT_STATES, LOAD_TORQUE, LOOP_QOS,
-                                         MOTOR_TORQUE_COMMAND, RUN_STATUS, SPEED_REFERENCE,
-                                         declare_and_validate, node_main)
-from backlash_control.testbench import ScenarioSignals, build_plant
-
+from backlash_control.params.specs import PLANT
+from backlash_control.params.wiring import build_plant
+from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
+                                             subscription, validating_callback)
+from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
+                                             LOAD_TORQUE, MOTOR_TORQUE_COMMAND, RUN_STATUS,
+                                             SPEED_REFERENCE)
 from .backends import PlantBackend, SimBackend
+from .realtime import PeriodClock, set_fifo_priority
 from .safety import SafetySupervisor
 
-STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
-DIAGNOSTICS = '/diagnostics'
 
-
-def stamp(step: int, period_ns: int) -> Time:
+def stamp(step: int, step_ns: int) -> Time:
     """Simulation time of sample ``step`` as a ROS time, exact in integer nanoseconds."""
-    ns = step * period_ns
+    ns = step * step_ns
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
@@ -76,28 +73,14 @@ def make_backend(p) -> PlantBackend:
     return backend
 
 
-def timing_summary(ticks: list[float], lateness: list[float], period: float,
-                   work: list[float] = ()) -> dict:
-    """Achieved period and jitter (p50/p99/max, s), missed deadlines, and the time one period's
-    work (sample out, command in) took, of a wall-clock run."""
-    if len(ticks) < 2:
-        return {}
-    periods = sorted(b - a for a, b in zip(ticks, ticks[1:]))
-    late = sorted(lateness)
-    busy = sorted(work) or [math.nan]
-
-    def q(xs, f):
-        return xs[min(len(xs) - 1, int(f * len(xs)))]
-    return {'period_target_s': period, 'period_p50_s': q(periods, 0.5),
-            'period_p99_s': q(periods, 0.99), 'period_max_s': periods[-1],
-            'jitter_p50_s': q(late, 0.5), 'jitter_p99_s': q(late, 0.99), 'jitter_max_s': late[-1],
-            'achieved_rate_hz': (len(ticks) - 1) / (ticks[-1] - ticks[0]),
-            'missed_deadlines': sum(1 for x in lateness if x > period),
-            'mean_period_s': statistics.fmean(periods),
-            'work_p50_s': q(busy, 0.5), 'work_p99_s': q(busy, 0.99)}
-
-
 class PlantNode(Node):
+    """The ROS adapter of the bench: samples out, commands in, the scenario played, safety kept.
+
+    Parameters are validated like the other nodes', live too: the model, the backend and the
+    bridge's settings are read-only; ``scenario.*`` may change only before ``~/start`` (a change
+    mid-run would mean nothing to a run already under way, so it is rejected with that reason).
+    """
+
     def __init__(self, **kwargs):
         super().__init__(PLANT, **kwargs)
         self.params = declare_and_validate(self, PLANT)
@@ -105,7 +88,7 @@ class PlantNode(Node):
         self.lockstep = p['backend'] == 'sim' or (p['backend'] == 'cia402' and p['can.lockstep'])
         self.signals = ScenarioSignals.from_params(p)
         self.period = p['control_period']
-        self.period_ns = round(self.period * 1e9)
+        self.period_ns = period_ns(self.period)
         self.step = 0
         self.hold_steps = set(p['hold_steps'])
         self.state = 'ready'
@@ -119,14 +102,16 @@ class PlantNode(Node):
         self._stop = threading.Event()
         self._reported_fault: str | None = None
         self._speeds = (0.0, 0.0, 0.0)             # last measured, for the speed limit
-        self.pub_clock = self.create_publisher(Clock, '/clock', LOOP_QOS)
-        self.pub_ref = self.create_publisher(Float64, SPEED_REFERENCE, LOOP_QOS)
-        self.pub_load = self.create_publisher(Float64, LOAD_TORQUE, LOOP_QOS)
-        self.pub_js = self.create_publisher(JointState, JOINT_STATES, LOOP_QOS)
-        self.pub_status = self.create_publisher(String, RUN_STATUS, STATUS_QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS, STATUS_QOS)
+        self.pub_clock = publisher(self, CLOCK)
+        self.pub_ref = publisher(self, SPEED_REFERENCE)
+        self.pub_load = publisher(self, LOAD_TORQUE)
+        self.pub_js = publisher(self, JOINT_STATES)
+        self.pub_status = publisher(self, RUN_STATUS)
+        self.pub_diag = publisher(self, DIAGNOSTICS)
         self.backend: PlantBackend = make_backend(p)
-        self.create_subscription(Float64, MOTOR_TORQUE_COMMAND, self.on_command, LOOP_QOS)
+        subscription(self, MOTOR_TORQUE_COMMAND, self.on_command)
+        self.add_on_set_parameters_callback(validating_callback(PLANT, self.params,
+                                                                self._accept_change))
         self.create_service(Trigger, '~/start', self.on_start)
         self.create_service(Trigger, '~/reset_fault', self.on_reset_fault)
         if not self.lockstep:
@@ -135,6 +120,13 @@ class PlantNode(Node):
         self.publish_diagnostics()
         self.get_logger().info(f'backend {p["backend"]}: {self.signals.steps} steps of '
                                f'{self.period:g} s, waiting for ~/start')
+
+    def _accept_change(self, params) -> None:
+        """A validated change of the scenario (read-only parameters never get here)."""
+        if self.state != 'ready':
+            raise ValueError(f'the plant is {self.state}: scenario parameters take effect only '
+                             'before ~/start (restart the node for another run)')
+        self.signals = ScenarioSignals.from_params(params)
 
     # ------------------------------------------------------------------ reporting
     def publish_status(self) -> None:
@@ -259,36 +251,26 @@ class PlantNode(Node):
 
     def _wall_clock_loop(self) -> None:
         """Wall-clock backends: sample, then the latest fresh command (or none), every period."""
-        ticks, lateness, work = [], [], []
-        prio = self.params['rt_priority']
-        if prio:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-            except (OSError, AttributeError) as exc:
-                self.get_logger().warning(f'rt_priority {prio}: SCHED_FIFO refused ({exc}); '
-                                          'running with ordinary scheduling')
-        t0 = time.perf_counter()
+        refused = set_fifo_priority(self.params['rt_priority'])
+        if refused:
+            self.get_logger().warning(f'rt_priority {self.params["rt_priority"]}: SCHED_FIFO '
+                                      f'refused ({refused}); running with ordinary scheduling')
+        clock = PeriodClock(self.period)
         try:
             while self.step < self.signals.steps and not self._stop.is_set():
-                deadline = t0 + self.step * self.period
-                delay = deadline - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-                now = time.perf_counter()
-                ticks.append(now)
-                lateness.append(max(0.0, now - deadline))
+                began = clock.wait(self.step)
                 self.publish_sample()
                 with self._lock:
                     command, self._latest = self._latest, None
                 self._apply(command)
-                work.append(time.perf_counter() - now)
+                clock.done(began)
                 self.step += 1
         except Exception as exc:  # noqa: BLE001 - the bridge must report, not die silently
             if not self.context.ok():
                 return            # shutting down (SIGINT/SIGTERM): nothing left to publish to
             self.safety.trip(f'bridge error: {type(exc).__name__}: {exc}')
             self._report_fault()
-        self.timing = timing_summary(ticks, lateness, self.period, work)
+        self.timing = clock.summary()
         if self.context.ok():
             self._finish()
 

@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from backlash_control.errors import ConfigError
+
 
 @dataclass
 class SafetyCounters:
@@ -47,7 +49,7 @@ class SafetySupervisor:
                  watchdog_timeout: float | None):
         if not torque_limit > 0 or not speed_limit > 0 or (
                 watchdog_timeout is not None and not watchdog_timeout > 0):
-            raise ValueError('safety: torque_limit, speed_limit and watchdog_timeout must be '
+            raise ConfigError('safety: torque_limit, speed_limit and watchdog_timeout must be '
                              'positive')
         self.torque_limit = float(torque_limit)
         self.speed_limit = float(speed_limit)

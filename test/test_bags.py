@@ -12,11 +12,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from backlash_control.bag import read_bag
-from backlash_control.metrics import run_metrics
+from backlash_control.tools.bag import read_bag
+from backlash_control.core.metrics import run_metrics
 from backlash_control.params import PLANT
-from backlash_control.scenarios import CASE_NAMES, case_config
-from backlash_control.testbench import simulate
+from backlash_control.params.scenarios import CASE_NAMES, case_config
+from backlash_control.params.wiring import simulate
 
 from conftest import CONFIG, ROOT, assert_same_metrics, bin_path, children_of, cmdline, wait_for_line
 
@@ -254,13 +254,14 @@ COLLECT = textwrap.dedent('''
     import json, sys, time
     import rclpy
     from std_msgs.msg import Float64
-    from backlash_control.ros_common import LOOP_QOS, make_executor
+    from backlash_control.ros.block_node import make_executor
+    from backlash_control.ros.interfaces import LOOP_QOS
     n, out = int(sys.argv[1]), sys.argv[2]
     rclpy.init()
     node = rclpy.create_node('collect_estimates')
     got = []
     sub = node.create_subscription(Float64, 'gear_torque_estimate', lambda m: got.append(m.data),
-                                   LOOP_QOS)
+                                   LOOP_QOS.to_rclpy())
     ex = make_executor()
     ex.add_node(node)
     while sub.get_publisher_count() < 1:

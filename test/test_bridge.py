@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from backlash_control.bag import read_bag
+from backlash_control.tools.bag import read_bag
 
 from conftest import CONFIG, bin_path, children_of, cmdline, wait_for_line
 
@@ -56,18 +56,18 @@ REACTIONS = textwrap.dedent('''
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
     from std_srvs.srv import Trigger
-    from backlash_control.ros_common import LOOP_QOS, make_executor
-    from plant_node.node import STATUS_QOS
+    from backlash_control.ros.block_node import make_executor
+    from backlash_control.ros.interfaces import LOOP_QOS, STATUS_QOS
     rclpy.init()
     node = rclpy.create_node('reactions')
     ex = make_executor()
     ex.add_node(node)
     applied, diags = [], []
     node.create_subscription(JointState, 'joint_states', lambda m: applied.append(m.effort[0]),
-                             LOOP_QOS)
+                             LOOP_QOS.to_rclpy())
     node.create_subscription(DiagnosticArray, '/diagnostics',
-                             lambda m: diags.append(m.status[0]), STATUS_QOS)
-    pub = node.create_publisher(Float64, 'motor_torque_command', LOOP_QOS)
+                             lambda m: diags.append(m.status[0]), STATUS_QOS.to_rclpy())
+    pub = node.create_publisher(Float64, 'motor_torque_command', LOOP_QOS.to_rclpy())
     start = node.create_client(Trigger, '/plant/start')
     reset = node.create_client(Trigger, '/plant/reset_fault')
     def spin(seconds):
@@ -147,10 +147,10 @@ def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus
     (UDP on the loopback). Only CiA 402 quantization differs (torque in 0.01 N*m, 2^20 counts per
     revolution), so the metrics agree within 5 %; the gear side is not measured, its metrics are
     None."""
-    from backlash_control.metrics import run_metrics
+    from backlash_control.core.metrics import run_metrics
     from backlash_control.params import PLANT
-    from backlash_control.scenarios import case_config
-    from backlash_control.testbench import simulate
+    from backlash_control.params.scenarios import case_config
+    from backlash_control.params.wiring import simulate
     cc = case_config('fig17', config)
     offline = run_metrics(simulate(cc), cc.node(PLANT))
     can = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true', *bus)

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 
-from backlash_control.metrics import METRIC_KEYS
+from backlash_control.core.metrics import METRIC_KEYS
 
 from conftest import CONFIG
 

@@ -5,7 +5,7 @@ import control
 import numpy as np
 import pytest
 
-from backlash_control import design as d
+from backlash_control.core import design as d
 from backlash_control.errors import DesignError
 
 

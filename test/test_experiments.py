@@ -1,12 +1,12 @@
 """The paper's experiments on the default configuration: the robust claims of method.md §6."""
 import pytest
 
-from backlash_control.claims import design_claims, experiment_claims
-from backlash_control.design import design_summary
-from backlash_control.metrics import METRIC_KEYS, run_metrics
+from backlash_control.core.claims import design_claims, experiment_claims
+from backlash_control.core.design import design_summary
+from backlash_control.core.metrics import METRIC_KEYS, run_metrics
 from backlash_control.params import COMPENSATOR, CONTROLLER, PLANT
-from backlash_control.scenarios import CASE_NAMES, case_config, get_case
-from backlash_control.testbench import simulate
+from backlash_control.params.scenarios import CASE_NAMES, case_config, get_case
+from backlash_control.params.wiring import simulate
 
 
 @pytest.fixture(scope='module')

@@ -6,15 +6,16 @@ import numpy as np
 import pytest
 import yaml
 
-from backlash_control.design import optimal_Kpf
+from backlash_control.core.design import optimal_Kpf
 from backlash_control.errors import ConfigError, IdentificationError
-from backlash_control.excitation import Excitation
-from backlash_control.identification import (Experiment, identified_params_text, identify,
-                                             measured_response, model_response)
+from backlash_control.core.excitation import Excitation
+from backlash_control.core.identification import (Experiment, identified_params_text, identify,
+                                                  measured_response)
+from backlash_control.core.linear import model_response
 from backlash_control.params import PLANT, load_config
-from backlash_control.scenarios import case_config
-from backlash_control.sweep import measured_index, parse_values
-from backlash_control.testbench import simulate
+from backlash_control.params.scenarios import case_config
+from backlash_control.core.sweep import measured_index, parse_values
+from backlash_control.params.wiring import simulate
 
 from conftest import CONFIG, bin_path
 
@@ -280,7 +281,7 @@ def test_sweep_records_one_run_per_value_and_draws_the_tradeoff(spawn):
     out = json.loads(res.stdout)
     assert out['values'] == [0.0, 0.25, 0.5, 0.75, 1.0]
     assert '5/5' in res.stderr                                  # the progress bar got there
-    from backlash_control.bag import read_bag
+    from backlash_control.tools.bag import read_bag
     for bag, kpf in zip(out['bags'], out['values']):
         run = read_bag(spawn.cwd / bag, topics=['joint_states'])
         assert len(run.topics['joint_states']) == 3000

@@ -3,11 +3,11 @@ import json
 
 import pytest
 
-from backlash_control.bag import read_bag
-from backlash_control.design import DesignError, check_stable
-from backlash_control.pid import PidGains
+from backlash_control.tools.bag import read_bag
+from backlash_control.core.design import DesignError, check_stable
+from backlash_control.core.pid import PidGains
 from backlash_control.params import CONTROLLER
-from backlash_control.testbench import build_controller, check_controller_change, retune_controller
+from backlash_control.params.wiring import build_controller, check_controller_change, retune_controller
 
 from conftest import CONFIG, ROOT, assert_same_metrics, bin_path
 

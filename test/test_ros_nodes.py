@@ -10,10 +10,10 @@ import time
 
 import pytest
 
-from backlash_control.metrics import run_metrics
+from backlash_control.core.metrics import run_metrics
 from backlash_control.params import PLANT
-from backlash_control.scenarios import CASE_NAMES, case_config
-from backlash_control.testbench import simulate
+from backlash_control.params.scenarios import CASE_NAMES, case_config
+from backlash_control.params.wiring import simulate
 
 from conftest import (CONFIG, ROOT, assert_same_metrics, bin_path, children_of, cmdline,
                       wait_for_line)

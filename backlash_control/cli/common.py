@@ -1,0 +1,64 @@
+"""What every command shares: JSON output, the shared options (argparse parents), ``--set``."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import Any, Sequence
+
+from ..params import parse_setting
+from ..params.scenarios import CASE_NAMES, get_case
+
+
+def jsonable(value: Any) -> Any:
+    """Plain JSON values: non-finite floats become null, tuples lists, numpy scalars Python."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if hasattr(value, 'tolist'):
+        return jsonable(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def print_json(obj: Any) -> None:
+    print(json.dumps(jsonable(obj), indent=2, allow_nan=False))
+
+
+def settings(texts: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """``--set NODE.NAME=VALUE`` options as overrides, applied (and checked) all at once, after
+    the scenario's own settings."""
+    overrides: dict[str, dict[str, Any]] = {}
+    for text in texts:
+        for node, values in parse_setting(text).items():
+            overrides.setdefault(node, {}).update(values)
+    return overrides
+
+
+def names(scenario: str) -> list[str]:
+    """The scenarios ``--scenario`` names (``all``: every one)."""
+    return list(CASE_NAMES) if scenario == 'all' else [get_case(scenario).name]
+
+
+def parents() -> dict[str, argparse.ArgumentParser]:
+    """The option groups several commands share, written once.
+
+    ``params``: the parameter file; ``json``: one JSON object; ``nodes``: how the nodes run and
+    what a run may override (``--composed``, ``--set``, ``--no-record``).
+    """
+    params = argparse.ArgumentParser(add_help=False)
+    params.add_argument('--params', metavar='FILE', help='ROS 2 parameter file '
+                        '(default: config/testbench.yaml)')
+    json_ = argparse.ArgumentParser(add_help=False)
+    json_.add_argument('--json', action='store_true', help='print one JSON object')
+    nodes = argparse.ArgumentParser(add_help=False)
+    nodes.add_argument('--composed', action='store_true',
+                       help='the four nodes in this process and one executor (default: processes)')
+    nodes.add_argument('--no-record', action='store_true', help='do not record bags')
+    nodes.add_argument('--set', action='append', default=[], metavar='NODE.NAME=VALUE',
+                       help='override a parameter of the file for this run, after the scenario\'s '
+                       'own settings (*.NAME: every node), e.g. plant.backend=sim_realtime; '
+                       'repeatable')
+    return {'params': params, 'json': json_, 'nodes': nodes}

@@ -1,0 +1,177 @@
+"""``design``, ``simulate``, ``reproduce`` and ``run``: the paper's design and experiments."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+from ..core.metrics import METRIC_KEYS
+from ..params import TestbenchConfig, load_config
+from ..params.scenarios import CASE_NAMES, get_case
+from ..tools.workflows import (MODES, design_report, progress, reproduce, run_case, sensitivity,
+                               write_figures)
+from .common import names, print_json, settings
+
+
+def print_design(d: dict) -> None:
+    print('CDM PID on the two-inertia model (gamma = %s)' % ', '.join(f'{g:g}' for g in d['gamma']))
+    print(f'  Kp = {d["Kp"]:.6g} N*m*s/rad   Ki = {d["Ki"]:.6g} N*m/rad   '
+          f'Kd (CDM) = {d["Kd_cdm"]:.6g} N*m*s^2/rad')
+    print(f'  tau = Kp/Ki = {d["tau"] * 1e3:.4g} ms   wr = {d["omega_r"]:.5g} rad/s   '
+          f'wa = {d["omega_a"]:.5g} rad/s')
+    print(f'  gamma recomputed from the gains: {", ".join(f"{g:.4g}" for g in d["gamma_check"])}')
+    verdict = 'holds: the three-inertia loop is unstable' if d['eq17_unstable'] else 'does not hold'
+    print(f'Eq. (17) Kd < -Jm = {d["Kd_limit_eq18"]:.6g}: {verdict} '
+          f'(Hurwitz with CDM Kd: {"stable" if d["three_inertia_stable_cdm"] else "unstable"})')
+    if d['Kd_adjusted']:
+        print(f'  Eq. (19) adjusted Kd = {d["Kd"]:.6g} N*m*s^2/rad (Kp, Ki, tau kept); '
+              f'Hurwitz: {"stable" if d["three_inertia_stable_adjusted"] else "unstable"}')
+    else:
+        print(f'  Kd kept at {d["Kd"]:.6g}')
+    lo, hi = d['Kpf_flat_band']
+    print(f'Kpf* = {d["Kpf_opt"]:.4f} (ideal observer; Z = {d["Z_min"]:.5g}; '
+          f'Z within {d["Kpf_flat_tolerance"] * 100:g} % of its minimum for Kpf in [{lo:.3f}, {hi:.3f}])')
+    if 'Kpf_opt_observer' in d:
+        lo, hi = d['Kpf_flat_band_observer']
+        print(f'Kpf* = {d["Kpf_opt_observer"]:.4f} with the observer bandwidth '
+              f'{d["observer_bandwidth"]:g} rad/s (flat band [{lo:.3f}, {hi:.3f}])')
+
+
+def cmd_design(args) -> int:
+    config = load_config(args.params)
+    d = design_report(config)
+    if args.plot:
+        from ..tools.plots import plot_design
+        path = plot_design(config.model, d['Kpf_opt'], d['Kpf_flat_band'], args.plot)
+        progress(f'wrote {path}')
+    if args.json:
+        print_json(d)
+    else:
+        print_design(d)
+    return 0
+
+
+def print_metrics_table(entries: Sequence[dict]) -> None:
+    scenarios = [e['scenario'] for e in entries]
+    print(f'{"metric":<22}' + ''.join(f'{n:>12}' for n in scenarios))
+    for key in METRIC_KEYS:
+        cells = []
+        for e in entries:
+            v = e['metrics'][key]
+            cells.append(f'{"-":>12}' if v is None else f'{v:>12.4g}')
+        print(f'{key:<22}' + ''.join(cells))
+    print(f'{"Kpf":<22}' + ''.join(f'{e["Kpf"]:>12.4g}' for e in entries))
+    print(f'{"Kd":<22}' + ''.join(f'{e["gains"]["Kd"]:>12.4g}' for e in entries))
+
+
+def _plot_runs(runs: dict, config: TestbenchConfig, path) -> None:
+    from ..tools.plots import plot_responses
+    titles = {n: get_case(n).title for n in runs}
+    progress(f'wrote {plot_responses(runs, titles, path, config.plant_model.torque_limit)}')
+
+
+def cmd_simulate(args) -> int:
+    config = load_config(args.params)
+    runs, entries = {}, []
+    for name in names(args.scenario):
+        runs[name], entry = run_case(name, config)
+        entries.append(entry)
+    if args.plot:
+        _plot_runs(runs, config, args.plot)
+    if args.json:
+        print_json({'scenarios': {e['scenario']: e for e in entries}})
+    else:
+        print_metrics_table(entries)
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    config = load_config(args.params)
+    report, runs = reproduce(config, args.mode, None if args.no_record else Path(args.bag_root))
+    if args.sensitivity:
+        report['sensitivity'] = sensitivity(config)
+    if args.plot:
+        _plot_runs(runs, config, args.plot)
+    if args.figures:
+        write_figures(config, report, runs, args.figures)
+    if args.json:
+        print_json(report)
+        return 0
+    print_design(report['design'])
+    print()
+    print_metrics_table(list(report['scenarios'].values()))
+    print()
+    for c in report['claims']:
+        mark = 'REPRODUCED    ' if c['reproduced'] else 'NOT REPRODUCED'
+        nums = ', '.join(f'{k}={v}' for k, v in c['numbers'].items() if k != 'polynomial')
+        print(f'[{mark}] {c["source"]}: {c["statement"]}\n      check: {c["criterion"]}; {nums}')
+    print(f'\n{report["reproduced"]} of {report["claims_total"]} claims reproduced')
+    for row in report.get('sensitivity', []):
+        if 'error' in row:
+            print(f'  {row["variation"]:<30} not run: {row["error"]}')
+        else:
+            print(f'  {row["variation"]:<30} Kpf* {row["Kpf_opt"]:.3f}  {row["reproduced"]:>2} of '
+                  f'{row["total"]} reproduced; not: {", ".join(row["not_reproduced"]) or "-"}')
+    return 0
+
+
+def cmd_run(args) -> int:
+    from ..tools.bag import default_bag_dir
+    from ..tools.retune import Retune
+    retunes = [Retune.parse(text) for text in args.retune]
+    config = load_config(args.params)
+    name = get_case(args.scenario).name
+    mode = 'composed' if args.composed else 'processes'
+    bag_dir = None if args.no_record else Path(args.bag_dir or default_bag_dir(name))
+    progress(f'running {name} over DDS ({mode}, '
+             f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")})'
+             + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
+    _, entry = run_case(name, config, mode, bag_dir, args.compress, retunes,
+                        overrides=settings(args.set))
+    if args.json:
+        print_json(entry)
+    else:
+        print_metrics_table([entry])
+    return 0
+
+
+def register(sub, parents) -> None:
+    """The four commands' parsers."""
+    common = [parents['params'], parents['json']]
+    p = sub.add_parser('design', parents=common, help='CDM gains, eq. (17)-(19), Z(Kpf) and Kpf*')
+    p.add_argument('--plot', metavar='FILE', help='draw Figs. 7-10 into FILE (PNG)')
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser('simulate', parents=common,
+                       help='run experiments offline and print their metrics')
+    p.add_argument('--scenario', default='all', choices=list(CASE_NAMES) + ['all'],
+                   help='fig13 .. fig17, or all (default)')
+    p.add_argument('--plot', metavar='FILE', help='draw the step responses into FILE (PNG)')
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser('reproduce', parents=common,
+                       help='design + the five experiments + the paper\'s claims')
+    p.add_argument('--plot', metavar='FILE', help='draw the five step responses into FILE (PNG)')
+    p.add_argument('--figures', metavar='DIR',
+                   help='write the README figures (design, Fig. 9, Figs. 13-17) into DIR')
+    p.add_argument('--mode', choices=MODES, default='offline',
+                   help='offline (default), or over DDS with the nodes as processes or composed')
+    p.add_argument('--bag-root', metavar='DIR', default='bags',
+                   help='over DDS, record each experiment into DIR/<YYYYmmdd-HHMMSS>_<scenario> '
+                   '(default: bags)')
+    p.add_argument('--no-record', action='store_true', help='over DDS, do not record bags')
+    p.add_argument('--sensitivity', action='store_true',
+                   help='also check the claims offline under other observer settings, control '
+                   'periods and mesh damping')
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser('run', parents=common + [parents['nodes']],
+                       help='run one experiment with the four ROS 2 nodes over DDS')
+    p.add_argument('--scenario', required=True, choices=list(CASE_NAMES))
+    p.add_argument('--bag-dir', metavar='DIR',
+                   help='record into DIR (default: bags/<YYYYmmdd-HHMMSS>_<scenario>)')
+    p.add_argument('--compress', action='store_true', help='zstd-compress the bag\'s chunks')
+    p.add_argument('--retune', action='append', default=[], metavar='TIME:NODE.NAME=VALUE',
+                   help='change a parameter through its node\'s parameter service at that '
+                   'simulation time (s), e.g. 0.2:gear_torque_compensator.Kpf=0.5; repeatable')
+    p.set_defaults(func=cmd_run)

@@ -1,0 +1,74 @@
+"""``report`` and ``replay``: a recorded run's metrics and plots, and its messages republished."""
+from __future__ import annotations
+
+from ..core.metrics import run_metrics
+from ..core.timebase import run_steps
+from ..params import PLANT
+from ..tools.recorded import load_recorded_run
+from ..tools.workflows import case_entry, progress
+from .common import print_json
+from .experiments import print_metrics_table
+
+
+def cmd_report(args) -> int:
+    run, cc, traj = load_recorded_run(args.bag, args.params)
+    if traj.steps == 0:
+        from ..tools.bag import BagError
+        raise BagError(f'{args.bag}: the bag holds no complete step')
+    metrics = run_metrics(traj, cc.node(PLANT))
+    info = run.run_info
+    from ..tools.bag import parameter_changes
+    entry = {**case_entry(info.get('scenario', 'unknown'), cc, info.get('mode', 'bag'),
+                          traj.steps, metrics), 'bag': str(run.path)}
+    entry['parameter_changes'] = parameter_changes(
+        run.topics.get('parameter_events', []), run.log_times.get('parameter_events', []),
+        cc.nodes)
+    expected = run_steps(cc.node(PLANT))
+    entry['complete'] = traj.steps == expected
+    if not entry['complete']:
+        progress(f'{args.bag}: incomplete run, {traj.steps} of {expected} steps recorded')
+    if args.plot:
+        from ..tools.plots import plot_responses
+        path = plot_responses({entry['scenario']: traj}, {entry['scenario']: entry['title']},
+                              args.plot, cc.plant_model.torque_limit,
+                              marks={entry['scenario']: entry['parameter_changes']})
+        progress(f'wrote {path}')
+    if args.json:
+        print_json(entry)
+    else:
+        print(f'{run.path}: {entry["scenario"]} ({entry["title"]}), {traj.steps} steps')
+        print_metrics_table([entry])
+        for c in entry['parameter_changes']:
+            print(f't = {c["time"]:.4f} s: {c["node"]}.{c["name"]}: {c["old"]} -> {c["new"]}')
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from ..tools.replay import replay
+    return replay(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
+                  start_offset=args.start_offset, clock=args.clock, wait=args.wait,
+                  progress=progress)
+
+
+def register(sub, parents) -> None:
+    """The two commands' parsers."""
+    p = sub.add_parser('report', parents=[parents['json']],
+                       help='metrics and plots of a recorded run, from its bag')
+    p.add_argument('bag', metavar='BAG', help='the bag folder')
+    p.add_argument('--params', metavar='FILE',
+                   help='parameter file, for bags that do not carry their configuration')
+    p.add_argument('--plot', metavar='FILE', help='draw the response into FILE (PNG)')
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser('replay', help='republish a recorded run with its recorded timing')
+    p.add_argument('bag', metavar='BAG', help='the bag folder')
+    p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
+    p.add_argument('--loop', action='store_true', help='start again at the end, until Ctrl-C')
+    p.add_argument('--topics', nargs='+', metavar='T', help='only these topics')
+    p.add_argument('--start-offset', type=float, default=0.0, metavar='S',
+                   help='skip the first S seconds of the bag')
+    p.add_argument('--clock', action='store_true',
+                   help='publish /clock from the recorded times (the recorded /clock is skipped)')
+    p.add_argument('--wait', type=float, default=0.0, metavar='S',
+                   help='wait up to S seconds for a subscriber on every replayed topic')
+    p.set_defaults(func=cmd_replay)

@@ -1,0 +1,74 @@
+"""The linear bench in contact: one state-space model for design checks and identification.
+
+With the gear teeth in contact (no backlash crossing) the bench is linear: three inertias, a mesh
+spring-damper and a shaft spring-damper, viscous friction. :func:`contact_state_space` is that
+model; :func:`model_response` samples it with a zero-order hold, as a drive applies a torque held
+over each period; :func:`admittance` is its continuous motor admittance wm/Tm, which the design's
+rational-function algebra (``design.motor_impedance``) must equal (a test checks both against each
+other and this model against the nonlinear simulation).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import cont2discrete
+
+from .model import PlantModel
+
+
+def contact_state_space(m: PlantModel, rigid: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C) of the bench in contact, input Tm, outputs (wm, wl).
+
+    Three inertias: x = [wm, wg, wl, thm - thg, thg - thl]; rigid: x = [w1, wl, th1 - thl].
+    """
+    Jl, Ks, cs, Bl, Bm = m.J_load, m.K_shaft, m.c_shaft, m.B_load, m.B_motor
+    if rigid:
+        J1 = m.J_1
+        A = np.array([[-(cs + Bm) / J1, cs / J1, -Ks / J1],
+                      [cs / Jl, -(cs + Bl) / Jl, Ks / Jl],
+                      [1.0, -1.0, 0.0]])
+        B = np.array([[1.0 / J1], [0.0], [0.0]])
+        C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        return A, B, C
+    Jm, Jg, Kg, cg = m.J_motor, m.J_gear, m.K_gear, m.c_gear
+    A = np.array([[-(cg + Bm) / Jm, cg / Jm, 0.0, -Kg / Jm, 0.0],
+                  [cg / Jg, -(cg + cs) / Jg, cs / Jg, Kg / Jg, -Ks / Jg],
+                  [0.0, cs / Jl, -(cs + Bl) / Jl, 0.0, Ks / Jl],
+                  [1.0, -1.0, 0.0, 0.0, 0.0],
+                  [0.0, 1.0, -1.0, 0.0, 0.0]])
+    B = np.array([[1.0 / Jm], [0.0], [0.0], [0.0], [0.0]])
+    C = np.array([[1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0, 0.0]])
+    return A, B, C
+
+
+def model_response(model: PlantModel, frequency_hz, period: float,
+                   rigid: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(wm/Tm, wl/Tm) of the linear bench sampled with a zero-order hold of ``period`` s.
+
+    Exact for a torque held over each period and speeds sampled at its start, as the drive and
+    the recorded run do.
+    """
+    A, B, C = contact_state_space(model, rigid)
+    n = A.shape[0]
+    Ad, Bd, *_ = cont2discrete((A, B, C, np.zeros((2, 1))), period, method='zoh')
+    z = np.exp(2j * np.pi * np.asarray(frequency_hz, dtype=float) * period)
+    X = np.linalg.solve(z[:, None, None] * np.eye(n)[None] - Ad[None],
+                        np.broadcast_to(Bd, (len(z), n, 1)))
+    H = np.einsum('oi,fi->fo', C, X[:, :, 0])
+    return H[:, 0], H[:, 1]
+
+
+def admittance(model: PlantModel, omega, rigid: bool = False) -> np.ndarray:
+    """Continuous wm/Tm (rad/s per N*m) of the bench in contact at s = j*omega (rad/s)."""
+    A, B, C = contact_state_space(model, rigid)
+    s = 1j * np.atleast_1d(np.asarray(omega, dtype=float))
+    n = A.shape[0]
+    X = np.linalg.solve(s[:, None, None] * np.eye(n)[None] - A[None],
+                        np.broadcast_to(B, (len(s), n, 1)))
+    return X[:, :, 0] @ C[0]
+
+
+def mode_frequencies(model: PlantModel, rigid: bool = False) -> np.ndarray:
+    """Natural frequencies (rad/s) of the linear bench in contact, ascending."""
+    A, _, _ = contact_state_space(model, rigid)
+    w = np.abs(np.linalg.eigvals(A).imag)
+    return np.unique(np.round(w[w > 1e-6], 6))

@@ -1,0 +1,118 @@
+"""One control step, and the run it makes: the same blocks offline and inside the nodes.
+
+One step k (t_k = k Tc), in the order the distributed run follows too:
+
+1. the plant reports its state at t_k and the torque Tm[k-1] it applied over the last period;
+2. the scenario gives the speed reference w*[k], the load torque Td[k] and, in an
+   identification experiment, an excitation torque that the bridge adds to the command;
+3. the observer takes wm[k] and Tm[k-1] and estimates T_hat_g[k];
+4. the PID computes Tm*[k] from w*[k] and wm[k];
+5. the compensator pairs Tm*[k] with T_hat_g[k] into the command Tm[k];
+6. the plant applies Tm[k] (plus the excitation, saturated) and Td[k] for one period.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from .compensator import GearTorqueCompensator
+from .excitation import Excitation
+from .observer import GearTorqueObserver
+from .pid import TwoDofPid
+from .plant import ThreeInertiaPlant
+from .timebase import step_count, step_index
+
+
+@dataclass(frozen=True)
+class ScenarioSignals:
+    """Speed reference, load torque and excitation as functions of the step index (exact, no
+    float drift)."""
+
+    period: float
+    speed_reference: float
+    reference_step: int
+    disturbance_torque: float
+    disturbance_step: int
+    steps: int
+    excitation: Excitation | None = None
+
+    @classmethod
+    def from_params(cls, p: Mapping[str, Any]) -> 'ScenarioSignals':
+        """From validated ``plant`` parameters (``scenario.*`` and ``control_period``)."""
+        Tc = p['control_period']
+        exc = Excitation.from_params(p)
+        return cls(Tc, p['scenario.speed_reference'], step_index(p['scenario.reference_time'], Tc),
+                   p['scenario.disturbance_torque'], step_index(p['scenario.disturbance_time'], Tc),
+                   step_count(p['scenario.duration'], Tc),
+                   None if exc.kind == 'none' else exc)
+
+    def at(self, k: int) -> tuple[float, float]:
+        """(w*[k] in rad/s, Td[k] in N*m)."""
+        ref = self.speed_reference if k >= self.reference_step else 0.0
+        dist = self.disturbance_torque if k >= self.disturbance_step else 0.0
+        if self.excitation is not None:
+            ref += self.excitation.speed_offset(k)
+        return ref, dist
+
+    def torque_offset(self, k: int) -> float:
+        """Excitation torque (N*m) the bridge adds to the command of period k."""
+        return 0.0 if self.excitation is None else self.excitation.torque(k)
+
+
+#: Columns of a recorded run, one value per step, SI units.
+COLUMNS = ('time', 'speed_reference', 'load_torque', 'theta_motor', 'omega_motor', 'theta_gear',
+           'omega_gear', 'theta_load', 'omega_load', 'gear_torque', 'shaft_torque',
+           'applied_torque_prev', 'gear_torque_estimate', 'torque_reference', 'motor_torque_command')
+
+
+@dataclass
+class Trajectory:
+    """A run: ``columns[name]`` is an array over steps k = 0 .. N-1 (see :data:`COLUMNS`)."""
+
+    columns: dict[str, np.ndarray]
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    @property
+    def steps(self) -> int:
+        return len(self.columns['time'])
+
+
+class TrajectoryRecorder:
+    """Collects one row per step; ``finish()`` turns them into a :class:`Trajectory`."""
+
+    def __init__(self):
+        self._rows: list[tuple] = []
+
+    def add(self, *row: float) -> None:
+        self._rows.append(row)
+
+    def finish(self, info: dict[str, Any] | None = None) -> Trajectory:
+        data = np.array(self._rows, dtype=float).reshape(-1, len(COLUMNS))
+        return Trajectory({c: data[:, i].copy() for i, c in enumerate(COLUMNS)}, info or {})
+
+
+def run_loop(plant: ThreeInertiaPlant, observer: GearTorqueObserver, pid: TwoDofPid,
+             compensator: GearTorqueCompensator, signals: ScenarioSignals,
+             progress: Callable[[int, int], None] | None = None) -> Trajectory:
+    """Run ``signals.steps`` control steps of the four blocks in the order above."""
+    Tc = signals.period
+    rec = TrajectoryRecorder()
+    for k in range(signals.steps):
+        s = plant.state()
+        tm_prev = plant.applied_torque
+        ref, dist = signals.at(k)
+        tg_hat = observer.step(s.omega_motor, tm_prev)
+        tm_star = pid.update(ref, s.omega_motor)
+        tm_cmd = compensator.update(tm_star, tg_hat)
+        rec.add(k * Tc, ref, dist, s.theta_motor, s.omega_motor, s.theta_gear, s.omega_gear,
+                s.theta_load, s.omega_load, s.gear_torque, s.shaft_torque, tm_prev, tg_hat,
+                tm_star, tm_cmd)
+        plant.advance(tm_cmd + signals.torque_offset(k), dist, Tc)
+        if progress is not None:
+            progress(k + 1, signals.steps)
+    return rec.finish()

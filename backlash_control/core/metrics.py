@@ -1,0 +1,138 @@
+"""Metrics of a run: tracking, backlash vibration, shaft vibration, saturation (method.md §6).
+
+All metrics are computed from the per-step columns of a :class:`~backlash_control.testbench.Trajectory`,
+so a live run, an offline run and a run read back from a bag give the same numbers.
+
+Key names (stable; the README documents them):
+
+``overshoot_pct``
+    Peak of the load speed wl above w* before the disturbance, in % of w*.
+``settling_time_s``
+    First time after the reference step from which wl stays within 2 % of w* until the disturbance
+    (``None`` if it never does).
+``disturbance_dip``
+    Largest drop of wl below w* after the disturbance step (rad/s).
+``recovery_time_s``
+    Time from the disturbance step until wl is back within 2 % of w* for good (``None`` if never).
+``backlash_vib_speed``
+    RMS of the motor speed wm above the backlash band edge (600 rad/s; zero-phase 4th-order
+    Butterworth high-pass), rad/s.
+``backlash_vib_torque``
+    Same for the applied motor torque, N*m.
+``tooth_impacts``
+    Number of times the gear re-enters contact from the gap (``None`` where the gear side is not
+    measured, as on a CiA 402 drive).
+``gap_time_fraction``
+    Fraction of the run after the first contact spent inside the gap (``None`` likewise).
+``shaft_vib``
+    RMS of the load speed wl in the band [0.7, 1.4] x wr around the shaft resonance, rad/s.
+``saturation_fraction``
+    Fraction of steps whose motor torque command is at or beyond the torque limit.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from .loop import Trajectory
+from .model import PlantModel
+
+BACKLASH_BAND_EDGE = 600.0     # rad/s, lower edge of the backlash (tooth-rattle) band
+SHAFT_BAND = (0.7, 1.4)        # x omega_r, band of the shaft (two-inertia) vibration
+SETTLING_BAND = 0.02           # fraction of w*
+
+METRIC_KEYS = ('overshoot_pct', 'settling_time_s', 'disturbance_dip', 'recovery_time_s',
+               'backlash_vib_speed', 'backlash_vib_torque', 'tooth_impacts', 'gap_time_fraction',
+               'shaft_vib', 'saturation_fraction')
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0
+
+
+def highpass_rms(x: np.ndarray, period: float, edge: float) -> float:
+    """RMS of ``x`` above ``edge`` rad/s (zero-phase 4th-order Butterworth)."""
+    nyquist = math.pi / period
+    if edge >= nyquist or len(x) < 30:
+        return 0.0
+    sos = butter(4, edge / nyquist, btype='highpass', output='sos')
+    return _rms(sosfiltfilt(sos, x - x[0]))
+
+
+def bandpass_rms(x: np.ndarray, period: float, low: float, high: float) -> float:
+    """RMS of ``x`` in [low, high] rad/s (zero-phase 2nd-order Butterworth band-pass)."""
+    nyquist = math.pi / period
+    if high >= nyquist or len(x) < 30:
+        return 0.0
+    sos = butter(2, [low / nyquist, high / nyquist], btype='bandpass', output='sos')
+    return _rms(sosfiltfilt(sos, x - x[0]))
+
+
+def _settling(t: np.ndarray, y: np.ndarray, target: float, band: float) -> float | None:
+    """First time from which y stays within band*|target| of target to the end of ``t``."""
+    if len(t) == 0 or target == 0.0:
+        return None
+    outside = np.nonzero(np.abs(y - target) > band * abs(target))[0]
+    if len(outside) == 0:
+        return float(t[0])
+    last = outside[-1]
+    return None if last + 1 >= len(t) else float(t[last + 1])
+
+
+def compute_metrics(traj: Trajectory, period: float, omega_r: float, torque_limit: float,
+                    half_gap: float, reference_time: float, disturbance_time: float) -> dict:
+    """The metrics of :data:`METRIC_KEYS` for one run (see the module docstring)."""
+    t = traj['time']
+    ref = traj['speed_reference']
+    wl = traj['omega_load']
+    wm = traj['omega_motor']
+    target = float(ref[-1]) if len(ref) else 0.0
+    pre = (t >= reference_time) & (t < disturbance_time)
+    post = t >= disturbance_time
+    out: dict[str, Any] = {}
+    if target != 0.0 and np.any(pre):
+        out['overshoot_pct'] = float(max(0.0, (wl[pre].max() - target) / abs(target) * 100.0))
+        settle = _settling(t[pre], wl[pre], target, SETTLING_BAND)
+        out['settling_time_s'] = None if settle is None else settle - reference_time
+    else:
+        out['overshoot_pct'] = 0.0
+        out['settling_time_s'] = None
+    if np.any(post) and target != 0.0:
+        out['disturbance_dip'] = float(max(0.0, np.max(target - wl[post])))
+        rec = _settling(t[post], wl[post], target, SETTLING_BAND)
+        out['recovery_time_s'] = None if rec is None else rec - disturbance_time
+    else:
+        out['disturbance_dip'] = 0.0
+        out['recovery_time_s'] = None
+    command = traj['motor_torque_command']
+    command = command[np.isfinite(command)]        # the last one of a wall-clock run is unknown
+    out['backlash_vib_speed'] = highpass_rms(wm, period, BACKLASH_BAND_EDGE)
+    out['backlash_vib_torque'] = highpass_rms(command.clip(-torque_limit, torque_limit), period,
+                                              BACKLASH_BAND_EDGE)
+    deflection = traj['theta_motor'] - traj['theta_gear']
+    if np.all(np.isfinite(deflection)):
+        contact = np.abs(deflection) > half_gap
+        out['tooth_impacts'] = int(np.count_nonzero(contact[1:] & ~contact[:-1]))
+        first = np.argmax(contact) if np.any(contact) else len(contact)
+        after = contact[first:]
+        out['gap_time_fraction'] = float(np.mean(~after)) if len(after) else 0.0
+    else:          # a drive measures the motor and the load, not the gear: unknown
+        out['tooth_impacts'] = None
+        out['gap_time_fraction'] = None
+    out['shaft_vib'] = bandpass_rms(wl, period, SHAFT_BAND[0] * omega_r, SHAFT_BAND[1] * omega_r)
+    # At the limit counts: a controller that clips its own output to the drive limit saturates too.
+    out['saturation_fraction'] = (float(np.mean(np.abs(command) >= torque_limit * (1.0 - 1e-9)))
+                                  if len(command) else 0.0)
+    return {k: out[k] for k in METRIC_KEYS}
+
+
+def run_metrics(traj: Trajectory, plant_params: dict) -> dict:
+    """:func:`compute_metrics` with the settings taken from the ``plant`` node's parameters."""
+    model = PlantModel.from_params(plant_params)
+    return compute_metrics(traj, plant_params['control_period'], model.omega_r, model.torque_limit,
+                           0.0 if plant_params['rigid_gear'] else 0.5 * model.backlash,
+                           plant_params['scenario.reference_time'],
+                           plant_params['scenario.disturbance_time'])

@@ -1,0 +1,104 @@
+"""Gear torque observer (method.md §2): a disturbance observer on the motor.
+
+    T_hat_g = g/(s + g) * (Tm - Jmn s wm)
+
+realised without differentiating wm, in the exact zero-order-hold form for period Tc, a = exp(-g Tc)::
+
+    T_hat_g[k] = z[k] - g Jmn wm[k]
+    z[k+1]     = a z[k] + (1 - a) (Tm[k] + g Jmn wm[k])
+
+Tm is the torque actually applied (after the drive's saturation). wm[k] is used in both lines; mixing
+in wm[k+1] would make the estimate behave as if Jmn were several times too small.
+"""
+from __future__ import annotations
+
+import math
+
+from ..errors import ConfigError, InputError
+
+#: 'zoh': method.md's form (wm held over the period). 'momentum': filter the momentum balance
+#: Tm[k-1] - Jmn (wm[k] - wm[k-1]) / Tc, which is exact for a held torque whatever g Tc is.
+DISCRETIZATIONS = ('zoh', 'momentum')
+
+
+def _finite(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise InputError(f'gear torque observer: {name} must be finite, got {value!r}')
+    return value
+
+
+class GearTorqueObserver:
+    """Estimates the gear torque Tg (N*m) from the applied motor torque and the motor speed.
+
+    Parameters
+    ----------
+    J_motor_nominal : float
+        Nominal motor-side inertia Jmn (kg*m^2).
+    bandwidth : float
+        Observer bandwidth g (rad/s).
+    period : float
+        Control period Tc (s).
+    """
+
+    def __init__(self, J_motor_nominal: float, bandwidth: float, period: float,
+                 discretization: str = 'zoh'):
+        if discretization not in DISCRETIZATIONS:
+            raise ConfigError(f'gear torque observer: discretization must be one of '
+                             f'{", ".join(DISCRETIZATIONS)}, got {discretization!r}')
+        self.discretization = discretization
+        for name, value in (('J_motor_nominal', J_motor_nominal), ('bandwidth', bandwidth),
+                            ('period', period)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(f'gear torque observer: {name} must be positive and finite, '
+                                 f'got {value!r}')
+        self.J_motor_nominal = float(J_motor_nominal)
+        self.bandwidth = float(bandwidth)
+        self.period = float(period)
+        self._a = math.exp(-self.bandwidth * self.period)
+        self.reset()
+
+    def set_bandwidth(self, bandwidth: float) -> None:
+        """Change g between steps, keeping the current estimate (no jump in T_hat_g)."""
+        if not (math.isfinite(bandwidth) and bandwidth > 0.0):
+            raise ConfigError(f'gear torque observer: bandwidth must be positive and finite, '
+                             f'got {bandwidth!r}')
+        if self.discretization == 'zoh' and self._omega_prev is not None:
+            self._z = self.estimate + bandwidth * self.J_motor_nominal * self._omega_prev
+        self.bandwidth = float(bandwidth)
+        self._a = math.exp(-self.bandwidth * self.period)
+
+    def reset(self) -> None:
+        """At rest: no torque, no estimate, no sample seen yet."""
+        self._z = 0.0
+        self._omega_prev: float | None = None
+        self.estimate = 0.0
+
+    def step(self, omega_motor: float, applied_torque_prev: float) -> float:
+        """Take sample k and return T_hat_g[k].
+
+        ``omega_motor`` is wm[k] (rad/s); ``applied_torque_prev`` is Tm[k-1] (N*m), the torque the
+        drive applied over the period that ended at sample k (ignored at the first sample).
+        A non-finite input raises :class:`InputError` and leaves the observer as it was.
+        """
+        wm = _finite('omega_motor', omega_motor)
+        tm_prev = _finite('applied_torque_prev', applied_torque_prev)
+        gJ = self.bandwidth * self.J_motor_nominal
+        if self.discretization == 'momentum':
+            if self._omega_prev is not None:
+                # Average gear torque over the last period, exact for a held Tm (momentum balance).
+                measured = tm_prev - self.J_motor_nominal * (wm - self._omega_prev) / self.period
+                self._z = self._a * self._z + (1.0 - self._a) * measured
+            self._omega_prev = wm
+            self.estimate = self._z
+            return self.estimate
+        z = self._z
+        if self._omega_prev is not None:
+            z = self._a * z + (1.0 - self._a) * (tm_prev + gJ * self._omega_prev)
+        else:
+            # Start in steady state for the first sample, so the estimate begins at zero.
+            z = gJ * wm
+        self._z = z
+        self._omega_prev = wm
+        self.estimate = z - gJ * wm
+        return self.estimate

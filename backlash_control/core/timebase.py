@@ -1,0 +1,28 @@
+"""The run's time base: sample k is at t_k = k Tc. One place for turning times into steps.
+
+Every layer (simulation, nodes, launcher, reports) counts steps with these functions, so a duration
+or an event time always falls on the same step everywhere.
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+
+def step_index(time_s: float, period_s: float) -> int:
+    """The step at (or nearest to) ``time_s``: round(t / Tc)."""
+    return round(time_s / period_s)
+
+
+def step_count(duration_s: float, period_s: float) -> int:
+    """Steps in a run of ``duration_s`` (at least one)."""
+    return max(1, round(duration_s / period_s))
+
+
+def run_steps(plant_params: Mapping[str, Any]) -> int:
+    """Steps of the run that validated ``plant`` parameters describe."""
+    return step_count(plant_params['scenario.duration'], plant_params['control_period'])
+
+
+def period_ns(period_s: float) -> int:
+    """The control period in integer nanoseconds (stamps and log times are k * period_ns)."""
+    return round(period_s * 1e9)

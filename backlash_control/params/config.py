@@ -1,0 +1,43 @@
+"""A validated configuration: the parameters of all four nodes, from one parameter file."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from ..core.model import PlantModel
+from .specs import CONTROLLER, PLANT, validate_node
+
+
+@dataclass(frozen=True)
+class TestbenchConfig:
+    """Validated parameters of all four nodes, as read from one parameter file."""
+
+    source: str
+    nodes: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def node(self, name: str) -> dict[str, Any]:
+        """The validated parameters of one node."""
+        return dict(self.nodes[name])
+
+    @property
+    def model(self) -> PlantModel:
+        """The nominal model (the design model, as the controller node sees it)."""
+        return PlantModel.from_params(self.nodes[CONTROLLER])
+
+    @property
+    def plant_model(self) -> PlantModel:
+        """The simulated bench (the plant node's view; equals the nominal one unless overridden)."""
+        return PlantModel.from_params(self.nodes[PLANT])
+
+    @property
+    def control_period(self) -> float:
+        """Tc in seconds."""
+        return self.nodes[CONTROLLER]['control_period']
+
+    def with_overrides(self, overrides: Mapping[str, Mapping[str, Any]]) -> 'TestbenchConfig':
+        """A copy with ``{node: {name: value}}`` applied and validated again."""
+        nodes = {}
+        for name, params in self.nodes.items():
+            merged = {**params, **overrides.get(name, {})}
+            nodes[name] = validate_node(name, merged, f'{self.source} (with overrides)')
+        return TestbenchConfig(self.source, nodes)

@@ -1,0 +1,71 @@
+"""The paper's five experiments (§6, Figs. 13-17) as configurations of the one testbench.
+
+A case says what differs from the parameter file: rigid gear or backlash, Kd from CDM or adjusted by
+eq. (19), and Kpf (a number, or ``'optimal'`` for Kpf* computed from the design model by eq. 15).
+The speed step, the load disturbance and every plant value come from the parameter file.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from ..core.design import optimal_Kpf
+from .config import TestbenchConfig
+from .specs import COMPENSATOR, CONTROLLER, PLANT
+
+
+@dataclass(frozen=True)
+class Case:
+    """One experiment: what it changes, and what the paper reports for it."""
+
+    name: str
+    title: str
+    rigid_gear: bool
+    adjust_Kd: bool
+    Kpf: float | str
+    paper_says: str
+
+
+CASES = (
+    Case('fig13', 'no backlash, CDM PID', True, False, 0.0,
+         'the target response'),
+    Case('fig14', 'backlash, same PID', False, False, 0.0,
+         'violent vibration'),
+    Case('fig15', 'backlash, Kd adjusted by eq. (19)', False, True, 0.0,
+         'less unstable than Fig. 14; backlash vibration not sufficiently suppressed'),
+    Case('fig16', 'backlash, Kd adjusted + compensator, Kpf = Kpf*', False, True, 'optimal',
+         'backlash vibration well suppressed; some shaft vibration remains'),
+    Case('fig17', 'backlash, Kd adjusted + compensator, Kpf = 0.5', False, True, 0.5,
+         'backlash vibration somewhat larger than Fig. 16; shaft vibration well suppressed'),
+)
+CASE_NAMES = tuple(c.name for c in CASES)
+
+
+def get_case(name: str) -> Case:
+    """The case called ``name`` (fig13 .. fig17)."""
+    for case in CASES:
+        if case.name == name:
+            return case
+    raise KeyError(f'no scenario {name!r} (scenarios: {", ".join(CASE_NAMES)})')
+
+
+def resolve_Kpf(case: Case, config: TestbenchConfig) -> float:
+    """The case's Kpf: a number, or Kpf* from the design model (ideal observer, eq. 15)."""
+    if case.Kpf == 'optimal':
+        return optimal_Kpf(config.model).Kpf
+    return float(case.Kpf)
+
+
+def case_overrides(case: Case, config: TestbenchConfig) -> dict[str, dict[str, Any]]:
+    """``{node: {parameter: value}}`` that turn the parameter file into this experiment."""
+    return {
+        PLANT: {'rigid_gear': case.rigid_gear},
+        CONTROLLER: {'gains_from_design': True, 'adjust_Kd': case.adjust_Kd},
+        COMPENSATOR: {'Kpf': resolve_Kpf(case, config)},
+    }
+
+
+def case_config(case: Case | str, config: TestbenchConfig) -> TestbenchConfig:
+    """The validated configuration of one experiment."""
+    case = get_case(case) if isinstance(case, str) else case
+    return config.with_overrides(case_overrides(case, config))

@@ -1,0 +1,283 @@
+"""The one table of every node's parameters: type, unit, range, read-only, meaning.
+
+Each parameter is described once, by a :class:`ParamSpec`; the offline loader validates files with
+it and the nodes turn the same specs into ``ParameterDescriptor`` s and on-set checks, so the offline
+check and the live check cannot drift apart.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from ..core.excitation import EXCITATION_KINDS
+from ..core.observer import DISCRETIZATIONS
+from ..errors import ConfigError
+
+#: Node names, as the executables name their nodes and the parameter file addresses them.
+PLANT = 'plant'
+OBSERVER = 'gear_torque_observer'
+CONTROLLER = 'speed_controller'
+COMPENSATOR = 'gear_torque_compensator'
+NODES = (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)
+
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: its ROS type, range and meaning.
+
+    ``default`` of ``None`` means required: a file that lacks it is an error. ``low``/``high`` are
+    inclusive bounds unless ``low_open``/``high_open`` say otherwise. ``choices`` restricts strings.
+    """
+
+    name: str
+    kind: str
+    description: str
+    unit: str = ''
+    default: Any = None
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple[str, ...] = ()
+    length: int | None = None
+    read_only: bool = False
+
+    def range_text(self) -> str:
+        """The admissible range in interval notation, for error messages."""
+        if self.low is None and self.high is None:
+            return 'any finite value'
+        lo = '-inf' if self.low is None else repr(self.low)
+        hi = 'inf' if self.high is None else repr(self.high)
+        left = '(' if self.low_open or self.low is None else '['
+        right = ')' if self.high_open or self.high is None else ']'
+        return f'{left}{lo}, {hi}{right}'
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` if it is admissible, else raise :class:`ValueError` saying why."""
+        if self.kind == 'double':
+            if isinstance(value, bool) or not isinstance(value, float):
+                raise ValueError(f'expected a double (write 10.0, not 10), got {value!r}')
+            self._check_number(value)
+        elif self.kind == 'integer':
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f'expected an integer, got {value!r}')
+            self._check_number(value)
+        elif self.kind == 'bool':
+            if not isinstance(value, bool):
+                raise ValueError(f'expected true or false, got {value!r}')
+        elif self.kind == 'string':
+            if not isinstance(value, str):
+                raise ValueError(f'expected a string, got {value!r}')
+            if self.choices and value not in self.choices:
+                raise ValueError(f'expected one of {", ".join(self.choices)}, got {value!r}')
+        elif self.kind == 'double_array':
+            if not isinstance(value, (list, tuple)) or not all(
+                    isinstance(v, float) and not isinstance(v, bool) for v in value):
+                raise ValueError(f'expected a list of doubles, got {value!r}')
+            if self.length is not None and len(value) != self.length:
+                raise ValueError(f'expected {self.length} values, got {len(value)}')
+            for v in value:
+                self._check_number(v)
+            value = list(value)
+        elif self.kind == 'integer_array':
+            if not isinstance(value, (list, tuple)) or not all(
+                    isinstance(v, int) and not isinstance(v, bool) for v in value):
+                raise ValueError(f'expected a list of integers, got {value!r}')
+            for v in value:
+                self._check_number(v)
+            value = list(value)
+        return value
+
+    def _check_number(self, value: float) -> None:
+        if not math.isfinite(value):
+            raise ValueError(f'must be finite, got {value!r}')
+        bad_low = self.low is not None and (value <= self.low if self.low_open else value < self.low)
+        bad_high = self.high is not None and (
+            value >= self.high if self.high_open else value > self.high)
+        if bad_low or bad_high:
+            raise ValueError(f'{value!r} is outside {self.range_text()}')
+
+
+def _inertia(name: str, what: str) -> ParamSpec:
+    return ParamSpec(name, 'double', what, 'kg*m^2', low=0.0, low_open=True, read_only=True)
+
+
+def _non_negative(name: str, what: str, unit: str) -> ParamSpec:
+    return ParamSpec(name, 'double', what, unit, low=0.0, read_only=True)
+
+
+#: What every node shares (the ``/**`` section): the nominal model and the control period.
+SHARED_SPECS = (
+    ParamSpec('control_period', 'double', 'control period Tc', 's', low=0.0, low_open=True,
+              high=1.0, read_only=True),
+    _inertia('model.J_motor', 'motor plus motor-side gear inertia Jm'),
+    _inertia('model.J_gear', 'load-side gear inertia Jg'),
+    _inertia('model.J_load', 'load inertia Jl'),
+    ParamSpec('model.K_shaft', 'double', 'shaft stiffness Ks', 'N*m/rad', low=0.0, low_open=True,
+              read_only=True),
+    _non_negative('model.c_shaft', 'shaft damping cs', 'N*m*s/rad'),
+    ParamSpec('model.K_gear', 'double', 'gear mesh stiffness Kg in contact', 'N*m/rad', low=0.0,
+              low_open=True, read_only=True),
+    _non_negative('model.c_gear', 'gear mesh contact damping cg', 'N*m*s/rad'),
+    _non_negative('model.B_motor', 'motor viscous friction Bm', 'N*m*s/rad'),
+    _non_negative('model.B_load', 'load viscous friction Bl', 'N*m*s/rad'),
+    _non_negative('model.backlash', 'total backlash (dead-zone width) delta_theta', 'rad'),
+    ParamSpec('model.torque_limit', 'double', 'drive torque limit |Tm|', 'N*m', low=0.0,
+              low_open=True, read_only=True),
+)
+
+PLANT_SPECS = (
+    ParamSpec('backend', 'string', 'plant backend: sim (lockstep simulation), sim_realtime '
+              '(simulation on the wall clock), cia402 (CANopen CiA 402 drive)',
+              choices=('sim', 'sim_realtime', 'cia402'), default='sim', read_only=True),
+    ParamSpec('speed_limit', 'double', 'any measured joint speed beyond this trips a fault',
+              'rad/s', low=0.0, low_open=True, default=1000.0, read_only=True),
+    ParamSpec('watchdog_periods', 'integer', 'wall-clock backends: watchdog_periods x '
+              'control_period of wall time without a fresh finite command (after the first one) '
+              'trips the watchdog fault', low=1, high=1000000, default=10, read_only=True),
+    ParamSpec('rt_priority', 'integer', 'wall-clock backends: SCHED_FIFO priority of the plant '
+              'loop thread (1-99; 0: ordinary scheduling); needs CAP_SYS_NICE, else a warning',
+              low=0, high=99, default=0, read_only=True),
+    ParamSpec('can.interface', 'string', 'python-can interface (socketcan on a bench, virtual '
+              'for the emulated drive)', default='virtual', read_only=True),
+    ParamSpec('can.channel', 'string', 'CAN channel (can0 ...)', default='backlash_vcan',
+              read_only=True),
+    ParamSpec('can.bitrate', 'integer', 'CAN bit rate', 'bit/s', low=10000, high=1000000,
+              default=1000000, read_only=True),
+    ParamSpec('can.node_id', 'integer', 'CANopen node id of the drive', low=1, high=127,
+              default=1, read_only=True),
+    ParamSpec('can.eds_file', 'string', "the drive's EDS file ('' for the built-in emulated "
+              'drive dictionary)', default='', read_only=True),
+    ParamSpec('can.lockstep', 'bool', 'step the (emulated) drive in lockstep with the '
+              'controllers, one SYNC per command, instead of on the wall clock: deterministic, '
+              'for comparing the CAN path with the simulation', default=False, read_only=True),
+    ParamSpec('can.emulate_drive', 'bool', 'start the emulated drive (the simulated bench behind '
+              'a CiA 402 object dictionary) on the same bus', default=True, read_only=True),
+    ParamSpec('substeps', 'integer', 'RK4 substeps per control period', low=1, high=10000,
+              default=10, read_only=True),
+    ParamSpec('rigid_gear', 'bool', 'simulate a rigid gear (two-inertia plant, no backlash)',
+              default=False, read_only=True),
+    ParamSpec('scenario.speed_reference', 'double', 'speed reference step height', 'rad/s'),
+    ParamSpec('scenario.reference_time', 'double', 'time of the speed reference step', 's',
+              low=0.0),
+    ParamSpec('scenario.disturbance_torque', 'double', 'load disturbance torque step', 'N*m'),
+    ParamSpec('scenario.disturbance_time', 'double', 'time of the load disturbance step', 's',
+              low=0.0),
+    ParamSpec('scenario.duration', 'double', 'length of the run', 's', low=0.0, low_open=True,
+              high=3600.0),
+    ParamSpec('scenario.excitation.kind', 'string', 'identification excitation: none, chirp '
+              '(log torque sweep), prbs (binary torque sequence), reversal (speed triangle whose '
+              'torque crosses the backlash)', choices=EXCITATION_KINDS,
+              default='none'),
+    ParamSpec('scenario.excitation.start', 'double', 'time the excitation begins (after the '
+              'speed bias and the preload have settled)', 's', low=0.0, default=0.0),
+    ParamSpec('scenario.excitation.torque_amplitude', 'double', 'chirp/prbs: amplitude of the '
+              'torque added to the command', 'N*m', low=0.0, default=0.0),
+    ParamSpec('scenario.excitation.frequency_low', 'double', 'chirp/prbs: lowest excited '
+              'frequency', 'Hz', low=0.0, low_open=True, default=1.0),
+    ParamSpec('scenario.excitation.frequency_high', 'double', 'chirp/prbs: highest excited '
+              'frequency (below the Nyquist frequency)', 'Hz', low=0.0, low_open=True,
+              default=500.0),
+    ParamSpec('scenario.excitation.speed_amplitude', 'double', 'reversal: amplitude of the speed '
+              'triangle added to the reference', 'rad/s', low=0.0, default=0.0),
+    ParamSpec('scenario.excitation.reversal_period', 'double', 'reversal: period of the speed '
+              'triangle (two torque reversals per period)', 's', low=0.0, low_open=True,
+              default=1.0),
+    ParamSpec('hold_steps', 'integer_array', 'steps before which the plant holds until ~/start is '
+              'called again (scheduled retunes)', low=1, default=[], read_only=True),
+)
+
+OBSERVER_SPECS = (
+    ParamSpec('bandwidth', 'double', 'gear torque observer bandwidth g', 'rad/s', low=0.0,
+              low_open=True),
+    ParamSpec('discretization', 'string',
+              'zoh: method.md form (wm held); momentum: filtered momentum balance, exact for a '
+              'held torque', choices=DISCRETIZATIONS, default='zoh', read_only=True),
+)
+
+CONTROLLER_SPECS = (
+    ParamSpec('gains_from_design', 'bool', 'design Kp, Ki, Kd by CDM from the model'),
+    ParamSpec('gamma', 'double_array', 'CDM stability indices (gamma1, gamma2, gamma3)', length=3,
+              low=1.0, low_open=True),
+    ParamSpec('adjust_Kd', 'bool', 'apply eq. (19) when eq. (17) holds'),
+    ParamSpec('Kd_margin', 'double', 'margin m of eq. (19), Kd = -(1 - m) Jmn', low=0.0, high=1.0,
+              high_open=True),
+    ParamSpec('Kp', 'double', 'proportional gain (manual gains)', 'N*m*s/rad', low=0.0,
+              high=1.0e6),
+    ParamSpec('Ki', 'double', 'integral gain (manual gains)', 'N*m/rad', low=0.0, high=1.0e9),
+    ParamSpec('Kd', 'double', 'derivative gain (manual gains)', 'N*m*s^2/rad', low=-1.0e3,
+              high=1.0e3),
+    ParamSpec('setpoint_weight', 'double', 'setpoint weight b of the proportional term', low=0.0,
+              high=1.0),
+    ParamSpec('derivative_filter', 'double', 'time constant of the first-order D-term filter', 's',
+              low=0.0, default=0.0),
+    ParamSpec('torque_limit', 'double', 'output saturation of Tm*', 'N*m', low=0.0, low_open=True),
+)
+
+COMPENSATOR_SPECS = (
+    ParamSpec('Kpf', 'double', 'gear torque compensation gain (0: off, 1: full)', low=0.0,
+              high=1.0),
+)
+
+NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
+    PLANT: SHARED_SPECS + PLANT_SPECS,
+    OBSERVER: SHARED_SPECS + OBSERVER_SPECS,
+    CONTROLLER: SHARED_SPECS + CONTROLLER_SPECS,
+    COMPENSATOR: SHARED_SPECS + COMPENSATOR_SPECS,
+}
+
+
+def validate_node(node: str, values: Mapping[str, Any], source: str,
+                  specs: tuple[ParamSpec, ...] | None = None) -> dict[str, Any]:
+    """Check ``values`` against the node's specs; fill defaults; raise naming ``source`` and key.
+
+    Unknown keys are errors too: a misspelt ``Kfp`` must not silently leave ``Kpf`` at its default.
+    """
+    specs = NODE_SPECS[node] if specs is None else specs
+    known = {s.name: s for s in specs}
+    for key in values:
+        if key not in known:
+            raise ConfigError(f'{source}: {node}.{key}: unknown parameter '
+                              f'(known: {", ".join(sorted(known))})')
+    out: dict[str, Any] = {}
+    for spec in specs:
+        if spec.name not in values:
+            if spec.default is None:
+                raise ConfigError(f'{source}: {node}.{spec.name}: missing ({spec.description})')
+            out[spec.name] = spec.default
+            continue
+        try:
+            out[spec.name] = spec.check(values[spec.name])
+        except ValueError as exc:
+            raise ConfigError(f'{source}: {node}.{spec.name}: {exc}') from None
+    _check_combinations(node, out, source)
+    return out
+
+
+def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:
+    """Checks that involve more than one parameter."""
+    if node == OBSERVER:
+        nyquist = math.pi / p['control_period']
+        if p['bandwidth'] >= nyquist:
+            raise ConfigError(
+                f'{source}: {node}.bandwidth: {p["bandwidth"]!r} rad/s must be below the Nyquist '
+                f'rate pi/control_period = {nyquist:.6g} rad/s')
+    kind = p.get('scenario.excitation.kind', 'none')
+    if node == PLANT and kind in ('chirp', 'prbs'):
+        nyquist_hz = 0.5 / p['control_period']
+        lo, hi = p['scenario.excitation.frequency_low'], p['scenario.excitation.frequency_high']
+        if not lo < hi < nyquist_hz:
+            raise ConfigError(
+                f'{source}: {node}.scenario.excitation: frequency_low {lo!r} Hz < frequency_high '
+                f'{hi!r} Hz < Nyquist frequency {nyquist_hz:g} Hz must hold')
+    if node == PLANT and kind != 'none' and p['scenario.excitation.start'] >= p['scenario.duration']:
+        raise ConfigError(f'{source}: {node}.scenario.excitation.start: '
+                          f'{p["scenario.excitation.start"]!r} s is not before the end of the run '
+                          f'({p["scenario.duration"]!r} s)')
+    if node == CONTROLLER:
+        g1, g2, g3 = p['gamma']
+        if 1.0 - 1.0 / (g2 * g3) - 1.0 / (g1 * g2) <= 0.0:
+            raise ConfigError(f'{source}: {node}.gamma: {p["gamma"]!r} gives no CDM solution '
+                              '(needs 1/(g2*g3) + 1/(g1*g2) < 1)')

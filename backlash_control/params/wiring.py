@@ -1,0 +1,78 @@
+"""The blocks built from validated parameters: the same objects offline and inside the nodes.
+
+``build_*`` turn one node's validated parameters into its core block, ``retune_*`` hand a validated
+live change to a running block (between steps), and :func:`simulate` runs a whole configuration
+offline with the loop of :mod:`backlash_control.core.loop`.
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+from ..core.compensator import GearTorqueCompensator, ideal_gear_torque_ratio
+from ..core.design import ControllerDesign, check_stable, speed_controller_design
+from ..core.loop import ScenarioSignals, Trajectory, run_loop
+from ..core.model import PlantModel
+from ..core.observer import GearTorqueObserver
+from ..core.pid import TwoDofPid
+from ..core.plant import ThreeInertiaPlant
+from .config import TestbenchConfig
+from .specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT
+
+
+def build_plant(p: Mapping[str, Any]) -> ThreeInertiaPlant:
+    """The simulated bench from validated ``plant`` parameters."""
+    return ThreeInertiaPlant(PlantModel.from_params(p), substeps=p['substeps'],
+                             rigid_gear=p['rigid_gear'])
+
+
+def build_observer(p: Mapping[str, Any]) -> GearTorqueObserver:
+    """The gear torque observer from validated ``gear_torque_observer`` parameters."""
+    return GearTorqueObserver(p['model.J_motor'], p['bandwidth'], p['control_period'],
+                              p['discretization'])
+
+
+def build_controller(p: Mapping[str, Any]) -> tuple[TwoDofPid, ControllerDesign]:
+    """The PID (and how its gains were chosen) from validated ``speed_controller`` parameters."""
+    design = speed_controller_design(PlantModel.from_params(p), p)
+    pid = TwoDofPid(design.gains, p['control_period'], p['torque_limit'], p['derivative_filter'])
+    return pid, design
+
+
+def build_compensator(p: Mapping[str, Any]) -> GearTorqueCompensator:
+    """The compensator from validated ``gear_torque_compensator`` parameters (Kb from the model)."""
+    return GearTorqueCompensator(p['Kpf'], ideal_gear_torque_ratio(p['model.J_motor'],
+                                                                   p['model.J_gear']))
+
+
+# Live retuning: how validated new parameters reach a running block (applied between steps).
+def retune_observer(observer: GearTorqueObserver, p: Mapping[str, Any]) -> None:
+    observer.set_bandwidth(p['bandwidth'])
+
+
+def retune_controller(pid: TwoDofPid, p: Mapping[str, Any]) -> None:
+    pid.set_gains(speed_controller_design(PlantModel.from_params(p), p).gains)
+    pid.torque_limit = p['torque_limit']
+    pid.derivative_filter = p['derivative_filter']
+
+
+def retune_compensator(compensator: GearTorqueCompensator, p: Mapping[str, Any]) -> None:
+    compensator.set_Kpf(p['Kpf'])
+
+
+def check_controller_change(p: Mapping[str, Any]) -> None:
+    """A live change of the speed controller must leave the three-inertia loop stable."""
+    model = PlantModel.from_params(p)
+    check_stable(model, speed_controller_design(model, p).gains)
+
+
+def simulate(config: TestbenchConfig, progress=None) -> Trajectory:
+    """Run one scenario offline with the configuration's four nodes' parameters."""
+    plant = build_plant(config.node(PLANT))
+    compensator = build_compensator(config.node(COMPENSATOR))
+    pid, design = build_controller(config.node(CONTROLLER))
+    traj = run_loop(plant, build_observer(config.node(OBSERVER)), pid, compensator,
+                    ScenarioSignals.from_params(config.node(PLANT)), progress)
+    traj.info = {'gains': {'Kp': design.gains.Kp, 'Ki': design.gains.Ki, 'Kd': design.gains.Kd,
+                           'setpoint_weight': design.gains.setpoint_weight},
+                 'Kpf': compensator.Kpf, 'rigid_gear': plant.rigid_gear}
+    return traj

@@ -1,0 +1,223 @@
+"""What every node of the testbench shares: parameters from the specs, validated on set, the
+interfaces table turned into publishers and subscriptions, lockstep pairing, and ``main``.
+
+This is the imperative shell. Nodes hold a core object (plant, observer, PID, compensator) and only
+move numbers between messages and that object.
+"""
+from __future__ import annotations
+
+import array
+import signal
+import sys
+from collections import deque
+from typing import Any, Callable, Iterable
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from ..errors import BacklashControlError, ConfigError
+from ..params.specs import NODE_SPECS, ParamSpec, validate_node
+from .interfaces import Interface, message_class
+
+_ROS_TYPES = {
+    'double': ParameterType.PARAMETER_DOUBLE,
+    'integer': ParameterType.PARAMETER_INTEGER,
+    'bool': ParameterType.PARAMETER_BOOL,
+    'string': ParameterType.PARAMETER_STRING,
+    'double_array': ParameterType.PARAMETER_DOUBLE_ARRAY,
+    'integer_array': ParameterType.PARAMETER_INTEGER_ARRAY,
+}
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """A ``ParameterDescriptor`` from a spec: description with unit, closed ranges, read-only."""
+    text = spec.description + (f' [{spec.unit}]' if spec.unit else '')
+    if spec.low is not None or spec.high is not None:
+        text += f'; range {spec.range_text()}'
+    if spec.choices:
+        text += f'; one of {", ".join(spec.choices)}'
+    d = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.kind], description=text,
+                            read_only=spec.read_only)
+    # ROS ranges are closed; open bounds (J > 0) are enforced by the validation instead.
+    closed = (spec.low is not None and spec.high is not None and not spec.low_open
+              and not spec.high_open)
+    if closed and spec.kind == 'double':
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
+                                                     to_value=float(spec.high), step=0.0)]
+    elif closed and spec.kind == 'integer':
+        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)]
+    return d
+
+
+def plain(value: Any) -> Any:
+    """rclpy parameter values as the offline validation expects them (arrays become lists)."""
+    if isinstance(value, (array.array, tuple)) or hasattr(value, 'tolist'):
+        return list(value.tolist() if hasattr(value, 'tolist') else value)
+    return value
+
+
+def declare_and_validate(node: Node, node_kind: str) -> dict[str, Any]:
+    """Declare every parameter of ``node_kind`` with its descriptor; return validated values.
+
+    Raises :class:`ConfigError` naming the node and the parameter when a value is missing, of the
+    wrong type, out of range or inconsistent with another.
+    """
+    specs = NODE_SPECS[node_kind]
+    name = node.get_name()
+    for spec in specs:
+        try:
+            if spec.default is None or spec.default == []:   # rclpy cannot type an empty list
+                node.declare_parameter(spec.name, Parameter.Type.from_parameter_value(
+                    _placeholder(spec)), descriptor(spec))
+            else:
+                node.declare_parameter(spec.name, spec.default, descriptor(spec))
+        except ParameterException as exc:
+            raise ConfigError(f'{name}.{spec.name}: {exc}') from None
+        except Exception as exc:  # rclpy raises several unrelated types for a bad override
+            raise ConfigError(f'{name}.{spec.name}: {type(exc).__name__}: {exc}') from None
+    values = {}
+    for spec in specs:
+        try:
+            values[spec.name] = plain(node.get_parameter(spec.name).value)
+        except ParameterUninitializedException:
+            continue   # validate_node reports it as missing
+    return validate_node(node_kind, values, source='ROS parameters')
+
+
+def _placeholder(spec: ParamSpec):
+    return {'double': 0.0, 'integer': 0, 'bool': False, 'string': '',
+            'double_array': [0.0], 'integer_array': [0]}[spec.kind]
+
+
+def validating_callback(node_kind: str, current: dict[str, Any],
+                        accept: Callable[[dict[str, Any]], None]):
+    """An on-set-parameters callback: check the new values with the specs, then hand them over.
+
+    ``accept`` receives the full validated parameter set; it may raise ``ValueError`` to reject.
+    A rejected change leaves both the parameter and the active value as they were.
+    """
+    def callback(params: list[Parameter]) -> SetParametersResult:
+        proposed = dict(current)
+        for p in params:
+            proposed[p.name] = plain(p.value)
+        try:
+            validated = validate_node(node_kind, proposed, source='parameter change')
+            accept(validated)
+        except (ConfigError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        current.update(validated)
+        return SetParametersResult(successful=True)
+    return callback
+
+
+class BlockNode(Node):
+    """A node around one core block: its parameters declared from the specs and validated, and
+    accepted live changes handed to the block at the next step boundary, never mid-step.
+
+    ``retune(block, params)`` applies a validated parameter set; ``check(params)`` may raise
+    ``ValueError`` to reject a change the specs allow but the design does not (the reason reaches
+    the caller of set_parameters). A rejected change leaves parameter and block as they were.
+    """
+
+    def __init__(self, kind: str, retune: Callable[[Any, dict], None],
+                 check: Callable[[dict], None] | None = None, **kwargs):
+        super().__init__(kind, **kwargs)
+        self.params = declare_and_validate(self, kind)
+        self._retune = retune
+        self._check = check
+        self._pending: dict[str, Any] | None = None
+        self.add_on_set_parameters_callback(validating_callback(kind, self.params, self._accept))
+
+    def _accept(self, params: dict[str, Any]) -> None:
+        if self._check is not None:
+            self._check(params)
+        self._pending = params
+
+    def apply_pending(self, block: Any) -> None:
+        """Call at the start of a step: the latest accepted change takes effect now."""
+        if self._pending is not None:
+            self._retune(block, self._pending)
+            self._pending = None
+
+
+def publisher(node: Node, iface: Interface):
+    """A publisher of ``iface`` (its type and QoS from the interfaces table)."""
+    return node.create_publisher(message_class(iface.type), iface.topic, iface.qos.to_rclpy())
+
+
+def subscription(node: Node, iface: Interface, callback: Callable, raw: bool = False):
+    """A subscription to ``iface``; ``raw``: the callback gets the serialized bytes."""
+    return node.create_subscription(message_class(iface.type), iface.topic, callback,
+                                    iface.qos.to_rclpy(), raw=raw)
+
+
+class Pairing:
+    """FIFO pairing of messages from several topics that belong to the same step.
+
+    In lockstep exactly one message per topic and step is in flight, and each topic is reliable and
+    in order, so the i-th message of every topic belongs to step i.
+    """
+
+    def __init__(self, names: Iterable[str], on_complete: Callable[..., None]):
+        self._queues = {n: deque() for n in names}
+        self._on_complete = on_complete
+
+    def put(self, name: str, value: Any) -> None:
+        self._queues[name].append(value)
+        if all(self._queues.values()):
+            self._on_complete(**{n: q.popleft() for n, q in self._queues.items()})
+
+    def pending(self) -> dict[str, int]:
+        return {n: len(q) for n, q in self._queues.items()}
+
+
+def make_executor(context=None):
+    """The executor every process uses: rclpy's EventsExecutor (far less overhead per message)."""
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
+
+
+def spin_nodes(nodes: list[Node]) -> None:
+    """Spin ``nodes`` in one executor until shutdown (SIGINT, SIGTERM)."""
+    executor = make_executor()
+    for n in nodes:
+        executor.add_node(n)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)   # EventsExecutor.spin() busy-waits here
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+
+
+def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
+    """``main`` of an executable: init with the command line (``--ros-args``), build, spin, clean up.
+
+    A bad parameter stops the node before it does anything, with one line naming the parameter and
+    exit code 2. SIGINT and SIGTERM stop it cleanly with exit code 0.
+    """
+    rclpy.init(args=sys.argv if args is None else args)
+    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    node = None
+    try:
+        node = factory()
+    except ConfigError as exc:
+        print(f'{executable}: parameter error: {exc}', file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    except BacklashControlError as exc:       # e.g. a drive that cannot be brought up
+        print(f'{executable}: error: {exc}', file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        spin_nodes([node])
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,161 @@
+"""The testbench's ROS interfaces, written once: every topic's name, type, QoS, publisher and
+subscribers, and every node's executable and class.
+
+The nodes create their publishers and subscriptions from this table, the launcher checks the graph
+against it, the recorder declares the bag's topics from it and replay and the reports read bags
+with it. Topic names are relative where a namespace should move the whole bench.
+
+This module is plain data: it imports neither rclpy nor rosbags at module level (the bag reader
+uses it on machines without ROS); :meth:`QosSpec.to_rclpy` and :meth:`QosSpec.to_rosbags` import
+what they convert to.
+"""
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+from ..params.specs import COMPENSATOR, CONTROLLER, NODES, OBSERVER, PLANT
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+FLOAT64 = 'std_msgs/msg/Float64'
+#: Joints of ``joint_states``, in this order.
+JOINT_NAMES = ('motor', 'gear', 'load')
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A QoS profile as plain data, convertible to rclpy's and to the bag's (rosbags) record."""
+
+    reliable: bool = True
+    transient_local: bool = False
+    depth: int = 10
+    keep_all: bool = False
+
+    def to_rclpy(self):
+        """The rclpy ``QoSProfile``."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_ALL if self.keep_all else HistoryPolicy.KEEP_LAST,
+            depth=self.depth,
+            reliability=(ReliabilityPolicy.RELIABLE if self.reliable
+                         else ReliabilityPolicy.BEST_EFFORT),
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL if self.transient_local
+                        else DurabilityPolicy.VOLATILE))
+
+    def to_rosbags(self):
+        """The rosbags ``Qos`` record (a bag's ``offered_qos_profiles`` entry)."""
+        from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                        QosReliability, QosTime)
+        zero = QosTime(sec=0, nsec=0)
+        return Qos(history=QosHistory.KEEP_ALL if self.keep_all else QosHistory.KEEP_LAST,
+                   depth=self.depth,
+                   reliability=(QosReliability.RELIABLE if self.reliable
+                                else QosReliability.BEST_EFFORT),
+                   durability=(QosDurability.TRANSIENT_LOCAL if self.transient_local
+                               else QosDurability.VOLATILE),
+                   deadline=zero, lifespan=zero, liveliness=QosLiveliness.AUTOMATIC,
+                   liveliness_lease_duration=zero, avoid_ros_namespace_conventions=False)
+
+    @classmethod
+    def from_profile(cls, profile: Any) -> 'QosSpec':
+        """From an rclpy ``QoSProfile`` or a rosbags ``Qos`` (both name their policies alike)."""
+        def policy(value) -> str:
+            return getattr(value, 'name', str(value)).upper()
+        return cls(reliable=policy(profile.reliability) == 'RELIABLE',
+                   transient_local=policy(profile.durability) == 'TRANSIENT_LOCAL',
+                   depth=int(profile.depth), keep_all=policy(profile.history) == 'KEEP_ALL')
+
+
+#: Reliable and in order, so no step is lost; transient-local, so a subscriber whose match completes
+#: after the first message still receives it. In lockstep one message per topic is in flight; on
+#: the wall clock the depth absorbs a slow reader's hiccups (10 kHz: 0.1 s).
+LOOP_QOS = QosSpec(reliable=True, transient_local=True, depth=1000)
+#: Status and diagnostics: a late subscriber still gets the latest few.
+STATUS_QOS = QosSpec(reliable=True, transient_local=True, depth=10)
+#: rclpy's ``qos_profile_parameter_events``.
+PARAMETER_EVENTS_QOS = QosSpec(reliable=True, transient_local=False, depth=1000)
+#: What the recorder asks of ``/rosout`` (the nodes' start-up lines arrive before it subscribes).
+ROSOUT_QOS = QosSpec(reliable=True, transient_local=True, depth=1000)
+
+
+@dataclass(frozen=True)
+class Interface:
+    """One topic: name, message type, QoS, the node that publishes it and the nodes that
+    subscribe (besides the launcher's recorder). ``publisher`` None: every node (ROS's own)."""
+
+    topic: str
+    type: str
+    qos: QosSpec
+    publisher: str | None
+    subscribers: tuple[str, ...] = ()
+
+    @property
+    def key(self) -> str:
+        """The name without a leading slash, as bags read back key their topics."""
+        return self.topic.lstrip('/')
+
+
+JOINT_STATES = Interface('joint_states', JOINT_STATE, LOOP_QOS, PLANT, (OBSERVER, CONTROLLER))
+SPEED_REFERENCE = Interface('speed_reference', FLOAT64, LOOP_QOS, PLANT, (CONTROLLER,))
+LOAD_TORQUE = Interface('load_torque', FLOAT64, LOOP_QOS, PLANT)
+GEAR_TORQUE_ESTIMATE = Interface('gear_torque_estimate', FLOAT64, LOOP_QOS, OBSERVER,
+                                 (COMPENSATOR,))
+TORQUE_REFERENCE = Interface('torque_reference', FLOAT64, LOOP_QOS, CONTROLLER, (COMPENSATOR,))
+MOTOR_TORQUE_COMMAND = Interface('motor_torque_command', FLOAT64, LOOP_QOS, COMPENSATOR,
+                                 (PLANT,))
+#: The loop: in lockstep, exactly one message per topic and step, the i-th belonging to step i.
+LOOP = (JOINT_STATES, SPEED_REFERENCE, LOAD_TORQUE, GEAR_TORQUE_ESTIMATE, TORQUE_REFERENCE,
+        MOTOR_TORQUE_COMMAND)
+
+CLOCK = Interface('/clock', 'rosgraph_msgs/msg/Clock', LOOP_QOS, PLANT)
+RUN_STATUS = Interface('testbench_status', 'std_msgs/msg/String', STATUS_QOS, PLANT)
+DIAGNOSTICS = Interface('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', STATUS_QOS, PLANT)
+PARAMETER_EVENTS = Interface('/parameter_events', 'rcl_interfaces/msg/ParameterEvent',
+                             PARAMETER_EVENTS_QOS, None)
+ROSOUT = Interface('/rosout', 'rcl_interfaces/msg/Log', ROSOUT_QOS, None)
+#: Recorded besides the loop.
+EXTRA = (CLOCK, RUN_STATUS, PARAMETER_EVENTS, ROSOUT, DIAGNOSTICS)
+#: Every topic a run records, in the bag's order.
+RECORDED = LOOP + EXTRA
+
+
+@dataclass(frozen=True)
+class NodeEntry:
+    """One node: its name, the executable ``ros2 run`` starts, and the class that implements it
+    (``module:Class``; the executable's entry point is ``module:main``)."""
+
+    name: str
+    executable: str
+    implementation: str
+
+    @property
+    def entry_point(self) -> str:
+        """The console script as setup.py declares it: ``executable = module:main``."""
+        return f'{self.executable} = {self.implementation.split(":")[0]}:main'
+
+    def load(self) -> type:
+        """The node class (the launcher composes nodes by name, as a component container does)."""
+        module, cls = self.implementation.split(':')
+        return getattr(importlib.import_module(module), cls)
+
+
+NODE_TABLE = (
+    NodeEntry(PLANT, 'plant_node', 'plant_node.node:PlantNode'),
+    NodeEntry(OBSERVER, 'gear_torque_observer',
+              'backlash_control.ros.observer_node:GearTorqueObserverNode'),
+    NodeEntry(CONTROLLER, 'speed_controller',
+              'backlash_control.ros.controller_node:SpeedControllerNode'),
+    NodeEntry(COMPENSATOR, 'gear_torque_compensator',
+              'backlash_control.ros.compensator_node:GearTorqueCompensatorNode'),
+)
+assert tuple(n.name for n in NODE_TABLE) == NODES
+
+
+def message_class(type_name: str) -> type:
+    """The Python message class of ``pkg/msg/Name`` (raises LookupError if not installed)."""
+    pkg, kind, name = type_name.split('/')
+    try:
+        return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+    except (ImportError, AttributeError):
+        raise LookupError(f'message type {type_name} is not installed here') from None

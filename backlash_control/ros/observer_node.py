@@ -1,0 +1,39 @@
+"""Node ``gear_torque_observer``: ``joint_states`` -> ``gear_torque_estimate`` (std_msgs/Float64).
+
+A thin adapter around :class:`~backlash_control.core.observer.GearTorqueObserver`: wm is the
+velocity of joint ``motor``; the applied torque of the last period is that joint's effort.
+``bandwidth`` may be changed while running.
+"""
+from __future__ import annotations
+
+import sys
+
+from std_msgs.msg import Float64
+
+from ..errors import InputError
+from ..params.specs import OBSERVER
+from ..params.wiring import build_observer, retune_observer
+from .block_node import BlockNode, node_main, publisher, subscription
+from .interfaces import GEAR_TORQUE_ESTIMATE, JOINT_STATES
+
+
+class GearTorqueObserverNode(BlockNode):
+    def __init__(self, **kwargs):
+        super().__init__(OBSERVER, retune_observer, **kwargs)
+        self.observer = build_observer(self.params)
+        self.pub = publisher(self, GEAR_TORQUE_ESTIMATE)
+        subscription(self, JOINT_STATES, self.on_joint_states)
+
+    def on_joint_states(self, msg) -> None:
+        self.apply_pending(self.observer)
+        try:
+            i = list(msg.name).index('motor')
+            estimate = self.observer.step(msg.velocity[i], msg.effort[i])
+        except (ValueError, IndexError, InputError) as exc:
+            self.get_logger().error(f'malformed joint_states, step skipped: {exc}')
+            return
+        self.pub.publish(Float64(data=estimate))
+
+
+def main(args=None):
+    sys.exit(node_main(GearTorqueObserverNode, 'gear_torque_observer', args))

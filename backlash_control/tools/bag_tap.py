@@ -1,0 +1,115 @@
+"""The launcher's ear on the run: it receives every recorded topic as it travelled (serialized),
+keeps the loop's messages for the metrics, and writes everything into the bag with its log time.
+
+Log time is the sample time: the k-th message of a loop topic (and of ``/clock``) belongs to step k
+and is logged at k*Tc; messages without a step of their own (status, diagnostics, parameter
+events, logs) at the latest sample's time, or at the step the plant holds before during a retune.
+Those that arrive before the bag's topics are declared wait in a buffer and are written then.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from ..params.specs import PLANT
+from ..ros.block_node import subscription
+from ..ros.interfaces import (CLOCK, DIAGNOSTICS, LOOP, PARAMETER_EVENTS, RECORDED, ROSOUT,
+                              RUN_STATUS, QosSpec)
+
+
+class BagTap:
+    """Subscriptions of the launcher's node onto the run, feeding ``recorder`` (or None).
+
+    ``on_status(data)`` receives every serialized ``testbench_status`` message.
+    """
+
+    def __init__(self, recorder, period_ns: int, on_status: Callable[[bytes], None]):
+        self.recorder = recorder
+        self.period_ns = period_ns
+        self.on_status = on_status
+        self.raw: dict[str, list[bytes]] = {i.topic: [] for i in LOOP}
+        self.clock_count = 0
+        self.parameter_events = 0
+        self.hold_step: int | None = None
+        self._early: list | None = []
+
+    def subscribe(self, node) -> None:
+        """Create the subscriptions on ``node`` (the loop and the status always; the rest when
+        recording)."""
+        rec = self.recorder
+        for iface in LOOP:
+            store = self.raw[iface.topic]
+            if rec is None:
+                callback = store.append
+            else:
+                def callback(data, store=store, topic=iface.topic):
+                    rec.write(topic, len(store) * self.period_ns, data)   # log time = sample time
+                    store.append(data)
+            subscription(node, iface, callback, raw=True)
+        subscription(node, RUN_STATUS, self._on_status, raw=True)
+        if rec is not None:
+            subscription(node, DIAGNOSTICS, lambda d: self.record_now(DIAGNOSTICS.topic, d),
+                         raw=True)
+            subscription(node, CLOCK, self._on_clock, raw=True)
+            subscription(node, PARAMETER_EVENTS, self._on_parameter_event, raw=True)
+            subscription(node, ROSOUT, lambda d: self.record_now(ROSOUT.topic, d), raw=True)
+
+    def declare(self, node) -> None:
+        """The bag's connections, with the QoS each topic's publishers offer; then the buffer."""
+        if self.recorder is None:
+            return
+        for iface in RECORDED:
+            offered = [QosSpec.from_profile(i.qos_profile).to_rosbags()
+                       for i in node.get_publishers_info_by_topic(iface.topic)]
+            self.recorder.add_topic(iface.topic, iface.type, offered)
+        early, self._early = self._early, None
+        for topic, t_ns, data in early:
+            self.recorder.write(topic, t_ns, data)
+
+    def received(self) -> int:
+        """Loop messages received so far (all topics)."""
+        return sum(len(v) for v in self.raw.values())
+
+    def _on_status(self, data: bytes) -> None:
+        self.on_status(data)
+        self.record_now(RUN_STATUS.topic, data)
+
+    def _on_parameter_event(self, data: bytes) -> None:
+        self.parameter_events += 1
+        self.record_now(PARAMETER_EVENTS.topic, data)
+
+    def _on_clock(self, data: bytes) -> None:
+        self.recorder.write(CLOCK.topic, self.clock_count * self.period_ns, data)
+        self.clock_count += 1
+
+    def record_now(self, topic: str, data: bytes) -> None:
+        """A message without a step of its own, logged at the latest sample time."""
+        if self.recorder is None:
+            return
+        step = self.hold_step if self.hold_step is not None else max(0, self.clock_count - 1)
+        t_ns = step * self.period_ns
+        if self._early is not None:
+            self._early.append((topic, t_ns, data))
+        else:
+            self.recorder.write(topic, t_ns, data)
+
+    # ------------------------------------------------------------------ the nothing-lost check
+    @staticmethod
+    def published_counts(steps_done: int, lockstep: bool) -> dict[str, int | None]:
+        """Messages published per recorded topic, where the lockstep protocol fixes the number.
+
+        The plant publishes one sample per step and every other loop node one message per sample;
+        the plant's own step counter (``testbench_status``) says how many steps ran. On the wall
+        clock only the plant's own output is fixed.
+        """
+        if not lockstep:
+            return {i.topic: steps_done for i in LOOP + (CLOCK,) if i.publisher == PLANT}
+        counts: dict[str, int | None] = {i.topic: steps_done for i in LOOP}
+        counts[CLOCK.topic] = steps_done
+        return counts
+
+    def recording_check(self, steps_done: int, lockstep: bool) -> dict[str, dict[str, Any]]:
+        """Per recorded topic: published (where the protocol fixes it), received, written."""
+        written = self.recorder.written()
+        published = self.published_counts(steps_done, lockstep)
+        return {t: {'published': published.get(t), 'received': self.recorder.received[t],
+                    'written': written[t]} for t in written}

@@ -1,0 +1,315 @@
+"""``backlash-testbench run``: the four nodes as processes (or composed in one), one scenario.
+
+The launcher is what ``ros2 launch`` would be on a ROS install, plus what a bench run needs. The run
+protocol (:class:`TestbenchRun`): write the run's effective parameter file; start every node
+(:class:`~.processes.ProcessSet`, the way ``ros2 run`` does, or composed in this process); wait until
+every loop topic has the publishers and subscribers the interfaces table names; start the plant;
+watch the run, applying scheduled retunes (:class:`~.retune.RetuneScheduler`) where the plant holds;
+stop every process; and rebuild the run from the messages the bag tap (:class:`~.bag_tap.BagTap`)
+received, to compute the same metrics as ``simulate``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..core.timebase import period_ns, run_steps
+from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
+from ..ros.interfaces import (JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE, message_class)
+from .bag_tap import BagTap
+from .processes import LaunchError, ProcessSet, describe_exit
+from .retune import Retune, RetuneScheduler
+from .session import isolate_environment
+
+__all__ = ['LaunchError', 'Retune', 'RunResult', 'TestbenchRun', 'run_nodes', 'run_recorded']
+
+START_TIMEOUT_S = 60.0      # processes up and matched
+STALL_TIMEOUT_S = 20.0      # no new sample in the run
+
+
+@dataclass
+class RunResult:
+    """What a run produced: per-topic messages, step count, timing, node exit codes, recording."""
+
+    topics: dict[str, list]
+    steps: int
+    wall_s: float
+    loop_wall_s: float
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    executables: dict[str, str] = field(default_factory=dict)
+    bag: str | None = None
+    recording: dict[str, dict[str, int | None]] = field(default_factory=dict)
+    retunes: list[dict[str, Any]] = field(default_factory=list)
+    bridge: dict[str, Any] = field(default_factory=dict)
+
+
+class TestbenchRun:
+    """One run over DDS: start, match, run, watch, stop; optionally recorded to a bag."""
+
+    def __init__(self, config: TestbenchConfig, composed: bool = False,
+                 work_dir: Path | None = None, recorder=None, progress=None,
+                 retunes: list[Retune] = ()):
+        plant = config.node(PLANT)
+        self.progress = progress or (lambda msg: None)
+        self.scheduler = RetuneScheduler(retunes, plant['control_period'], self.progress)
+        holds = self.scheduler.hold_steps()
+        self.config = config.with_overrides({PLANT: {'hold_steps': holds}}) if holds else config
+        self.composed = composed
+        self.work_dir = Path(work_dir or tempfile.mkdtemp(prefix='backlash_run_'))
+        self.recorder = recorder
+        self.steps = run_steps(plant)
+        self.lockstep = plant['backend'] == 'sim'
+        self.grace_s = 0.0 if self.lockstep else min(
+            5.0, 0.5 + plant['watchdog_periods'] * plant['control_period'])
+        self.tap = BagTap(recorder, period_ns(plant['control_period']), self._on_status)
+        self.processes = ProcessSet(self.work_dir)
+        self.executables: dict[str, str] = {}
+        self.nodes: list = []
+        self.status: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ public
+    def run(self) -> RunResult:
+        import rclpy
+        from rclpy.serialization import deserialize_message
+        from rclpy.signals import SignalHandlerOptions
+
+        t_start = time.perf_counter()
+        self.work_dir.mkdir(parents=True, exist_ok=True)
+        params_file = write_params_file(self.config, self.work_dir / 'params.yaml')
+        env = isolate_environment()
+        os.environ.update(env)
+        ros_args = ['--ros-args', '--params-file', str(params_file)]
+        self.context = rclpy.Context()
+        # Python's own SIGINT handling: Ctrl-C raises KeyboardInterrupt here, and the finally
+        # below stops the nodes and finalizes the bag.
+        rclpy.init(args=['backlash-testbench'] + (ros_args if self.composed else []),
+                   context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.executor = None
+        codes: dict[str, int | None] = {}
+        try:
+            self._create_launcher_node()
+            self._start_nodes(ros_args, env)
+            self._wait_matched(t_start)
+            self.tap.declare(self.launcher)
+            self._apply_retunes(0)
+            self._start_plant()
+            t_loop = time.perf_counter()
+            self._watch()
+            loop_wall = time.perf_counter() - t_loop
+        finally:
+            codes = self.processes.stop()
+            if self.executor is not None:
+                self._drain()
+                self.executor.shutdown()
+            for n in self.nodes:
+                n.destroy_node()
+            rclpy.try_shutdown(context=self.context)
+        failed = {n: c for n, c in codes.items() if c not in (0, None)}
+        if failed:
+            raise LaunchError('the run completed but ' + ', '.join(
+                f'node {n} {describe_exit(c)} on shutdown' for n, c in failed.items()))
+        topics = {i.topic: [deserialize_message(b, message_class(i.type))
+                            for b in self.tap.raw[i.topic]] for i in LOOP}
+        result = RunResult(topics, self.steps, time.perf_counter() - t_start, loop_wall,
+                           exit_codes=codes, executables=self.executables,
+                           retunes=self.scheduler.results,
+                           bridge={k: self.status.get(k) for k in (
+                               'backend', 'fault', 'rejected_commands', 'missing_commands',
+                               'limited_commands', 'timing')})
+        if self.recorder is not None:
+            result.bag = str(self.recorder.path)
+            result.recording = self.tap.recording_check(self.status.get('step', 0), self.lockstep)
+        return result
+
+    # ------------------------------------------------------------------ steps
+    def _create_launcher_node(self) -> None:
+        import rclpy
+        from std_srvs.srv import Trigger
+
+        from ..ros.block_node import make_executor
+        node = rclpy.create_node('testbench_launcher', context=self.context)
+        self.launcher = node
+        self.tap.subscribe(node)
+        self.start_client = node.create_client(Trigger, '/plant/start')
+        self.executor = make_executor(self.context)
+        self.executor.add_node(node)
+
+    def _on_status(self, data: bytes) -> None:
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import String
+        self.status.update(json.loads(deserialize_message(data, String).data))
+
+    def _start_nodes(self, ros_args: list[str], env: dict[str, str]) -> None:
+        if self.composed:       # the same node classes, loaded by name as a component container
+            self.nodes = [entry.load()(context=self.context) for entry in NODE_TABLE]
+            for n in self.nodes:
+                self.executor.add_node(n)
+            self.executables = {entry.name: 'composed' for entry in NODE_TABLE}
+            return
+        self.processes.start(NODE_TABLE, ros_args, env)
+        self.executables = self.processes.executables
+
+    def _check_processes(self, phase: str) -> None:
+        exited = self.processes.first_exit()
+        if exited is None:
+            return
+        name, code, tail = exited
+        bridge = ''
+        if self.grace_s and name != PLANT and self.status.get('state') == 'running':
+            bridge = self._await_bridge_reaction()
+        raise LaunchError(f'node {name} {describe_exit(code)} {phase}'
+                          + (f':\n{tail}' if tail else '') + bridge)
+
+    def _await_bridge_reaction(self) -> str:
+        """A controller died on a wall-clock bench: keep recording until the bridge's safety
+        has reacted (or the grace time is over), and say what it did."""
+        end = time.monotonic() + self.grace_s
+        while time.monotonic() < end and not self.status.get('fault'):
+            self.executor.spin_once(timeout_sec=0.02)
+        fault = self.status.get('fault')
+        end = time.monotonic() + 0.25          # and a little of what follows, for the record
+        while fault and time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+        if fault:
+            return (f"\nthe bridge tripped at step {self.status.get('step')}: {fault}; it "
+                    "commands zero torque until ~/reset_fault")
+        return f"\nthe bridge reported no fault within {self.grace_s:g} s"
+
+    def _wait_matched(self, t_start: float) -> None:
+        """Every process up, every loop topic with its publishers and subscribers (the
+        interfaces table's, plus this launcher), and the plant's start service."""
+        node = self.launcher
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while True:
+            self.executor.spin_once(timeout_sec=0.05)
+            self._check_processes('while starting')
+            missing = [i.topic for i in LOOP
+                       if node.count_publishers(i.topic) < 1
+                       or node.count_subscribers(i.topic) < len(i.subscribers) + 1]
+            if not missing and self.start_client.service_is_ready():
+                break
+            if time.monotonic() > deadline:
+                raise LaunchError(f'the nodes did not come up within {START_TIMEOUT_S:g} s '
+                                  f'(topics not matched: {", ".join(missing) or "none"}; plant '
+                                  f'start service ready: {self.start_client.service_is_ready()})')
+        self.progress(f'all nodes up and matched after {time.perf_counter() - t_start:.2f} s')
+
+    def _start_plant(self) -> None:
+        from std_srvs.srv import Trigger
+        future = self.start_client.call_async(Trigger.Request())
+        while not future.done():
+            self.executor.spin_once(timeout_sec=0.05)
+            self._check_processes('while starting the run')
+        if not future.result().success:
+            raise LaunchError(f'plant refused to start: {future.result().message}')
+
+    def _apply_retunes(self, step: int) -> None:
+        self.scheduler.apply(step, self.launcher, self.executor, self.tap,
+                             check=lambda: self._check_processes('during a retune'))
+
+    def _watch(self) -> None:
+        steps = self.steps
+        raw = self.tap.raw
+        last_count, last_change = 0, time.monotonic()
+        while True:
+            self.executor.spin_once(timeout_sec=0.05)
+            if self.status.get('state') == 'done':
+                if self.lockstep and all(len(v) >= steps for v in raw.values()):
+                    return
+                if not self.lockstep:
+                    # On the wall clock nothing waits for the launcher: take what is still in
+                    # flight, then report what did not arrive (the recording check fails then).
+                    self._drain(quiet_s=0.3, limit_s=5.0, always=True)
+                    lost = self.status.get('step', 0) - len(raw[JOINT_STATES.topic])
+                    if lost > 0:
+                        self.progress(f'warning: the launcher missed {lost} of '
+                                      f'{self.status.get("step")} samples of this wall-clock '
+                                      'run; its metrics come from a record with gaps')
+                    return
+            count = len(raw[MOTOR_TORQUE_COMMAND.topic])
+            if self.status.get('state') == 'held' and self.scheduler.due(self.status['step']):
+                self._apply_retunes(self.status['step'])
+                self.status['state'] = 'resuming'
+                self._start_plant()
+            now = time.monotonic()
+            if count != last_count:
+                last_count, last_change = count, now
+            self._check_processes(f'during the run, at step {count} of {steps}')
+            if now - last_change > STALL_TIMEOUT_S:
+                raise LaunchError(f'the run stalled at step {count} of {steps}: no message for '
+                                  f'{STALL_TIMEOUT_S:g} s (received: ' + ', '.join(
+                                      f'{t}={len(v)}' for t, v in raw.items()) + ')')
+
+    def _drain(self, quiet_s: float = 0.1, limit_s: float = 1.0, always: bool = False) -> None:
+        """Take in what is still in flight (a run cut short by a signal), until quiet."""
+        if self.recorder is None and not always:
+            return
+        end = time.monotonic() + limit_s
+        last = self.tap.received()
+        quiet_until = time.monotonic() + quiet_s
+        while time.monotonic() < min(end, quiet_until):
+            try:
+                self.executor.spin_once(timeout_sec=0.02)
+            except Exception:  # noqa: BLE001 - a context already shut down has nothing left
+                return
+            now_count = self.tap.received()
+            if now_count != last:
+                last, quiet_until = now_count, time.monotonic() + quiet_s
+
+
+def run_nodes(config: TestbenchConfig, composed: bool = False, work_dir: Path | None = None,
+              progress=None, recorder=None, retunes: list[Retune] = ()) -> RunResult:
+    """Run one configured scenario over DDS; raise :class:`LaunchError` naming a failed node."""
+    return TestbenchRun(config, composed, work_dir, recorder, progress, retunes).run()
+
+
+def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
+                 bag_dir: Path | None = None, compress: bool = False, retunes=(),
+                 progress=None) -> RunResult:
+    """:func:`run_nodes`, recorded into ``bag_dir`` (None: not recorded).
+
+    The bag is finalized whatever happens; afterwards each topic's published, received and
+    written counts are printed and must agree, else :class:`~backlash_control.tools.bag.BagError`.
+    """
+    from .. import __version__
+    from .bag import META_PARAMS, META_RUN, BagError, BagRecorder
+    progress = progress or (lambda msg: None)
+    recorder = None
+    if bag_dir is not None:
+        recorder = BagRecorder(bag_dir, {
+            META_PARAMS: params_yaml(config),
+            META_RUN: json.dumps({'scenario': name,
+                                  'mode': 'composed' if composed else 'processes',
+                                  'control_period': config.control_period,
+                                  'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
+                                  'backlash_control': __version__})}, compress=compress)
+    try:
+        result = run_nodes(config, composed=composed, progress=progress, recorder=recorder,
+                           retunes=retunes,
+                           work_dir=None if recorder is None else recorder.path / 'logs')
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+            progress(f'the bag holds the run up to this point: {recorder.path}')
+        raise
+    if recorder is None:
+        return result
+    recorder.close()
+    progress(f'recorded {recorder.path}')
+    lost = []
+    for topic, c in result.recording.items():
+        ok = c['written'] == c['received'] and c['published'] in (None, c['written'])
+        progress(f'  {topic:<24} published {"-" if c["published"] is None else c["published"]:>6}'
+                 f'  received {c["received"]:>6}  written {c["written"]:>6}'
+                 + ('' if ok else '  MISMATCH'))
+        if not ok:
+            lost.append(topic)
+    if lost:
+        raise BagError(f'{recorder.path}: recording does not match what was published on '
+                       f'{", ".join(lost)}')
+    return result

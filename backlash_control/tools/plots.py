@@ -1,0 +1,243 @@
+"""Figures in the style of the paper: Figs. 7-10 (design) and Figs. 13-17 (responses).
+
+matplotlib with the Agg backend (no screen needed); every function writes one PNG (or any format
+matplotlib knows from the file name) and returns its path.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..core.design import E_response, F_response, tradeoff  # noqa: E402
+from ..core.loop import Trajectory  # noqa: E402
+from ..core.model import PlantModel  # noqa: E402
+
+KPF_FAMILY = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches='tight')
+    plt.close(fig)
+    return path
+
+
+def _db(x):
+    with np.errstate(divide='ignore'):
+        return 20.0 * np.log10(np.abs(x))
+
+
+def plot_tradeoff(ax, model: PlantModel, Kpf_opt: float, band: Sequence[float]) -> None:
+    """Fig. 9: Ep, Fr (normalised by the one-inertia value) and Z against Kpf."""
+    ks = np.linspace(0.0, 0.99, 400)
+    Ep, Fr, Z = tradeoff(model, ks)
+    ax.plot(ks, Ep, label='Ep')
+    ax.plot(ks, Fr * model.J_1 * model.omega_r, label='Fr (Jm+Jg) wr')
+    ax.plot(ks, Z, label='Z', lw=2)
+    ax.axvspan(band[0], band[1], color='tab:green', alpha=0.12, label='Z within 1 % of min')
+    ax.axvline(Kpf_opt, color='k', ls='--', lw=1)
+    ax.annotate(f'Kpf* = {Kpf_opt:.3f}', (Kpf_opt, ax.get_ylim()[1] * 0.5), ha='left',
+                xytext=(5, 0), textcoords='offset points')
+    ax.set_yscale('log')
+    ax.set_xlabel('Kpf')
+    ax.set_title('Fig. 9  Ep, Fr and Z against Kpf')
+    ax.legend(fontsize=8)
+    ax.grid(True, which='both', alpha=0.3)
+
+
+def plot_design(model: PlantModel, Kpf_opt: float, band: Sequence[float], path) -> Path:
+    """Figs. 7-10 on one page: |E| and |F| for several Kpf, the trade-off, E and F at Kpf*."""
+    w = np.logspace(1, 5, 2000)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5))
+    ax = axes[0, 0]
+    for k in KPF_FAMILY:
+        ax.semilogx(w, _db(E_response(model, k, w)), label=f'Kpf = {k:g}')
+    ax.set_title('Fig. 7  |E(jw)| = |(Jmn+Jgn) s wm / Tm*|')
+    ax.set_ylabel('dB')
+    ax = axes[0, 1]
+    for k in KPF_FAMILY[:-1]:
+        ax.semilogx(w, _db(F_response(model, k, w)), label=f'Kpf = {k:g}')
+    ax.axvline(model.omega_r, color='k', ls=':', lw=1)
+    ax.set_title('Fig. 8  |F(jw)| = |wm / Ts|   (dotted: wr)')
+    ax.set_ylabel('dB re 1 rad/s per N*m')
+    plot_tradeoff(axes[1, 0], model, Kpf_opt, band)
+    ax = axes[1, 1]
+    ax.semilogx(w, _db(E_response(model, Kpf_opt, w)), label='|E|, dB')
+    ax.semilogx(w, _db(F_response(model, Kpf_opt, w) * model.J_1 * model.omega_r),
+                label='|F| (Jm+Jg) wr, dB')
+    ax.axvline(model.omega_r, color='k', ls=':', lw=1)
+    ax.set_title(f'Fig. 10  E and F at Kpf* = {Kpf_opt:.3f}')
+    for ax in (axes[0, 0], axes[0, 1], axes[1, 1]):
+        ax.set_xlabel('w (rad/s)')
+        ax.grid(True, which='both', alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle('Choice of Kpf (ideal observer, Kl = 1)')
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_tradeoff_only(model: PlantModel, Kpf_opt: float, band: Sequence[float], path) -> Path:
+    """Fig. 9 alone."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    plot_tradeoff(ax, model, Kpf_opt, band)
+    return _save(fig, path)
+
+
+def _response_axes(axs, name: str, traj: Trajectory, title: str, torque_limit: float,
+                   marks: Sequence[Mapping] = ()) -> None:
+    t_ms = traj['time'] * 1e3
+    ax = axs[0]
+    ax.plot(t_ms, traj['speed_reference'], 'k:', lw=1, label='w*')
+    ax.plot(t_ms, traj['omega_motor'], lw=0.8, label='wm (motor)')
+    ax.plot(t_ms, traj['omega_load'], lw=1.4, label='wl (load)')
+    ax.set_ylabel('rad/s')
+    ax.set_title(f'{name}: {title}', fontsize=10)
+    ax.legend(fontsize=7, loc='lower right')
+    ax = axs[1]
+    ax.plot(t_ms, np.clip(traj['motor_torque_command'], -torque_limit, torque_limit), lw=0.8,
+            label='Tm applied')
+    ax.plot(t_ms, traj['gear_torque'], lw=0.8, label='Tg (mesh)')
+    ax.plot(t_ms, traj['gear_torque_estimate'], lw=0.8, ls='--', label='Tg estimate')
+    ax.set_ylabel('N*m')
+    ax.legend(fontsize=7, loc='lower right')
+    for a in axs:
+        a.grid(True, alpha=0.3)
+        for m in marks:       # parameter changes, e.g. a live Kpf retune
+            a.axvline(m['time'] * 1e3, color='tab:red', ls='--', lw=1)
+    for m in marks:
+        axs[0].annotate(f'{m["name"]} = {m["new"]:.4g}' if isinstance(m['new'], float)
+                        else f'{m["name"]} = {m["new"]}', (m['time'] * 1e3, 1.0),
+                        xycoords=('data', 'axes fraction'), rotation=90, va='top', ha='right',
+                        fontsize=7, color='tab:red',
+                        bbox=dict(facecolor='white', edgecolor='none', alpha=0.8, pad=1))
+    axs[-1].set_xlabel('t (ms)')
+
+
+def plot_responses(runs: Mapping[str, Trajectory], titles: Mapping[str, str], path,
+                   torque_limit: float = np.inf,
+                   marks: Mapping[str, Sequence[Mapping]] | None = None) -> Path:
+    """Paper-style step responses (speeds above, torques below), one column per run.
+
+    ``marks[name]`` lists parameter changes (``time`` in s, ``name``, ``new``) to draw as lines.
+    """
+    n = len(runs)
+    fig, axes = plt.subplots(2, n, figsize=(4.2 * n, 6.0), squeeze=False, sharex=True)
+    for j, (name, traj) in enumerate(runs.items()):
+        _response_axes(axes[:, j], name, traj, titles.get(name, ''), torque_limit,
+                       (marks or {}).get(name, ()))
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_identification(result, path) -> Path:
+    """Measured against fitted frequency responses (wm/Tm, wl/Tm), and the backlash plateaus."""
+    from ..core.identification import LOAD_RANGE
+    from ..core.linear import model_response
+    fit = result.fit
+    rows = 2 if result.backlash else 1
+    fig, axes = plt.subplots(rows, 2, figsize=(13, 4.6 * rows), squeeze=False)
+    if fit is not None:
+        for r in fit.responses:
+            f = r.frequency_hz
+            gm, gl = model_response(fit.model, f, r.period, fit.rigid)
+            used_load = np.abs(r.load) > LOAD_RANGE * np.max(np.abs(r.load))
+            for col, (meas, model, what, used) in enumerate((
+                    (r.motor, gm, 'wm/Tm', np.ones(len(f), bool)),
+                    (r.load, gl, 'wl/Tm', used_load))):
+                ax = axes[0, col]
+                ax.semilogx(f[used], _db(meas[used]), '.', ms=2, alpha=0.5,
+                            label=f'measured ({r.source})')
+                if not np.all(used):
+                    ax.semilogx(f[~used], _db(meas[~used]), '.', ms=2, color='0.75',
+                                label='measured, not fitted (60 dB below the peak)')
+                ax.semilogx(f, _db(model), lw=1.5, label='fitted '
+                            + ('two-inertia' if fit.rigid else 'three-inertia') + ' model')
+                ax.set_title(f'{what}  (dB re 1 rad/s per N*m)')
+                ax.set_xlabel('frequency (Hz)')
+                ax.grid(True, which='both', alpha=0.3)
+                ax.legend(fontsize=8)
+        m = fit.model
+        for ax in axes[0]:
+            for w, lab in ((m.omega_a, 'wa'), (m.omega_r, 'wr')):
+                ax.axvline(w / (2 * np.pi), color='k', ls=':', lw=0.8)
+                ax.annotate(lab, (w / (2 * np.pi), 0.95), xycoords=('data', 'axes fraction'),
+                            fontsize=8)
+    else:
+        for ax in axes[0]:
+            ax.text(0.5, 0.5, 'no chirp or PRBS run', ha='center', transform=ax.transAxes)
+    if result.backlash:
+        ax = axes[1, 0]
+        for b in result.backlash:
+            ax.plot(b.time, b.gap * 1e3, lw=0.8, label=f'thm - thl - Ts/Ks ({b.source})')
+            for t0, t1, level in b.plateaus:
+                ax.hlines(level * 1e3, t0, t1, color='k', lw=2)
+        est = result.estimates['backlash']
+        ax.set_title('backlash: gap coordinate and its plateaus; dtheta = '
+                     + (f'{est.value * 1e3:.3f} +/- {est.std * 1e3:.2g} mrad' if est.determined
+                        else 'not determined'))
+        ax.set_xlabel('time (s)')
+        ax.set_ylabel('mrad')
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+        ax = axes[1, 1]
+        ax.axis('off')
+        lines = [f'{n:<9} ' + (f'{e.value:.5g} +/- {e.std:.2g} {e.unit}' if e.determined
+                               else 'not determined')
+                 for n, e in result.estimates.items()]
+        ax.text(0.0, 1.0, '\n'.join(lines), va='top', family='monospace', fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_sweep(table: dict, parameter: str, path, model: PlantModel | None = None,
+               Kpf_opt: float | None = None) -> Path:
+    """The measured trade-off of a sweep; for a Kpf sweep over the design's Z(Kpf) (Fig. 9)."""
+    x = np.array(table['values'], dtype=float)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 8), sharex=True)
+    series = (('backlash_vib_speed', 'backlash vibration: wm above 600 rad/s (rad/s rms)'),
+              ('backlash_vib_torque', 'backlash vibration: Tm above 600 rad/s (N*m rms)'),
+              ('shaft_vib', 'shaft vibration: wl around wr (rad/s rms)'))
+    for key, label in series:
+        y = np.array([np.nan if v is None else v for v in table[key]], dtype=float)
+        top.plot(x, y, 'o-', label=label)
+    top.set_yscale('log')
+    top.set_title(f'measured on the bench: one recorded run per value of {parameter}')
+    top.grid(True, which='both', alpha=0.3)
+    top.legend(fontsize=8)
+    if 'measured_index' in table:
+        y = np.array([np.nan if v is None else v for v in table['measured_index']], dtype=float)
+        bottom.plot(x, y, 'o-', color='tab:red',
+                    label=f'measured index: backlash x shaft vibration, relative to {x[0]:g}')
+        if np.any(np.isfinite(y)):
+            best = x[int(np.nanargmin(y))]
+            bottom.axvline(best, color='tab:red', ls=':', lw=1)
+            bottom.annotate(f'measured best {best:g}', (best, 0.05),
+                            xycoords=('data', 'axes fraction'), xytext=(5, 0),
+                            textcoords='offset points', color='tab:red')
+    if model is not None:
+        ks = np.linspace(max(0.0, x.min()), min(0.99, x.max()), 300)
+        Z = tradeoff(model, ks)[2]
+        z0 = tradeoff(model, [x[0]])[2][0] if x[0] < 1.0 else Z[0]
+        bottom.plot(ks, Z / z0, lw=2, label=f'design Z(Kpf) (eq. 14), relative to {x[0]:g}')
+        if Kpf_opt is not None:
+            for ax in (top, bottom):
+                ax.axvline(Kpf_opt, color='k', ls='--', lw=1)
+            bottom.annotate(f'Kpf* = {Kpf_opt:.3f}', (Kpf_opt, 0.9),
+                            xycoords=('data', 'axes fraction'), xytext=(5, 0),
+                            textcoords='offset points')
+    if 'measured_index' in table or model is not None:
+        bottom.set_yscale('log')
+        bottom.set_title('the trade-off: measured index over the design\'s Z (Fig. 9)')
+        bottom.legend(fontsize=8)
+        bottom.grid(True, which='both', alpha=0.3)
+    else:
+        bottom.axis('off')
+    bottom.set_xlabel(parameter)
+    return _save(fig, path)

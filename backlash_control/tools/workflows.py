@@ -1,0 +1,180 @@
+"""The workflows the commands run: the design report, one experiment (offline or over DDS,
+recorded), the paper reproduced, its sensitivity, and the README figures.
+
+Both paths of :func:`run_config` use the same core objects, so offline and distributed metrics of one
+scenario agree to rounding. Progress goes to standard error, one line per event.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from ..core.claims import design_claims, experiment_claims
+from ..core.design import design_summary, speed_controller_design
+from ..core.loop import Trajectory
+from ..core.metrics import run_metrics
+from ..errors import BacklashControlError
+from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
+from ..params.scenarios import CASE_NAMES, CASES, case_config, get_case
+from ..params.wiring import simulate
+from .recorded import trajectory_from_topics
+
+#: How a scenario runs: offline (the core loop alone) or the nodes over DDS.
+MODES = ('offline', 'processes', 'composed')
+
+
+def progress(msg: str) -> None:
+    """One line of progress on standard error."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+def warnings_only(msg: str) -> None:
+    """Progress of a run inside a longer job (a sweep): only what went wrong."""
+    if msg.startswith(('warning', 'the bag holds', 'error')):
+        progress(msg)
+
+
+def design_report(config: TestbenchConfig) -> dict:
+    obs = config.node(OBSERVER)['bandwidth']
+    return design_summary(config.model, config.node(CONTROLLER), observer_bandwidth=obs)
+
+
+def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
+             bag_dir: Path | None = None, compress: bool = False,
+             retunes: Sequence = (), overrides: dict | None = None) -> tuple[Trajectory, dict]:
+    """Run one case offline or over DDS (recorded into ``bag_dir`` if given).
+
+    ``overrides`` (``{node: {name: value}}``) apply after the case's own settings. Returns the
+    trajectory and its report entry (see :func:`run_config`).
+    """
+    cc = case_config(name, config)
+    if overrides:
+        cc = cc.with_overrides(overrides)
+    return run_config(name, cc, mode, bag_dir, compress, retunes)
+
+
+def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
+               bag_dir: Path | None = None, compress: bool = False,
+               retunes: Sequence = (), quiet: bool = False) -> tuple[Trajectory, dict]:
+    """Run one complete configuration ``cc`` offline or over DDS; ``name`` names it in the bag
+    and the report. Both paths use the same core objects, so the metrics agree to rounding.
+
+    ``quiet``: report only what went wrong (a run inside a longer job).
+    """
+    t0 = time.perf_counter()
+    extra: dict[str, Any] = {}
+    if mode == 'offline':
+        traj = simulate(cc)
+        loop_wall = time.perf_counter() - t0
+    else:
+        from .launcher import run_recorded
+        result = run_recorded(name, cc, composed=(mode == 'composed'), bag_dir=bag_dir,
+                              compress=compress, retunes=retunes,
+                              progress=warnings_only if quiet else progress)
+        traj = trajectory_from_topics(result.topics, cc.control_period,
+                                      lockstep=cc.node(PLANT)['backend'] == 'sim')
+        loop_wall = result.loop_wall_s
+        extra = {'executables': result.executables, 'exit_codes': result.exit_codes,
+                 'bridge': result.bridge, 'retunes': result.retunes,
+                 'parameter_changes': [{k: r[k] for k in ('time', 'node', 'name', 'old', 'new')}
+                                       for r in result.retunes if r['successful']]}
+        if result.bag:
+            extra.update(bag=result.bag, recording=result.recording)
+    wall = time.perf_counter() - t0
+    metrics = run_metrics(traj, cc.node(PLANT))
+    if not quiet:
+        progress(f'{name} ({mode}): {traj.steps} steps in {loop_wall:.2f} s '
+                  f'({traj.steps / loop_wall:,.0f} steps/s), {wall:.2f} s in all')
+    timing = extra.get('bridge', {}).get('timing')
+    if timing and not quiet:
+        progress(f'  wall clock: {timing["achieved_rate_hz"]:.1f} Hz achieved (target '
+                  f'{1 / timing["period_target_s"]:g} Hz), period p50 '
+                  f'{timing["period_p50_s"] * 1e6:.0f} us, jitter p99 '
+                  f'{timing["jitter_p99_s"] * 1e6:.0f} us, max {timing["jitter_max_s"] * 1e6:.0f} '
+                  f'us, missed deadlines {timing["missed_deadlines"]}')
+    return traj, {**case_entry(name, cc, mode, traj.steps, metrics),
+                  'wall_s': wall, 'loop_wall_s': loop_wall,
+                  'steps_per_s': traj.steps / loop_wall, **extra}
+
+
+def case_entry(name: str, cc: TestbenchConfig, mode: str, steps: int, metrics: dict) -> dict:
+    """The report entry of one run (``run --json``, ``report --json``, ``simulate --json``)."""
+    gains = speed_controller_design(cc.model, cc.node(CONTROLLER)).gains
+    return {'scenario': name, 'title': get_case(name).title if name in CASE_NAMES else name,
+            'mode': mode, 'steps': steps, 'Kpf': cc.node(COMPENSATOR)['Kpf'],
+            'gains': {'Kp': gains.Kp, 'Ki': gains.Ki, 'Kd': gains.Kd,
+                      'setpoint_weight': gains.setpoint_weight},
+            'metrics': metrics}
+
+
+def reproduce(config: TestbenchConfig, mode: str = 'offline',
+              bag_root: Path | None = None) -> tuple[dict, dict]:
+    """Design plus the five experiments plus the claims; returns (report, trajectories).
+
+    Over DDS each experiment is recorded into a bag under ``bag_root`` (None: not recorded).
+    """
+    from .bag import default_bag_dir
+    d = design_report(config)
+    runs, entries = {}, {}
+    for case in CASES:
+        bag = None if bag_root is None or mode == 'offline' else default_bag_dir(case.name,
+                                                                                  bag_root)
+        runs[case.name], entries[case.name] = run_case(case.name, config, mode, bag)
+    metrics = {n: e['metrics'] for n, e in entries.items()}
+    claims = design_claims(d) + experiment_claims(metrics)
+    report = {'design': d, 'scenarios': entries, 'claims': [c.as_dict() for c in claims],
+              'reproduced': sum(c.reproduced for c in claims), 'claims_total': len(claims)}
+    return report, runs
+
+
+def _everywhere(name: str, value) -> dict[str, dict[str, Any]]:
+    return {n: {name: value} for n in (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)}
+
+
+#: What the sensitivity sweep varies: (label, overrides for a configuration).
+SENSITIVITY = (
+    ('as configured', lambda c: {}),
+    ('observer momentum form', lambda c: {OBSERVER: {'discretization': 'momentum'}}),
+    ('observer g / 2', lambda c: {OBSERVER: {'bandwidth': c.node(OBSERVER)['bandwidth'] / 2}}),
+    ('observer g x 2', lambda c: {OBSERVER: {'bandwidth': c.node(OBSERVER)['bandwidth'] * 2}}),
+    ('Tc x 2', lambda c: _everywhere('control_period', c.control_period * 2)),
+    ('Tc / 2', lambda c: _everywhere('control_period', c.control_period / 2)),
+    ('mesh damping cg / 2', lambda c: _everywhere('model.c_gear', c.model.c_gear / 2)),
+)
+
+
+def sensitivity(config: TestbenchConfig) -> list[dict]:
+    """The paper's claims under variations of sampling, observer and mesh (offline)."""
+    rows = []
+    for label, overrides in SENSITIVITY:
+        try:
+            cfg = config.with_overrides(overrides(config))
+        except BacklashControlError as exc:
+            rows.append({'variation': label, 'error': str(exc)})
+            continue
+        d = design_report(cfg)
+        metrics = {c.name: run_config(c.name, case_config(c.name, cfg), quiet=True)[1]['metrics']
+                   for c in CASES}
+        claims = design_claims(d) + experiment_claims(metrics)
+        rows.append({'variation': label, 'Kpf_opt': d['Kpf_opt'],
+                     'reproduced': sum(c.reproduced for c in claims), 'total': len(claims),
+                     'not_reproduced': [c.id for c in claims if not c.reproduced]})
+        progress(f'sensitivity: {label}: {rows[-1]["reproduced"]} of {len(claims)} claims')
+    return rows
+
+
+def write_figures(config: TestbenchConfig, report: dict, runs: dict, folder) -> None:
+    """The README's images: Figs. 7-10, Fig. 9 alone, and one image per experiment."""
+    from .plots import plot_design, plot_responses, plot_tradeoff_only
+    folder = Path(folder)
+    d = report['design']
+    written = [plot_design(config.model, d['Kpf_opt'], d['Kpf_flat_band'], folder / 'design.png'),
+               plot_tradeoff_only(config.model, d['Kpf_opt'], d['Kpf_flat_band'],
+                                  folder / 'fig09.png')]
+    for name, traj in runs.items():
+        written.append(plot_responses({name: traj}, {name: get_case(name).title},
+                                      folder / f'{name}.png', config.plant_model.torque_limit))
+    for p in written:
+        progress(f'wrote {p}')

@@ -1,0 +1,73 @@
+"""The wall-clock side of the bridge: period deadlines, real-time scheduling, timing statistics.
+
+Plain Python (no ROS): :class:`PeriodClock` sleeps to each deadline k*Tc after the start and
+records when each period began and how long its work took; :func:`timing_summary` turns that into
+the figures ``testbench_status`` and the bench report (achieved rate, jitter, missed deadlines).
+"""
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import time
+
+
+def set_fifo_priority(priority: int) -> str | None:
+    """SCHED_FIFO at ``priority`` for the calling thread (0: leave it); the reason if refused."""
+    if not priority:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return str(exc)
+    return None
+
+
+class PeriodClock:
+    """Deadlines ``t0 + k * period`` from the moment it is made, on ``time.perf_counter``."""
+
+    def __init__(self, period: float):
+        self.period = float(period)
+        self.t0 = time.perf_counter()
+        self.ticks: list[float] = []
+        self.lateness: list[float] = []
+        self.work: list[float] = []
+
+    def wait(self, k: int) -> float:
+        """Sleep until the deadline of period ``k``; returns the time the period began."""
+        deadline = self.t0 + k * self.period
+        delay = deadline - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        now = time.perf_counter()
+        self.ticks.append(now)
+        self.lateness.append(max(0.0, now - deadline))
+        return now
+
+    def done(self, began: float) -> None:
+        """The work of the period that began at ``began`` is finished."""
+        self.work.append(time.perf_counter() - began)
+
+    def summary(self) -> dict:
+        return timing_summary(self.ticks, self.lateness, self.period, self.work)
+
+
+def timing_summary(ticks: list[float], lateness: list[float], period: float,
+                   work: list[float] = ()) -> dict:
+    """Achieved period and jitter (p50/p99/max, s), missed deadlines, and the time one period's
+    work (sample out, command in) took, of a wall-clock run."""
+    if len(ticks) < 2:
+        return {}
+    periods = sorted(b - a for a, b in zip(ticks, ticks[1:]))
+    late = sorted(lateness)
+    busy = sorted(work) or [math.nan]
+
+    def q(xs, f):
+        return xs[min(len(xs) - 1, int(f * len(xs)))]
+    return {'period_target_s': period, 'period_p50_s': q(periods, 0.5),
+            'period_p99_s': q(periods, 0.99), 'period_max_s': periods[-1],
+            'jitter_p50_s': q(late, 0.5), 'jitter_p99_s': q(late, 0.99), 'jitter_max_s': late[-1],
+            'achieved_rate_hz': (len(ticks) - 1) / (ticks[-1] - ticks[0]),
+            'missed_deadlines': sum(1 for x in lateness if x > period),
+            'mean_period_s': statistics.fmean(periods),
+            'work_p50_s': q(busy, 0.5), 'work_p99_s': q(busy, 0.99)}
