@@ -9,6 +9,17 @@ ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config' / 'testbench.yaml'
 
 
+#: Fixtures that start the package's processes over DDS (the per-module ones record a run once).
+ROS_FIXTURES = {'spawn', 'ros_env', 'recorded', 'retuned', 'identified'}
+
+
+def pytest_collection_modifyitems(items):
+    """Every test that starts processes on a ROS domain of its own is a ``ros`` test."""
+    for item in items:
+        if ROS_FIXTURES & set(getattr(item, 'fixturenames', ())):
+            item.add_marker(pytest.mark.ros)
+
+
 @pytest.fixture(scope='session')
 def config():
     return load_config(CONFIG)

@@ -87,6 +87,7 @@ def test_node_section_overrides_wildcard(tmp_path):
     assert cfg.model.J_gear == 1.516e-3
 
 
+@pytest.mark.ros
 def test_offline_reading_equals_rclpy_reading(tmp_path):
     """rclpy (rcl's YAML parser) and our reader give every node the same values."""
     path = _edit(tmp_path, '    substeps: 10 ', '    model:\n      J_gear: 1.0e-3\n    substeps: 10 ')

@@ -1,5 +1,6 @@
 """Live retuning: validated, applied at a step boundary, recorded, reported; param get/set/list."""
 import json
+import sys
 
 import pytest
 
@@ -156,3 +157,40 @@ def test_controller_change_checks_stability(config):
     pid, _ = build_controller(p)
     retune_controller(pid, {**p, 'setpoint_weight': 0.7, 'torque_limit': 5.0})
     assert pid.gains.setpoint_weight == 0.7 and pid.torque_limit == 5.0
+
+
+START_PLANT = '''
+import rclpy
+from std_srvs.srv import Trigger
+rclpy.init()
+node = rclpy.create_node('start_plant')
+client = node.create_client(Trigger, '/plant/start')
+assert client.wait_for_service(timeout_sec=30), 'no /plant/start'
+future = client.call_async(Trigger.Request())
+rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+print(future.result().message)
+'''
+
+
+def test_plant_parameters_are_validated_live(spawn):
+    """The plant checks a change like the other nodes: bad values are rejected with the reason,
+    read-only ones always, the scenario only once the run has begun."""
+    spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(CONFIG)])
+
+    def param(*args):
+        return spawn.run([EXE, 'param', *args], timeout=60)
+
+    for name, value, reason in (('scenario.duration', 'nan', 'finite'),
+                                ('scenario.duration', '-5.0', 'outside'),
+                                ('scenario.reference_time', 'inf', 'finite'),
+                                ('scenario.excitation.kind', 'bogus', 'expected one of'),
+                                ('backend', 'sim_realtime', 'read-only')):
+        res = param('set', 'plant', name, value)
+        assert res.returncode == 1 and reason in res.stdout, (name, value, res.stdout)
+    res = param('set', 'plant', 'scenario.duration', '0.5')
+    assert res.returncode == 0, res.stdout + res.stderr
+    started = spawn.run([sys.executable, '-c', START_PLANT], timeout=90)
+    assert started.returncode == 0, started.stderr
+    assert 'of 5000' in started.stdout          # the accepted duration is the run's (0.5 s / Tc)
+    res = param('set', 'plant', 'scenario.duration', '1.0')
+    assert res.returncode == 1 and 'only before ~/start' in res.stdout, res.stdout

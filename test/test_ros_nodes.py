@@ -87,7 +87,7 @@ def test_launcher_reports_which_node_failed_to_start(spawn, tmp_path):
     # and the launcher must say which node and why.
     script = textwrap.dedent(f"""
         import sys
-        from backlash_control.launcher import LaunchError, run_nodes
+        from backlash_control.tools.launcher import LaunchError, run_nodes
         from backlash_control.params import OBSERVER, TestbenchConfig, load_config
         cfg = load_config({str(CONFIG)!r})
         nodes = dict(cfg.nodes)

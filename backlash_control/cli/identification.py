@@ -117,7 +117,8 @@ KPF_NEEDS = ('J_motor', 'J_gear', 'K_gear', 'c_gear', 'J_load', 'K_shaft')
 
 
 def cmd_identify(args) -> int:
-    from ..core.identification import Experiment, identified_params_text, identify
+    from ..core.identification import Experiment, identify
+    from ..params.identified import identified_params_text
     experiments, prior = [], None
     for bag in args.bags:
         run, cc, traj = load_recorded_run(bag)

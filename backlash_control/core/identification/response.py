@@ -1,0 +1,88 @@
+"""The measured frequency response of an excitation run: DFT ratios over the excitation window,
+on the bins the excitation carries."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...errors import IdentificationError
+from ..excitation import Excitation
+from ..loop import Trajectory
+from .estimates import MIN_INPUT_FRACTION
+
+
+@dataclass
+class FrequencyResponse:
+    """Measured responses at ``frequency_hz``: motor wm/Tm and load wl/Tm (rad/s per N*m)."""
+
+    frequency_hz: np.ndarray
+    motor: np.ndarray
+    load: np.ndarray
+    period: float
+    source: str = ''
+
+    @property
+    def band_hz(self) -> tuple[float, float]:
+        return float(self.frequency_hz[0]), float(self.frequency_hz[-1])
+
+
+def excitation_window(excitation: Excitation, steps: int) -> tuple[int, int]:
+    """Steps [first, last) of a run used for identification.
+
+    A chirp is used whole (it starts slowly from the settled bias). A PRBS window drops its first
+    period, the transient, and is cut to whole periods, so its transform has no leakage.
+    """
+    first = excitation.start_step
+    last = min(excitation.end_step, steps - 1)      # Tm over period k is the effort at k + 1
+    if excitation.kind == 'prbs':                   # the first period is the transient
+        n = excitation.prbs_period_steps
+        first += n
+        last = first + n * ((last - first) // n)
+    return first, last
+
+
+def measured_response(traj: Trajectory, excitation: Excitation, source: str = '') -> FrequencyResponse:
+    """wm/Tm and wl/Tm from a chirp or PRBS run, over the excited band.
+
+    Raises :class:`IdentificationError` naming ``source`` when the run has no usable excitation.
+    """
+    if excitation.kind not in ('chirp', 'prbs'):
+        raise IdentificationError(f'{source}: a {excitation.kind!r} run has no frequency response')
+    first, last = excitation_window(excitation, traj.steps)
+    n = last - first
+    if n < 64:
+        raise IdentificationError(f'{source}: the excitation window holds {max(n, 0)} steps; '
+                                  'record a longer run')
+    u = traj['applied_torque_prev'][first + 1:last + 1]
+    ym = traj['omega_motor'][first:last]
+    yl = traj['omega_load'][first:last]
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(ym)) and np.all(np.isfinite(yl))):
+        raise IdentificationError(f'{source}: non-finite samples in the excitation window')
+    # The excitation itself (regenerated from the recorded parameters) says which bins carry it.
+    r = excitation.torque_array(last, first)
+    U, Ym, Yl, R = (np.fft.rfft(x - np.mean(x)) for x in (u, ym, yl, r))
+    f = np.fft.rfftfreq(n, excitation.period)
+    in_band = (f >= excitation.frequency_low) & (f <= excitation.frequency_high)
+    if not np.any(in_band):
+        raise IdentificationError(f'{source}: no frequency of the excited band '
+                                  f'{excitation.frequency_low:g}-{excitation.frequency_high:g} Hz is '
+                                  f'resolved by a {n * excitation.period:.3g} s window')
+    level = float(np.median(np.abs(R[in_band])))
+    use = in_band & (np.abs(R) > MIN_INPUT_FRACTION * level) & (np.abs(U) > 0)
+    if excitation.kind == 'prbs':
+        use &= (np.arange(len(f)) % (n // excitation.prbs_period_steps) == 0)
+    if not level > 0 or np.count_nonzero(use) < 8:
+        raise IdentificationError(f'{source}: the run carries no excitation '
+                                  f'(torque_amplitude {excitation.torque_amplitude:g} N*m)')
+    return FrequencyResponse(f[use], Ym[use] / U[use], Yl[use] / U[use], excitation.period, source)
+
+
+def contact_loss(traj: Trajectory, excitation: Excitation) -> float | None:
+    """Fraction of the excitation window with the gear out of contact (zero mesh torque), or
+    None where the bench does not measure the gear torque (a drive)."""
+    first, last = excitation_window(excitation, traj.steps)
+    tg = traj['gear_torque'][first:last]
+    if len(tg) == 0 or not np.all(np.isfinite(tg)):
+        return None
+    return float(np.mean(tg == 0.0))
