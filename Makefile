@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test bench docs reference-bags clean
+.PHONY: install demo test test-fast bench docs reference-bags clean
 
 $(STAMP): requirements.txt requirements-test.txt setup.py setup.cfg package.xml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else \
@@ -23,6 +23,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q test
+
+# The inner loop: everything but the tests that start nodes over DDS (marker `ros`).
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not ros" test
 
 bench: $(STAMP)
 	$(PY) bench/bench_core.py

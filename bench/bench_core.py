@@ -7,6 +7,7 @@ import time
 import numpy as np
 
 from backlash_control.core.design import optimal_Kpf, tradeoff
+from backlash_control.core.timebase import run_steps
 from backlash_control.core.identification import Experiment, identify
 from backlash_control.params import PLANT, load_config
 from backlash_control.params.scenarios import CASE_NAMES, case_config
@@ -33,7 +34,7 @@ def main():
     t = best_of(lambda: tradeoff(model, ks[::20], bandwidth=8000.0), repeat=1)
     print(f'Z(Kpf) with g = 8000 rad/s, 50 values:     {t * 1e3:.1f} ms')
     cfgs = [case_config(n, config) for n in CASE_NAMES]
-    steps = sum(round(c.node('plant')['scenario.duration'] / c.control_period) for c in cfgs)
+    steps = sum(run_steps(c.node('plant')) for c in cfgs)
     t = best_of(lambda: [simulate(c) for c in cfgs], repeat=3)
     substeps = cfgs[0].node('plant')['substeps']
     print(f'five offline scenarios ({steps} steps, {substeps} RK4 substeps): {t:.2f} s '
