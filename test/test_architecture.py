@@ -3,7 +3,6 @@ two modules, short modules, one table of nodes and executables, bags readable wi
 import ast
 import subprocess
 import sys
-from pathlib import Path
 
 import grimp
 
@@ -85,15 +84,20 @@ def test_console_scripts_are_the_node_table():
         assert entry.load().__name__ == entry.implementation.split(':')[1]
 
 
+def _python(script: str) -> subprocess.CompletedProcess:
+    """``script`` in a fresh interpreter (nothing imported by this test process leaks in)."""
+    res = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    return res
+
+
 def test_recorded_runs_are_read_without_rclpy():
     script = ("import sys\n"
               "from backlash_control.tools.recorded import load_recorded_run\n"
               f"run, cc, traj = load_recorded_run({str(ROOT / 'bags/reference/fig13')!r})\n"
               "assert 'rclpy' not in sys.modules, 'rclpy was imported'\n"
               "print(traj.steps)\n")
-    res = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr
-    assert int(res.stdout) > 0
+    assert int(_python(script).stdout) > 0
 
 
 def test_core_imports_without_ros():
@@ -102,8 +106,7 @@ def test_core_imports_without_ros():
               "from backlash_control.params import load_config\n"
               "from backlash_control.params.wiring import simulate\n"
               "from backlash_control.params.scenarios import case_config\n"
-              f"simulate(case_config('fig13', load_config({str(Path(ROOT) / 'config/testbench.yaml')!r})))\n"
+              f"simulate(case_config('fig13', load_config({str(ROOT / 'config/testbench.yaml')!r})))\n"
               "bad = [m for m in ('rclpy', 'rosbags', 'canopen', 'matplotlib') if m in sys.modules]\n"
               "assert not bad, bad\n")
-    res = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr
+    _python(script)
