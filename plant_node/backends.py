@@ -41,6 +41,10 @@ class PlantBackend(Protocol):
         ``enabled=False``: the bridge is in a fault; the drive must apply no torque.
         """
 
+    def halt(self) -> None:
+        """Zero torque now, from any thread, between two periods (the watchdog's reaction); the
+        next :meth:`write` comes with ``enabled=False``."""
+
     def reset(self) -> None:
         """Back to normal operation after a fault (the drive's own fault reset, if any)."""
 
@@ -71,6 +75,9 @@ class SimBackend:
 
     def write(self, motor_torque: float, load_torque: float, enabled: bool = True) -> None:
         self.plant.advance(motor_torque if enabled else 0.0, load_torque, self.period)
+
+    def halt(self) -> None:
+        pass                    # the simulated bench only moves in write(), which then brakes
 
     def reset(self) -> None:
         pass

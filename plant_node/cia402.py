@@ -198,6 +198,11 @@ class Cia402Backend:
         self.network.sync.transmit()
         self._awaiting = True
 
+    def halt(self) -> None:
+        """Quick stop with zero target torque, at once (no SYNC needed to leave OPERATION
+        ENABLED)."""
+        self._send(State402.CW_QUICK_STOP, 0.0, 0.0)
+
     def read(self) -> Measurement:
         """Motor and load encoders and the torque actual; the gear side is not measured (NaN).
 

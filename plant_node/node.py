@@ -43,8 +43,12 @@ from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JO
                                              LOAD_TORQUE, MOTOR_TORQUE_COMMAND, RUN_STATUS,
                                              SPEED_REFERENCE)
 from .backends import PlantBackend, SimBackend
-from .realtime import PeriodClock, set_fifo_priority
+from .realtime import PeriodClock, Watchdog, set_fifo_priority
 from .safety import SafetySupervisor
+
+
+#: How often the executor reports what the wall-clock loop found (a fault, the end), s.
+REPORT_PERIOD_S = 0.02
 
 
 def stamp(step: int, step_ns: int) -> Time:
@@ -101,7 +105,11 @@ class PlantNode(Node):
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._reported_fault: str | None = None
+        self.fault_step: int | None = None         # the step at which the fault latched
         self._speeds = (0.0, 0.0, 0.0)             # last measured, for the speed limit
+        self._backend_lock = threading.Lock()      # the loop and the watchdog both command it
+        self._watchdog: Watchdog | None = None
+        self._loop_ended = False
         self.pub_clock = publisher(self, CLOCK)
         self.pub_ref = publisher(self, SPEED_REFERENCE)
         self.pub_load = publisher(self, LOAD_TORQUE)
@@ -116,6 +124,10 @@ class PlantNode(Node):
         self.create_service(Trigger, '~/reset_fault', self.on_reset_fault)
         if not self.lockstep:
             self.create_timer(0.5, self.publish_diagnostics)
+            # The loop thread only samples and commands; what it found is logged and published
+            # from here, on the executor, so neither a log line nor a status message can hold
+            # up a period (a trip used to be reported from the loop, which then stalled once).
+            self.create_timer(REPORT_PERIOD_S, self._report_from_loop)
         self.publish_status()
         self.publish_diagnostics()
         self.get_logger().info(f'backend {p["backend"]}: {self.signals.steps} steps of '
@@ -135,7 +147,8 @@ class PlantNode(Node):
             'state': self.state, 'step': self.step, 'steps': self.signals.steps,
             'backend': self.params['backend'], 'fault': self.safety.fault,
             'rejected_commands': c.rejected_nonfinite, 'missing_commands': c.missing,
-            'limited_commands': c.limited, 'timing': self.timing})))
+            'limited_commands': c.limited, 'fault_step': self.fault_step,
+            'timing': self.timing})))
 
     def publish_diagnostics(self) -> None:
         s = self.safety
@@ -145,7 +158,7 @@ class PlantNode(Node):
             name='plant: safety', hardware_id=self.params['backend'],
             message=s.fault or 'ok',
             values=[KeyValue(key=k, value=str(v)) for k, v in (
-                ('step', self.step), ('state', self.state),
+                ('step', self.step), ('state', self.state), ('fault_step', self.fault_step),
                 ('rejected_nonfinite_commands', c.rejected_nonfinite),
                 ('missing_commands', c.missing), ('limited_commands', c.limited),
                 ('faults', '; '.join(c.faults)))])
@@ -155,12 +168,28 @@ class PlantNode(Node):
 
     def _report_fault(self) -> None:
         """Log, publish and put in the status a fault the first time it is seen."""
-        if self.safety.fault and self.safety.fault != self._reported_fault:
-            self._reported_fault = self.safety.fault
-            self.get_logger().error(f'FAULT at step {self.step}: {self.safety.fault}; zero torque '
+        fault = self.safety.fault
+        if fault and fault != self._reported_fault:
+            self._reported_fault = fault
+            if self.fault_step is None:
+                self.fault_step = self.step
+            self.get_logger().error(f'FAULT at step {self.fault_step}: {fault}; zero torque '
                                     'until ~/reset_fault')
             self.publish_diagnostics()
             self.publish_status()
+
+    def _report_from_loop(self) -> None:
+        """Executor side of the wall-clock loop: its fault, and its end."""
+        self._report_fault()
+        if self._loop_ended and self.state == 'running':
+            self._finish()
+
+    def _halt(self) -> None:
+        """The watchdog tripped (its own thread): zero torque now, not at the next period."""
+        if self.fault_step is None:
+            self.fault_step = self.step
+        with self._backend_lock:
+            self.backend.halt()
 
     # ------------------------------------------------------------------ services
     def on_start(self, request, response):
@@ -176,6 +205,10 @@ class PlantNode(Node):
             # notifier threads: hand it over every 0.2 ms, not every 5 ms (CPython's default),
             # or a period can wait a whole switch interval.
             sys.setswitchinterval(2e-4)
+            prio = self.params['rt_priority']
+            self._watchdog = Watchdog(self.period, self.safety.check, self._halt,
+                                      priority=min(99, prio + 1) if prio else 0)
+            self._watchdog.start()
             self._thread = threading.Thread(target=self._wall_clock_loop, name='plant_loop',
                                             daemon=True)
             self._thread.start()
@@ -191,6 +224,7 @@ class PlantNode(Node):
             response.success, response.message = False, f'drive reset failed: {exc}'
             return response
         self._reported_fault = None
+        self.fault_step = None
         self.get_logger().info(f'fault reset by request (was: {cleared})')
         self.publish_diagnostics()
         self.publish_status()
@@ -223,12 +257,15 @@ class PlantNode(Node):
         torque = self.safety.command(command, self._speeds, time.perf_counter())
         if self.backend.faulted():
             self.safety.trip('drive fault (statusword)')
+        if self.safety.fault is not None and self.fault_step is None:
+            self.fault_step = self.step
         _, dist = self.signals.at(self.step)
-        self.backend.write(torque, dist, enabled=self.safety.fault is None)
-        self._report_fault()
+        with self._backend_lock:
+            self.backend.write(torque, dist, enabled=self.safety.fault is None)
 
     def on_command(self, msg: Float64) -> None:
         if not self.lockstep:
+            self.safety.arrived(msg.data, time.perf_counter())
             with self._lock:
                 self._latest = msg.data
             return
@@ -240,6 +277,7 @@ class PlantNode(Node):
         except InputError as exc:
             self.get_logger().error(f'step {self.step}: {exc}')
             return
+        self._report_fault()
         self.step += 1
         if self.step in self.hold_steps and self.step < self.signals.steps:
             self.state = 'held'
@@ -269,10 +307,10 @@ class PlantNode(Node):
             if not self.context.ok():
                 return            # shutting down (SIGINT/SIGTERM): nothing left to publish to
             self.safety.trip(f'bridge error: {type(exc).__name__}: {exc}')
-            self._report_fault()
         self.timing = clock.summary()
-        if self.context.ok():
-            self._finish()
+        if self._watchdog is not None:
+            self._watchdog.stop()
+        self._loop_ended = True   # the executor reports the end (_report_from_loop)
 
     def _finish(self) -> None:
         self.state = 'done'
@@ -291,6 +329,8 @@ class PlantNode(Node):
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        if self._watchdog is not None:
+            self._watchdog.stop()
         self.backend.close()
         return super().destroy_node()
 

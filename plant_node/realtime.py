@@ -2,13 +2,15 @@
 
 Plain Python (no ROS): :class:`PeriodClock` sleeps to each deadline k*Tc after the start and
 records when each period began and how long its work took; :func:`timing_summary` turns that into
-the figures ``testbench_status`` and the bench report (achieved rate, jitter, missed deadlines).
+the figures ``testbench_status`` and the bench report (achieved rate, jitter, missed deadlines);
+:class:`Watchdog` checks the command age on a thread of its own.
 """
 from __future__ import annotations
 
 import math
 import os
 import statistics
+import threading
 import time
 
 
@@ -71,3 +73,41 @@ def timing_summary(ticks: list[float], lateness: list[float], period: float,
             'missed_deadlines': sum(1 for x in lateness if x > period),
             'mean_period_s': statistics.fmean(periods),
             'work_p50_s': q(busy, 0.5), 'work_p99_s': q(busy, 0.99)}
+
+
+class Watchdog:
+    """A thread of its own that runs ``check(now)`` every ``period`` s, whatever the bridge's loop,
+    the executor or DDS are doing; ``check`` returns True once tripped, and then ``on_trip()`` runs
+    once (the bridge halts the drive there).
+
+    Runs at SCHED_FIFO ``priority`` when given (above the loop's, so a loop that spins cannot
+    starve it).
+    """
+
+    def __init__(self, period: float, check, on_trip, priority: int = 0):
+        self.period = float(period)
+        self._check = check
+        self._on_trip = on_trip
+        self._priority = priority
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='bridge_watchdog', daemon=True)
+        self.tripped_at: float | None = None
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        set_fifo_priority(self._priority)
+        latched = False
+        while not self._stop.wait(self.period):
+            now = time.perf_counter()
+            tripped = self._check(now)
+            if tripped and not latched:
+                self.tripped_at = now
+                self._on_trip()
+            latched = tripped          # a reset re-arms it

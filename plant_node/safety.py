@@ -11,10 +11,16 @@ measured; the supervisor returns the torque to apply:
 - a command beyond the torque limit is clipped to it (counted);
 - a measured speed beyond the speed limit trips the ``overspeed`` fault;
 - in a fault the torque is zero, and it stays so until :meth:`reset` — never by itself.
+
+Thread-safe: the bridge's loop calls :meth:`command` every period; the command's receiver calls
+:meth:`arrived` for each message, and a watchdog thread of its own calls :meth:`check`, which trips
+on the age of the last finite command *received* — so the watchdog bites even when the loop that
+applies the commands is itself held up.
 """
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 
 from backlash_control.errors import ConfigError
@@ -57,11 +63,36 @@ class SafetySupervisor:
         self.fault: str | None = None
         self.counters = SafetyCounters()
         self._held = 0.0                  # the last good command
-        self._last_fresh: float | None = None
+        self._last_fresh: float | None = None      # the last finite command applied
+        self._last_arrival: float | None = None    # the last finite command received
+        self._lock = threading.RLock()
+
+    def arrived(self, command: float, now: float) -> None:
+        """A command was received at ``now`` (any thread); a non-finite one does not count."""
+        if math.isfinite(command):
+            with self._lock:
+                self._last_arrival = now
+
+    def check(self, now: float) -> bool:
+        """The watchdog on its own thread: trip if no finite command was received for longer than
+        the timeout at ``now``; True while in a fault."""
+        with self._lock:
+            self._check_age(now, self._last_arrival)
+            return self.fault is not None
+
+    def _check_age(self, now: float, last: float | None) -> None:
+        if self.watchdog_timeout is not None and last is not None \
+                and now - last > self.watchdog_timeout:
+            self.trip(f'watchdog: no fresh motor_torque_command for {(now - last) * 1e3:.3f} ms '
+                      f'(limit {self.watchdog_timeout * 1e3:g} ms)')
 
     def command(self, command: float | None, speeds=(), now: float = 0.0) -> float:
         """The torque (N*m) to apply this period for ``command`` (None: nothing fresh arrived);
         ``now`` is the wall time (s) of this period."""
+        with self._lock:
+            return self._command(command, speeds, now)
+
+    def _command(self, command: float | None, speeds, now: float) -> float:
         c = self.counters
         for w in speeds:
             if math.isfinite(w) and abs(w) > self.speed_limit:
@@ -71,11 +102,7 @@ class SafetySupervisor:
             command = None
         if command is None:
             c.missing += 1
-            if (self.watchdog_timeout is not None and self._last_fresh is not None
-                    and now - self._last_fresh > self.watchdog_timeout):
-                self.trip(f'watchdog: no fresh motor_torque_command for '
-                          f'{(now - self._last_fresh) * 1e3:.3f} ms '
-                          f'(limit {self.watchdog_timeout * 1e3:g} ms)')
+            self._check_age(now, self._last_fresh)
         else:
             c.commands += 1
             self._last_fresh = now
@@ -91,17 +118,19 @@ class SafetySupervisor:
 
     def trip(self, reason: str) -> None:
         """Enter the fault state (latched) for ``reason``; a fault already there is kept."""
-        if self.fault is None:
-            self.fault = reason
-            self.counters.faults.append(reason)
-            self._held = 0.0
+        with self._lock:
+            if self.fault is None:
+                self.fault = reason
+                self.counters.faults.append(reason)
+                self._held = 0.0
 
     def reset(self) -> str | None:
         """Clear the fault (an explicit operator action); returns the fault that was cleared.
 
         The watchdog re-arms at the next fresh command.
         """
-        cleared, self.fault = self.fault, None
-        self._held = 0.0
-        self._last_fresh = None
-        return cleared
+        with self._lock:
+            cleared, self.fault = self.fault, None
+            self._held = 0.0
+            self._last_fresh = self._last_arrival = None
+            return cleared

@@ -176,7 +176,8 @@ class TestbenchRun:
         while fault and time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.02)
         if fault:
-            return (f"\nthe bridge tripped at step {self.status.get('step')}: {fault}; it "
+            step = self.status.get('fault_step', self.status.get('step'))
+            return (f"\nthe bridge tripped at step {step}: {fault}; it "
                     "commands zero torque until ~/reset_fault")
         return f"\nthe bridge reported no fault within {self.grace_s:g} s"
 
