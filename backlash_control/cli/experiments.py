@@ -1,7 +1,6 @@
 """``design``, ``simulate``, ``reproduce`` and ``run``: the paper's design and experiments."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Sequence
 
@@ -123,8 +122,7 @@ def cmd_run(args) -> int:
     name = get_case(args.scenario).name
     mode = 'composed' if args.composed else 'processes'
     bag_dir = None if args.no_record else Path(args.bag_dir or default_bag_dir(name))
-    progress(f'running {name} over DDS ({mode}, '
-             f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")})'
+    progress(f'running {name} over DDS ({mode})'
              + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
     _, entry = run_case(name, config, mode, bag_dir, args.compress, retunes,
                         overrides=settings(args.set))

@@ -1,4 +1,5 @@
-"""``report`` and ``replay``: a recorded run's metrics and plots, and its messages republished."""
+"""``report``, ``replay`` and ``bag``: a recorded run's metrics and plots, its messages
+republished, and the bag itself (``bag info``, ``bag repair``)."""
 from __future__ import annotations
 
 from ..core.metrics import run_metrics
@@ -50,8 +51,30 @@ def cmd_replay(args) -> int:
                   progress=progress)
 
 
+def cmd_bag(args) -> int:
+    from ..tools.bag import read_bag, repair_bag
+    if args.action == 'repair':
+        counts = repair_bag(args.bag)
+        progress(f'repaired {args.bag}: ' + ', '.join(f'{t} {n}' for t, n in counts.items()))
+        if args.json:
+            print_json({'bag': str(args.bag), 'messages': counts})
+        return 0
+    run = read_bag(args.bag)
+    info = {'bag': str(run.path), 'duration_s': run.duration_ns * 1e-9,
+            'messages': {t: len(m) for t, m in run.topics.items()}, 'types': run.types,
+            'run': run.run_info, 'valid': run.invalid is None, 'invalid': run.invalid}
+    if args.json:
+        print_json(info)
+        return 0
+    print(f'{run.path}: {info["duration_s"]:.4f} s, {sum(info["messages"].values())} messages'
+          + ('' if run.invalid is None else f'; NOT A VALID RUN: {run.invalid}'))
+    for t, n in info['messages'].items():
+        print(f'  /{t:<24} {n:>8}  {run.types[t]}')
+    return 0
+
+
 def register(sub, parents) -> None:
-    """The two commands' parsers."""
+    """The commands' parsers."""
     p = sub.add_parser('report', parents=[parents['json']],
                        help='metrics and plots of a recorded run, from its bag')
     p.add_argument('bag', metavar='BAG', help='the bag folder')
@@ -72,3 +95,10 @@ def register(sub, parents) -> None:
     p.add_argument('--wait', type=float, default=0.0, metavar='S',
                    help='wait up to S seconds for a subscriber on every replayed topic')
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser('bag', parents=[parents['json']],
+                       help='a bag: info (topics, counts, validity) or repair (rebuild a bag whose '
+                       'recorder died from what its file holds)')
+    p.add_argument('action', choices=('info', 'repair'))
+    p.add_argument('bag', metavar='BAG', help='the bag folder')
+    p.set_defaults(func=cmd_bag)

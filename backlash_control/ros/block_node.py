@@ -7,8 +7,11 @@ move numbers between messages and that object.
 from __future__ import annotations
 
 import array
+import os
 import signal
 import sys
+import threading
+import time
 from collections import deque
 from typing import Any, Callable, Iterable
 
@@ -196,14 +199,53 @@ def spin_nodes(nodes: list[Node]) -> None:
         executor.shutdown()
 
 
+#: Set by the launcher for its nodes: the launcher's pid. A node whose parent is no longer that
+#: process (the launcher died, even by SIGKILL) shuts down.
+LIFELINE_ENV = 'BACKLASH_CONTROL_LIFELINE'
+#: A node that was told to stop and is still there after this long exits hard: nothing may keep
+#: a node alive after its launcher or a SIGTERM (a shutdown stuck in DDS, for one).
+SHUTDOWN_GRACE_S = 8.0
+
+
+def _shut_down(reason: str) -> None:
+    """Stop spinning; and if the clean shutdown does not finish in time, exit anyway."""
+    def hard_exit():
+        print(f'{reason}: shutdown did not finish within {SHUTDOWN_GRACE_S:g} s; exiting',
+              file=sys.stderr, flush=True)
+        os._exit(143)
+    timer = threading.Timer(SHUTDOWN_GRACE_S, hard_exit)
+    timer.daemon = True
+    timer.start()
+    rclpy.try_shutdown()
+
+
+def _watch_lifeline() -> None:
+    """With :data:`LIFELINE_ENV` naming this process's parent: shut down when the parent goes."""
+    try:
+        parent = int(os.environ.get(LIFELINE_ENV, ''))
+    except ValueError:
+        return
+    if parent != os.getppid():
+        return                          # started some other way: no lifeline
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.2)
+        _shut_down('the launcher is gone')
+    threading.Thread(target=watch, name='lifeline', daemon=True).start()
+
+
 def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
     """``main`` of an executable: init with the command line (``--ros-args``), build, spin, clean up.
 
     A bad parameter stops the node before it does anything, with one line naming the parameter and
-    exit code 2. SIGINT and SIGTERM stop it cleanly with exit code 0.
+    exit code 2. SIGINT and SIGTERM stop it cleanly with exit code 0; a node started by the
+    launcher also stops when the launcher dies (:data:`LIFELINE_ENV`), and one whose shutdown hangs
+    exits after :data:`SHUTDOWN_GRACE_S`.
     """
     rclpy.init(args=sys.argv if args is None else args)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    signal.signal(signal.SIGTERM, lambda *_: _shut_down('SIGTERM'))
+    _watch_lifeline()
     node = None
     try:
         node = factory()

@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import tempfile
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
@@ -24,13 +27,20 @@ from rosbags.typesys import Stores, get_typestore
 
 from .. import interrupts
 from ..errors import BacklashControlError
-from ..ros.interfaces import LOOP
+from ..ros.interfaces import LOOP, RECORDED, QosSpec
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 #: Custom metadata keys of a bag written by backlash_control.
 META_PARAMS = 'backlash_control.params'         # effective parameter file of the run (YAML)
 META_RUN = 'backlash_control.run'               # JSON: scenario, steps, period, mode, ...
+META_FOREIGN = 'backlash_control.foreign'       # JSON: messages from publishers not of this run
+
+#: Beside an unfinished bag: what :func:`repair_bag` needs that only metadata.yaml would hold.
+RECOVERY_FILE = 'recovery.yaml'
+#: How often (s of wall time) the recorder puts what it holds into the file: a writer killed
+#: with SIGKILL loses at most this much.
+CHECKPOINT_S = 0.5
 
 #: What a bag needs to be turned into a run: the loop's topics, topic -> message type.
 REQUIRED_TOPICS = {i.key: i.type for i in LOOP}
@@ -86,7 +96,12 @@ class BagRecorder:
             raise BagError(f'{self.path}: cannot open the bag for writing: {exc}') from None
         self._connections: dict[str, Any] = {}
         self.received: dict[str, int] = {}
+        #: Messages for topics never declared (a publisher this run does not know), per topic.
+        self.foreign: Counter = Counter()
         self.closed = False
+        self._recovery = {'custom': dict(custom or {}), 'compress': compress, 'topics': {}}
+        self._save_recovery()
+        self._last_checkpoint = time.monotonic()
 
     def add_topic(self, topic: str, msgtype: str, offered: Iterable[Qos] = ()) -> None:
         """Declare a topic before its first message (the type's definition and hash come along).
@@ -94,21 +109,59 @@ class BagRecorder:
         ``topic`` is the name :meth:`write` is called with; relative names are stored absolute.
         """
         name = topic if topic.startswith('/') else '/' + topic
+        offered = list(offered)
         self._connections[topic] = self._writer.add_connection(
-            name, msgtype, typestore=TYPESTORE, offered_qos_profiles=list(offered))
+            name, msgtype, typestore=TYPESTORE, offered_qos_profiles=offered)
         self.received[topic] = 0
+        self._recovery['topics'][name] = [vars(QosSpec.from_profile(q)) for q in offered]
+        self._save_recovery()
 
     def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        """One serialized message with its log time (ns); a signal waits until it is written."""
+        """One serialized message with its log time (ns); a signal waits until it is written.
+
+        A topic never declared is counted in :attr:`foreign`, not written.
+        """
+        connection = self._connections.get(topic)
+        if connection is None:
+            self.foreign[topic] += 1
+            return
         interrupts.enter()          # the hot path: no context manager
         try:
             self.received[topic] += 1
-            self._writer.write(self._connections[topic], log_time_ns, data)
+            self._writer.write(connection, log_time_ns, data)
         finally:
             interrupts.leave()
 
+    def checkpoint(self, force: bool = False) -> None:
+        """Put the messages held in memory into the file (a chunk) and flush it, at most every
+        :data:`CHECKPOINT_S` unless ``force``: a recorder killed with SIGKILL then loses only
+        the last moments, and :func:`repair_bag` rebuilds the rest.
+
+        rosbags keeps up to 1 MiB of messages in memory before it writes a chunk; this closes the
+        pending chunk early through its MCAP storage (``storage.close_chunk``), when it has one.
+        """
+        now = time.monotonic()
+        if self.closed or (not force and now - self._last_checkpoint < CHECKPOINT_S):
+            return
+        self._last_checkpoint = now
+        storage = getattr(self._writer, 'storage', None)
+        chunk = getattr(storage, 'chunk', None)
+        if chunk is None or not hasattr(storage, 'close_chunk'):
+            return
+        with interrupts.atomic():
+            if chunk.bio.tell():
+                storage.close_chunk()
+            storage.bio.flush()
+
     def set_custom(self, key: str, value: str) -> None:
         self._writer.set_custom_data(key, value)
+        self._recovery['custom'][key] = value
+        self._save_recovery()
+
+    def _save_recovery(self) -> None:
+        tmp = self.path / (RECOVERY_FILE + '.tmp')
+        tmp.write_text(yaml.safe_dump(self._recovery, sort_keys=False))
+        tmp.replace(self.path / RECOVERY_FILE)
 
     def written(self) -> dict[str, int]:
         """Messages written per topic so far."""
@@ -122,6 +175,7 @@ class BagRecorder:
                 self._writer.close()
                 self.closed = True
                 self._final = counts
+                (self.path / RECOVERY_FILE).unlink(missing_ok=True)
         return self._final
 
 
@@ -173,6 +227,8 @@ class RecordedRun:
     types: dict[str, str] = field(default_factory=dict)
     params_yaml: str | None = None
     run_info: dict[str, Any] = field(default_factory=dict)
+    #: Set when the recording holds messages that were not the run's own (why).
+    invalid: str | None = None
     duration_ns: int = 0
 
 
@@ -187,6 +243,10 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> RecordedR
     if path.is_file():
         raise BagError(f'{path}: a bag is a folder with metadata.yaml; give the folder')
     if not (path / 'metadata.yaml').is_file():
+        if (path / RECOVERY_FILE).is_file() or list(path.glob('*.mcap')):
+            raise BagError(f'{path}: no metadata.yaml: the bag was not finalized (its recorder '
+                           f'was killed?); `backlash-testbench bag repair {path}` rebuilds it '
+                           'from what the file holds')
         raise BagError(f'{path}: no metadata.yaml; the bag was not finalized or is not a '
                        'rosbag2 bag')
     wanted = None if topics is None else {'/' + t.lstrip('/') for t in topics}
@@ -196,6 +256,7 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> RecordedR
         custom = info.get('custom_data') or {}
         with Reader(path) as reader:
             run.params_yaml = custom.get(META_PARAMS)
+            run.invalid = custom.get(META_FOREIGN)
             if custom.get(META_RUN):
                 run.run_info = json.loads(custom[META_RUN])
             run.duration_ns = reader.duration
@@ -234,3 +295,62 @@ def check_run_topics(run: RecordedRun) -> None:
         if run.types[topic] != msgtype:
             raise BagError(f'{run.path}: topic /{topic} has type {run.types[topic]}, '
                            f'expected {msgtype}')
+
+
+# --------------------------------------------------------------------------- repair
+def repair_bag(path: str | Path) -> dict[str, int]:
+    """Rebuild an unfinalized bag (a recorder that died) from what its MCAP file holds.
+
+    The file is read record by record up to where it ends; every whole message is written into a
+    new, finalized bag with the configuration and QoS the recorder left in ``recovery.yaml``
+    (else the interfaces table's QoS and no configuration). The damaged file is kept beside it as
+    ``<name>.mcap.unfinalized``; nothing is deleted. Returns the messages recovered per topic.
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+    path = Path(path)
+    if (path / 'metadata.yaml').is_file():
+        raise BagError(f'{path}: has a metadata.yaml already; nothing to repair')
+    files = sorted(path.glob('*.mcap'))
+    if len(files) != 1:
+        raise BagError(f'{path}: expected one .mcap file to repair, found {len(files)}')
+    recovery = {}
+    if (path / RECOVERY_FILE).is_file():
+        recovery = yaml.safe_load((path / RECOVERY_FILE).read_text()) or {}
+    known_qos = {'/' + i.key: i.qos for i in RECORDED}
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    messages: list[tuple[str, int, bytes]] = []
+    with files[0].open('rb') as f:
+        try:
+            for record in StreamReader(f, emit_chunks=False).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ''))
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    messages.append((channels[record.channel_id][0], record.log_time,
+                                     bytes(record.data)))
+        except (McapError, EOFError, ValueError, OSError):
+            pass                        # the file ends where the recorder died
+    staging = Path(tempfile.mkdtemp(prefix='.repair-', dir=path.parent))
+    try:
+        rebuilt = BagRecorder(staging / path.name, recovery.get('custom') or {},
+                              compress=bool(recovery.get('compress')))
+        offered = recovery.get('topics') or {}
+        for topic, msgtype in channels.values():
+            qos = [QosSpec(**q) for q in offered.get(topic, [])] or \
+                ([known_qos[topic]] if topic in known_qos else [])
+            rebuilt.add_topic(topic, msgtype, [q.to_rosbags() for q in qos])
+        for topic, t_ns, data in messages:
+            rebuilt.write(topic, t_ns, data)
+        counts = rebuilt.close()
+        original = files[0]
+        original.rename(original.with_name(original.name + '.unfinalized'))
+        for f in (staging / path.name).iterdir():
+            shutil.move(str(f), path / f.name)
+        (path / RECOVERY_FILE).unlink(missing_ok=True)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return {t.lstrip('/'): n for t, n in counts.items()}

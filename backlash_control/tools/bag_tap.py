@@ -8,6 +8,7 @@ Those that arrive before the bag's topics are declared wait in a buffer and are 
 """
 from __future__ import annotations
 
+from collections import Counter
 from typing import Any, Callable
 
 from ..params.specs import PLANT
@@ -31,19 +32,22 @@ class BagTap:
         self.parameter_events = 0
         self.hold_step: int | None = None
         self._early: list | None = []
+        #: Loop messages that cannot be this run's: they came before the run's topics were
+        #: declared (nothing of this run is published before the plant starts), per topic.
+        self.foreign: Counter = Counter()
 
     def subscribe(self, node) -> None:
         """Create the subscriptions on ``node`` (the loop and the status always; the rest when
         recording)."""
         rec = self.recorder
         for iface in LOOP:
-            store = self.raw[iface.topic]
-            if rec is None:
-                callback = store.append
-            else:
-                def callback(data, store=store, topic=iface.topic):
+            def callback(data, store=self.raw[iface.topic], topic=iface.topic):
+                if self._early is not None:          # before the run: not this run's
+                    self.foreign[topic] += 1
+                    return
+                if rec is not None:
                     rec.write(topic, len(store) * self.period_ns, data)   # log time = sample time
-                    store.append(data)
+                store.append(data)
             subscription(node, iface, callback, raw=True)
         subscription(node, RUN_STATUS, self._on_status, raw=True)
         if rec is not None:
@@ -54,8 +58,10 @@ class BagTap:
             subscription(node, ROSOUT, lambda d: self.record_now(ROSOUT.topic, d), raw=True)
 
     def declare(self, node) -> None:
-        """The bag's connections, with the QoS each topic's publishers offer; then the buffer."""
+        """The bag's connections, with the QoS each topic's publishers offer; then the buffer.
+        From here on, loop messages belong to the run."""
         if self.recorder is None:
+            self._early = None
             return
         for iface in RECORDED:
             offered = [QosSpec.from_profile(i.qos_profile).to_rosbags()
@@ -64,6 +70,13 @@ class BagTap:
         early, self._early = self._early, None
         for topic, t_ns, data in early:
             self.recorder.write(topic, t_ns, data)
+
+    def foreign_messages(self) -> dict[str, int]:
+        """Messages that were not this run's, per topic (the tap's and the recorder's)."""
+        out = Counter(self.foreign)
+        if self.recorder is not None:
+            out.update(self.recorder.foreign)
+        return dict(out)
 
     def received(self) -> int:
         """Loop messages received so far (all topics)."""

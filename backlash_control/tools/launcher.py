@@ -21,15 +21,17 @@ from typing import Any
 from ..core.timebase import period_ns, run_steps
 from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..ros.interfaces import (JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE, message_class)
+from ..ros.block_node import LIFELINE_ENV
 from .bag_tap import BagTap
 from .processes import LaunchError, ProcessSet, describe_exit
 from .retune import Retune, RetuneScheduler
-from .session import isolate_environment
+from .session import DomainClaim, isolate_environment
 
 __all__ = ['LaunchError', 'Retune', 'RunResult', 'TestbenchRun', 'run_nodes', 'run_recorded']
 
 START_TIMEOUT_S = 60.0      # processes up and matched
 STALL_TIMEOUT_S = 20.0      # no new sample in the run
+GRAPH_CHECK_S = 1.0         # how often the run looks for publishers that are not its own
 
 
 @dataclass
@@ -71,6 +73,9 @@ class TestbenchRun:
         self.executables: dict[str, str] = {}
         self.nodes: list = []
         self.status: dict[str, Any] = {}
+        self._started = False
+        #: Why the recording is not this run alone (foreign publishers), once that is known.
+        self.invalid: str | None = None
 
     # ------------------------------------------------------------------ public
     def run(self) -> RunResult:
@@ -81,8 +86,14 @@ class TestbenchRun:
         t_start = time.perf_counter()
         self.work_dir.mkdir(parents=True, exist_ok=True)
         params_file = write_params_file(self.config, self.work_dir / 'params.yaml')
+        self.domain = DomainClaim()
+        self.progress(f'ROS_DOMAIN_ID={self.domain.domain}' + (
+            '' if self.domain.chosen_by_user else
+            ' (the first one no other run on this host holds; export it to reach these nodes)'))
         env = isolate_environment()
+        env[LIFELINE_ENV] = str(os.getpid())
         os.environ.update(env)
+        os.environ.pop(LIFELINE_ENV)
         ros_args = ['--ros-args', '--params-file', str(params_file)]
         self.context = rclpy.Context()
         # Python's own SIGINT handling: Ctrl-C raises KeyboardInterrupt here, and the finally
@@ -109,6 +120,13 @@ class TestbenchRun:
             for n in self.nodes:
                 n.destroy_node()
             rclpy.try_shutdown(context=self.context)
+            self.domain.release()
+        foreign = self.tap.foreign_messages()
+        if foreign:
+            self.invalid = 'messages from another publisher: ' + json.dumps(foreign)
+            raise LaunchError('messages that are not this run\'s arrived on ' + ', '.join(
+                f'{t} ({n})' for t, n in sorted(foreign.items())) + ': another publisher on '
+                f'ROS_DOMAIN_ID={self.domain.domain}; the run is not valid')
         failed = {n: c for n, c in codes.items() if c not in (0, None)}
         if failed:
             raise LaunchError('the run completed but ' + ', '.join(
@@ -181,6 +199,26 @@ class TestbenchRun:
                     "commands zero torque until ~/reset_fault")
         return f"\nthe bridge reported no fault within {self.grace_s:g} s"
 
+    def _check_graph(self) -> None:
+        """Exactly one publisher per loop topic: more means another bench (or a node left over
+        from one) on this domain, and its messages would mix with this run's."""
+        extra = {i.topic: self.launcher.get_publishers_info_by_topic(i.topic) for i in LOOP
+                 if self.launcher.count_publishers(i.topic) > 1}
+        if not extra:
+            return
+        nodes = sorted({'a node still being discovered' if 'UNKNOWN' in p.node_name else
+                        f'{p.node_namespace.rstrip("/")}/{p.node_name}'
+                        for infos in extra.values() for p in infos})
+        where = f'{", ".join(extra)} (publishers: {", ".join(nodes)})'
+        if self._started:
+            self.invalid = f'another publisher on the loop topics: {where}'
+            raise LaunchError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}: {where}.'
+                              ' The run is not valid: its topics carry messages that are not its '
+                              'own.')
+        raise LaunchError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}: {where}. Is '
+                          'another testbench running there (with ROS_DOMAIN_ID unset a run takes '
+                          'a free domain)? The plant was not started.')
+
     def _wait_matched(self, t_start: float) -> None:
         """Every process up, every loop topic with its publishers and subscribers (the
         interfaces table's, plus this launcher), and the plant's start service."""
@@ -189,6 +227,7 @@ class TestbenchRun:
         while True:
             self.executor.spin_once(timeout_sec=0.05)
             self._check_processes('while starting')
+            self._check_graph()
             missing = [i.topic for i in LOOP
                        if node.count_publishers(i.topic) < 1
                        or node.count_subscribers(i.topic) < len(i.subscribers) + 1]
@@ -202,6 +241,7 @@ class TestbenchRun:
 
     def _start_plant(self) -> None:
         from std_srvs.srv import Trigger
+        self._started = True
         future = self.start_client.call_async(Trigger.Request())
         while not future.done():
             self.executor.spin_once(timeout_sec=0.05)
@@ -217,8 +257,14 @@ class TestbenchRun:
         steps = self.steps
         raw = self.tap.raw
         last_count, last_change = 0, time.monotonic()
+        next_graph_check = time.monotonic() + GRAPH_CHECK_S
         while True:
             self.executor.spin_once(timeout_sec=0.05)
+            if self.recorder is not None:
+                self.recorder.checkpoint()
+            if time.monotonic() > next_graph_check:
+                self._check_graph()
+                next_graph_check = time.monotonic() + GRAPH_CHECK_S
             if self.status.get('state') == 'done':
                 if self.lockstep and all(len(v) >= steps for v in raw.values()):
                     return
@@ -278,7 +324,7 @@ def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
     written counts are printed and must agree, else :class:`~backlash_control.tools.bag.BagError`.
     """
     from .. import __version__
-    from .bag import META_PARAMS, META_RUN, BagError, BagRecorder
+    from .bag import META_FOREIGN, META_PARAMS, META_RUN, BagError, BagRecorder
     progress = progress or (lambda msg: None)
     recorder = None
     if bag_dir is not None:
@@ -289,12 +335,14 @@ def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
                                   'control_period': config.control_period,
                                   'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
                                   'backlash_control': __version__})}, compress=compress)
+    run = TestbenchRun(config, composed, None if recorder is None else recorder.path / 'logs',
+                       recorder, progress, retunes)
     try:
-        result = run_nodes(config, composed=composed, progress=progress, recorder=recorder,
-                           retunes=retunes,
-                           work_dir=None if recorder is None else recorder.path / 'logs')
+        result = run.run()
     except BaseException:
         if recorder is not None:
+            if run.invalid:             # report and identify refuse such a bag
+                recorder.set_custom(META_FOREIGN, run.invalid)
             recorder.close()
             progress(f'the bag holds the run up to this point: {recorder.path}')
         raise

@@ -65,6 +65,8 @@ def load_recorded_run(bag: str, params: str | None = None):
     """
     run = read_bag(bag, topics=list(REQUIRED_TOPICS) + ['parameter_events'])
     check_run_topics(run)
+    if run.invalid:
+        raise BagError(f'{bag}: not a valid run: the recording holds {run.invalid}')
     if run.params_yaml:
         cc = load_config(f'{bag} (recorded parameters)', text=run.params_yaml)
     elif params:

@@ -1,10 +1,16 @@
-"""A tool's place on the ROS graph: the environment every run and tool uses, and a tool's own
-context (one node and its executor) for the command-line tools (param, replay, identify --apply).
+"""A tool's place on the ROS graph: the environment every run and tool uses, the domain a run
+holds, and a tool's own context (one node and its executor) for the command-line tools (param,
+replay, identify --apply).
 """
 from __future__ import annotations
 
+import fcntl
 import os
+import tempfile
 from contextlib import contextmanager
+from pathlib import Path
+
+from ..errors import BacklashControlError
 
 
 def isolate_environment(env: dict[str, str] | None = None) -> dict[str, str]:
@@ -40,3 +46,74 @@ def tool_session(node_name: str):
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+#: Domains a run may take when the user did not choose one (0-101 use the default ports).
+DOMAINS = range(0, 102)
+LOCK_DIR = Path(tempfile.gettempdir()) / 'backlash_control-domains'
+
+
+class DomainClaim:
+    """A ROS domain held by one run on this host, so that two runs never hear each other.
+
+    With ``ROS_DOMAIN_ID`` set, that domain is claimed, and a second run on it is refused while the
+    first holds it; without, the first domain no other run holds is taken (0 when only one run is
+    going, as ROS tools expect) and put into ``os.environ``. The claim is an exclusive ``flock`` on
+    a file per domain: the kernel drops it when the run's process ends, however it ends.
+    """
+
+    def __init__(self, env: dict[str, str] | None = None):
+        env = os.environ if env is None else env
+        chosen = env.get('ROS_DOMAIN_ID', '').strip()
+        self.chosen_by_user = bool(chosen)
+        LOCK_DIR.mkdir(parents=True, exist_ok=True)
+        self._fd: int | None = None
+        if self.chosen_by_user:
+            try:
+                domain = int(chosen)
+            except ValueError:
+                raise BacklashControlError(f'ROS_DOMAIN_ID={chosen!r} is not a number') from None
+            if not self._try(domain):
+                raise BacklashControlError(
+                    f'ROS_DOMAIN_ID={domain} is taken by another backlash-testbench run on this '
+                    f'host (pid {self._holder(domain)}); wait for it, choose another domain, or '
+                    'unset ROS_DOMAIN_ID to take a free one')
+        else:
+            domain = next((d for d in DOMAINS if self._try(d)), None)
+            if domain is None:
+                raise BacklashControlError(f'no free ROS domain among {DOMAINS.start}-'
+                                           f'{DOMAINS.stop - 1}: too many runs on this host')
+        self.domain = domain
+        env['ROS_DOMAIN_ID'] = str(domain)
+
+    def _path(self, domain: int) -> Path:
+        return LOCK_DIR / f'domain-{domain}.lock'
+
+    def _try(self, domain: int) -> bool:
+        fd = os.open(self._path(domain), os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            return False
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._fd = fd
+        return True
+
+    def _holder(self, domain: int) -> str:
+        try:
+            return self._path(domain).read_text().strip() or '?'
+        except OSError:
+            return '?'
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)          # closing drops the flock
+            self._fd = None
+
+    def __enter__(self) -> 'DomainClaim':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()

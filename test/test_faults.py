@@ -1,0 +1,169 @@
+"""Faults a hostile user found, each over real processes: the watchdog trips whatever the loop
+does, nodes die with their launcher, a killed recorder's bag is repaired, runs never hear each
+other, and a foreign publisher makes a run fail with one clear line."""
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from backlash_control.tools.bag import BagError, BagRecorder, read_bag, repair_bag
+from plant_node.realtime import Watchdog
+from plant_node.safety import SafetySupervisor
+
+from conftest import CONFIG, bin_path, children_of, cmdline, wait_for_line
+
+EXE = bin_path('backlash-testbench')
+WALL_CLOCK_1KHZ = ['--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.001',
+                   '--set', 'gear_torque_observer.bandwidth=1800.0']
+
+
+# ------------------------------------------------------------------ without processes
+def test_watchdog_thread_trips_while_the_loop_stands_still():
+    """Nothing calls command() (a loop held up): the thread alone trips on the command age."""
+    safety = SafetySupervisor(10.0, 100.0, watchdog_timeout=0.01)
+    halted = []
+    dog = Watchdog(0.001, safety.check, lambda: halted.append(time.perf_counter()))
+    safety.arrived(1.0, time.perf_counter())
+    t0 = time.perf_counter()
+    dog.start()
+    try:
+        deadline = t0 + 2.0
+        while not halted and time.perf_counter() < deadline:
+            time.sleep(0.001)
+    finally:
+        dog.stop()
+    assert halted and safety.fault.startswith('watchdog')
+    assert halted[0] - t0 < 0.5            # 10 ms + a period, with room for a loaded machine
+    assert safety.command(2.0, (), time.perf_counter()) == 0.0      # latched
+    safety.arrived(float('nan'), time.perf_counter())                # a NaN is no sign of life
+    safety.reset()
+    assert not safety.check(time.perf_counter())                     # disarmed until a command
+
+
+def test_recorder_counts_messages_of_topics_it_does_not_know(tmp_path):
+    rec = BagRecorder(tmp_path / 'bag')
+    rec.write('torque_reference', 0, b'\x00\x01\x00\x00' + bytes(8))
+    rec.close()
+    assert rec.foreign == {'torque_reference': 1}
+
+
+KILL_MYSELF = textwrap.dedent('''
+    import os, signal, sys
+    from backlash_control.ros.interfaces import LOOP_QOS
+    from backlash_control.tools.bag import BagRecorder
+    rec = BagRecorder(sys.argv[1], {'backlash_control.run': '{"scenario": "test"}'})
+    rec.add_topic('load_torque', 'std_msgs/msg/Float64', [LOOP_QOS.to_rosbags()])
+    for k in range(5000):
+        rec.write('load_torque', k * 100000, b'\\x00\\x01\\x00\\x00' + bytes(8))
+    rec.checkpoint(force=True)
+    for k in range(5000, 5100):              # in memory only: lost with the writer
+        rec.write('load_torque', k * 100000, b'\\x00\\x01\\x00\\x00' + bytes(8))
+    os.kill(os.getpid(), signal.SIGKILL)
+''')
+
+
+def test_a_bag_whose_writer_was_killed_is_repaired(tmp_path):
+    bag = tmp_path / 'bag'
+    res = subprocess.run([sys.executable, '-c', KILL_MYSELF, str(bag)], capture_output=True)
+    assert res.returncode == -signal.SIGKILL
+    with pytest.raises(BagError, match='bag repair'):
+        read_bag(bag)
+    assert repair_bag(bag)['load_torque'] == 5000
+    run = read_bag(bag)
+    assert len(run.topics['load_torque']) == 5000 and run.run_info == {'scenario': 'test'}
+    assert (bag / 'bag.mcap.unfinalized').is_file()           # the damaged file is kept
+    with pytest.raises(BagError, match='nothing to repair'):
+        repair_bag(bag)
+
+
+# ------------------------------------------------------------------ over processes
+@pytest.mark.parametrize('attempt', range(3))
+def test_kill_9_of_the_compensator_trips_the_watchdog_every_time(spawn, tmp_path, attempt):
+    """The hostile user's run: fig17 on the wall clock at 1 kHz, the compensator killed."""
+    bag = tmp_path / 'bag'
+    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig17', *WALL_CLOCK_1KHZ,
+                            '--set', 'plant.scenario.duration=5.0', '--bag-dir', str(bag)])
+    wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
+    time.sleep(1.0 + 0.3 * attempt)
+    (victim,) = [p for p in children_of(launcher.pid) if 'gear_torque_compensator' in cmdline(p)]
+    os.kill(victim, signal.SIGKILL)
+    _, err = launcher.communicate(timeout=60)
+    assert 'the bridge tripped at step' in err and 'watchdog' in err, err[-2000:]
+    run = read_bag(bag, topics=['joint_states', 'diagnostics'])
+    faulted = [s for d in run.topics['diagnostics'] for s in d.status if s.level == 2]
+    values = {v.key: v.value for v in faulted[0].values}
+    fault_step = int(values['fault_step'])
+    silent_ms = float(faulted[0].message.split(' for ')[1].split(' ms')[0])
+    # limit 10 periods = 10 ms; one period and 5 ms of lateness on a loaded machine
+    assert 10.0 < silent_ms <= 10.0 + 1.0 + 5.0, faulted[0].message
+    applied = np.array([m.effort[0] for m in run.topics['joint_states']])
+    assert np.all(applied[fault_step + 1:] == 0.0)
+    assert len(applied) > fault_step + 20                   # and it kept publishing after
+
+
+def test_kill_9_of_the_launcher_takes_its_nodes_and_leaves_a_repairable_bag(spawn, tmp_path):
+    bag = tmp_path / 'bag'
+    args = [EXE, 'run', '--scenario', 'fig16', '--set', 'plant.scenario.duration=30.0']
+    launcher = spawn.popen(args + ['--bag-dir', str(bag)])
+    wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
+    time.sleep(2.0)
+    nodes = children_of(launcher.pid)
+    assert len(nodes) == 4
+    os.kill(launcher.pid, signal.SIGKILL)
+    launcher.wait(10)
+    deadline = time.monotonic() + 15
+    while any(os.path.exists(f'/proc/{p}') and cmdline(p) for p in nodes) \
+            and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [p for p in nodes if os.path.exists(f'/proc/{p}') and cmdline(p)]
+    res = spawn.run([EXE, 'report', str(bag)], timeout=60)
+    assert res.returncode == 2 and 'bag repair' in res.stderr
+    res = spawn.run([EXE, 'bag', 'repair', str(bag)], timeout=60)
+    assert res.returncode == 0, res.stderr
+    res = spawn.run([EXE, 'report', str(bag), '--json'], timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert 'incomplete run' in res.stderr
+    # the next run on the same domain is not disturbed by anything the killed one left
+    res = spawn.run(args[:4] + ['--no-record'], timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+
+
+def test_two_runs_on_one_domain_never_mix(spawn):
+    first = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--composed', '--no-record'])
+    wait_for_line(first.stderr, 'ROS_DOMAIN_ID=', timeout=60)
+    res = spawn.run([EXE, 'run', '--scenario', 'fig16', '--composed', '--no-record'], timeout=120)
+    assert res.returncode == 2
+    assert 'is taken by another backlash-testbench run' in res.stderr
+    assert 'Traceback' not in res.stderr
+    first.communicate(timeout=120)
+    assert first.returncode == 0
+
+
+def test_without_a_domain_concurrent_runs_take_different_ones(spawn):
+    env = {k: v for k, v in spawn.env.items() if k != 'ROS_DOMAIN_ID'}
+    runs = [subprocess.Popen([EXE, 'run', '--scenario', 'fig16', '--composed', '--no-record'],
+                             env=env, cwd=spawn.cwd, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+            for _ in range(2)]
+    spawn.procs.extend(runs)
+    domains = []
+    for p in runs:
+        _, err = p.communicate(timeout=180)
+        assert p.returncode == 0, err[-2000:]
+        domains.append(err.split('ROS_DOMAIN_ID=')[1].split()[0])
+    assert domains[0] != domains[1]
+
+
+def test_a_foreign_publisher_is_refused_with_one_line(spawn):
+    """A plant left running on the domain (not a run of ours, so it holds no claim)."""
+    spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(CONFIG)])
+    time.sleep(2.0)
+    res = spawn.run([EXE, 'run', '--scenario', 'fig16', '--no-record'], timeout=120)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert 'another publisher on ROS_DOMAIN_ID=' in res.stderr and '/plant' in res.stderr
+    assert 'Traceback' not in res.stderr
