@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-fast bench docs reference-bags clean
+.PHONY: install demo test test-fast bench faults docs reference-bags clean
 
 $(STAMP): requirements.txt requirements-test.txt setup.py setup.cfg package.xml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else \
@@ -27,6 +27,11 @@ test: $(STAMP)
 # The inner loop: everything but the tests that start nodes over DDS (marker `ros`).
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not ros" test
+
+# The fault campaign: kill -9 of each node and of the launcher, signals, concurrent runs, and the
+# watchdog tried 20 times on the wall clock; prints a table, exit 1 if anything failed.
+faults: $(STAMP)
+	$(PY) bench/faults.py --tries 20
 
 bench: $(STAMP)
 	$(PY) bench/bench_core.py

@@ -91,6 +91,9 @@ def test_node_section_overrides_wildcard(tmp_path):
 def test_offline_reading_equals_rclpy_reading(tmp_path):
     """rclpy (rcl's YAML parser) and our reader give every node the same values."""
     path = _edit(tmp_path, '    substeps: 10 ', '    model:\n      J_gear: 1.0e-3\n    substeps: 10 ')
+    # numbers in scientific notation without a dot are doubles to rcl, and so to us
+    text = path.read_text().replace('bandwidth: 8000.0 ', 'bandwidth: 8e3 ')
+    path.write_text(text.replace('J_gear: 1.0e-3', 'J_gear: 1e-3'))
     script = textwrap.dedent("""
         import json, sys
         import rclpy
@@ -120,3 +123,17 @@ def test_offline_reading_equals_rclpy_reading(tmp_path):
         assert node_values(ours, name) == from_rclpy[name], name
     assert from_rclpy[PLANT]['model.J_gear'] == 1.0e-3
     assert from_rclpy[CONTROLLER]['model.J_gear'] == 1.516e-3
+    assert from_rclpy[OBSERVER]['bandwidth'] == 8000.0
+    assert load_config(path).node(OBSERVER)['bandwidth'] == 8000.0
+
+
+def test_one_number_syntax_for_files_and_settings(tmp_path):
+    from backlash_control.core.sweep import parse_values
+    from backlash_control.params import parse_setting
+    assert parse_setting('gear_torque_compensator.Kpf=5e-1') == {
+        'gear_torque_compensator': {'Kpf': 0.5}}
+    for v in parse_values('0.00001,0.5'):           # a sweep's values as it passes them on
+        assert parse_setting(f'gear_torque_compensator.Kpf={v!r}')['gear_torque_compensator'][
+            'Kpf'] == v
+    with pytest.raises(ConfigError, match='at most'):
+        parse_values('0:1e12:1')                    # refused before anything is allocated

@@ -9,6 +9,8 @@ from ..tools.session import tool_session
 
 
 def _show(value: Any) -> str:
+    if value is None:
+        return 'not set'
     if isinstance(value, float) and not math.isfinite(value):
         return str(value)
     return repr(value) if isinstance(value, str) else str(value)

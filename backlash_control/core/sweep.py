@@ -11,6 +11,10 @@ from typing import Any, Sequence
 
 from ..errors import ConfigError
 
+#: The most values one sweep runs (each is a recorded run of seconds): a bigger grid is refused
+#: before anything is allocated.
+MAX_VALUES = 1000
+
 #: Metrics drawn in the sweep's plot: the backlash and the shaft sides of the trade-off.
 TRADEOFF_METRICS = ('backlash_vib_speed', 'backlash_vib_torque', 'shaft_vib')
 
@@ -26,13 +30,17 @@ def parse_values(text: str) -> list[float]:
             if not step > 0 or stop < start or not all(map(math.isfinite, parts)):
                 raise ValueError
             n = int(math.floor((stop - start) / step + 1e-9)) + 1
-            values = [round(start + i * step, 12) for i in range(n)]
+            values = [] if n > MAX_VALUES else [round(start + i * step, 12) for i in range(n)]
         else:
             values = [float(v) for v in text.split(',') if v.strip()]
+            n = len(values)
     except ValueError:
         raise ConfigError(f'--values {text!r}: expected START:STOP:STEP with STEP > 0 and '
                           'STOP >= START (for example 0:1:0.05), or a list like 0.2,0.5,0.74') \
             from None
+    if n > MAX_VALUES:
+        raise ConfigError(f'--values {text!r}: {n:.6g} values; a sweep runs at most '
+                          f'{MAX_VALUES} (a larger STEP, or several sweeps)')
     if not values or not all(map(math.isfinite, values)):
         raise ConfigError(f'--values {text!r}: no finite value to run')
     return values

@@ -8,6 +8,7 @@ as rclpy insists.
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -16,6 +17,20 @@ import yaml
 from ..errors import ConfigError
 from .config import TestbenchConfig
 from .specs import NODE_SPECS, NODES, validate_node
+
+class ParamsLoader(yaml.SafeLoader):
+    """YAML as rcl reads parameter files: floats in the YAML 1.2 sense too (``5e-1``, ``8e3``,
+    which YAML 1.1 and so PyYAML's safe loader take for strings); integers stay integers."""
+
+
+ParamsLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float', re.compile(r'^[-+]?[0-9]+[eE][-+]?[0-9]+$'), list('-+0123456789'))
+
+
+def load_yaml(text: str) -> Any:
+    """Parse YAML text with :class:`ParamsLoader` (every tool reads numbers the same way)."""
+    return yaml.load(text, Loader=ParamsLoader)  # noqa: S506 - a SafeLoader subclass
+
 
 def _flatten(prefix: str, tree: Mapping[str, Any], out: dict[str, Any], where: str) -> None:
     for key, value in tree.items():
@@ -35,16 +50,19 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding='utf-8')
     except OSError as exc:
-        raise ConfigError(f'{path}: cannot read parameter file: {exc.strerror or exc}') from exc
+        raise ConfigError(f'{path}: cannot read parameter file: {exc.strerror or exc}') from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f'{path}: not a parameter file: not UTF-8 text (byte {exc.start})') \
+            from None
     return parse_params_text(text, path)
 
 
 def parse_params_text(text: str, path: str | Path) -> dict[str, dict[str, Any]]:
     """:func:`read_params_file` on text; ``path`` names its origin in error messages."""
     try:
-        doc = yaml.safe_load(text)
+        doc = load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         at = f' (line {mark.line + 1}, column {mark.column + 1})' if mark else ''
@@ -94,7 +112,7 @@ def parse_setting(text: str) -> dict[str, dict[str, Any]]:
     if node != '*' and node not in NODES:
         raise ConfigError(f'--set {text!r}: no node {node!r} (nodes: {", ".join(NODES)})')
     try:
-        value = yaml.safe_load(raw)
+        value = load_yaml(raw)
     except yaml.YAMLError:
         value = raw
     out: dict[str, dict[str, Any]] = {}

@@ -7,6 +7,7 @@ from typing import Sequence
 import yaml
 
 from ..core.identification import MODEL_FIELDS, Identification
+from .files import load_yaml
 from .specs import COMPENSATOR, CONTROLLER, OBSERVER
 
 
@@ -17,7 +18,7 @@ def identified_params_text(template_text: str, result: Identification, sources: 
     The design-model copies in the controller, observer and compensator sections are removed, so
     that the shared values apply; the plant's own section (a simulated bench's true values) stays.
     """
-    doc = yaml.safe_load(template_text) or {}
+    doc = load_yaml(template_text) or {}
     shared = doc.setdefault('/**', {}).setdefault('ros__parameters', {})
     model = shared.setdefault('model', {})
     for n in MODEL_FIELDS:

@@ -20,6 +20,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType, SetParametersResult)
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -243,7 +244,12 @@ def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
     launcher also stops when the launcher dies (:data:`LIFELINE_ENV`), and one whose shutdown hangs
     exits after :data:`SHUTDOWN_GRACE_S`.
     """
-    rclpy.init(args=sys.argv if args is None else args)
+    try:
+        rclpy.init(args=sys.argv if args is None else args)
+    except _rclpy.RCLError as exc:   # a parameter file rcl cannot open or parse, bad --ros-args
+        reason = ' '.join(str(exc).split(', at ')[0].split())
+        print(f'{executable}: error: {reason}', file=sys.stderr, flush=True)
+        return 2
     signal.signal(signal.SIGTERM, lambda *_: _shut_down('SIGTERM'))
     _watch_lifeline()
     node = None

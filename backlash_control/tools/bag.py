@@ -79,6 +79,8 @@ class BagRecorder:
             raise BagError(f'{self.path}: exists already; a bag is never overwritten '
                            '(choose another --bag-dir)')
         parent = self.path.parent
+        if parent.exists() and not parent.is_dir():
+            raise BagError(f'{parent}: not a folder, cannot record the bag in it')
         try:
             parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -281,7 +283,8 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> RecordedR
     except BagError:
         raise
     except Exception as exc:  # noqa: BLE001 - rosbags/mcap raise many types on a damaged file
-        raise BagError(f'{path}: cannot read the bag ({type(exc).__name__}: {exc}); it may be '
+        what = ' '.join(str(exc).split())[:200]           # one line, however the reader words it
+        raise BagError(f'{path}: cannot read the bag ({type(exc).__name__}: {what}); it may be '
                        'truncated or corrupt') from None
     return run
 

@@ -11,9 +11,9 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import yaml
 
 from ..errors import BacklashControlError
+from ..params.files import load_yaml
 from .bag import parameter_value
 
 SERVICE_TIMEOUT_S = 10.0
@@ -44,7 +44,7 @@ def parse_value(text: str, ptype: int) -> Any:
         return text
     if ptype in (T.PARAMETER_DOUBLE_ARRAY, T.PARAMETER_INTEGER_ARRAY,
                  T.PARAMETER_BOOL_ARRAY, T.PARAMETER_STRING_ARRAY):
-        items = yaml.safe_load(text)
+        items = load_yaml(text)
         if not isinstance(items, list):
             raise ValueError(f'expected a list like [1.0, 2.0], got {text!r}')
         cast = {T.PARAMETER_DOUBLE_ARRAY: float, T.PARAMETER_INTEGER_ARRAY: int,
@@ -106,9 +106,11 @@ class ParamClient:
         return desc
 
     def get(self, name: str) -> Any:
+        """The value, or None for a parameter declared but not set (as ``ros2 param get``'s
+        "Parameter not set")."""
         self.describe(name)
         values = self._wait(self.client.get_parameters([name]), 'get_parameters').values
-        return parameter_value(values[0])
+        return parameter_value(values[0]) if values else None
 
     def set(self, name: str, text: str) -> SetResult:
         from rclpy.parameter import Parameter

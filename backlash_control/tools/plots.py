@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..core.design import E_response, F_response, tradeoff  # noqa: E402
+from ..errors import BacklashControlError  # noqa: E402
 from ..core.loop import Trajectory  # noqa: E402
 from ..core.model import PlantModel  # noqa: E402
 
@@ -22,10 +23,18 @@ KPF_FAMILY = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)
 
 
 def _save(fig, path) -> Path:
+    """Write ``fig`` to ``path`` (PNG unless the name says otherwise); returns the file written."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches='tight')
-    plt.close(fig)
+    if not path.suffix:
+        path = path.with_suffix('.png')       # what matplotlib would write: say that name
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110, bbox_inches='tight')
+    except (OSError, ValueError) as exc:
+        raise BacklashControlError(f'{path}: cannot write the plot: '
+                                   f'{getattr(exc, "strerror", None) or exc}') from None
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -59,6 +59,9 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
         start_ns = reader.start_time
     if not messages:
         raise BagError(f'{bag}: nothing to replay')
+    if not (start_offset >= 0 and start_offset * 1e9 <= messages[-1][1] - start_ns):
+        raise BagError(f'{bag}: --start-offset {start_offset:g} s is outside the bag '
+                       f'(0 .. {(messages[-1][1] - start_ns) * 1e-9:.6g} s)')
     offset_ns = round(start_offset * 1e9)
     messages = [m for m in messages if m[1] - start_ns >= offset_ns]
     with tool_session('testbench_replay') as (node, executor):
