@@ -17,5 +17,9 @@ class DesignError(BacklashControlError, ValueError):
     """The design cannot be carried out for the given plant (for example a non-positive inertia)."""
 
 
+class SimulationError(BacklashControlError):
+    """The simulated bench left the finite numbers (a model too stiff for its step, or absurd)."""
+
+
 class IdentificationError(BacklashControlError, ValueError):
     """Recorded data cannot be used for identification (names the bag and what is missing)."""

@@ -167,3 +167,52 @@ def test_a_foreign_publisher_is_refused_with_one_line(spawn):
     assert res.returncode == 2, res.stderr[-2000:]
     assert 'another publisher on ROS_DOMAIN_ID=' in res.stderr and '/plant' in res.stderr
     assert 'Traceback' not in res.stderr
+
+
+# ------------------------------------------------------------------ hostile values
+def test_a_huge_finite_input_is_rejected_and_leaves_every_block_finite(config):
+    from backlash_control.errors import InputError
+    from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER
+    from backlash_control.params.wiring import build_compensator, build_controller, build_observer
+    observer = build_observer(config.node(OBSERVER))
+    pid, _ = build_controller(config.node(CONTROLLER))
+    compensator = build_compensator(config.node(COMPENSATOR))
+    observer.step(10.0, 0.5)
+    before = observer.estimate
+    for call in (lambda: observer.step(1e308, 0.5), lambda: observer.step(10.0, -1e308),
+                 lambda: pid.update(100.0, 1e308), lambda: compensator.update(1e308, 0.0)):
+        with pytest.raises(InputError, match='beyond the input bound'):
+            call()
+    assert observer.estimate == before
+    assert np.isfinite(observer.step(10.0, 0.5)) and np.isfinite(pid.update(100.0, 10.0))
+    assert np.isfinite(compensator.update(1.0, 0.5))
+
+
+def test_absurd_models_are_refused_by_name_and_a_diverging_run_says_so(config):
+    from backlash_control.errors import ConfigError, SimulationError
+    from backlash_control.params import PLANT
+    from backlash_control.params.scenarios import case_config
+    from backlash_control.params.wiring import simulate
+    with pytest.raises(ConfigError, match=r'plant\.model\.J_gear: 1e-300 is outside'):
+        config.with_overrides({PLANT: {'model.J_gear': 1e-300}})
+    with pytest.raises(ConfigError, match=r'plant\.model\.K_gear: 1e\+300 is outside'):
+        config.with_overrides({PLANT: {'model.K_gear': 1e300}})
+    stiff = case_config('fig14', config.with_overrides({PLANT: {'model.K_gear': 1.0e9}}))
+    with pytest.raises(SimulationError, match='diverged at t = .* substeps'):
+        simulate(stiff)
+
+
+def test_nodes_refuse_unknown_parameters_and_unreadable_files(spawn, tmp_path):
+    typo = tmp_path / 'typo.yaml'
+    typo.write_text('gear_torque_compensator:\n  ros__parameters:\n    Kpff: 0.5\n')
+    res = spawn.run([bin_path('gear_torque_compensator'), '--ros-args', '--params-file',
+                     str(CONFIG), '--params-file', str(typo)], timeout=60)
+    assert res.returncode == 2 and "'Kpff' (did you mean 'Kpf'?)" in res.stderr, res.stderr
+    res = spawn.run([bin_path('gear_torque_observer'), '--ros-args', '--params-file',
+                     str(tmp_path / 'missing.yaml')], timeout=60)
+    assert res.returncode == 2 and 'gear_torque_observer: error:' in res.stderr
+    assert 'Traceback' not in res.stderr
+    late = spawn.run([EXE, 'run', '--scenario', 'fig16', '--no-record',
+                      '--retune', '5.0:gear_torque_compensator.Kpf=0.5'], timeout=60)
+    assert late.returncode == 2 and 'it would never happen' in late.stderr
+    assert 'all nodes up' not in late.stderr

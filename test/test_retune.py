@@ -189,6 +189,10 @@ def test_plant_parameters_are_validated_live(spawn):
         assert res.returncode == 1 and reason in res.stdout, (name, value, res.stdout)
     res = param('set', 'plant', 'scenario.duration', '0.5')
     assert res.returncode == 0, res.stdout + res.stderr
+    res = param('get', 'plant', 'hold_steps')            # declared, not set: no traceback
+    assert res.returncode == 0 and res.stdout.strip() == 'not set', res.stderr
+    res = param('set', 'plant', 'hold_steps', '[5]')
+    assert res.returncode == 1 and 'read-only' in res.stdout, res.stdout + res.stderr
     started = spawn.run([sys.executable, '-c', START_PLANT], timeout=90)
     assert started.returncode == 0, started.stderr
     assert 'of 5000' in started.stdout          # the accepted duration is the run's (0.5 s / Tc)

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import math
 
-from ..errors import ConfigError, InputError
+from ..errors import ConfigError
+from .inputs import InputBounds, checked
 
 
 def ideal_gear_torque_ratio(J_motor: float, J_gear: float) -> float:
@@ -28,7 +29,8 @@ class GearTorqueCompensator:
         Ideal gear torque ratio Jgn/(Jmn + Jgn), see :func:`ideal_gear_torque_ratio`.
     """
 
-    def __init__(self, Kpf: float, Kb: float):
+    def __init__(self, Kpf: float, Kb: float, bounds: InputBounds = InputBounds()):
+        self.bounds = bounds
         self.Kb = float(Kb)
         self.Kpf = 0.0
         self.set_Kpf(Kpf)
@@ -42,9 +44,7 @@ class GearTorqueCompensator:
 
     def update(self, torque_reference: float, gear_torque_estimate: float) -> float:
         """Motor torque command Tm (N*m) from Tm* and T_hat_g (both N*m)."""
-        tm_star = float(torque_reference)
-        tg_hat = float(gear_torque_estimate)
-        if not (math.isfinite(tm_star) and math.isfinite(tg_hat)):
-            raise InputError('gear torque compensator: inputs must be finite, got '
-                             f'torque_reference={tm_star!r}, gear_torque_estimate={tg_hat!r}')
+        block, bound = 'gear torque compensator', self.bounds.torque
+        tm_star = checked(block, 'torque_reference', torque_reference, bound)
+        tg_hat = checked(block, 'gear_torque_estimate', gear_torque_estimate, bound)
         return tm_star + self.Kpf * (tg_hat - self.Kb * tm_star)

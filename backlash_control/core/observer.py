@@ -14,18 +14,12 @@ from __future__ import annotations
 
 import math
 
-from ..errors import ConfigError, InputError
+from ..errors import ConfigError
+from .inputs import InputBounds, checked
 
 #: 'zoh': method.md's form (wm held over the period). 'momentum': filter the momentum balance
 #: Tm[k-1] - Jmn (wm[k] - wm[k-1]) / Tc, which is exact for a held torque whatever g Tc is.
 DISCRETIZATIONS = ('zoh', 'momentum')
-
-
-def _finite(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise InputError(f'gear torque observer: {name} must be finite, got {value!r}')
-    return value
 
 
 class GearTorqueObserver:
@@ -42,7 +36,8 @@ class GearTorqueObserver:
     """
 
     def __init__(self, J_motor_nominal: float, bandwidth: float, period: float,
-                 discretization: str = 'zoh'):
+                 discretization: str = 'zoh', bounds: InputBounds = InputBounds()):
+        self.bounds = bounds
         if discretization not in DISCRETIZATIONS:
             raise ConfigError(f'gear torque observer: discretization must be one of '
                              f'{", ".join(DISCRETIZATIONS)}, got {discretization!r}')
@@ -81,8 +76,9 @@ class GearTorqueObserver:
         drive applied over the period that ended at sample k (ignored at the first sample).
         A non-finite input raises :class:`InputError` and leaves the observer as it was.
         """
-        wm = _finite('omega_motor', omega_motor)
-        tm_prev = _finite('applied_torque_prev', applied_torque_prev)
+        wm = checked('gear torque observer', 'omega_motor', omega_motor, self.bounds.speed)
+        tm_prev = checked('gear torque observer', 'applied_torque_prev', applied_torque_prev,
+                          self.bounds.torque)
         gJ = self.bandwidth * self.J_motor_nominal
         if self.discretization == 'momentum':
             if self._omega_prev is not None:

@@ -15,7 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..errors import ConfigError, InputError
+from ..errors import ConfigError
+from .inputs import InputBounds, checked
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,8 @@ class TwoDofPid:
     """
 
     def __init__(self, gains: PidGains, period: float, torque_limit: float = math.inf,
-                 derivative_filter: float = 0.0):
+                 derivative_filter: float = 0.0, bounds: InputBounds = InputBounds()):
+        self.bounds = bounds
         if not (math.isfinite(period) and period > 0.0):
             raise ConfigError(f'PID period must be positive and finite, got {period!r}')
         if not torque_limit > 0.0:
@@ -80,11 +82,8 @@ class TwoDofPid:
 
         A non-finite input raises :class:`InputError` and leaves the controller as it was.
         """
-        r = float(speed_reference)
-        y = float(omega_motor)
-        if not (math.isfinite(r) and math.isfinite(y)):
-            raise InputError(f'speed controller: inputs must be finite, got speed_reference={r!r}, '
-                             f'omega_motor={y!r}')
+        r = checked('speed controller', 'speed_reference', speed_reference, self.bounds.speed)
+        y = checked('speed controller', 'omega_motor', omega_motor, self.bounds.speed)
         g = self.gains
         Tc = self.period
         if self._omega_prev is None:

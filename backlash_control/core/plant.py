@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, InputError
+from ..errors import ConfigError, InputError, SimulationError
+from .inputs import InputBounds
 from .model import PlantModel
 
 
@@ -81,10 +82,13 @@ class ThreeInertiaPlant:
     """
 
     def __init__(self, model: PlantModel, substeps: int = 10, rigid_gear: bool = False,
-                 batch: int | None = None):
+                 batch: int | None = None, bounds: InputBounds = InputBounds()):
         if substeps < 1:
             raise ConfigError(f'substeps must be >= 1, got {substeps}')
         self.model = model
+        #: beyond these speeds or internal torques the simulation has diverged (no bench does
+        #: that), and :meth:`advance` says so before any block is handed such a sample
+        self.bounds = bounds
         self.substeps = int(substeps)
         self.rigid_gear = bool(rigid_gear)
         self.batch = batch
@@ -152,6 +156,27 @@ class ThreeInertiaPlant:
             self._x = x
         self.applied_torque = Tm
         self.time += dt
+        if self.batch is None and self._diverged():
+            raise SimulationError(
+                f'the simulated bench diverged at t = {self.time:.6g} s: its state is not finite '
+                f'or beyond the input bounds ({self.bounds.speed:g} rad/s, '
+                f'{self.bounds.torque:g} N*m) (RK4 with {self.substeps} substeps of {dt / self.substeps:.3g} s against '
+                f'a mesh mode near {self.fastest_mode():.3g} rad/s; more substeps, or a model '
+                'with physical values)')
+
+    def _diverged(self) -> bool:
+        x = self._x
+        if not math.isfinite(sum(x)):
+            return True
+        speed = max(abs(x[1]), abs(x[3]), abs(x[5]))
+        torque = max(abs(t) for t in self._torques(*x)) if not self.rigid_gear else 0.0
+        return speed > self.bounds.speed or torque > self.bounds.torque
+
+    def fastest_mode(self) -> float:
+        """sqrt(Kg / Jm + Kg / Jg) (rad/s): the mode the integration step must resolve."""
+        m = self.model
+        stiff = m.K_shaft / m.J_load if self.rigid_gear else m.K_gear / m.J_motor + m.K_gear / m.J_gear
+        return math.sqrt(stiff)
 
     def state(self) -> PlantState:
         """Positions, speeds and internal torques now."""

@@ -20,11 +20,14 @@ from .specs import NODE_SPECS, NODES, validate_node
 
 class ParamsLoader(yaml.SafeLoader):
     """YAML as rcl reads parameter files: floats in the YAML 1.2 sense too (``5e-1``, ``8e3``,
-    which YAML 1.1 and so PyYAML's safe loader take for strings); integers stay integers."""
+    ``1.0e8``, which YAML 1.1 and so PyYAML's safe loader take for strings); integers stay
+    integers."""
 
 
-ParamsLoader.add_implicit_resolver(
-    'tag:yaml.org,2002:float', re.compile(r'^[-+]?[0-9]+[eE][-+]?[0-9]+$'), list('-+0123456789'))
+ParamsLoader.add_implicit_resolver(   # a dot or an exponent makes a float; the exponent's sign
+    'tag:yaml.org,2002:float',         # may be left out (YAML 1.1 insists on it)
+    re.compile(r'^[-+]?(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?$'
+               r'|^[-+]?[0-9]+[eE][-+]?[0-9]+$'), list('-+.0123456789'))
 
 
 def load_yaml(text: str) -> Any:

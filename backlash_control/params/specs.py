@@ -6,6 +6,7 @@ check and the live check cannot drift apart.
 """
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -100,12 +101,21 @@ class ParamSpec:
             raise ValueError(f'{value!r} is outside {self.range_text()}')
 
 
+#: Physical bounds of a bench's model (a servo testbench, from a few grams of gear to a heavy
+#: flywheel): values beyond them are typing errors, not benches, and are refused by name.
+INERTIA_RANGE = (1e-9, 1e3)         # kg*m^2
+STIFFNESS_MAX = 1e9                 # N*m/rad
+DAMPING_MAX = 1e4                   # N*m*s/rad
+TORQUE_MAX = 1e5                    # N*m
+
+
 def _inertia(name: str, what: str) -> ParamSpec:
-    return ParamSpec(name, 'double', what, 'kg*m^2', low=0.0, low_open=True, read_only=True)
+    return ParamSpec(name, 'double', what, 'kg*m^2', low=INERTIA_RANGE[0], high=INERTIA_RANGE[1],
+                     read_only=True)
 
 
-def _non_negative(name: str, what: str, unit: str) -> ParamSpec:
-    return ParamSpec(name, 'double', what, unit, low=0.0, read_only=True)
+def _non_negative(name: str, what: str, unit: str, high: float = DAMPING_MAX) -> ParamSpec:
+    return ParamSpec(name, 'double', what, unit, low=0.0, high=high, read_only=True)
 
 
 #: What every node shares (the ``/**`` section): the nominal model and the control period.
@@ -116,16 +126,23 @@ SHARED_SPECS = (
     _inertia('model.J_gear', 'load-side gear inertia Jg'),
     _inertia('model.J_load', 'load inertia Jl'),
     ParamSpec('model.K_shaft', 'double', 'shaft stiffness Ks', 'N*m/rad', low=0.0, low_open=True,
-              read_only=True),
+              high=STIFFNESS_MAX, read_only=True),
     _non_negative('model.c_shaft', 'shaft damping cs', 'N*m*s/rad'),
     ParamSpec('model.K_gear', 'double', 'gear mesh stiffness Kg in contact', 'N*m/rad', low=0.0,
-              low_open=True, read_only=True),
+              low_open=True, high=STIFFNESS_MAX, read_only=True),
     _non_negative('model.c_gear', 'gear mesh contact damping cg', 'N*m*s/rad'),
     _non_negative('model.B_motor', 'motor viscous friction Bm', 'N*m*s/rad'),
     _non_negative('model.B_load', 'load viscous friction Bl', 'N*m*s/rad'),
-    _non_negative('model.backlash', 'total backlash (dead-zone width) delta_theta', 'rad'),
+    _non_negative('model.backlash', 'total backlash (dead-zone width) delta_theta', 'rad',
+                  high=0.5),
     ParamSpec('model.torque_limit', 'double', 'drive torque limit |Tm|', 'N*m', low=0.0,
-              low_open=True, read_only=True),
+              low_open=True, high=TORQUE_MAX, read_only=True),
+    ParamSpec('input_bound.speed', 'double', 'largest |speed| a block takes as a measurement; '
+              'beyond it an input is rejected like NaN', 'rad/s', low=0.0, low_open=True,
+              default=1.0e4, read_only=True),
+    ParamSpec('input_bound.torque', 'double', 'largest |torque| a block takes as an input; '
+              'beyond it an input is rejected like NaN', 'N*m', low=0.0, low_open=True,
+              default=1.0e4, read_only=True),
 )
 
 PLANT_SPECS = (
@@ -229,6 +246,12 @@ NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
 }
 
 
+def did_you_mean(name: str, known) -> str:
+    """`` (did you mean 'Kpf'?)`` when a known name is close to ``name``, else ''."""
+    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.75)
+    return f' (did you mean {close[0]!r}?)' if close else ''
+
+
 def validate_node(node: str, values: Mapping[str, Any], source: str,
                   specs: tuple[ParamSpec, ...] | None = None) -> dict[str, Any]:
     """Check ``values`` against the node's specs; fill defaults; raise naming ``source`` and key.
@@ -239,8 +262,8 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
     known = {s.name: s for s in specs}
     for key in values:
         if key not in known:
-            raise ConfigError(f'{source}: {node}.{key}: unknown parameter '
-                              f'(known: {", ".join(sorted(known))})')
+            raise ConfigError(f'{source}: {node}.{key}: unknown parameter{did_you_mean(key, known)}'
+                              f' (known: {", ".join(sorted(known))})')
     out: dict[str, Any] = {}
     for spec in specs:
         if spec.name not in values:

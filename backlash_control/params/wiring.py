@@ -10,6 +10,7 @@ from typing import Any, Mapping
 
 from ..core.compensator import GearTorqueCompensator, ideal_gear_torque_ratio
 from ..core.design import ControllerDesign, check_stable, speed_controller_design
+from ..core.inputs import InputBounds
 from ..core.loop import ScenarioSignals, Trajectory, run_loop
 from ..core.model import PlantModel
 from ..core.observer import GearTorqueObserver
@@ -22,26 +23,28 @@ from .specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT
 def build_plant(p: Mapping[str, Any]) -> ThreeInertiaPlant:
     """The simulated bench from validated ``plant`` parameters."""
     return ThreeInertiaPlant(PlantModel.from_params(p), substeps=p['substeps'],
-                             rigid_gear=p['rigid_gear'])
+                             rigid_gear=p['rigid_gear'], bounds=InputBounds.from_params(p))
 
 
 def build_observer(p: Mapping[str, Any]) -> GearTorqueObserver:
     """The gear torque observer from validated ``gear_torque_observer`` parameters."""
     return GearTorqueObserver(p['model.J_motor'], p['bandwidth'], p['control_period'],
-                              p['discretization'])
+                              p['discretization'], InputBounds.from_params(p))
 
 
 def build_controller(p: Mapping[str, Any]) -> tuple[TwoDofPid, ControllerDesign]:
     """The PID (and how its gains were chosen) from validated ``speed_controller`` parameters."""
     design = speed_controller_design(PlantModel.from_params(p), p)
-    pid = TwoDofPid(design.gains, p['control_period'], p['torque_limit'], p['derivative_filter'])
+    pid = TwoDofPid(design.gains, p['control_period'], p['torque_limit'], p['derivative_filter'],
+                    InputBounds.from_params(p))
     return pid, design
 
 
 def build_compensator(p: Mapping[str, Any]) -> GearTorqueCompensator:
     """The compensator from validated ``gear_torque_compensator`` parameters (Kb from the model)."""
     return GearTorqueCompensator(p['Kpf'], ideal_gear_torque_ratio(p['model.J_motor'],
-                                                                   p['model.J_gear']))
+                                                                   p['model.J_gear']),
+                                 InputBounds.from_params(p))
 
 
 # Live retuning: how validated new parameters reach a running block (applied between steps).

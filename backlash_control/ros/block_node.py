@@ -25,7 +25,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ..errors import BacklashControlError, ConfigError
-from ..params.specs import NODE_SPECS, ParamSpec, validate_node
+from ..params.specs import NODE_SPECS, ParamSpec, did_you_mean, validate_node
 from .interfaces import Interface, message_class
 
 _ROS_TYPES = {
@@ -84,6 +84,15 @@ def declare_and_validate(node: Node, node_kind: str) -> dict[str, Any]:
             raise ConfigError(f'{name}.{spec.name}: {exc}') from None
         except Exception as exc:  # rclpy raises several unrelated types for a bad override
             raise ConfigError(f'{name}.{spec.name}: {type(exc).__name__}: {exc}') from None
+    # rclpy ignores overrides nobody declares: a misspelt `Kpff:` in a parameter file would leave
+    # Kpf at its default without a word, so a name the node does not know stops it (as offline).
+    overrides = getattr(node, '_parameter_overrides', {})   # rclpy keeps them here, unexposed
+    unknown = sorted(n for n in overrides if not node.has_parameter(n)
+                     and not n.startswith('qos_overrides.'))
+    if unknown:
+        raise ConfigError(f'{name}: unknown parameter{"s" if len(unknown) > 1 else ""} '
+                          + ', '.join(f'{u!r}{did_you_mean(u, [s.name for s in specs])}'
+                                      for u in unknown))
     values = {}
     for spec in specs:
         try:
@@ -265,6 +274,9 @@ def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
         return 2
     try:
         spin_nodes([node])
+    except BacklashControlError as exc:      # e.g. the simulated bench diverged mid-run
+        print(f'{executable}: error: {exc}', file=sys.stderr, flush=True)
+        return 2
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -58,7 +58,8 @@ class TestbenchRun:
                  retunes: list[Retune] = ()):
         plant = config.node(PLANT)
         self.progress = progress or (lambda msg: None)
-        self.scheduler = RetuneScheduler(retunes, plant['control_period'], self.progress)
+        self.scheduler = RetuneScheduler(retunes, plant['control_period'], self.progress,
+                                         run_steps(plant))
         holds = self.scheduler.hold_steps()
         self.config = config.with_overrides({PLANT: {'hold_steps': holds}}) if holds else config
         self.composed = composed
@@ -326,7 +327,8 @@ def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
     from .. import __version__
     from .bag import META_FOREIGN, META_PARAMS, META_RUN, BagError, BagRecorder
     progress = progress or (lambda msg: None)
-    recorder = None
+    RetuneScheduler(retunes, config.control_period, progress, run_steps(config.node(PLANT)))
+    recorder = None                     # (the retunes are checked before a bag exists)
     if bag_dir is not None:
         recorder = BagRecorder(bag_dir, {
             META_PARAMS: params_yaml(config),

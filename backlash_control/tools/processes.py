@@ -75,11 +75,15 @@ class NodeProcess:
         return None if self.proc is None else self.proc.poll()
 
     def tail(self, lines: int = 6) -> str:
+        """The node's own one-line error if it printed one (node_main's ``NAME: error: ...``),
+        else the last ``lines`` lines of its log."""
         try:
             text = self.log_path.read_text(errors='replace').strip().splitlines()
         except OSError:
             return ''
-        return '\n'.join(text[-lines:])
+        own = [t for t in text if t.startswith(f'{Path(self.command[0]).name}: ')
+               and ' error: ' in t]
+        return own[-1] if own else '\n'.join(text[-lines:])
 
     def stop(self) -> int | None:
         """SIGINT, wait, then SIGKILL; returns the exit code."""

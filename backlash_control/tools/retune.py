@@ -55,12 +55,20 @@ class RetuneScheduler:
         Control period (s): a retune at time t happens before step round(t / Tc).
     progress : callable
         Receives one line per change (accepted with old -> new, or rejected with the reason).
+    steps : int or None
+        The run's length: a retune at or after its end is refused here, before anything runs.
     """
 
-    def __init__(self, retunes, period: float, progress: Callable[[str], None]):
+    def __init__(self, retunes, period: float, progress: Callable[[str], None],
+                 steps: int | None = None):
         self.period = period
         self.schedule = sorted(((step_index(r.time, period), r) for r in retunes),
                                key=lambda sr: sr[0])
+        late = [r for k, r in self.schedule if steps is not None and k >= steps]
+        if late:
+            raise LaunchError(f'--retune at {late[0].time:g} s ({late[0].node}.{late[0].name}): '
+                              f'the run ends at {steps * period:g} s (step {steps}); it would '
+                              'never happen')
         self.progress = progress
         self.results: list[dict[str, Any]] = []
         self._next = 0
