@@ -181,7 +181,8 @@ class Campaign:
                     f'{repaired.returncode} ({repaired.stderr.strip()[:60]}...), next run rc {rc}')
 
     def concurrent(self) -> None:
-        first = self.start('--scenario', 'fig16', '--composed', '--no-record')
+        first = self.start('--scenario', 'fig16', '--composed', '--no-record',
+                           '--set', 'plant.scenario.duration=3.0')     # long enough to overlap
         self.wait_line(first, 'ROS_DOMAIN_ID=')
         second = self.start('--scenario', 'fig16', '--composed', '--no-record')
         rc2, err2 = self.finish(second)

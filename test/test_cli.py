@@ -78,3 +78,10 @@ def test_reproduce_sensitivity_rows():
     # the mesh damping moves Kpf*: the paper's 0.74 depends on it (method.md §3)
     damped = [r for r in rows if 'damping' in r['variation']][0]
     assert damped['Kpf_opt'] > rows[0]['Kpf_opt'] + 0.05
+
+
+def test_the_output_says_which_gains_ran():
+    out = run('simulate', '--scenario', 'fig16').stdout
+    assert 'gains: Kp, Ki, Kd from the CDM design' in out and 'gains_from_design=false' in out
+    d = json.loads(run('simulate', '--scenario', 'fig16', '--json').stdout)
+    assert d['scenarios']['fig16']['gains_source'] == 'cdm'

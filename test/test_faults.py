@@ -134,7 +134,8 @@ def test_kill_9_of_the_launcher_takes_its_nodes_and_leaves_a_repairable_bag(spaw
 
 
 def test_two_runs_on_one_domain_never_mix(spawn):
-    first = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--composed', '--no-record'])
+    first = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--composed', '--no-record',
+                         '--set', 'plant.scenario.duration=3.0'])    # long enough to overlap
     wait_for_line(first.stderr, 'ROS_DOMAIN_ID=', timeout=60)
     res = spawn.run([EXE, 'run', '--scenario', 'fig16', '--composed', '--no-record'], timeout=120)
     assert res.returncode == 2

@@ -61,6 +61,12 @@ def print_metrics_table(entries: Sequence[dict]) -> None:
         print(f'{key:<22}' + ''.join(cells))
     print(f'{"Kpf":<22}' + ''.join(f'{e["Kpf"]:>12.4g}' for e in entries))
     print(f'{"Kd":<22}' + ''.join(f'{e["gains"]["Kd"]:>12.4g}' for e in entries))
+    sources = {e.get('gains_source') for e in entries}
+    if sources == {'cdm'}:
+        print('gains: Kp, Ki, Kd from the CDM design of the model (the paper\'s scenarios design '
+              'their gains; --set speed_controller.gains_from_design=false runs the file\'s)')
+    elif sources == {'manual'}:
+        print('gains: the parameter file\'s Kp, Ki, Kd (gains_from_design: false)')
 
 
 def _plot_runs(runs: dict, config: TestbenchConfig, path) -> None:

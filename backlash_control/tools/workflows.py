@@ -101,11 +101,13 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
 
 def case_entry(name: str, cc: TestbenchConfig, mode: str, steps: int, metrics: dict) -> dict:
     """The report entry of one run (``run --json``, ``report --json``, ``simulate --json``)."""
-    gains = speed_controller_design(cc.model, cc.node(CONTROLLER)).gains
+    design = speed_controller_design(cc.model, cc.node(CONTROLLER))
+    gains = design.gains
     return {'scenario': name, 'title': get_case(name).title if name in CASE_NAMES else name,
             'mode': mode, 'steps': steps, 'Kpf': cc.node(COMPENSATOR)['Kpf'],
             'gains': {'Kp': gains.Kp, 'Ki': gains.Ki, 'Kd': gains.Kd,
                       'setpoint_weight': gains.setpoint_weight},
+            'gains_source': design.source, 'Kd_adjusted': design.Kd_adjusted,
             'metrics': metrics}
 
 
