@@ -25,6 +25,9 @@ from pathlib import Path
 EXE = str(Path(sys.executable).parent / 'backlash-testbench')
 WALL = ['--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.001',
         '--set', 'gear_torque_observer.bandwidth=1800.0', '--set', 'plant.scenario.duration=5.0']
+#: The bridge as a bench runs it: SCHED_FIFO (a starved process cannot keep any deadline; without
+#: it 3 of 20 tries tripped late or not at all while this machine was busy). --no-rt leaves it out.
+RT = ['--set', 'plant.rt_priority=50']
 LIMIT_MS = 10.0 + 1.0 + 5.0      # watchdog 10 periods + one period + 5 ms lateness
 NODES = ('plant', 'gear_torque_observer', 'speed_controller', 'gear_torque_compensator')
 
@@ -104,12 +107,22 @@ class Campaign:
         self.n += 1
         return self.root / f'bag{self.n:03d}'
 
+    def long_run(self, settle_s: float):
+        """A recorded lockstep fig16 run of 30 s, up and matched, ``settle_s`` into it."""
+        bag = self.bag()
+        p = self.start('--scenario', 'fig16', '--set', 'plant.scenario.duration=30.0',
+                       '--bag-dir', str(bag))
+        self.wait_line(p, 'all nodes up and matched')
+        time.sleep(settle_s)
+        return p, bag
+
     # ------------------------------------------------------------------ the tries
-    def watchdog(self, tries: int) -> list[float]:
+    def watchdog(self, tries: int, realtime: bool = True) -> list[float]:
         times = []
         for i in range(tries):
             bag = self.bag()
-            p = self.start('--scenario', 'fig17', *WALL, '--bag-dir', str(bag))
+            p = self.start('--scenario', 'fig17', *WALL, *(RT if realtime else []),
+                           '--bag-dir', str(bag))
             seen = self.wait_line(p, 'all nodes up and matched')
             time.sleep(1.0 + 0.1 * (i % 10))
             victims = [c for c in children(p.pid) if 'gear_torque_compensator' in cmdline(c)]
@@ -128,11 +141,7 @@ class Campaign:
 
     def kill_each_node(self) -> None:
         for name in NODES:
-            bag = self.bag()
-            p = self.start('--scenario', 'fig16', '--set', 'plant.scenario.duration=30.0',
-                           '--bag-dir', str(bag))
-            self.wait_line(p, 'all nodes up and matched')
-            time.sleep(2.0)
+            p, bag = self.long_run(2.0)
             exe = 'plant_node' if name == 'plant' else name
             for v in [c for c in children(p.pid) if exe in cmdline(c)]:
                 os.kill(v, signal.SIGKILL)
@@ -143,11 +152,7 @@ class Campaign:
 
     def signal_launcher(self) -> None:
         for sig, want in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
-            bag = self.bag()
-            p = self.start('--scenario', 'fig16', '--set', 'plant.scenario.duration=30.0',
-                           '--bag-dir', str(bag))
-            self.wait_line(p, 'all nodes up and matched')
-            time.sleep(1.0)
+            p, bag = self.long_run(1.0)
             nodes = children(p.pid)
             p.send_signal(sig)
             rc, _ = self.finish(p)
@@ -157,11 +162,7 @@ class Campaign:
                         f'{self.bag_ok(bag)}')
 
     def kill_launcher(self) -> None:
-        bag = self.bag()
-        p = self.start('--scenario', 'fig16', '--set', 'plant.scenario.duration=30.0',
-                       '--bag-dir', str(bag))
-        self.wait_line(p, 'all nodes up and matched')
-        time.sleep(2.0)
+        p, bag = self.long_run(2.0)
         nodes = children(p.pid)
         os.kill(p.pid, signal.SIGKILL)
         p.wait(10)
@@ -205,12 +206,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument('--tries', type=int, default=20, help='watchdog tries (default 20)')
     ap.add_argument('--domain', type=int, default=90, help='ROS domain of the campaign')
+    ap.add_argument('--no-rt', action='store_true',
+                    help='watchdog tries without SCHED_FIFO for the bridge')
     args = ap.parse_args()
     root = Path(tempfile.mkdtemp(prefix='backlash_faults_'))
     c = Campaign(root, args.domain)
     print(f'fault campaign in {root} (ROS_DOMAIN_ID={args.domain})', flush=True)
     t0 = time.monotonic()
-    times = c.watchdog(args.tries)
+    times = c.watchdog(args.tries, realtime=not args.no_rt)
     c.kill_each_node()
     c.signal_launcher()
     c.kill_launcher()

@@ -43,7 +43,7 @@ from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JO
                                              LOAD_TORQUE, MOTOR_TORQUE_COMMAND, RUN_STATUS,
                                              SPEED_REFERENCE)
 from .backends import PlantBackend, SimBackend
-from .realtime import PeriodClock, Watchdog, set_fifo_priority
+from .realtime import PeriodClock, Watchdog, set_fifo_priority, set_process_fifo_priority
 from .safety import SafetySupervisor
 
 
@@ -123,7 +123,7 @@ class PlantNode(Node):
         self.create_service(Trigger, '~/start', self.on_start)
         self.create_service(Trigger, '~/reset_fault', self.on_reset_fault)
         if not self.lockstep:
-            self.create_timer(0.5, self.publish_diagnostics)
+            self.create_timer(0.5, self._publish_periodic)
             # The loop thread only samples and commands; what it found is logged and published
             # from here, on the executor, so neither a log line nor a status message can hold
             # up a period (a trip used to be reported from the loop, which then stalled once).
@@ -178,6 +178,14 @@ class PlantNode(Node):
             self.publish_diagnostics()
             self.publish_status()
 
+    def _publish_periodic(self) -> None:
+        """Wall clock: diagnostics and the status twice a second, so that a listener that missed
+        an event (a fault) hears it again (once, a fault's status never reached the launcher while
+        its diagnostics did)."""
+        self.publish_diagnostics()
+        if self.state == 'running':
+            self.publish_status()
+
     def _report_from_loop(self) -> None:
         """Executor side of the wall-clock loop: its fault, and its end."""
         self._report_fault()
@@ -206,6 +214,10 @@ class PlantNode(Node):
             # or a period can wait a whole switch interval.
             sys.setswitchinterval(2e-4)
             prio = self.params['rt_priority']
+            refused = set_process_fifo_priority(prio)
+            if refused:
+                self.get_logger().warning(f'rt_priority {prio}: SCHED_FIFO refused ({refused}); '
+                                          'running with ordinary scheduling')
             self._watchdog = Watchdog(self.period, self.safety.check, self._halt,
                                       priority=min(99, prio + 1) if prio else 0)
             self._watchdog.start()

@@ -19,7 +19,8 @@ from conftest import CONFIG, bin_path, children_of, cmdline, wait_for_line
 
 EXE = bin_path('backlash-testbench')
 WALL_CLOCK_1KHZ = ['--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.001',
-                   '--set', 'gear_torque_observer.bandwidth=1800.0']
+                   '--set', 'gear_torque_observer.bandwidth=1800.0',
+                   '--set', 'plant.rt_priority=50']      # a bridge runs real time (we are root)
 
 
 # ------------------------------------------------------------------ without processes

@@ -23,10 +23,12 @@ class BagTap:
     ``on_status(data)`` receives every serialized ``testbench_status`` message.
     """
 
-    def __init__(self, recorder, period_ns: int, on_status: Callable[[bytes], None]):
+    def __init__(self, recorder, period_ns: int, on_status: Callable[[bytes], None],
+                 on_diagnostics: Callable[[bytes], None] = lambda data: None):
         self.recorder = recorder
         self.period_ns = period_ns
         self.on_status = on_status
+        self.on_diagnostics = on_diagnostics
         self.raw: dict[str, list[bytes]] = {i.topic: [] for i in LOOP}
         self.clock_count = 0
         self.parameter_events = 0
@@ -50,9 +52,8 @@ class BagTap:
                 store.append(data)
             subscription(node, iface, callback, raw=True)
         subscription(node, RUN_STATUS, self._on_status, raw=True)
+        subscription(node, DIAGNOSTICS, self._on_diagnostics, raw=True)
         if rec is not None:
-            subscription(node, DIAGNOSTICS, lambda d: self.record_now(DIAGNOSTICS.topic, d),
-                         raw=True)
             subscription(node, CLOCK, self._on_clock, raw=True)
             subscription(node, PARAMETER_EVENTS, self._on_parameter_event, raw=True)
             subscription(node, ROSOUT, lambda d: self.record_now(ROSOUT.topic, d), raw=True)
@@ -85,6 +86,10 @@ class BagTap:
     def _on_status(self, data: bytes) -> None:
         self.on_status(data)
         self.record_now(RUN_STATUS.topic, data)
+
+    def _on_diagnostics(self, data: bytes) -> None:
+        self.on_diagnostics(data)
+        self.record_now(DIAGNOSTICS.topic, data)
 
     def _on_parameter_event(self, data: bytes) -> None:
         self.parameter_events += 1

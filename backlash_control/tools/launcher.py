@@ -67,9 +67,12 @@ class TestbenchRun:
         self.recorder = recorder
         self.steps = run_steps(plant)
         self.lockstep = plant['backend'] == 'sim'
+        # how long a wall-clock run keeps recording after a controller died, for the bridge's
+        # reaction (which should come after the watchdog time; a late one is still recorded)
         self.grace_s = 0.0 if self.lockstep else min(
-            5.0, 0.5 + plant['watchdog_periods'] * plant['control_period'])
-        self.tap = BagTap(recorder, period_ns(plant['control_period']), self._on_status)
+            5.0, 2.0 + plant['watchdog_periods'] * plant['control_period'])
+        self.tap = BagTap(recorder, period_ns(plant['control_period']), self._on_status,
+                          self._on_diagnostics)
         self.processes = ProcessSet(self.work_dir)
         self.executables: dict[str, str] = {}
         self.nodes: list = []
@@ -162,6 +165,18 @@ class TestbenchRun:
         from rclpy.serialization import deserialize_message
         from std_msgs.msg import String
         self.status.update(json.loads(deserialize_message(data, String).data))
+
+    def _on_diagnostics(self, data: bytes) -> None:
+        """The bridge's fault from /diagnostics too: a second way for it to reach the launcher."""
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        from rclpy.serialization import deserialize_message
+        for s in deserialize_message(data, DiagnosticArray).status:
+            if s.name == 'plant: safety' and s.level == DiagnosticStatus.ERROR \
+                    and not self.status.get('fault'):
+                values = {v.key: v.value for v in s.values}
+                self.status['fault'] = s.message
+                if values.get('fault_step', 'None') != 'None':
+                    self.status['fault_step'] = int(values['fault_step'])
 
     def _start_nodes(self, ros_args: list[str], env: dict[str, str]) -> None:
         if self.composed:       # the same node classes, loaded by name as a component container
