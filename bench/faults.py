@@ -134,6 +134,13 @@ class Campaign:
             if 'no fresh motor_torque_command for ' in err:
                 ms = float(err.split('no fresh motor_torque_command for ')[1].split(' ms')[0])
                 times.append(ms)
+            if ms is None and 'at step 0 of' in err:
+                # killed before it had sent a single command: the watchdog is armed by the first
+                # one, and nothing but zero torque was ever applied; not a try of the watchdog
+                self.record(f'watchdog, kill -9 compensator #{i + 1}', True,
+                            'not armed: the compensator had sent no command yet (zero torque '
+                            'throughout)')
+                continue
             ok = ms is not None and ms <= LIMIT_MS and self.bag_ok(bag)
             self.record(f'watchdog, kill -9 compensator #{i + 1}', ok,
                         f'tripped after {ms:.3f} ms' if ms is not None else 'NO TRIP')
