@@ -218,3 +218,34 @@ def test_nodes_refuse_unknown_parameters_and_unreadable_files(spawn, tmp_path):
                       '--retune', '5.0:gear_torque_compensator.Kpf=0.5'], timeout=60)
     assert late.returncode == 2 and 'it would never happen' in late.stderr
     assert 'all nodes up' not in late.stderr
+
+
+def test_bad_input_to_the_tools_is_one_line_and_exit_2(tmp_path):
+    """The probe's tracebacks (item 13), each now one clear line naming the thing."""
+    import shutil
+    from conftest import ROOT
+
+    def tool(*args):
+        res = subprocess.run([EXE, *args], capture_output=True, text=True, cwd=tmp_path,
+                             timeout=120)
+        assert res.returncode == 2 and 'Traceback' not in res.stderr, res.stderr[-2000:]
+        assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+        return res.stderr
+    noise = tmp_path / 'noise.yaml'
+    noise.write_bytes(bytes(range(128, 256)) * 3)
+    assert 'not UTF-8 text' in tool('simulate', '--params', str(noise))
+    assert 'outside the bag' in tool('replay', str(ROOT / 'bags/reference/fig13'),
+                                     '--start-offset', '100')
+    assert 'cannot write the plot' in tool('design', '--plot', '/proc/no/good')
+    a_file = tmp_path / 'afile'
+    a_file.write_text('')
+    with pytest.raises(BagError, match='not a folder'):
+        BagRecorder(a_file / 'bag')
+    bag = tmp_path / 'copy'
+    shutil.copytree(ROOT / 'bags/reference/fig13', bag)
+    (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information:\n  version: [\n  ::\n')
+    assert 'cannot read the bag' in tool('report', str(bag))
+    res = subprocess.run([EXE, 'design', '--plot', str(tmp_path / 'good')], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0 and f'wrote {tmp_path / "good.png"}' in res.stderr
+    assert (tmp_path / 'good.png').is_file()
