@@ -43,7 +43,7 @@ from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JO
                                              LOAD_TORQUE, MOTOR_TORQUE_COMMAND, RUN_STATUS,
                                              SPEED_REFERENCE)
 from .backends import PlantBackend, SimBackend
-from .realtime import PeriodClock, Watchdog, set_fifo_priority, set_process_fifo_priority
+from .realtime import PeriodClock, Watchdog, set_fifo_priority
 from .safety import SafetySupervisor
 
 
@@ -105,7 +105,8 @@ class PlantNode(Node):
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._reported_fault: str | None = None
-        self.fault_step: int | None = None         # the step at which the fault latched
+        #: the first period the bridge applied zero torque for the fault (None: not yet)
+        self.fault_step: int | None = None
         self._speeds = (0.0, 0.0, 0.0)             # last measured, for the speed limit
         self._backend_lock = threading.Lock()      # the loop and the watchdog both command it
         self._watchdog: Watchdog | None = None
@@ -171,9 +172,8 @@ class PlantNode(Node):
         fault = self.safety.fault
         if fault and fault != self._reported_fault:
             self._reported_fault = fault
-            if self.fault_step is None:
-                self.fault_step = self.step
-            self.get_logger().error(f'FAULT at step {self.fault_step}: {fault}; zero torque '
+            at = self.step if self.fault_step is None else self.fault_step
+            self.get_logger().error(f'FAULT at step {at}: {fault}; zero torque '
                                     'until ~/reset_fault')
             self.publish_diagnostics()
             self.publish_status()
@@ -194,8 +194,6 @@ class PlantNode(Node):
 
     def _halt(self) -> None:
         """The watchdog tripped (its own thread): zero torque now, not at the next period."""
-        if self.fault_step is None:
-            self.fault_step = self.step
         with self._backend_lock:
             self.backend.halt()
 
@@ -214,10 +212,6 @@ class PlantNode(Node):
             # or a period can wait a whole switch interval.
             sys.setswitchinterval(2e-4)
             prio = self.params['rt_priority']
-            refused = set_process_fifo_priority(prio)
-            if refused:
-                self.get_logger().warning(f'rt_priority {prio}: SCHED_FIFO refused ({refused}); '
-                                          'running with ordinary scheduling')
             self._watchdog = Watchdog(self.period, self.safety.check, self._halt,
                                       priority=min(99, prio + 1) if prio else 0)
             self._watchdog.start()

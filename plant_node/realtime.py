@@ -25,20 +25,6 @@ def set_fifo_priority(priority: int) -> str | None:
     return None
 
 
-def set_process_fifo_priority(priority: int) -> str | None:
-    """SCHED_FIFO at ``priority`` for every thread the process has now (the executor's, DDS's):
-    a bridge thread at real-time priority waiting on the GIL or on a message from one of them must
-    not wait behind an ordinary process. The reason if refused, else None."""
-    if not priority:
-        return None
-    try:
-        for tid in os.listdir('/proc/self/task'):
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError, ValueError) as exc:
-        return str(exc)
-    return None
-
-
 class PeriodClock:
     """Deadlines ``t0 + k * period`` from the moment it is made, on ``time.perf_counter``."""
 

@@ -41,7 +41,9 @@ def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
     # past the limit; allow one period and 5 ms of wall-clock lateness on this busy machine.
     silent_ms = float(faulted[0].message.split(' for ')[1].split(' ms')[0])
     assert 10.0 < silent_ms <= 10.0 + 1.0 + 5.0, faulted[0].message
-    fault_step = int({v.key: v.value for v in faulted[0].values}['step'])
+    # the first period at zero torque (reported once the loop has applied it)
+    fault_step = int(next(v.value for s in faulted for v in s.values
+                          if v.key == 'fault_step' and v.value != 'None'))
     applied = np.array([m.effort[0] for m in run.topics['joint_states']])
     # effort[k] is the torque applied over the period before sample k
     assert np.all(applied[fault_step + 1:] == 0.0)

@@ -155,8 +155,8 @@ PLANT_SPECS = (
               'control_period of wall time without a fresh finite command (after the first one) '
               'trips the watchdog fault', low=1, high=1000000, default=10, read_only=True),
     ParamSpec('rt_priority', 'integer', 'wall-clock backends: SCHED_FIFO priority of the plant '
-              'process and its loop thread, the watchdog thread one above (1-98; 0: ordinary '
-              'scheduling); needs CAP_SYS_NICE, else a warning',
+              'loop thread, the watchdog thread one above (1-98; 0: ordinary scheduling); needs '
+              'CAP_SYS_NICE, else a warning',
               low=0, high=98, default=0, read_only=True),
     ParamSpec('can.interface', 'string', 'python-can interface (socketcan on a bench, virtual '
               'for the emulated drive)', default='virtual', read_only=True),

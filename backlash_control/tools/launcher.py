@@ -210,7 +210,8 @@ class TestbenchRun:
         while fault and time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.02)
         if fault:
-            step = self.status.get('fault_step', self.status.get('step'))
+            step = self.status.get('fault_step')
+            step = self.status.get('step') if step is None else step
             return (f"\nthe bridge tripped at step {step}: {fault}; it "
                     "commands zero torque until ~/reset_fault")
         return f"\nthe bridge reported no fault within {self.grace_s:g} s"
