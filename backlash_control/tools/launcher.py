@@ -55,7 +55,7 @@ class TestbenchRun:
 
     def __init__(self, config: TestbenchConfig, composed: bool = False,
                  work_dir: Path | None = None, recorder=None, progress=None,
-                 retunes: list[Retune] = ()):
+                 retunes: list[Retune] = (), domain: DomainClaim | None = None):
         plant = config.node(PLANT)
         self.progress = progress or (lambda msg: None)
         self.scheduler = RetuneScheduler(retunes, plant['control_period'], self.progress,
@@ -78,6 +78,8 @@ class TestbenchRun:
         self.nodes: list = []
         self.status: dict[str, Any] = {}
         self._started = False
+        self._domain_given = domain
+        self.domain = domain
         #: Why the recording is not this run alone (foreign publishers), once that is known.
         self.invalid: str | None = None
 
@@ -90,7 +92,7 @@ class TestbenchRun:
         t_start = time.perf_counter()
         self.work_dir.mkdir(parents=True, exist_ok=True)
         params_file = write_params_file(self.config, self.work_dir / 'params.yaml')
-        self.domain = DomainClaim()
+        self.domain = self._domain_given or DomainClaim()
         self.progress(f'ROS_DOMAIN_ID={self.domain.domain}' + (
             '' if self.domain.chosen_by_user else
             ' (the first one no other run on this host holds; export it to reach these nodes)'))
@@ -124,7 +126,8 @@ class TestbenchRun:
             for n in self.nodes:
                 n.destroy_node()
             rclpy.try_shutdown(context=self.context)
-            self.domain.release()
+            if self._domain_given is None:
+                self.domain.release()
         foreign = self.tap.foreign_messages()
         if foreign:
             self.invalid = 'messages from another publisher: ' + json.dumps(foreign)
@@ -340,11 +343,18 @@ def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
     The bag is finalized whatever happens; afterwards each topic's published, received and
     written counts are printed and must agree, else :class:`~backlash_control.tools.bag.BagError`.
     """
+    progress = progress or (lambda msg: None)
+    # what can refuse the run does so before a bag exists: the retunes, the domain
+    RetuneScheduler(retunes, config.control_period, progress, run_steps(config.node(PLANT)))
+    with DomainClaim() as domain:
+        return _run_recorded(name, config, composed, bag_dir, compress, retunes, progress, domain)
+
+
+def _run_recorded(name, config, composed, bag_dir, compress, retunes, progress,
+                  domain) -> RunResult:
     from .. import __version__
     from .bag import META_FOREIGN, META_PARAMS, META_RUN, BagError, BagRecorder
-    progress = progress or (lambda msg: None)
-    RetuneScheduler(retunes, config.control_period, progress, run_steps(config.node(PLANT)))
-    recorder = None                     # (the retunes are checked before a bag exists)
+    recorder = None
     if bag_dir is not None:
         recorder = BagRecorder(bag_dir, {
             META_PARAMS: params_yaml(config),
@@ -353,13 +363,14 @@ def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
                                   'control_period': config.control_period,
                                   'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
                                   'backlash_control': __version__})}, compress=compress)
-    run = TestbenchRun(config, composed, None if recorder is None else recorder.path / 'logs',
-                       recorder, progress, retunes)
+    run = None
     try:
+        run = TestbenchRun(config, composed, None if recorder is None else recorder.path / 'logs',
+                           recorder, progress, retunes, domain)
         result = run.run()
     except BaseException:
         if recorder is not None:
-            if run.invalid:             # report and identify refuse such a bag
+            if run is not None and run.invalid:     # report and identify refuse such a bag
                 recorder.set_custom(META_FOREIGN, run.invalid)
             recorder.close()
             progress(f'the bag holds the run up to this point: {recorder.path}')
