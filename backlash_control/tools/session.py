@@ -64,6 +64,7 @@ class DomainClaim:
 
     def __init__(self, env: dict[str, str] | None = None):
         env = os.environ if env is None else env
+        self._env = env
         chosen = env.get('ROS_DOMAIN_ID', '').strip()
         self.chosen_by_user = bool(chosen)
         LOCK_DIR.mkdir(parents=True, exist_ok=True)
@@ -108,9 +109,13 @@ class DomainClaim:
             return '?'
 
     def release(self) -> None:
+        """Drop the claim; a domain this claim chose leaves the environment again (the next run
+        of the same process chooses afresh)."""
         if self._fd is not None:
             os.close(self._fd)          # closing drops the flock
             self._fd = None
+            if not self.chosen_by_user:
+                self._env.pop('ROS_DOMAIN_ID', None)
 
     def __enter__(self) -> 'DomainClaim':
         return self
