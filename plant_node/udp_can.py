@@ -45,6 +45,10 @@ class UdpLoopbackBus(can.BusABC):
         local, peer = parse_channel(channel)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(('127.0.0.1', local))
+        # Two threads read this socket (python-can's notifier and, at start, wait_for_peer):
+        # both may see it readable for one datagram, and a blocking recvfrom would then wait
+        # for the next one for ever (a bridge stuck in its constructor, seen in CI).
+        self._sock.setblocking(False)
         self.port = self._sock.getsockname()[1]
         self._peer = None if peer is None else ('127.0.0.1', peer)
         self.channel_info = f'UDP 127.0.0.1:{self.port} -> {peer if peer else "(learned)"}'
@@ -57,7 +61,7 @@ class UdpLoopbackBus(can.BusABC):
     def hello(self) -> None:
         """Tell the peer where this side listens (it learns the address from the datagram)."""
         if self._peer is not None:
-            self._sock.sendto(_HELLO, self._peer)
+            self._sendto(_HELLO, 1.0)
 
     def wait_for_peer(self, timeout: float) -> bool:
         """Wait until a datagram (a hello or a frame) has told this side its peer."""
@@ -72,14 +76,28 @@ class UdpLoopbackBus(can.BusABC):
         flags = ((_EXTENDED if msg.is_extended_id else 0) | (_REMOTE if msg.is_remote_frame else 0)
                  | (_ERROR if msg.is_error_frame else 0))
         data = bytes(msg.data)
-        self._sock.sendto(_HEADER.pack(time.time(), msg.arbitration_id, flags, msg.dlc) + data,
-                          self._peer)
+        self._sendto(_HEADER.pack(time.time(), msg.arbitration_id, flags, msg.dlc) + data,
+                     1.0 if timeout is None else timeout)
+
+    def _sendto(self, packet: bytes, timeout: float) -> None:
+        """Send on the non-blocking socket, waiting up to ``timeout`` s for room to send."""
+        try:
+            self._sock.sendto(packet, self._peer)
+        except BlockingIOError:
+            if not select.select([], [self._sock], [], timeout)[1]:
+                raise can.CanOperationError('backlash_udp: send buffer full') from None
+            self._sock.sendto(packet, self._peer)
 
     def _recv_internal(self, timeout: float | None):
         ready, _, _ = select.select([self._sock], [], [], timeout)
         if not ready:
             return None, False
-        packet, address = self._sock.recvfrom(256)
+        try:
+            packet, address = self._sock.recvfrom(256)
+        except (BlockingIOError, InterruptedError):
+            return None, False              # the other reader took it
+        except ConnectionRefusedError:
+            return None, False              # an ICMP error of an earlier send: no frame
         if self._peer is None or packet == _HELLO:
             self._peer = address
         if packet == _HELLO or len(packet) < _HEADER.size:
