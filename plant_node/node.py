@@ -40,8 +40,8 @@ from backlash_control.params.wiring import build_plant
 from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
                                              subscription, validating_callback)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
-                                             LOAD_TORQUE, MOTOR_TORQUE_COMMAND, RUN_STATUS,
-                                             SPEED_REFERENCE)
+                                             LOAD_TORQUE, MOTOR_TORQUE_COMMAND,
+                                             NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE)
 from .backends import PlantBackend, SimBackend
 from .realtime import PeriodClock, Watchdog, set_fifo_priority
 from .safety import SafetySupervisor
@@ -118,7 +118,8 @@ class PlantNode(Node):
         self.pub_status = publisher(self, RUN_STATUS)
         self.pub_diag = publisher(self, DIAGNOSTICS)
         self.backend: PlantBackend = make_backend(p)
-        subscription(self, MOTOR_TORQUE_COMMAND, self.on_command)
+        subscription(self, MOTOR_TORQUE_COMMAND, self.on_command,
+                     qos=None if self.lockstep else NEWEST_COMMAND_QOS)
         self.add_on_set_parameters_callback(validating_callback(PLANT, self.params,
                                                                 self._accept_change))
         self.create_service(Trigger, '~/start', self.on_start)

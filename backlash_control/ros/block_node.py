@@ -26,7 +26,7 @@ from rclpy.parameter import Parameter
 
 from ..errors import BacklashControlError, ConfigError
 from ..params.specs import NODE_SPECS, ParamSpec, did_you_mean, validate_node
-from .interfaces import Interface, message_class
+from .interfaces import Interface, QosSpec, message_class
 
 _ROS_TYPES = {
     'double': ParameterType.PARAMETER_DOUBLE,
@@ -163,10 +163,12 @@ def publisher(node: Node, iface: Interface):
     return node.create_publisher(message_class(iface.type), iface.topic, iface.qos.to_rclpy())
 
 
-def subscription(node: Node, iface: Interface, callback: Callable, raw: bool = False):
-    """A subscription to ``iface``; ``raw``: the callback gets the serialized bytes."""
+def subscription(node: Node, iface: Interface, callback: Callable, raw: bool = False,
+                 qos: QosSpec | None = None):
+    """A subscription to ``iface`` (its QoS unless ``qos``); ``raw``: the callback gets the
+    serialized bytes."""
     return node.create_subscription(message_class(iface.type), iface.topic, callback,
-                                    iface.qos.to_rclpy(), raw=raw)
+                                    (qos or iface.qos).to_rclpy(), raw=raw)
 
 
 class Pairing:

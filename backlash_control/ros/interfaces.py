@@ -71,6 +71,10 @@ class QosSpec:
 #: after the first message still receives it. In lockstep one message per topic is in flight; on
 #: the wall clock the depth absorbs a slow reader's hiccups (10 kHz: 0.1 s).
 LOOP_QOS = QosSpec(reliable=True, transient_local=True, depth=1000)
+#: The bridge's command on the wall clock: only the newest counts. With the loop's depth a reader
+#: that fell behind kept a backlog of up to a second of old commands and applied them after the
+#: controller had died (the watchdog, fed by them, tripped a second late).
+NEWEST_COMMAND_QOS = QosSpec(reliable=True, transient_local=False, depth=1)
 #: Status and diagnostics: a late subscriber still gets the latest few.
 STATUS_QOS = QosSpec(reliable=True, transient_local=True, depth=10)
 #: rclpy's ``qos_profile_parameter_events``.
