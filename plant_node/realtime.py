@@ -91,7 +91,6 @@ class Watchdog:
         self._priority = priority
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='bridge_watchdog', daemon=True)
-        self.tripped_at: float | None = None
 
     def start(self) -> None:
         self._thread.start()
@@ -105,9 +104,7 @@ class Watchdog:
         set_fifo_priority(self._priority)
         latched = False
         while not self._stop.wait(self.period):
-            now = time.perf_counter()
-            tripped = self._check(now)
+            tripped = self._check(time.perf_counter())
             if tripped and not latched:
-                self.tripped_at = now
                 self._on_trip()
             latched = tripped          # a reset re-arms it

@@ -78,8 +78,8 @@ class TestbenchRun:
         self.nodes: list = []
         self.status: dict[str, Any] = {}
         self._started = False
-        self._domain_given = domain
         self.domain = domain
+        self._owns_domain = domain is None     # claimed (and released) by run() itself
         #: Why the recording is not this run alone (foreign publishers), once that is known.
         self.invalid: str | None = None
 
@@ -92,7 +92,8 @@ class TestbenchRun:
         t_start = time.perf_counter()
         self.work_dir.mkdir(parents=True, exist_ok=True)
         params_file = write_params_file(self.config, self.work_dir / 'params.yaml')
-        self.domain = self._domain_given or DomainClaim()
+        if self._owns_domain:
+            self.domain = DomainClaim()
         self.progress(f'ROS_DOMAIN_ID={self.domain.domain}' + (
             '' if self.domain.chosen_by_user else
             ' (the first one no other run on this host holds; export it to reach these nodes)'))
@@ -126,7 +127,7 @@ class TestbenchRun:
             for n in self.nodes:
                 n.destroy_node()
             rclpy.try_shutdown(context=self.context)
-            if self._domain_given is None:
+            if self._owns_domain:
                 self.domain.release()
         foreign = self.tap.foreign_messages()
         if foreign:
