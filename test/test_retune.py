@@ -1,14 +1,15 @@
 """Live retuning: validated, applied at a step boundary, recorded, reported; param get/set/list."""
 import json
 import sys
+import time
 
 import pytest
 
 from backlash_control.tools.bag import read_bag
 from backlash_control.core.design import DesignError, check_stable
 from backlash_control.core.pid import PidGains
-from backlash_control.params import CONTROLLER
-from backlash_control.params.wiring import build_controller, check_controller_change, retune_controller
+from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER
+from backlash_control.params.wiring import build_controller, check_loop_change, retune_controller
 
 from conftest import CONFIG, ROOT, assert_same_metrics, bin_path
 
@@ -127,11 +128,20 @@ def test_param_cli_against_a_running_node(spawn):
     def param(*args):
         return spawn.run([EXE, 'param', *args], timeout=60)
 
+    # alone, the compensator cannot know whether a new Kpf keeps the loop stable: it refuses
+    res = param('set', 'gear_torque_compensator', 'Kpf', '1')
+    assert res.returncode == 1 and 'have not answered yet' in res.stdout, res.stdout + res.stderr
+    for peer in ('gear_torque_observer', 'speed_controller'):
+        spawn.popen([bin_path(peer), '--ros-args', '--params-file', str(CONFIG)])
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:     # until the compensator has heard from both peers
+        res = param('set', 'gear_torque_compensator', 'Kpf', '1')     # an integer for a double
+        if 'have not answered yet' not in res.stdout:
+            break
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert '0.0 -> 1.0' in res.stdout
     res = param('list', 'gear_torque_compensator')
     assert res.returncode == 0 and 'Kpf' in res.stdout.split() and 'model.J_motor' in res.stdout
-    res = param('set', 'gear_torque_compensator', 'Kpf', '1')        # an integer for a double
-    assert res.returncode == 0, res.stderr
-    assert '0.0 -> 1.0' in res.stdout
     assert param('get', 'gear_torque_compensator', 'Kpf').stdout.strip() == '1.0'
     res = param('set', 'gear_torque_compensator', 'Kpf', '2')
     assert res.returncode == 1 and 'rejected' in res.stdout and 'Max: 1.0' in res.stdout
@@ -140,6 +150,16 @@ def test_param_cli_against_a_running_node(spawn):
     assert res.returncode == 1 and 'is not a value' in res.stdout
     res = param('get', 'gear_torque_compensator', 'nope')
     assert res.returncode == 2 and 'has no parameter' in res.stderr
+    # the probe's mid-run gains (issue 12, item 10), refused by the sampled-loop check: no gains
+    # at all, then Kp = 1e6 with Kd = 5 (stable in s, unstable at 10 kHz)
+    res = param('set', 'speed_controller', 'gains_from_design', 'false')   # Kp = Ki = Kd = 0
+    assert res.returncode == 1 and 'unstable' in res.stdout, res.stdout
+    for name, value in (('Kp', '1e6'), ('Kd', '5')):       # unused while the design rules
+        assert param('set', 'speed_controller', name, value).returncode == 0
+    res = param('set', 'speed_controller', 'gains_from_design', 'false')
+    assert res.returncode == 1 and 'sampled at Tc' in res.stdout, res.stdout
+    res = param('set', 'gear_torque_compensator', 'Kpf', '0')   # the loop would ring: refused
+    assert res.returncode == 1 and 'sampled at Tc' in res.stdout, res.stdout
     res = param('get', 'no_such_node', 'Kpf', '--timeout', '2')
     assert res.returncode == 2 and 'no node /no_such_node' in res.stderr
     assert node.poll() is None
@@ -147,9 +167,15 @@ def test_param_cli_against_a_running_node(spawn):
 
 def test_controller_change_checks_stability(config):
     p = config.node(CONTROLLER)
-    check_controller_change(p)                               # eq. (19) Kd: stable
+    loop = {OBSERVER: config.node(OBSERVER), COMPENSATOR: {**config.node(COMPENSATOR), 'Kpf': 0.7}}
+    check_loop_change(CONTROLLER, p, loop)                   # eq. (19) Kd: stable
     with pytest.raises(DesignError, match=r'eq\. \(18\)'):
-        check_controller_change({**p, 'adjust_Kd': False})   # CDM Kd < -Jm
+        check_loop_change(CONTROLLER, {**p, 'adjust_Kd': False}, loop)   # CDM Kd < -Jm
+    manual = {**p, 'gains_from_design': False, 'Kp': 1e6, 'Ki': 0.0, 'Kd': 5.0}
+    with pytest.raises(DesignError, match='sampled at Tc'):   # stable in s, not at 10 kHz
+        check_loop_change(CONTROLLER, manual, loop)
+    with pytest.raises(DesignError, match='sampled at Tc'):   # the same gains, Kpf from 0.7 to 0
+        check_loop_change(COMPENSATOR, {**loop[COMPENSATOR], 'Kpf': 0.0}, {**loop, CONTROLLER: p})
     # Collocated PID with non-negative gains on this passive plant is stable whenever eq. (18)
     # holds, so the Hurwitz stage only bites on gains the parameter ranges already forbid.
     with pytest.raises(DesignError, match='Hurwitz'):

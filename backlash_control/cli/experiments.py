@@ -34,6 +34,12 @@ def print_design(d: dict) -> None:
         lo, hi = d['Kpf_flat_band_observer']
         print(f'Kpf* = {d["Kpf_opt_observer"]:.4f} with the observer bandwidth '
               f'{d["observer_bandwidth"]:g} rad/s (flat band [{lo:.3f}, {hi:.3f}])')
+    print(f'Sampled loop at Tc = {d["control_period"]:g} s (observer, PID, compensator, bench in '
+          'contact):')
+    for key, what in (('', f'Kpf* = {d["Kpf_opt"]:.4f}'), ('_without_compensation', 'Kpf = 0')):
+        stable = 'stable' if d[f'sampled_loop_stable{key}'] else 'UNSTABLE'
+        print(f'  {what}: {stable} (spectral radius {d[f"sampled_spectral_radius{key}"]:.6f}, '
+              f'slowest or growing mode at {d[f"sampled_dominant_hz{key}"]:.4g} Hz)')
 
 
 def cmd_design(args) -> int:

@@ -16,6 +16,7 @@ from ..core.model import PlantModel
 from ..core.observer import GearTorqueObserver
 from ..core.pid import TwoDofPid
 from ..core.plant import ThreeInertiaPlant
+from ..core.sampled import SampledLoop, SampledStability, check_sampled_stable
 from .config import TestbenchConfig
 from .specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT
 
@@ -62,10 +63,28 @@ def retune_compensator(compensator: GearTorqueCompensator, p: Mapping[str, Any])
     compensator.set_Kpf(p['Kpf'])
 
 
-def check_controller_change(p: Mapping[str, Any]) -> None:
-    """A live change of the speed controller must leave the three-inertia loop stable."""
-    model = PlantModel.from_params(p)
-    check_stable(model, speed_controller_design(model, p).gains)
+def sampled_loop(observer: Mapping[str, Any], controller: Mapping[str, Any],
+                 compensator: Mapping[str, Any], command_delay_periods: int = 0) -> SampledLoop:
+    """The sampled loop of three nodes' validated parameters (the controller's model and period)."""
+    model = PlantModel.from_params(controller)
+    return SampledLoop(model, speed_controller_design(model, controller).gains,
+                       controller['control_period'], compensator['Kpf'], observer['bandwidth'],
+                       observer['discretization'], controller['derivative_filter'],
+                       command_delay_periods)
+
+
+def check_loop_change(node: str, p: Mapping[str, Any], loop: Mapping[str, Mapping[str, Any]],
+                      command_delay_periods: int = 0) -> SampledStability:
+    """A live change ``p`` of ``node`` must leave the loop stable, the other nodes at their current
+    parameters ``loop`` (node name -> validated parameters): for the controller eq. (18) and the
+    continuous Hurwitz test first (their reasons name the paper's equations), then for every node
+    the sampled loop (:mod:`backlash_control.core.sampled`)."""
+    current = {**loop, node: p}
+    if node == CONTROLLER:
+        model = PlantModel.from_params(p)
+        check_stable(model, speed_controller_design(model, p).gains)
+    return check_sampled_stable(sampled_loop(current[OBSERVER], current[CONTROLLER],
+                                             current[COMPENSATOR], command_delay_periods))
 
 
 def simulate(config: TestbenchConfig, progress=None) -> Trajectory:

@@ -6,7 +6,6 @@ move numbers between messages and that object.
 """
 from __future__ import annotations
 
-import array
 import os
 import signal
 import sys
@@ -27,6 +26,7 @@ from rclpy.parameter import Parameter
 from ..errors import BacklashControlError, ConfigError
 from ..params.specs import NODE_SPECS, ParamSpec, did_you_mean, validate_node
 from .interfaces import Interface, QosSpec, message_class
+from .loop_view import LoopView, plain
 
 _ROS_TYPES = {
     'double': ParameterType.PARAMETER_DOUBLE,
@@ -56,13 +56,6 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     elif closed and spec.kind == 'integer':
         d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)]
     return d
-
-
-def plain(value: Any) -> Any:
-    """rclpy parameter values as the offline validation expects them (arrays become lists)."""
-    if isinstance(value, (array.array, tuple)) or hasattr(value, 'tolist'):
-        return list(value.tolist() if hasattr(value, 'tolist') else value)
-    return value
 
 
 def declare_and_validate(node: Node, node_kind: str) -> dict[str, Any]:
@@ -129,26 +122,26 @@ def validating_callback(node_kind: str, current: dict[str, Any],
 
 
 class BlockNode(Node):
-    """A node around one core block: its parameters declared from the specs and validated, and
-    accepted live changes handed to the block at the next step boundary, never mid-step.
+    """A node around one core block of the loop: its parameters declared from the specs and
+    validated, and accepted live changes handed to the block at the next step boundary, never
+    mid-step.
 
-    ``retune(block, params)`` applies a validated parameter set; ``check(params)`` may raise
-    ``ValueError`` to reject a change the specs allow but the design does not (the reason reaches
-    the caller of set_parameters). A rejected change leaves parameter and block as they were.
+    ``retune(block, params)`` applies a validated parameter set. A change the specs allow is still
+    rejected when it would leave the sampled loop (this block with the other two as they are now,
+    :class:`~.loop_view.LoopView`) unstable; the reason reaches the caller of set_parameters. A
+    rejected change leaves parameter and block as they were.
     """
 
-    def __init__(self, kind: str, retune: Callable[[Any, dict], None],
-                 check: Callable[[dict], None] | None = None, **kwargs):
+    def __init__(self, kind: str, retune: Callable[[Any, dict], None], **kwargs):
         super().__init__(kind, **kwargs)
         self.params = declare_and_validate(self, kind)
         self._retune = retune
-        self._check = check
         self._pending: dict[str, Any] | None = None
+        self.loop = LoopView(self, kind, self.params)
         self.add_on_set_parameters_callback(validating_callback(kind, self.params, self._accept))
 
     def _accept(self, params: dict[str, Any]) -> None:
-        if self._check is not None:
-            self._check(params)
+        self.loop.check(params)
         self._pending = params
 
     def apply_pending(self, block: Any) -> None:

@@ -2,7 +2,8 @@
 
 A thin adapter around :class:`~backlash_control.core.pid.TwoDofPid`. Gains come from the
 parameters, or from the CDM design of the model (and eq. 19) when ``gains_from_design`` is true.
-Live changes are rejected when they would make the three-inertia loop unstable (eq. 18, Hurwitz).
+Live changes are rejected when they would make the loop unstable (eq. 18, Hurwitz, and the
+sampled loop with the observer and compensator as they are: :class:`~.loop_view.LoopView`).
 """
 from __future__ import annotations
 
@@ -12,14 +13,14 @@ from std_msgs.msg import Float64
 
 from ..errors import InputError
 from ..params.specs import CONTROLLER
-from ..params.wiring import build_controller, check_controller_change, retune_controller
+from ..params.wiring import build_controller, retune_controller
 from .block_node import BlockNode, Pairing, node_main, publisher, subscription
 from .interfaces import JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE
 
 
 class SpeedControllerNode(BlockNode):
     def __init__(self, **kwargs):
-        super().__init__(CONTROLLER, retune_controller, check_controller_change, **kwargs)
+        super().__init__(CONTROLLER, retune_controller, **kwargs)
         self.pid, design = build_controller(self.params)
         g = design.gains
         self.get_logger().info(

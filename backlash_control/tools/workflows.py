@@ -15,10 +15,11 @@ from ..core.claims import design_claims, experiment_claims
 from ..core.design import design_summary, speed_controller_design
 from ..core.loop import Trajectory
 from ..core.metrics import run_metrics
+from ..core.sampled import sampled_stability
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
 from ..params.scenarios import CASE_NAMES, CASES, case_config, get_case
-from ..params.wiring import simulate
+from ..params.wiring import sampled_loop, simulate
 from .recorded import trajectory_from_topics
 
 #: How a scenario runs: offline (the core loop alone) or the nodes over DDS.
@@ -37,8 +38,18 @@ def warnings_only(msg: str) -> None:
 
 
 def design_report(config: TestbenchConfig) -> dict:
+    """The design (CDM gains, eqs. 17-19, Kpf* by Z) and the sampled loop at the file's control
+    period and observer: stable or not with Kpf* and without compensation (Kpf = 0)."""
     obs = config.node(OBSERVER)['bandwidth']
-    return design_summary(config.model, config.node(CONTROLLER), observer_bandwidth=obs)
+    d = design_summary(config.model, config.node(CONTROLLER), observer_bandwidth=obs)
+    for key, Kpf in (('', d['Kpf_opt']), ('_without_compensation', 0.0)):
+        s = sampled_stability(sampled_loop(config.node(OBSERVER), config.node(CONTROLLER),
+                                           {**config.node(COMPENSATOR), 'Kpf': Kpf}))
+        d[f'sampled_loop_stable{key}'] = s.stable
+        d[f'sampled_spectral_radius{key}'] = s.spectral_radius
+        d[f'sampled_dominant_hz{key}'] = s.dominant_hz
+    d['control_period'] = config.control_period
+    return d
 
 
 def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',

@@ -1,0 +1,110 @@
+"""What a loop node knows of the other loop nodes' parameters, for its live stability check.
+
+Whether a live change keeps the sampled loop stable depends on all three blocks (observer g, PID
+gains, Kpf), but each node owns only its own. A :class:`LoopView` fetches the two peers' parameters
+once through their standard parameter services (asynchronously: a node never blocks its executor)
+and follows every later change on ``/parameter_events``, which rclpy publishes for each accepted
+set. Until both peers have answered, :meth:`LoopView.current` raises: a change that cannot be
+checked is refused, not waved through.
+"""
+from __future__ import annotations
+
+import array
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+
+from ..errors import ConfigError
+from ..params.specs import COMPENSATOR, CONTROLLER, NODE_SPECS, OBSERVER, validate_node
+from ..params.wiring import check_loop_change
+from .interfaces import PARAMETER_EVENTS, message_class
+
+#: The nodes whose parameters the sampled loop check reads.
+LOOP_NODES = (OBSERVER, CONTROLLER, COMPENSATOR)
+#: How often (s, wall clock) a view asks a peer that has not answered yet.
+POLL_S = 0.05
+
+
+def plain(value: Any) -> Any:
+    """rclpy parameter values as the offline validation expects them (arrays become lists)."""
+    if isinstance(value, (array.array, tuple)) or hasattr(value, 'tolist'):
+        return list(value.tolist() if hasattr(value, 'tolist') else value)
+    return value
+
+
+class LoopView:
+    """The current validated parameters of the loop nodes other than ``own`` (in its namespace)."""
+
+    def __init__(self, node: Node, own: str, own_params: dict[str, Any]):
+        self.node = node
+        self.own = own
+        self._own_params = own_params      # the node's live dict: updated on every accepted set
+        self.peers = tuple(n for n in LOOP_NODES if n != own)
+        ns = node.get_namespace().rstrip('/')
+        self._by_fqn = {f'{ns}/{p}': p for p in self.peers}
+        self._clients = {p: AsyncParameterClient(node, f'{ns}/{p}') for p in self.peers}
+        self._fetched: dict[str, dict[str, Any]] = {}
+        self._events: dict[str, dict[str, Any]] = {p: {} for p in self.peers}
+        self._asked: set[str] = set()
+        self._names = {p: {s.name for s in NODE_SPECS[p]} for p in self.peers}
+        node.create_subscription(message_class(PARAMETER_EVENTS.type), PARAMETER_EVENTS.topic,
+                                 self._on_event, PARAMETER_EVENTS.qos.to_rclpy())
+        self._timer = node.create_timer(POLL_S, self._poll)
+
+    def _poll(self) -> None:
+        for peer, client in self._clients.items():
+            if peer not in self._asked and client.services_are_ready():
+                self._asked.add(peer)
+                names = [s.name for s in NODE_SPECS[peer]]
+                client.get_parameters(names).add_done_callback(
+                    lambda future, peer=peer, names=names: self._on_fetched(peer, names, future))
+        if len(self._asked) == len(self.peers):
+            self._timer.cancel()
+
+    def _on_fetched(self, peer: str, names: list[str], future) -> None:
+        result = future.result()
+        if result is None:                       # the service call failed: ask again
+            self._asked.discard(peer)
+            self._timer.reset()
+            return
+        values = {n: plain(parameter_value_to_python(v)) for n, v in zip(names, result.values)}
+        # NOT_SET (None) leaves the spec's default; a change seen meanwhile is newer than the reply.
+        self._fetched[peer] = {**{n: v for n, v in values.items() if v is not None},
+                               **self._events[peer]}
+        if self.complete and self.own == CONTROLLER:      # one node says it, not three
+            try:
+                self.check(self._own_params)
+            except ValueError as exc:
+                self.node.get_logger().warning(f'the loop as started is unstable: {exc}')
+
+    def _on_event(self, event) -> None:
+        peer = self._by_fqn.get(event.node)
+        if peer is None:
+            return
+        for p in (*event.new_parameters, *event.changed_parameters):
+            if p.name not in self._names[peer]:
+                continue                         # use_sim_time and the like
+            value = plain(parameter_value_to_python(p.value))
+            self._events[peer][p.name] = value
+            if peer in self._fetched:
+                self._fetched[peer][p.name] = value
+
+    @property
+    def complete(self) -> bool:
+        """True once every peer's parameters are known."""
+        return all(p in self._fetched for p in self.peers)
+
+    def current(self) -> dict[str, dict[str, Any]]:
+        """Peer name -> its validated parameters; :class:`ConfigError` while one is unknown."""
+        missing = [p for p in self.peers if p not in self._fetched]
+        if missing:
+            raise ConfigError(f'the sampled-loop check needs the current parameters of '
+                              f'{" and ".join(missing)}, which have not answered yet')
+        return {p: validate_node(p, self._fetched[p], source=f'{p} (live)') for p in self.peers}
+
+    def check(self, params: dict[str, Any]) -> None:
+        """Raise (a ``ValueError``) if ``params`` for this node would leave the sampled loop
+        unstable with the peers as they are now."""
+        check_loop_change(self.own, params, self.current())

@@ -1,0 +1,96 @@
+"""The sampled loop (core/sampled.py): the same arithmetic as the blocks, the continuous loop in the
+limit Tc -> 0, and a verdict the nonlinear simulation bears out."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.signal import cont2discrete
+
+from backlash_control.core.compensator import GearTorqueCompensator, ideal_gear_torque_ratio
+from backlash_control.core.design import closed_loop_polynomial
+from backlash_control.core.linear import contact_state_space
+from backlash_control.core.observer import GearTorqueObserver
+from backlash_control.core.pid import PidGains, TwoDofPid
+from backlash_control.core.sampled import (SampledLoop, check_sampled_stable, sampled_stability,
+                                           transition_matrix)
+from backlash_control.errors import DesignError
+from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT
+from backlash_control.params.scenarios import case_config
+from backlash_control.params.wiring import sampled_loop, simulate
+
+
+def loop_of(config, case, **changes):
+    c = case_config(case, config)
+    loop = sampled_loop(c.node(OBSERVER), c.node(CONTROLLER), c.node(COMPENSATOR))
+    return dataclasses.replace(loop, **changes)
+
+
+@pytest.mark.parametrize('form', ['zoh', 'momentum'])
+@pytest.mark.parametrize('delay', [0, 1, 2])
+def test_matrix_is_the_blocks_arithmetic(config, form, delay):
+    """M^k X0 equals the project's observer, PID and compensator driving the ZOH bench."""
+    loop = loop_of(config, 'fig17', observer_form=form, command_delay_periods=delay,
+                   derivative_filter=2e-4)
+    m, Tc = loop.model, loop.period
+    A, B, C = contact_state_space(m)
+    Ad, Bd, *_ = cont2discrete((A, B, C, np.zeros((2, 1))), Tc, method='zoh')
+    x0 = np.array([0.3, -0.1, 0.2, 1e-3, -2e-3])
+    wm0 = x0[0]
+    z0 = loop.observer_bandwidth * m.J_motor * wm0 if form == 'zoh' else 0.0
+    X = np.concatenate([x0, [z0, wm0, 0.0, 0.0], np.zeros(delay + 1)])
+    M = transition_matrix(loop)
+
+    obs = GearTorqueObserver(m.J_motor, loop.observer_bandwidth, Tc, form)
+    pid = TwoDofPid(loop.gains, Tc, derivative_filter=loop.derivative_filter)
+    comp = GearTorqueCompensator(loop.Kpf, ideal_gear_torque_ratio(m.J_motor, m.J_gear))
+    x, queue, applied_prev = x0.copy(), [0.0] * delay, 0.0
+    for _ in range(400):
+        wm = x[0]
+        assert X[0] == pytest.approx(wm, rel=1e-9, abs=1e-12)
+        command = comp.update(pid.update(0.0, wm), obs.step(wm, applied_prev))
+        queue.append(command)
+        applied = queue.pop(0)
+        x = Ad @ x + Bd[:, 0] * applied
+        applied_prev = applied
+        X = M @ X
+
+
+def test_small_period_tends_to_the_continuous_loop(config):
+    """At Kpf = 0 the observer is out of the loop: the slowest mode is the design polynomial's."""
+    loop = loop_of(config, 'fig15', period=1e-6, observer_bandwidth=8000.0)
+    g = loop.gains
+    poles = np.roots(closed_loop_polynomial(loop.model, g.Kp, g.Ki, g.Kd))
+    assert max(poles.real) < 0
+    s = sampled_stability(loop)
+    # the decay rate (1/s) of the slowest sampled mode is the continuous one's to 0.1 %
+    assert math.log(s.spectral_radius) / 1e-6 == pytest.approx(max(poles.real), rel=1e-3)
+
+
+def test_verdicts(config):
+    assert sampled_stability(loop_of(config, 'fig16')).stable
+    with pytest.raises(DesignError, match='sampled at Tc'):
+        check_sampled_stable(loop_of(config, 'fig16', gains=PidGains(1e6, 0.0, 5.0)))
+    # no gains: the load's speed is nobody's business (a free integrator, |eigenvalue| = 1)
+    assert not sampled_stability(loop_of(config, 'fig16', gains=PidGains(0.0, 0.0, 0.0))).stable
+    with pytest.raises(DesignError, match='whole number'):
+        loop_of(config, 'fig16', command_delay_periods=0.5)
+
+
+def _gear_torque_ringing(config, Tc):
+    """Peak-to-peak gear torque (N*m) over the last 50 ms of fig15 without backlash."""
+    per = {n: {'control_period': Tc} for n in (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)}
+    per[PLANT].update({'model.backlash': 0.0, 'scenario.duration': 0.5})
+    t = simulate(case_config('fig15', config).with_overrides(per))
+    late = t['time'] >= 0.45
+    return float(np.ptp(t['gear_torque'][late]))
+
+
+def test_an_unstable_verdict_is_unstable_in_simulation(config):
+    """Fig. 15's loop (Kd by eq. 19, no compensation) is stable in s but not at 10 kHz: the
+    nonlinear simulation without backlash rings at 1e-4 s and settles at 3e-5 s, as the
+    sampled analysis says."""
+    assert not sampled_stability(loop_of(config, 'fig15')).stable
+    assert sampled_stability(loop_of(config, 'fig15', period=3e-5)).stable
+    assert _gear_torque_ringing(config, 1e-4) > 1.0          # N*m, saturating limit cycle
+    assert _gear_torque_ringing(config, 3e-5) < 1e-3
