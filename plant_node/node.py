@@ -41,7 +41,8 @@ from backlash_control.ros.block_node import (declare_and_validate, node_main, pu
                                              subscription, validating_callback)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
                                              LOAD_TORQUE, MOTOR_TORQUE_COMMAND,
-                                             NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE)
+                                             NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE,
+                                             scalar_message, scalar_value, stamp_ns)
 from .backends import PlantBackend, SimBackend
 from .realtime import PeriodClock, Watchdog, set_fifo_priority
 from .safety import SafetySupervisor
@@ -251,7 +252,7 @@ class PlantNode(Node):
         js.velocity = list(m.velocities)
         js.effort = list(m.efforts)
         # What the loop waits for goes out first; /clock and load_torque are for the record.
-        self.pub_ref.publish(Float64(data=ref))
+        self.pub_ref.publish(scalar_message(SPEED_REFERENCE, ref, t))
         self.pub_js.publish(js)
         self.pub_load.publish(Float64(data=dist))
         self.pub_clock.publish(Clock(clock=t))
@@ -270,17 +271,30 @@ class PlantNode(Node):
         with self._backend_lock:
             self.backend.write(torque, dist, enabled=self.safety.fault is None)
 
-    def on_command(self, msg: Float64) -> None:
+    def on_command(self, msg) -> None:
+        try:
+            value = scalar_value(MOTOR_TORQUE_COMMAND, msg)
+        except ValueError as exc:
+            self.get_logger().error(f'malformed command dropped: {exc}')
+            return
         if not self.lockstep:
-            self.safety.arrived(msg.data, time.perf_counter())
+            self.safety.arrived(value, time.perf_counter())
             with self._lock:
-                self._latest = msg.data
+                self._latest = value
             return
         if self.state != 'running':
             self.get_logger().warning(f'motor_torque_command while {self.state}: ignored')
             return
+        expected = self.step * self.period_ns
+        if stamp_ns(msg) != expected:
+            # a command for another sample (a stranger, a duplicate) must not move the run on
+            self.get_logger().warning(
+                f'step {self.step}: motor_torque_command for the sample at '
+                f'{stamp_ns(msg) * 1e-9:.6f} s, not this step\'s {expected * 1e-9:.6f} s: ignored',
+                throttle_duration_sec=1.0)
+            return
         try:
-            self._apply(msg.data)
+            self._apply(value)
         except InputError as exc:
             self.get_logger().error(f'step {self.step}: {exc}')
             return

@@ -153,6 +153,13 @@ def cmdline(pid):
         return ''
 
 
+def topic_values(run, topic):
+    """The numbers a scalar loop topic of a recorded run carries, in order."""
+    from backlash_control.ros.interfaces import LOOP, scalar_value
+    iface = next(i for i in LOOP if i.key == topic)
+    return [scalar_value(iface, m) for m in run.topics[topic]]
+
+
 def assert_same_metrics(a, b, rel=1e-9):
     """Two metric dicts agree to rounding (None where a metric is undefined in both)."""
     assert a.keys() == b.keys()

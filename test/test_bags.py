@@ -18,7 +18,8 @@ from backlash_control.params import PLANT
 from backlash_control.params.scenarios import CASE_NAMES, case_config
 from backlash_control.params.wiring import simulate
 
-from conftest import CONFIG, ROOT, assert_same_metrics, bin_path, children_of, cmdline, wait_for_line
+from conftest import (CONFIG, ROOT, assert_same_metrics, bin_path, children_of, cmdline,
+                      topic_values, wait_for_line)
 
 EXE = bin_path('backlash-testbench')
 REFERENCE = ROOT / 'bags' / 'reference'
@@ -119,6 +120,37 @@ def test_reference_bags_report_the_offline_metrics(scenario, config):
     res = report(REFERENCE / scenario, '--json')
     assert res.returncode == 0, res.stderr
     assert_same_metrics(json.loads(res.stdout)['metrics'], offline)
+
+
+def test_a_bag_recorded_before_the_loop_was_stamped_still_reports(tmp_path):
+    """The same run with its scalar loop topics as std_msgs/Float64 (bags of earlier versions)
+    reports the same metrics."""
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    from backlash_control.ros.interfaces import LOOP, scalar_value
+    from backlash_control.tools.bag import TYPESTORE
+    ref = REFERENCE / 'fig16'
+    custom = yaml.safe_load((ref / 'metadata.yaml').read_text())[
+        'rosbag2_bagfile_information']['custom_data']
+    scalars = {'/' + i.key: i for i in LOOP if i.scalar is not None}
+    Float64 = TYPESTORE.types['std_msgs/msg/Float64']
+    old = tmp_path / 'old'
+    with Reader(ref) as reader, Writer(old, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        for key, value in custom.items():
+            w.set_custom_data(key, value)
+        out = {}
+        for c in reader.connections:
+            msgtype = 'std_msgs/msg/Float64' if c.topic in scalars else c.msgtype
+            out[c.id] = w.add_connection(c.topic, msgtype, typestore=TYPESTORE,
+                                         offered_qos_profiles=c.ext.offered_qos_profiles)
+        for c, t, raw in reader.messages():
+            if c.topic in scalars:
+                value = scalar_value(scalars[c.topic], TYPESTORE.deserialize_cdr(raw, c.msgtype))
+                raw = TYPESTORE.serialize_cdr(Float64(data=value), 'std_msgs/msg/Float64')
+            w.write(out[c.id], t, raw)
+    new, legacy = report(ref, '--json'), report(old, '--json')
+    assert legacy.returncode == 0, legacy.stderr
+    assert_same_metrics(json.loads(legacy.stdout)['metrics'], json.loads(new.stdout)['metrics'],
+                        rel=0)
 
 
 def _copy(bag, tmp_path, name='copy'):
@@ -253,14 +285,15 @@ def test_kill_9_of_a_node_leaves_a_readable_bag(spawn, tmp_path):
 COLLECT = textwrap.dedent('''
     import json, sys, time
     import rclpy
-    from std_msgs.msg import Float64
+    from sensor_msgs.msg import JointState
     from backlash_control.ros.block_node import make_executor
     from backlash_control.ros.interfaces import LOOP_QOS
     n, out = int(sys.argv[1]), sys.argv[2]
     rclpy.init()
     node = rclpy.create_node('collect_estimates')
     got = []
-    sub = node.create_subscription(Float64, 'gear_torque_estimate', lambda m: got.append(m.data),
+    sub = node.create_subscription(JointState, 'gear_torque_estimate',
+                                   lambda m: got.append(m.effort[0]),
                                    LOOP_QOS.to_rclpy())
     ex = make_executor()
     ex.add_node(node)
@@ -292,7 +325,7 @@ def test_replay_drives_a_live_observer(spawn, tmp_path):
     assert f'replayed {n} messages on 1 topics' in res.stderr
     collector.wait(timeout=120)
     estimates = json.loads(out.read_text())
-    expected = [m.data for m in recorded.topics['gear_torque_estimate']]
+    expected = topic_values(recorded, 'gear_torque_estimate')
     assert len(estimates) == n
     assert estimates == expected       # the same observer on the same samples, bit for bit
     assert observer.poll() is None

@@ -56,10 +56,11 @@ REACTIONS = textwrap.dedent('''
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
+    from builtin_interfaces.msg import Time
     from std_srvs.srv import Trigger
     from backlash_control.ros.block_node import make_executor
-    from backlash_control.ros.interfaces import LOOP_QOS, STATUS_QOS
+    from backlash_control.ros.interfaces import (LOOP_QOS, MOTOR_TORQUE_COMMAND, STATUS_QOS,
+                                                 scalar_message)
     rclpy.init()
     node = rclpy.create_node('reactions')
     ex = make_executor()
@@ -69,7 +70,7 @@ REACTIONS = textwrap.dedent('''
                              LOOP_QOS.to_rclpy())
     node.create_subscription(DiagnosticArray, '/diagnostics',
                              lambda m: diags.append(m.status[0]), STATUS_QOS.to_rclpy())
-    pub = node.create_publisher(Float64, 'motor_torque_command', LOOP_QOS.to_rclpy())
+    pub = node.create_publisher(JointState, 'motor_torque_command', LOOP_QOS.to_rclpy())
     start = node.create_client(Trigger, '/plant/start')
     reset = node.create_client(Trigger, '/plant/reset_fault')
     def spin(seconds):
@@ -89,7 +90,7 @@ REACTIONS = textwrap.dedent('''
     def feed(value, seconds):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            pub.publish(Float64(data=value))
+            pub.publish(scalar_message(MOTOR_TORQUE_COMMAND, value, Time()))
             spin(0.002)
     out = {}
     feed(2.0, 0.3); out['normal'] = applied[-1]

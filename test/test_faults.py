@@ -176,6 +176,97 @@ def test_a_foreign_publisher_is_refused_with_one_line(spawn):
     assert 'Traceback' not in res.stderr
 
 
+def test_pairing_is_by_sample_whatever_arrives():
+    """Item 12: pairs by stamp; strangers, duplicates and late messages are reported, and the
+    pairing of every later step is untouched."""
+    from backlash_control.ros.block_node import Pairing
+    done, said = [], []
+    p = Pairing(('reference', 'estimate'), lambda k, **v: done.append((k, v['reference'],
+                                                                       v['estimate'])), said.append)
+    p.put('estimate', 0, 'e0')
+    p.put('reference', 0, 'r0')
+    p.put('reference', 5, 'stranger')          # a sample that never comes
+    p.put('reference', 10, 'r10')
+    p.put('reference', 10, 'r10 again')        # a duplicate: the first counts
+    p.put('estimate', 10, 'e10')
+    p.put('estimate', 0, 'late')               # after its step was done
+    p.put('reference', 20, 'r20')
+    p.put('estimate', 20, 'e20')
+    assert done == [(0, 'r0', 'e0'), (10, 'r10', 'e10'), (20, 'r20', 'e20')]
+    assert p.mismatches == 3 and len(said) == 3
+    assert 'a second reference' in said[0] and 'never got estimate' in said[1]
+    assert 'after that step was done' in said[2]
+    assert p.pending() == {'reference': 0, 'estimate': 0}
+
+
+def test_scalar_signals_read_new_and_old_messages_and_name_a_bad_one():
+    from types import SimpleNamespace as NS
+    from backlash_control.ros.interfaces import TORQUE_REFERENCE, scalar_value
+    assert scalar_value(TORQUE_REFERENCE, NS(name=['motor'], effort=[1.5], velocity=[])) == 1.5
+    assert scalar_value(TORQUE_REFERENCE, NS(data=2.5)) == 2.5      # a bag of Float64 scalars
+    for bad in (NS(name=['gear'], effort=[1.0]), NS(name=['motor'], effort=[]),
+                NS(name=['motor', 'gear'], effort=[1.0, 2.0])):
+        with pytest.raises(ValueError, match="torque_reference: expected joint \\['motor'\\]"):
+            scalar_value(TORQUE_REFERENCE, bad)
+
+
+FEED_COMPENSATOR = textwrap.dedent('''
+    import json, sys, time
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from backlash_control.ros.block_node import make_executor, ros_time
+    from backlash_control.ros.interfaces import (GEAR_TORQUE_ESTIMATE, LOOP_QOS,
+        MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE, scalar_message, scalar_value, stamp_ns)
+    rclpy.init()
+    node = rclpy.create_node('feed_compensator')
+    ref = node.create_publisher(JointState, TORQUE_REFERENCE.topic, LOOP_QOS.to_rclpy())
+    est = node.create_publisher(JointState, GEAR_TORQUE_ESTIMATE.topic, LOOP_QOS.to_rclpy())
+    got = []
+    node.create_subscription(JointState, MOTOR_TORQUE_COMMAND.topic, lambda m: got.append(
+        (stamp_ns(m), scalar_value(MOTOR_TORQUE_COMMAND, m))), LOOP_QOS.to_rclpy())
+    ex = make_executor()
+    ex.add_node(node)
+    def spin(s):
+        end = time.monotonic() + s
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.01)
+    while ref.get_subscription_count() < 1 or est.get_subscription_count() < 1:
+        spin(0.05)
+    spin(0.5)
+    for k in range(10):
+        ref.publish(scalar_message(TORQUE_REFERENCE, 1.0 + k, ros_time(k * 1000)))
+        if k == 3:      # a stranger: a torque reference of a sample nobody estimated
+            ref.publish(scalar_message(TORQUE_REFERENCE, 99.0, ros_time(3500)))
+        est.publish(scalar_message(GEAR_TORQUE_ESTIMATE, 0.1 * k, ros_time(k * 1000)))
+        spin(0.02)
+    end = time.monotonic() + 30
+    while len(got) < 10 and time.monotonic() < end:
+        spin(0.05)
+    spin(0.3)
+    print(json.dumps(got), flush=True)
+''')
+
+
+def test_an_unpaired_torque_reference_shifts_nothing(spawn, config, tmp_path):
+    """Item 12 over DDS: the compensator pairs by stamp, says so once, and every command is the
+    compensation of its own sample's pair."""
+    import json
+    from backlash_control.params import COMPENSATOR
+    from backlash_control.params.wiring import build_compensator
+    kpf = tmp_path / 'kpf.yaml'
+    kpf.write_text('gear_torque_compensator:\n  ros__parameters:\n    Kpf: 0.8\n')
+    node = spawn.popen([bin_path('gear_torque_compensator'), '--ros-args', '--params-file',
+                        str(CONFIG), '--params-file', str(kpf)])
+    res = spawn.run([sys.executable, '-c', FEED_COMPENSATOR], timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    got = [tuple(x) for x in json.loads(res.stdout.strip().splitlines()[-1])]
+    comp = build_compensator({**config.node(COMPENSATOR), 'Kpf': 0.8})
+    assert got == [(k * 1000, comp.update(1.0 + k, 0.1 * k)) for k in range(10)]
+    node.send_signal(signal.SIGINT)
+    err = node.communicate(timeout=30)[1]
+    assert 'unpaired input: reference for the sample at 0.000003500 s never got estimate' in err, err
+
+
 # ------------------------------------------------------------------ hostile values
 def test_a_huge_finite_input_is_rejected_and_leaves_every_block_finite(config):
     from backlash_control.errors import InputError

@@ -247,7 +247,7 @@ def test_design_on_the_identified_file_finds_the_true_Kpf(identified):
 
 
 def test_identify_applies_the_design_to_running_nodes(identified, spawn):
-    for exe in ('speed_controller', 'gear_torque_compensator'):
+    for exe in ('gear_torque_observer', 'speed_controller', 'gear_torque_compensator'):
         spawn.popen([bin_path(exe), '--ros-args', '--params-file', str(identified['true_file'])])
     res = spawn.run([EXE, 'identify', str(identified['folder'] / 'chirp'),
                      str(identified['folder'] / 'reversal'), '--apply', '--timeout', '30'],

@@ -11,7 +11,7 @@ from backlash_control.core.pid import PidGains
 from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER
 from backlash_control.params.wiring import build_controller, check_loop_change, retune_controller
 
-from conftest import CONFIG, ROOT, assert_same_metrics, bin_path
+from conftest import CONFIG, ROOT, assert_same_metrics, bin_path, topic_values
 
 EXE = bin_path('backlash-testbench')
 REFERENCE = ROOT / 'bags' / 'reference' / 'fig16'
@@ -54,8 +54,8 @@ def retuned(tmp_path_factory):
 def test_change_takes_effect_exactly_at_its_step(retuned):
     bag, out, _ = retuned
     changed, unchanged = read_bag(bag), read_bag(REFERENCE)
-    cmd_a = [m.data for m in changed.topics['motor_torque_command']]
-    cmd_b = [m.data for m in unchanged.topics['motor_torque_command']]
+    cmd_a = topic_values(changed, 'motor_torque_command')
+    cmd_b = topic_values(unchanged, 'motor_torque_command')
     assert len(cmd_a) == len(cmd_b) == 3000
     assert _first_difference(cmd_a, cmd_b) == 2000          # Tm[2000] already uses Kpf = 0.5
     vel_a = [tuple(m.velocity) for m in changed.topics['joint_states']]
@@ -100,7 +100,7 @@ def test_rejected_changes_leave_the_run_untouched(retuned, spawn, tmp_path):
                 for m in run.topics['joint_states']]
     assert js(a) == js(b)
     for topic in ('gear_torque_estimate', 'torque_reference', 'motor_torque_command'):
-        assert [m.data for m in a.topics[topic]] == [m.data for m in b.topics[topic]], topic
+        assert topic_values(a, topic) == topic_values(b, topic), topic
 
 
 def test_change_is_in_the_bag_and_the_report(retuned, tmp_path):

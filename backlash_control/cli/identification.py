@@ -170,9 +170,11 @@ def _apply_design(design: dict, timeout: float) -> int:
     """Push the identified design to the running speed controller and compensator."""
     from ..tools.param_client import ParamClient
     from ..tools.session import tool_session
-    settings = ((CONTROLLER, 'Kp', design['Kp']), (CONTROLLER, 'Ki', design['Ki']),
-                (CONTROLLER, 'Kd', design['Kd']), (CONTROLLER, 'gains_from_design', False),
-                (COMPENSATOR, 'Kpf', design['Kpf_opt']))
+    # Kpf* first: each change must leave the sampled loop stable on its own, and the running
+    # gains with Kpf* are, where the new gains with a running Kpf = 0 need not be.
+    settings = ((COMPENSATOR, 'Kpf', design['Kpf_opt']),
+                (CONTROLLER, 'Kp', design['Kp']), (CONTROLLER, 'Ki', design['Ki']),
+                (CONTROLLER, 'Kd', design['Kd']), (CONTROLLER, 'gains_from_design', False))
     failed = 0
     with tool_session('testbench_identify') as (node, executor):
         clients = {}

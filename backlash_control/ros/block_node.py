@@ -25,7 +25,7 @@ from rclpy.parameter import Parameter
 
 from ..errors import BacklashControlError, ConfigError
 from ..params.specs import NODE_SPECS, ParamSpec, did_you_mean, validate_node
-from .interfaces import Interface, QosSpec, message_class
+from .interfaces import Interface, QosSpec, message_class, scalar_value, stamp_ns
 from .loop_view import LoopView, plain
 
 _ROS_TYPES = {
@@ -144,6 +144,22 @@ class BlockNode(Node):
         self.loop.check(params)
         self._pending = params
 
+    def pair_scalar(self, iface: Interface, name: str) -> None:
+        """Subscribe to the scalar topic ``iface``; each value goes to ``self.pairing`` as
+        ``name`` under its sample's stamp (a malformed message is reported and dropped)."""
+        def callback(msg) -> None:
+            try:
+                value = scalar_value(iface, msg)
+            except ValueError as exc:
+                self.get_logger().error(f'malformed message dropped: {exc}')
+                return
+            self.pairing.put(name, stamp_ns(msg), value)
+        subscription(self, iface, callback)
+
+    def report_mismatch(self, text: str) -> None:
+        """A message that could not be paired with its sample (at most one line a second)."""
+        self.get_logger().warning(f'unpaired input: {text}', throttle_duration_sec=1.0)
+
     def apply_pending(self, block: Any) -> None:
         """Call at the start of a step: the latest accepted change takes effect now."""
         if self._pending is not None:
@@ -165,23 +181,59 @@ def subscription(node: Node, iface: Interface, callback: Callable, raw: bool = F
 
 
 class Pairing:
-    """FIFO pairing of messages from several topics that belong to the same step.
+    """Pairs the messages of several topics that belong to the same sample, by the sample's stamp.
 
-    In lockstep exactly one message per topic and step is in flight, and each topic is reliable and
-    in order, so the i-th message of every topic belongs to step i.
+    A step completes when every topic has delivered its message for that stamp, and steps
+    complete in stamp order. Nothing can shift the pairing: a message for a stamp at or before the
+    last completed step (a duplicate, a stranger), a second message for a pending stamp, and
+    messages whose partner never came when a later step completes, are reported to
+    ``on_mismatch`` and dropped.
     """
 
-    def __init__(self, names: Iterable[str], on_complete: Callable[..., None]):
-        self._queues = {n: deque() for n in names}
+    def __init__(self, names: Iterable[str], on_complete: Callable[..., None],
+                 on_mismatch: Callable[[str], None]):
+        self._names = tuple(names)
+        self._pending: dict[int, dict[str, Any]] = {}
+        self._last: int | None = None
         self._on_complete = on_complete
+        self._on_mismatch = on_mismatch
+        self.mismatches = 0
 
-    def put(self, name: str, value: Any) -> None:
-        self._queues[name].append(value)
-        if all(self._queues.values()):
-            self._on_complete(**{n: q.popleft() for n, q in self._queues.items()})
+    def _drop(self, text: str) -> None:
+        self.mismatches += 1
+        self._on_mismatch(text)
+
+    def put(self, name: str, stamp: int, value: Any) -> None:
+        """``value`` of topic ``name`` for the sample stamped ``stamp`` (ns)."""
+        if self._last is not None and stamp <= self._last:
+            self._drop(f'{name} for the sample at {stamp * 1e-9:.9f} s came after that step '
+                       'was done: dropped')
+            return
+        slot = self._pending.setdefault(stamp, {})
+        if name in slot:
+            self._drop(f'a second {name} for the sample at {stamp * 1e-9:.9f} s: dropped '
+                       '(the first is used)')
+            return
+        slot[name] = value
+        if len(slot) < len(self._names):
+            return
+        del self._pending[stamp]
+        for old in sorted(k for k in self._pending if k < stamp):
+            left = self._pending.pop(old)
+            self._drop(f'{", ".join(left)} for the sample at {old * 1e-9:.9f} s never got '
+                       f'{", ".join(n for n in self._names if n not in left)}: dropped')
+        self._last = stamp
+        self._on_complete(stamp, **slot)
 
     def pending(self) -> dict[str, int]:
-        return {n: len(q) for n, q in self._queues.items()}
+        """Messages waiting for their partners, per topic."""
+        return {n: sum(n in slot for slot in self._pending.values()) for n in self._names}
+
+
+def ros_time(stamp: int):
+    """builtin_interfaces/Time of ``stamp`` ns (the sample stamp a block's output carries on)."""
+    from builtin_interfaces.msg import Time
+    return Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
 
 
 def make_executor(context=None):

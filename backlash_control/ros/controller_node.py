@@ -1,4 +1,5 @@
-"""Node ``speed_controller``: ``joint_states`` + ``speed_reference`` -> ``torque_reference`` (Tm*).
+"""Node ``speed_controller``: ``joint_states`` + ``speed_reference`` -> ``torque_reference`` (Tm*),
+paired and stamped by sample.
 
 A thin adapter around :class:`~backlash_control.core.pid.TwoDofPid`. Gains come from the
 parameters, or from the CDM design of the model (and eq. 19) when ``gains_from_design`` is true.
@@ -9,13 +10,12 @@ from __future__ import annotations
 
 import sys
 
-from std_msgs.msg import Float64
-
 from ..errors import InputError
 from ..params.specs import CONTROLLER
 from ..params.wiring import build_controller, retune_controller
-from .block_node import BlockNode, Pairing, node_main, publisher, subscription
-from .interfaces import JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE
+from .block_node import BlockNode, Pairing, node_main, publisher, ros_time, subscription
+from .interfaces import (JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE, scalar_message,
+                         stamp_ns)
 
 
 class SpeedControllerNode(BlockNode):
@@ -26,12 +26,12 @@ class SpeedControllerNode(BlockNode):
         self.get_logger().info(
             f'gains ({design.source}): Kp={g.Kp:.6g} Ki={g.Ki:.6g} Kd={g.Kd:.6g} '
             f'b={g.setpoint_weight:g}' + ('; Kd adjusted by eq. (19)' if design.Kd_adjusted else ''))
-        self.pairing = Pairing(('state', 'reference'), self.on_step)
+        self.pairing = Pairing(('state', 'reference'), self.on_step, self.report_mismatch)
         self.pub = publisher(self, TORQUE_REFERENCE)
-        subscription(self, JOINT_STATES, lambda m: self.pairing.put('state', m))
-        subscription(self, SPEED_REFERENCE, lambda m: self.pairing.put('reference', m.data))
+        subscription(self, JOINT_STATES, lambda m: self.pairing.put('state', stamp_ns(m), m))
+        self.pair_scalar(SPEED_REFERENCE, 'reference')
 
-    def on_step(self, state, reference: float) -> None:
+    def on_step(self, stamp: int, state, reference: float) -> None:
         self.apply_pending(self.pid)
         try:
             i = list(state.name).index('motor')
@@ -39,7 +39,7 @@ class SpeedControllerNode(BlockNode):
         except (ValueError, IndexError, InputError) as exc:
             self.get_logger().error(f'malformed input, step skipped: {exc}')
             return
-        self.pub.publish(Float64(data=out))
+        self.pub.publish(scalar_message(TORQUE_REFERENCE, out, ros_time(stamp)))
 
 
 def main(args=None):

@@ -84,15 +84,29 @@ ROSOUT_QOS = QosSpec(reliable=True, transient_local=True, depth=1000)
 
 
 @dataclass(frozen=True)
+class Scalar:
+    """How a loop signal that is one number travels: a JointState naming one ``joint``, the value
+    the only entry of its ``field`` (``velocity`` rad/s or ``effort`` N*m), the header stamped with
+    the sample it belongs to, so that a block pairs its inputs by sample, not by arrival."""
+
+    joint: str
+    field: str
+
+
+@dataclass(frozen=True)
 class Interface:
     """One topic: name, message type, QoS, the node that publishes it and the nodes that
-    subscribe (besides the launcher's recorder). ``publisher`` None: every node (ROS's own)."""
+    subscribe (besides the launcher's recorder). ``publisher`` None: every node (ROS's own).
+    ``scalar``: the topic carries one number of a sample (see :class:`Scalar`); ``legacy_types``:
+    what older recordings of it hold (bags before the loop was stamped: std_msgs/Float64)."""
 
     topic: str
     type: str
     qos: QosSpec
     publisher: str | None
     subscribers: tuple[str, ...] = ()
+    scalar: Scalar | None = None
+    legacy_types: tuple[str, ...] = ()
 
     @property
     def key(self) -> str:
@@ -101,13 +115,21 @@ class Interface:
 
 
 JOINT_STATES = Interface('joint_states', JOINT_STATE, LOOP_QOS, PLANT, (OBSERVER, CONTROLLER))
-SPEED_REFERENCE = Interface('speed_reference', FLOAT64, LOOP_QOS, PLANT, (CONTROLLER,))
+#: w* (rad/s): the velocity of joint ``motor`` the controller is asked for at this sample.
+SPEED_REFERENCE = Interface('speed_reference', JOINT_STATE, LOOP_QOS, PLANT, (CONTROLLER,),
+                            Scalar('motor', 'velocity'), (FLOAT64,))
+#: The load disturbance (N*m), for the record only: nobody pairs it, a plain number serves.
 LOAD_TORQUE = Interface('load_torque', FLOAT64, LOOP_QOS, PLANT)
-GEAR_TORQUE_ESTIMATE = Interface('gear_torque_estimate', FLOAT64, LOOP_QOS, OBSERVER,
-                                 (COMPENSATOR,))
-TORQUE_REFERENCE = Interface('torque_reference', FLOAT64, LOOP_QOS, CONTROLLER, (COMPENSATOR,))
-MOTOR_TORQUE_COMMAND = Interface('motor_torque_command', FLOAT64, LOOP_QOS, COMPENSATOR,
-                                 (PLANT,))
+#: T_hat_g (N*m) of joint ``gear``, stamped with the joint_states sample it was estimated from.
+GEAR_TORQUE_ESTIMATE = Interface('gear_torque_estimate', JOINT_STATE, LOOP_QOS, OBSERVER,
+                                 (COMPENSATOR,), Scalar('gear', 'effort'), (FLOAT64,))
+#: Tm* (N*m) of joint ``motor``, stamped with its sample.
+TORQUE_REFERENCE = Interface('torque_reference', JOINT_STATE, LOOP_QOS, CONTROLLER,
+                             (COMPENSATOR,), Scalar('motor', 'effort'), (FLOAT64,))
+#: Tm (N*m) of joint ``motor``, stamped with the sample it was computed from (a drive applies it
+#: after that sample).
+MOTOR_TORQUE_COMMAND = Interface('motor_torque_command', JOINT_STATE, LOOP_QOS, COMPENSATOR,
+                                 (PLANT,), Scalar('motor', 'effort'), (FLOAT64,))
 #: The loop: in lockstep, exactly one message per topic and step, the i-th belonging to step i.
 LOOP = (JOINT_STATES, SPEED_REFERENCE, LOAD_TORQUE, GEAR_TORQUE_ESTIMATE, TORQUE_REFERENCE,
         MOTOR_TORQUE_COMMAND)
@@ -163,3 +185,38 @@ def message_class(type_name: str) -> type:
         return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
     except (ImportError, AttributeError):
         raise LookupError(f'message type {type_name} is not installed here') from None
+
+
+def stamp_ns(msg: Any) -> int:
+    """A stamped message's header stamp in integer nanoseconds (a sample's identity)."""
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def scalar_value(iface: Interface, msg: Any) -> float:
+    """The number ``msg`` of topic ``iface`` carries (rclpy's and rosbags' messages alike).
+
+    Raises ``ValueError`` naming the topic for a message that does not carry exactly one value of
+    the expected joint. A std_msgs/Float64 (a recording older than stamped loop signals) gives
+    its ``data``.
+    """
+    if iface.scalar is None or hasattr(msg, 'data'):
+        return float(msg.data)
+    names = list(msg.name)
+    values = list(getattr(msg, iface.scalar.field))
+    if names != [iface.scalar.joint] or len(values) != 1:
+        raise ValueError(f'{iface.topic}: expected joint [{iface.scalar.joint!r}] with one '
+                         f'{iface.scalar.field} value, got names {names} and {len(values)} values')
+    return float(values[0])
+
+
+def scalar_message(iface: Interface, value: float, stamp: Any) -> Any:
+    """The message carrying ``value`` on ``iface``, stamped ``stamp`` (a builtin_interfaces Time
+    of rclpy)."""
+    msg = message_class(iface.type)()
+    if iface.scalar is None:
+        msg.data = float(value)
+        return msg
+    msg.header.stamp = stamp
+    msg.name = [iface.scalar.joint]
+    setattr(msg, iface.scalar.field, [float(value)])
+    return msg

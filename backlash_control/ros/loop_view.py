@@ -23,6 +23,8 @@ from .interfaces import PARAMETER_EVENTS, message_class
 
 #: The nodes whose parameters the sampled loop check reads.
 LOOP_NODES = (OBSERVER, CONTROLLER, COMPENSATOR)
+#: How a refusal for want of the peers' parameters begins (a caller may retry: it passes).
+UNCHECKED = 'the sampled-loop check needs the current parameters of'
 #: How often (s, wall clock) a view asks a peer that has not answered yet.
 POLL_S = 0.05
 
@@ -100,8 +102,8 @@ class LoopView:
         """Peer name -> its validated parameters; :class:`ConfigError` while one is unknown."""
         missing = [p for p in self.peers if p not in self._fetched]
         if missing:
-            raise ConfigError(f'the sampled-loop check needs the current parameters of '
-                              f'{" and ".join(missing)}, which have not answered yet')
+            raise ConfigError(f'{UNCHECKED} {" and ".join(missing)}, which have not answered '
+                              'yet')
         return {p: validate_node(p, self._fetched[p], source=f'{p} (live)') for p in self.peers}
 
     def check(self, params: dict[str, Any]) -> None:

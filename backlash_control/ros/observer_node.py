@@ -1,4 +1,5 @@
-"""Node ``gear_torque_observer``: ``joint_states`` -> ``gear_torque_estimate`` (std_msgs/Float64).
+"""Node ``gear_torque_observer``: ``joint_states`` -> ``gear_torque_estimate``, stamped with the
+sample it was estimated from.
 
 A thin adapter around :class:`~backlash_control.core.observer.GearTorqueObserver`: wm is the
 velocity of joint ``motor``; the applied torque of the last period is that joint's effort.
@@ -8,13 +9,11 @@ from __future__ import annotations
 
 import sys
 
-from std_msgs.msg import Float64
-
 from ..errors import InputError
 from ..params.specs import OBSERVER
 from ..params.wiring import build_observer, retune_observer
 from .block_node import BlockNode, node_main, publisher, subscription
-from .interfaces import GEAR_TORQUE_ESTIMATE, JOINT_STATES
+from .interfaces import GEAR_TORQUE_ESTIMATE, JOINT_STATES, scalar_message
 
 
 class GearTorqueObserverNode(BlockNode):
@@ -32,7 +31,7 @@ class GearTorqueObserverNode(BlockNode):
         except (ValueError, IndexError, InputError) as exc:
             self.get_logger().error(f'malformed joint_states, step skipped: {exc}')
             return
-        self.pub.publish(Float64(data=estimate))
+        self.pub.publish(scalar_message(GEAR_TORQUE_ESTIMATE, estimate, msg.header.stamp))
 
 
 def main(args=None):

@@ -44,6 +44,8 @@ CHECKPOINT_S = 0.5
 
 #: What a bag needs to be turned into a run: the loop's topics, topic -> message type.
 REQUIRED_TOPICS = {i.key: i.type for i in LOOP}
+#: What each loop topic may hold: its type, or what older recordings used for it.
+ACCEPTED_TYPES = {i.key: (i.type, *i.legacy_types) for i in LOOP}
 
 
 class BagError(BacklashControlError):
@@ -295,7 +297,7 @@ def check_run_topics(run: RecordedRun) -> None:
         if topic not in run.types:
             raise BagError(f'{run.path}: topic /{topic} ({msgtype}) is missing; this is not a '
                            'backlash_control run')
-        if run.types[topic] != msgtype:
+        if run.types[topic] not in ACCEPTED_TYPES[topic]:
             raise BagError(f'{run.path}: topic /{topic} has type {run.types[topic]}, '
                            f'expected {msgtype}')
 

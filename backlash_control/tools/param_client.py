@@ -17,6 +17,9 @@ from ..params.files import load_yaml
 from .bag import parameter_value
 
 SERVICE_TIMEOUT_S = 10.0
+#: A loop node that has just started may not have heard from its peers yet and refuses changes it
+#: cannot check; a set retries that refusal for this long (s) before it reports it.
+UNCHECKED_RETRY_S = 5.0
 
 
 class ParamToolError(BacklashControlError):
@@ -120,9 +123,19 @@ class ParamClient:
         except ValueError as exc:
             return SetResult(self.remote, name, False, f'{text!r} is not a value for {name}: '
                              f'{exc}', None, None)
+        from ..ros.loop_view import UNCHECKED
         old = self.get(name)
         ptype = Parameter.Type(desc.type)
-        res = self._wait(self.client.set_parameters([Parameter(name, ptype, value)]),
-                         'set_parameters').results[0]
+        deadline = time.monotonic() + UNCHECKED_RETRY_S
+        while True:
+            res = self._wait(self.client.set_parameters([Parameter(name, ptype, value)]),
+                             'set_parameters').results[0]
+            if res.successful or not res.reason.startswith(UNCHECKED) \
+                    or time.monotonic() > deadline:
+                break
+            end = time.monotonic() + 0.1
+            while time.monotonic() < end:
+                self.executor.spin_once(timeout_sec=0.02)
+                self._check()
         new = self.get(name)
         return SetResult(self.remote, name, bool(res.successful), res.reason, old, new)

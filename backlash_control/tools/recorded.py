@@ -9,7 +9,8 @@ import numpy as np
 
 from ..core.loop import COLUMNS, Trajectory
 from ..params import PLANT, load_config
-from ..ros.interfaces import JOINT_NAMES, JOINT_STATES, LOAD_TORQUE, LOOP, SPEED_REFERENCE
+from ..ros.interfaces import (JOINT_NAMES, JOINT_STATES, LOAD_TORQUE, LOOP, SPEED_REFERENCE,
+                              scalar_value)
 from .bag import REQUIRED_TOPICS, BagError, check_run_topics, read_bag
 
 
@@ -19,8 +20,9 @@ def trajectory_from_topics(topics: Mapping[str, list], period: float,
 
     ``topics`` maps the loop's topic names to message lists; messages only need the fields of
     sensor_msgs/JointState (``name``, ``position``, ``velocity``, ``effort``) and std_msgs/Float64
-    (``data``), so rclpy messages and messages read back from a bag serve alike. Only whole steps
-    (every topic present) are kept.
+    (``data``), so rclpy messages and messages read back from a bag serve alike; a scalar signal
+    recorded as Float64 (bags before the loop was stamped) reads as well. Only whole steps (every
+    topic present) are kept.
 
     On the wall clock (``lockstep=False``) the controllers' messages do not belong to a step, so
     the command column is the torque the bridge applied over each period (the next sample's
@@ -29,6 +31,7 @@ def trajectory_from_topics(topics: Mapping[str, list], period: float,
     js = topics[JOINT_STATES.key]
     names = tuple(i.key for i in LOOP if i is not JOINT_STATES) if lockstep else (
         SPEED_REFERENCE.key, LOAD_TORQUE.key)
+    by_key = {i.key: i for i in LOOP}
     floats = {c: topics[c] for c in names}
     n = min([len(js)] + [len(v) for v in floats.values()])
     if n == 0:
@@ -49,7 +52,7 @@ def trajectory_from_topics(topics: Mapping[str, list], period: float,
             'applied_torque_prev': eff[:, im], 'gear_torque': eff[:, ig],
             'shaft_torque': eff[:, il]}
     for c, msgs in floats.items():
-        cols[c] = np.array([m.data for m in msgs[:n]], dtype=float)
+        cols[c] = np.array([scalar_value(by_key[c], m) for m in msgs[:n]], dtype=float)
     if not lockstep:
         applied = np.append(eff[1:, im], np.nan)
         cols['motor_torque_command'] = applied

@@ -7,32 +7,37 @@ rosbag2_bagfile_information:
       \    J_motor: 0.0025\n      J_gear: 0.001516\n      J_load: 0.002921\n     \
       \ K_shaft: 39.21\n      c_shaft: 0.0\n      K_gear: 2000.0\n      c_gear: 0.0515\n\
       \      B_motor: 0.0\n      B_load: 0.0\n      backlash: 0.017453292519943295\n\
-      \      torque_limit: 10.0\n    backend: sim\n    speed_limit: 1000.0\n    watchdog_periods:
-      10\n    rt_priority: 0\n    can:\n      interface: virtual\n      channel: backlash_vcan\n\
+      \      torque_limit: 10.0\n    input_bound:\n      speed: 10000.0\n      torque:
+      10000.0\n    backend: sim\n    speed_limit: 1000.0\n    watchdog_periods: 10\n\
+      \    rt_priority: 0\n    can:\n      interface: virtual\n      channel: backlash_vcan\n\
       \      bitrate: 1000000\n      node_id: 1\n      eds_file: ''\n      lockstep:
       false\n      emulate_drive: true\n    substeps: 10\n    rigid_gear: true\n \
       \   scenario:\n      speed_reference: 20.0\n      reference_time: 0.0\n    \
       \  disturbance_torque: 1.0\n      disturbance_time: 0.15\n      duration: 0.3\n\
-      \    hold_steps: []\ngear_torque_observer:\n  ros__parameters:\n    control_period:
-      0.0001\n    model:\n      J_motor: 0.0025\n      J_gear: 0.001516\n      J_load:
-      0.002921\n      K_shaft: 39.21\n      c_shaft: 0.0\n      K_gear: 2000.0\n \
-      \     c_gear: 0.0515\n      B_motor: 0.0\n      B_load: 0.0\n      backlash:
-      0.017453292519943295\n      torque_limit: 10.0\n    bandwidth: 8000.0\n    discretization:
-      zoh\nspeed_controller:\n  ros__parameters:\n    control_period: 0.0001\n   \
-      \ model:\n      J_motor: 0.0025\n      J_gear: 0.001516\n      J_load: 0.002921\n\
-      \      K_shaft: 39.21\n      c_shaft: 0.0\n      K_gear: 2000.0\n      c_gear:
-      0.0515\n      B_motor: 0.0\n      B_load: 0.0\n      backlash: 0.017453292519943295\n\
-      \      torque_limit: 10.0\n    gains_from_design: true\n    gamma:\n    - 2.5\n\
-      \    - 2.0\n    - 2.0\n    adjust_Kd: false\n    Kd_margin: 0.2\n    Kp: 0.0\n\
-      \    Ki: 0.0\n    Kd: 0.0\n    setpoint_weight: 0.3\n    derivative_filter:
+      \      excitation:\n        kind: none\n        start: 0.0\n        torque_amplitude:
+      0.0\n        frequency_low: 1.0\n        frequency_high: 500.0\n        speed_amplitude:
+      0.0\n        reversal_period: 1.0\n    hold_steps: []\ngear_torque_observer:\n\
+      \  ros__parameters:\n    control_period: 0.0001\n    model:\n      J_motor:
+      0.0025\n      J_gear: 0.001516\n      J_load: 0.002921\n      K_shaft: 39.21\n\
+      \      c_shaft: 0.0\n      K_gear: 2000.0\n      c_gear: 0.0515\n      B_motor:
+      0.0\n      B_load: 0.0\n      backlash: 0.017453292519943295\n      torque_limit:
+      10.0\n    input_bound:\n      speed: 10000.0\n      torque: 10000.0\n    bandwidth:
+      8000.0\n    discretization: zoh\nspeed_controller:\n  ros__parameters:\n   \
+      \ control_period: 0.0001\n    model:\n      J_motor: 0.0025\n      J_gear: 0.001516\n\
+      \      J_load: 0.002921\n      K_shaft: 39.21\n      c_shaft: 0.0\n      K_gear:
+      2000.0\n      c_gear: 0.0515\n      B_motor: 0.0\n      B_load: 0.0\n      backlash:
+      0.017453292519943295\n      torque_limit: 10.0\n    input_bound:\n      speed:
+      10000.0\n      torque: 10000.0\n    gains_from_design: true\n    gamma:\n  \
+      \  - 2.5\n    - 2.0\n    - 2.0\n    adjust_Kd: false\n    Kd_margin: 0.2\n \
+      \   Kp: 0.0\n    Ki: 0.0\n    Kd: 0.0\n    setpoint_weight: 0.3\n    derivative_filter:
       0.0\n    torque_limit: 10.0\ngear_torque_compensator:\n  ros__parameters:\n\
       \    control_period: 0.0001\n    model:\n      J_motor: 0.0025\n      J_gear:
       0.001516\n      J_load: 0.002921\n      K_shaft: 39.21\n      c_shaft: 0.0\n\
       \      K_gear: 2000.0\n      c_gear: 0.0515\n      B_motor: 0.0\n      B_load:
-      0.0\n      backlash: 0.017453292519943295\n      torque_limit: 10.0\n    Kpf:
-      0.0\n"
+      0.0\n      backlash: 0.017453292519943295\n      torque_limit: 10.0\n    input_bound:\n\
+      \      speed: 10000.0\n      torque: 10000.0\n    Kpf: 0.0\n"
     backlash_control.run: '{"scenario": "fig13", "mode": "processes", "control_period":
-      0.0001, "started": "2026-12-13T11:00:49+0000", "backlash_control": "0.1.0"}'
+      0.0001, "started": "2026-12-14T00:17:16+0000", "backlash_control": "0.1.0"}'
   duration:
     nanoseconds: 299900000
   files:
@@ -93,9 +98,9 @@ rosbag2_bagfile_information:
           sec: 0
         reliability: reliable
       serialization_format: cdr
-      type: std_msgs/msg/Float64
+      type: sensor_msgs/msg/JointState
       type_description_hash: 
-        RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
   - message_count: 3000
     topic_metadata:
       name: /load_torque
@@ -139,9 +144,9 @@ rosbag2_bagfile_information:
           sec: 0
         reliability: reliable
       serialization_format: cdr
-      type: std_msgs/msg/Float64
+      type: sensor_msgs/msg/JointState
       type_description_hash: 
-        RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
   - message_count: 3000
     topic_metadata:
       name: /torque_reference
@@ -162,9 +167,9 @@ rosbag2_bagfile_information:
           sec: 0
         reliability: reliable
       serialization_format: cdr
-      type: std_msgs/msg/Float64
+      type: sensor_msgs/msg/JointState
       type_description_hash: 
-        RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
   - message_count: 3000
     topic_metadata:
       name: /motor_torque_command
@@ -185,9 +190,9 @@ rosbag2_bagfile_information:
           sec: 0
         reliability: reliable
       serialization_format: cdr
-      type: std_msgs/msg/Float64
+      type: sensor_msgs/msg/JointState
       type_description_hash: 
-        RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
   - message_count: 3000
     topic_metadata:
       name: /clock
