@@ -36,7 +36,7 @@ from backlash_control.core.model import PlantModel
 from backlash_control.core.timebase import period_ns
 from backlash_control.errors import InputError
 from backlash_control.params.specs import PLANT
-from backlash_control.params.wiring import build_plant
+from backlash_control.params.wiring import build_plant, is_lockstep
 from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
                                              subscription, validating_callback)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
@@ -90,7 +90,7 @@ class PlantNode(Node):
         super().__init__(PLANT, **kwargs)
         self.params = declare_and_validate(self, PLANT)
         p = self.params
-        self.lockstep = p['backend'] == 'sim' or (p['backend'] == 'cia402' and p['can.lockstep'])
+        self.lockstep = is_lockstep(p)
         self.signals = ScenarioSignals.from_params(p)
         self.period = p['control_period']
         self.period_ns = period_ns(self.period)

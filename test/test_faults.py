@@ -267,6 +267,27 @@ def test_an_unpaired_torque_reference_shifts_nothing(spawn, config, tmp_path):
     assert 'unpaired input: reference for the sample at 0.000003500 s never got estimate' in err, err
 
 
+def test_a_wall_clock_bridge_adds_its_command_delay_to_the_live_check(spawn, tmp_path):
+    """Item 10: Fig. 17's Kpf = 0.5 at 1 kHz is stable in lockstep (spectral radius 0.979) but not
+    with the bridge's one period of command delay (1.015): against a sim_realtime plant the
+    compensator refuses it and says why."""
+    rate = tmp_path / '1khz.yaml'
+    rate.write_text('/**:\n  ros__parameters:\n    control_period: 0.001\n'
+                    'plant:\n  ros__parameters:\n    backend: sim_realtime\n'
+                    'gear_torque_observer:\n  ros__parameters:\n    bandwidth: 1885.0\n')
+    for exe in ('plant_node', 'gear_torque_observer', 'speed_controller',
+                'gear_torque_compensator'):
+        spawn.popen([bin_path(exe), '--ros-args', '--params-file', str(CONFIG),
+                     '--params-file', str(rate)])
+    # once the plant's services are up for us they are for the compensator's view too (polled
+    # every 50 ms); the margin covers a loaded machine
+    res = spawn.run([EXE, 'param', 'get', 'plant', 'backend'], timeout=60)
+    assert res.returncode == 0 and 'sim_realtime' in res.stdout, res.stderr
+    time.sleep(2.0)
+    res = spawn.run([EXE, 'param', 'set', 'gear_torque_compensator', 'Kpf', '0.5'], timeout=60)
+    assert res.returncode == 1 and 'command delay 1' in res.stdout, res.stdout + res.stderr
+
+
 # ------------------------------------------------------------------ hostile values
 def test_a_huge_finite_input_is_rejected_and_leaves_every_block_finite(config):
     from backlash_control.errors import InputError

@@ -63,6 +63,17 @@ def retune_compensator(compensator: GearTorqueCompensator, p: Mapping[str, Any])
     compensator.set_Kpf(p['Kpf'])
 
 
+def is_lockstep(plant: Mapping[str, Any]) -> bool:
+    """Whether the plant waits for each command (``sim``, or CiA 402 with one SYNC per command)."""
+    return plant['backend'] == 'sim' or (plant['backend'] == 'cia402' and plant['can.lockstep'])
+
+
+def command_delay_periods(plant: Mapping[str, Any]) -> int:
+    """Periods from the sample a command is computed from to the period it is applied in: 0 in
+    lockstep, 1 on the wall clock (the bridge applies the latest command from its next period)."""
+    return 0 if is_lockstep(plant) else 1
+
+
 def sampled_loop(observer: Mapping[str, Any], controller: Mapping[str, Any],
                  compensator: Mapping[str, Any], command_delay_periods: int = 0) -> SampledLoop:
     """The sampled loop of three nodes' validated parameters (the controller's model and period)."""

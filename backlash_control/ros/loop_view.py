@@ -5,7 +5,9 @@ gains, Kpf), but each node owns only its own. A :class:`LoopView` fetches the tw
 once through their standard parameter services (asynchronously: a node never blocks its executor)
 and follows every later change on ``/parameter_events``, which rclpy publishes for each accepted
 set. Until both peers have answered, :meth:`LoopView.current` raises: a change that cannot be
-checked is refused, not waved through.
+checked is refused, not waved through. The plant, where there is one, says how late its commands
+are applied (a wall-clock bridge: one period); without an answer from a plant the loop is checked
+as the lockstep simulation runs it (no delay).
 """
 from __future__ import annotations
 
@@ -17,12 +19,14 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 
 from ..errors import ConfigError
-from ..params.specs import COMPENSATOR, CONTROLLER, NODE_SPECS, OBSERVER, validate_node
-from ..params.wiring import check_loop_change
+from ..params.specs import COMPENSATOR, CONTROLLER, NODE_SPECS, OBSERVER, PLANT, validate_node
+from ..params.wiring import check_loop_change, command_delay_periods
 from .interfaces import PARAMETER_EVENTS, message_class
 
 #: The nodes whose parameters the sampled loop check reads.
 LOOP_NODES = (OBSERVER, CONTROLLER, COMPENSATOR)
+#: What the loop check needs of the plant: how late its commands are applied.
+PLANT_NAMES = ('backend', 'can.lockstep')
 #: How a refusal for want of the peers' parameters begins (a caller may retry: it passes).
 UNCHECKED = 'the sampled-loop check needs the current parameters of'
 #: How often (s, wall clock) a view asks a peer that has not answered yet.
@@ -45,12 +49,15 @@ class LoopView:
         self._own_params = own_params      # the node's live dict: updated on every accepted set
         self.peers = tuple(n for n in LOOP_NODES if n != own)
         ns = node.get_namespace().rstrip('/')
-        self._by_fqn = {f'{ns}/{p}': p for p in self.peers}
-        self._clients = {p: AsyncParameterClient(node, f'{ns}/{p}') for p in self.peers}
+        self._asking = (*self.peers, PLANT)          # the plant only if there is one
+        self._by_fqn = {f'{ns}/{p}': p for p in self._asking}
+        self._clients = {p: AsyncParameterClient(node, f'{ns}/{p}') for p in self._asking}
         self._fetched: dict[str, dict[str, Any]] = {}
-        self._events: dict[str, dict[str, Any]] = {p: {} for p in self.peers}
+        self._events: dict[str, dict[str, Any]] = {p: {} for p in self._asking}
         self._asked: set[str] = set()
-        self._names = {p: {s.name for s in NODE_SPECS[p]} for p in self.peers}
+        self._warned = False
+        self._names = {p: [s.name for s in NODE_SPECS[p]] for p in self.peers}
+        self._names[PLANT] = list(PLANT_NAMES)
         node.create_subscription(message_class(PARAMETER_EVENTS.type), PARAMETER_EVENTS.topic,
                                  self._on_event, PARAMETER_EVENTS.qos.to_rclpy())
         self._timer = node.create_timer(POLL_S, self._poll)
@@ -59,10 +66,10 @@ class LoopView:
         for peer, client in self._clients.items():
             if peer not in self._asked and client.services_are_ready():
                 self._asked.add(peer)
-                names = [s.name for s in NODE_SPECS[peer]]
+                names = self._names[peer]
                 client.get_parameters(names).add_done_callback(
                     lambda future, peer=peer, names=names: self._on_fetched(peer, names, future))
-        if len(self._asked) == len(self.peers):
+        if len(self._asked) == len(self._asking):
             self._timer.cancel()
 
     def _on_fetched(self, peer: str, names: list[str], future) -> None:
@@ -75,10 +82,11 @@ class LoopView:
         # NOT_SET (None) leaves the spec's default; a change seen meanwhile is newer than the reply.
         self._fetched[peer] = {**{n: v for n, v in values.items() if v is not None},
                                **self._events[peer]}
-        if self.complete and self.own == CONTROLLER:      # one node says it, not three
+        if self.complete and self.own == CONTROLLER and not self._warned:  # one says it, not three
             try:
                 self.check(self._own_params)
             except ValueError as exc:
+                self._warned = True
                 self.node.get_logger().warning(f'the loop as started is unstable: {exc}')
 
     def _on_event(self, event) -> None:
@@ -106,7 +114,14 @@ class LoopView:
                               'yet')
         return {p: validate_node(p, self._fetched[p], source=f'{p} (live)') for p in self.peers}
 
+    def command_delay_periods(self) -> int:
+        """The plant's command delay (periods); 0 while no plant has answered."""
+        plant = self._fetched.get(PLANT)
+        if plant is None or any(n not in plant for n in PLANT_NAMES):
+            return 0
+        return command_delay_periods(plant)
+
     def check(self, params: dict[str, Any]) -> None:
         """Raise (a ``ValueError``) if ``params`` for this node would leave the sampled loop
         unstable with the peers as they are now."""
-        check_loop_change(self.own, params, self.current())
+        check_loop_change(self.own, params, self.current(), self.command_delay_periods())
