@@ -11,7 +11,11 @@
   <maintainer email="maintainers@users.noreply.example">backlash_control maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every module the package imports at run time, as a rosdep key for Jazzy (the test
+       test/test_package_xml.py checks that imports and keys agree, and rosdep resolves them). -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
@@ -24,9 +28,15 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-can</exec_depend>
-  <exec_depend>python3-canopen</exec_depend>
+  <exec_depend>canopen-pip</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- The mcap library (bag repair) has no key of its own; mcap-ros2-support depends on it. -->
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python-control-pip</test_depend>
+  <!-- import-linter and grimp (test/test_architecture.py) have no rosdep key: they come from
+       requirements-test.txt (pip); without them that test module is skipped and says why. -->
 
   <export>
     <build_type>ament_python</build_type>

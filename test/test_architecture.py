@@ -4,7 +4,11 @@ import ast
 import subprocess
 import sys
 
-import grimp
+import pytest
+
+# import-linter and grimp have no rosdep key (package.xml): a ROS install without
+# requirements-test.txt skips this module rather than fail it
+grimp = pytest.importorskip('grimp', reason='grimp and import-linter come from requirements-test.txt')
 
 from backlash_control.ros.interfaces import NODE_TABLE
 from conftest import ROOT, bin_path

@@ -1,0 +1,61 @@
+"""package.xml says what the code imports: every run-time import is an exec_depend and every test
+import a test_depend (as rosdep keys for Jazzy), and nothing is declared that nobody imports; and
+the real rosdep resolves every key against the rosdistro snapshot where it is available."""
+import ast
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from conftest import ROOT
+
+#: Python module -> rosdep key, where they differ (a ROS package's key is its name).
+ROSDEP_KEY = {
+    'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
+    'matplotlib': 'python3-matplotlib', 'tqdm': 'python3-tqdm', 'can': 'python3-can',
+    'canopen': 'canopen-pip', 'rosbags': 'python3-rosbags-pip',
+    'mcap': 'mcap-ros2-support',            # no key of its own; this package depends on it
+    'pytest': 'python3-pytest', 'control': 'python-control-pip',
+}
+#: Imported by tests, with no rosdep key: installed from requirements-test.txt.
+PIP_ONLY = {'grimp'}
+OURS = {'backlash_control', 'plant_node', 'conftest'}
+ROSDEP_CHECK = ROOT.parent / 'shared' / 'tools' / 'rosdep-check'
+
+
+def _imports(folders) -> set[str]:
+    """Top-level modules imported anywhere in ``folders`` (module level and inside functions,
+    and the modules of test scripts held in strings are not seen: those are rclpy's and ours)."""
+    found = set()
+    for folder in folders:
+        for path in (ROOT / folder).rglob('*.py'):
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                if isinstance(node, ast.Import):
+                    found |= {a.name.split('.')[0] for a in node.names}
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    found.add(node.module.split('.')[0])
+    return {m for m in found if m not in sys.stdlib_module_names and m not in OURS}
+
+
+def _declared(tag: str) -> set[str]:
+    root = ET.parse(ROOT / 'package.xml').getroot()
+    return {e.text.strip() for e in root.iter(tag)}
+
+
+def test_run_time_imports_are_exec_depends():
+    needed = {ROSDEP_KEY.get(m, m) for m in _imports(['backlash_control', 'plant_node'])}
+    assert needed == _declared('exec_depend')
+
+
+def test_test_imports_are_test_depends():
+    run_time = _imports(['backlash_control', 'plant_node'])
+    needed = {ROSDEP_KEY.get(m, m) for m in _imports(['test']) - run_time - PIP_ONLY}
+    assert needed == _declared('test_depend')
+
+
+@pytest.mark.skipif(not ROSDEP_CHECK.exists(), reason='no rosdep-check (../shared/tools) here')
+def test_rosdep_resolves_every_key():
+    res = subprocess.run([str(ROSDEP_CHECK), str(ROOT)], capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
