@@ -38,6 +38,8 @@ plant:
       lockstep: false               # true: one SYNC per command, no wall clock (deterministic)
     substeps: 10                    # RK4 substeps per control period (the mesh is stiff)
     rigid_gear: false               # true: two-inertia plant without backlash (Fig. 13)
+    command_delay_periods: 0        # lockstep: 1 = apply the command of sample k from k + 1, as a
+                                    # drive does (the twin of a wall-clock bench)
     scenario:
       speed_reference: 20.0         # rad/s, step height
       reference_time: 0.0           # s, step time

@@ -31,12 +31,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
-from backlash_control.core.loop import ScenarioSignals
+from backlash_control.core.loop import CommandDelay, ScenarioSignals
 from backlash_control.core.model import PlantModel
 from backlash_control.core.timebase import period_ns
 from backlash_control.errors import InputError
-from backlash_control.params.specs import PLANT
-from backlash_control.params.wiring import build_plant, is_lockstep
+from backlash_control.params.specs import PLANT, is_lockstep
+from backlash_control.params.wiring import build_plant
 from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
                                              subscription, validating_callback)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
@@ -91,6 +91,8 @@ class PlantNode(Node):
         self.params = declare_and_validate(self, PLANT)
         p = self.params
         self.lockstep = is_lockstep(p)
+        # the lockstep twin of a drive: the command of sample k applied from sample k + d
+        self.delay = CommandDelay(p['command_delay_periods'])
         self.signals = ScenarioSignals.from_params(p)
         self.period = p['control_period']
         self.period_ns = period_ns(self.period)
@@ -294,7 +296,7 @@ class PlantNode(Node):
                 throttle_duration_sec=1.0)
             return
         try:
-            self._apply(value)
+            self._apply(self.delay.push(value))
         except InputError as exc:
             self.get_logger().error(f'step {self.step}: {exc}')
             return

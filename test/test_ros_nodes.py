@@ -47,6 +47,17 @@ def test_processes_and_composed_equal_offline(spawn, offline, scenario):
     assert composed['metrics'] == procs['metrics']     # bit for bit
 
 
+@pytest.mark.parametrize('scenario', CASE_NAMES)
+def test_a_delayed_command_in_lockstep_equals_simulate(spawn, config, offline, scenario):
+    """The twin of a drive (issue 13): command_delay_periods = 1 in lockstep processes is
+    simulate with the same setting, to 1e-9, and differs from the undelayed run."""
+    cc = case_config(scenario, config).with_overrides({PLANT: {'command_delay_periods': 1}})
+    twin = run_metrics(simulate(cc), cc.node(PLANT))
+    procs = _run(spawn, '--scenario', scenario, '--set', 'plant.command_delay_periods=1')
+    assert_same_metrics(procs['metrics'], twin)
+    assert procs['metrics'] != offline[scenario]
+
+
 def test_sigint_to_one_node_ends_the_run_cleanly(spawn, tmp_path):
     long = tmp_path / 'long.yaml'
     long.write_text(CONFIG.read_text().replace('duration: 0.3 ', 'duration: 30.0 '))

@@ -94,3 +94,21 @@ def test_an_unstable_verdict_is_unstable_in_simulation(config):
     assert sampled_stability(loop_of(config, 'fig15', period=3e-5)).stable
     assert _gear_torque_ringing(config, 1e-4) > 1.0          # N*m, saturating limit cycle
     assert _gear_torque_ringing(config, 3e-5) < 1e-3
+
+
+def test_command_delay_applies_the_command_of_sample_k_from_k_plus_d(config):
+    from backlash_control.core.loop import CommandDelay
+    from backlash_control.errors import ConfigError
+    line = CommandDelay(2)
+    assert [line.push(c) for c in (1.0, 2.0, 3.0, 4.0)] == [0.0, 0.0, 1.0, 2.0]
+    assert CommandDelay(0).push(5.0) == 5.0
+    with pytest.raises(ValueError, match='whole number'):
+        CommandDelay(-1)
+    # a wall-clock bridge has its own delay: a second one on top is refused by name
+    with pytest.raises(ConfigError, match='command_delay_periods: 1: only a lockstep plant'):
+        config.with_overrides({PLANT: {'backend': 'sim_realtime', 'command_delay_periods': 1}})
+    # offline, the delayed run's applied torque is its command one period late
+    cc = case_config('fig17', config).with_overrides({PLANT: {'command_delay_periods': 1}})
+    t = simulate(cc)
+    assert np.array_equal(t['applied_torque_prev'][2:], np.clip(
+        t['motor_torque_command'][:-2], -10.0, 10.0))

@@ -45,8 +45,8 @@ def names(scenario: str) -> list[str]:
 def parents() -> dict[str, argparse.ArgumentParser]:
     """The option groups several commands share, written once.
 
-    ``params``: the parameter file; ``json``: one JSON object; ``nodes``: how the nodes run and
-    what a run may override (``--composed``, ``--set``, ``--no-record``).
+    ``params``: the parameter file; ``json``: one JSON object; ``nodes``: how the nodes run
+    (``--composed``, ``--no-record``); ``set``: what a run may override (``--set``).
     """
     params = argparse.ArgumentParser(add_help=False)
     params.add_argument('--params', metavar='FILE', help='ROS 2 parameter file '
@@ -57,8 +57,9 @@ def parents() -> dict[str, argparse.ArgumentParser]:
     nodes.add_argument('--composed', action='store_true',
                        help='the four nodes in this process and one executor (default: processes)')
     nodes.add_argument('--no-record', action='store_true', help='do not record bags')
-    nodes.add_argument('--set', action='append', default=[], metavar='NODE.NAME=VALUE',
-                       help='override a parameter of the file for this run, after the scenario\'s '
-                       'own settings (*.NAME: every node), e.g. plant.backend=sim_realtime; '
-                       'repeatable')
-    return {'params': params, 'json': json_, 'nodes': nodes}
+    set_ = argparse.ArgumentParser(add_help=False)
+    set_.add_argument('--set', action='append', default=[], metavar='NODE.NAME=VALUE',
+                      help='override a parameter of the file for this run, after the scenario\'s '
+                      'own settings (*.NAME: every node), e.g. plant.command_delay_periods=1; '
+                      'repeatable')
+    return {'params': params, 'json': json_, 'nodes': nodes, 'set': set_}

@@ -85,7 +85,7 @@ def cmd_simulate(args) -> int:
     config = load_config(args.params)
     runs, entries = {}, []
     for name in names(args.scenario):
-        runs[name], entry = run_case(name, config)
+        runs[name], entry = run_case(name, config, overrides=settings(args.set))
         entries.append(entry)
     if args.plot:
         _plot_runs(runs, config, args.plot)
@@ -152,7 +152,7 @@ def register(sub, parents) -> None:
     p.add_argument('--plot', metavar='FILE', help='draw Figs. 7-10 into FILE (PNG)')
     p.set_defaults(func=cmd_design)
 
-    p = sub.add_parser('simulate', parents=common,
+    p = sub.add_parser('simulate', parents=common + [parents['set']],
                        help='run experiments offline and print their metrics')
     p.add_argument('--scenario', default='all', choices=list(CASE_NAMES) + ['all'],
                    help='fig13 .. fig17, or all (default)')
@@ -175,7 +175,7 @@ def register(sub, parents) -> None:
                    'periods and mesh damping')
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser('run', parents=common + [parents['nodes']],
+    p = sub.add_parser('run', parents=common + [parents['nodes'], parents['set']],
                        help='run one experiment with the four ROS 2 nodes over DDS')
     p.add_argument('--scenario', required=True, choices=list(CASE_NAMES))
     p.add_argument('--bag-dir', metavar='DIR',

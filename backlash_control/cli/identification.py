@@ -266,7 +266,8 @@ def cmd_sweep(args) -> int:
 
 def register(sub, parents) -> None:
     """The three commands' parsers."""
-    p = sub.add_parser('excite', parents=[parents['params'], parents['json'], parents['nodes']],
+    p = sub.add_parser('excite', parents=[parents['params'], parents['json'], parents['nodes'],
+                                             parents['set']],
                        help='run an identification experiment on the bench, recorded')
     p.add_argument('--kind', choices=('chirp', 'prbs', 'reversal'), default='chirp',
                    help='chirp: log torque sweep; prbs: binary torque sequence (both added to the '
@@ -315,7 +316,8 @@ def register(sub, parents) -> None:
                    help='--apply: how long to wait for the nodes (default 10 s)')
     p.set_defaults(func=cmd_identify)
 
-    p = sub.add_parser('sweep', parents=[parents['params'], parents['json'], parents['nodes']],
+    p = sub.add_parser('sweep', parents=[parents['params'], parents['json'], parents['nodes'],
+                                             parents['set']],
                        help='one recorded run per value of a parameter; the measured '
                        'trade-off over Z(Kpf)')
     p.add_argument('--param', required=True, metavar='NODE.NAME',

@@ -8,10 +8,12 @@ One step k (t_k = k Tc), in the order the distributed run follows too:
 3. the observer takes wm[k] and Tm[k-1] and estimates T_hat_g[k];
 4. the PID computes Tm*[k] from w*[k] and wm[k];
 5. the compensator pairs Tm*[k] with T_hat_g[k] into the command Tm[k];
-6. the plant applies Tm[k] (plus the excitation, saturated) and Td[k] for one period.
+6. the plant applies Tm[k] (plus the excitation, saturated) and Td[k] for one period; with a
+   command delay of d periods (:class:`CommandDelay`, a drive's d = 1) it applies Tm[k - d].
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
@@ -61,6 +63,25 @@ class ScenarioSignals:
         return 0.0 if self.excitation is None else self.excitation.torque(k)
 
 
+class CommandDelay:
+    """The drive's command delay: the command computed from sample k is applied from sample
+    k + ``periods`` on; before the first command arrives none is applied (0 N*m)."""
+
+    def __init__(self, periods: int = 0):
+        if int(periods) != periods or periods < 0:
+            raise ValueError(f'command delay must be a whole number of periods >= 0, '
+                             f'got {periods!r}')
+        self.periods = int(periods)
+        self._line: deque[float] = deque([0.0] * self.periods)
+
+    def push(self, command: float) -> float:
+        """Take the command of this sample; return the one to apply over this period."""
+        if not self.periods:
+            return command
+        self._line.append(command)
+        return self._line.popleft()
+
+
 #: Columns of a recorded run, one value per step, SI units.
 COLUMNS = ('time', 'speed_reference', 'load_torque', 'theta_motor', 'omega_motor', 'theta_gear',
            'omega_gear', 'theta_load', 'omega_load', 'gear_torque', 'shaft_torque',
@@ -98,10 +119,12 @@ class TrajectoryRecorder:
 
 def run_loop(plant: ThreeInertiaPlant, observer: GearTorqueObserver, pid: TwoDofPid,
              compensator: GearTorqueCompensator, signals: ScenarioSignals,
-             progress: Callable[[int, int], None] | None = None) -> Trajectory:
+             progress: Callable[[int, int], None] | None = None,
+             command_delay_periods: int = 0) -> Trajectory:
     """Run ``signals.steps`` control steps of the four blocks in the order above."""
     Tc = signals.period
     rec = TrajectoryRecorder()
+    delay = CommandDelay(command_delay_periods)
     for k in range(signals.steps):
         s = plant.state()
         tm_prev = plant.applied_torque
@@ -112,7 +135,7 @@ def run_loop(plant: ThreeInertiaPlant, observer: GearTorqueObserver, pid: TwoDof
         rec.add(k * Tc, ref, dist, s.theta_motor, s.omega_motor, s.theta_gear, s.omega_gear,
                 s.theta_load, s.omega_load, s.gear_torque, s.shaft_torque, tm_prev, tg_hat,
                 tm_star, tm_cmd)
-        plant.advance(tm_cmd + signals.torque_offset(k), dist, Tc)
+        plant.advance(delay.push(tm_cmd) + signals.torque_offset(k), dist, Tc)
         if progress is not None:
             progress(k + 1, signals.steps)
     return rec.finish()

@@ -177,6 +177,10 @@ PLANT_SPECS = (
               default=10, read_only=True),
     ParamSpec('rigid_gear', 'bool', 'simulate a rigid gear (two-inertia plant, no backlash)',
               default=False, read_only=True),
+    ParamSpec('command_delay_periods', 'integer', 'lockstep: periods from the sample a command is '
+              'computed from to the period it is applied in (0: the same period; 1: the next, '
+              'as a drive does: the twin of a wall-clock bench)', low=0, high=100, default=0,
+              read_only=True),
     ParamSpec('scenario.speed_reference', 'double', 'speed reference step height', 'rad/s'),
     ParamSpec('scenario.reference_time', 'double', 'time of the speed reference step', 's',
               low=0.0),
@@ -280,6 +284,11 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
     return out
 
 
+def is_lockstep(plant: Mapping[str, Any]) -> bool:
+    """Whether the plant waits for each command (``sim``, or CiA 402 with one SYNC per command)."""
+    return plant['backend'] == 'sim' or (plant['backend'] == 'cia402' and plant['can.lockstep'])
+
+
 def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:
     """Checks that involve more than one parameter."""
     if node == OBSERVER:
@@ -296,6 +305,10 @@ def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:
             raise ConfigError(
                 f'{source}: {node}.scenario.excitation: frequency_low {lo!r} Hz < frequency_high '
                 f'{hi!r} Hz < Nyquist frequency {nyquist_hz:g} Hz must hold')
+    if node == PLANT and p['command_delay_periods'] and not is_lockstep(p):
+        raise ConfigError(f'{source}: {node}.command_delay_periods: {p["command_delay_periods"]!r}'
+                          f': only a lockstep plant takes a command delay; the {p["backend"]} '
+                          'bridge on the wall clock has its own (one period)')
     if node == PLANT and kind != 'none' and p['scenario.excitation.start'] >= p['scenario.duration']:
         raise ConfigError(f'{source}: {node}.scenario.excitation.start: '
                           f'{p["scenario.excitation.start"]!r} s is not before the end of the run '

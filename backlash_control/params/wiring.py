@@ -18,7 +18,7 @@ from ..core.pid import TwoDofPid
 from ..core.plant import ThreeInertiaPlant
 from ..core.sampled import SampledLoop, SampledStability, check_sampled_stable
 from .config import TestbenchConfig
-from .specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT
+from .specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, is_lockstep
 
 
 def build_plant(p: Mapping[str, Any]) -> ThreeInertiaPlant:
@@ -63,15 +63,11 @@ def retune_compensator(compensator: GearTorqueCompensator, p: Mapping[str, Any])
     compensator.set_Kpf(p['Kpf'])
 
 
-def is_lockstep(plant: Mapping[str, Any]) -> bool:
-    """Whether the plant waits for each command (``sim``, or CiA 402 with one SYNC per command)."""
-    return plant['backend'] == 'sim' or (plant['backend'] == 'cia402' and plant['can.lockstep'])
-
-
 def command_delay_periods(plant: Mapping[str, Any]) -> int:
-    """Periods from the sample a command is computed from to the period it is applied in: 0 in
-    lockstep, 1 on the wall clock (the bridge applies the latest command from its next period)."""
-    return 0 if is_lockstep(plant) else 1
+    """Periods from the sample a command is computed from to the period it is applied in: the
+    plant's ``command_delay_periods`` in lockstep, 1 on the wall clock (the bridge applies the
+    latest command from its next period on)."""
+    return plant['command_delay_periods'] if is_lockstep(plant) else 1
 
 
 def sampled_loop(observer: Mapping[str, Any], controller: Mapping[str, Any],
@@ -104,7 +100,8 @@ def simulate(config: TestbenchConfig, progress=None) -> Trajectory:
     compensator = build_compensator(config.node(COMPENSATOR))
     pid, design = build_controller(config.node(CONTROLLER))
     traj = run_loop(plant, build_observer(config.node(OBSERVER)), pid, compensator,
-                    ScenarioSignals.from_params(config.node(PLANT)), progress)
+                    ScenarioSignals.from_params(config.node(PLANT)), progress,
+                    config.node(PLANT)['command_delay_periods'])
     traj.info = {'gains': {'Kp': design.gains.Kp, 'Ki': design.gains.Ki, 'Kd': design.gains.Kd,
                            'setpoint_weight': design.gains.setpoint_weight},
                  'Kpf': compensator.Kpf, 'rigid_gear': plant.rigid_gear}

@@ -26,7 +26,7 @@ from .interfaces import PARAMETER_EVENTS, message_class
 #: The nodes whose parameters the sampled loop check reads.
 LOOP_NODES = (OBSERVER, CONTROLLER, COMPENSATOR)
 #: What the loop check needs of the plant: how late its commands are applied.
-PLANT_NAMES = ('backend', 'can.lockstep')
+PLANT_NAMES = ('backend', 'can.lockstep', 'command_delay_periods')
 #: How a refusal for want of the peers' parameters begins (a caller may retry: it passes).
 UNCHECKED = 'the sampled-loop check needs the current parameters of'
 #: How often (s, wall clock) a view asks a peer that has not answered yet.
