@@ -1,11 +1,13 @@
 """The backlash-testbench command as a user runs it: a real process, its output and exit code."""
 import json
+import math
 import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 
 from backlash_control.core.metrics import METRIC_KEYS
 
@@ -37,6 +39,24 @@ def test_design_json(tmp_path):
     assert d['eq17_unstable'] is True and d['Kd'] > -2.5e-3 > d['Kd_cdm']
     assert all(len(row) == 4 for row in d['Z_curve'])
     assert plot.stat().st_size > 10_000 and plot.read_bytes()[:4] == b'\x89PNG'
+
+
+def test_design_of_the_sampled_loop():
+    """Issue 13: the sampled loop at a rate and delay, with its margins and its own Kpf*."""
+    keys = ('sampled_loop_stable', 'gain_margin_db', 'phase_margin_deg', 'Kpf_opt_sampled')
+    d = json.loads(run('design', '--control-period', '1e-3', '--command-delay', '1',
+                       '--json').stdout)
+    assert all(k in d for k in keys)
+    assert d['control_period'] == 1e-3 and d['command_delay_periods'] == 1
+    assert d['observer_bandwidth'] == pytest.approx(0.6 * math.pi / 1e-3)   # the rate's rule
+    assert d['sampled_loop_stable'] is False and d['gain_margin_db'] is None   # no margin left
+    d = json.loads(run('design', '--json').stdout)               # 10 kHz, lockstep: stable
+    assert d['sampled_loop_stable'] is True and d['sampled_loop_stable_without_compensation'] is False
+    assert 0 < d['gain_margin_db'] < 6 and 20 < d['phase_margin_deg'] < 60
+    assert 0 <= d['Kpf_opt_sampled'] < 1
+    momentum = json.loads(run('design', '--json', '--set',
+                              'gear_torque_observer.discretization=momentum').stdout)
+    assert momentum['gain_margin_db'] != d['gain_margin_db']     # --set reaches the analysis
 
 
 def test_design_text():

@@ -112,3 +112,44 @@ def test_command_delay_applies_the_command_of_sample_k_from_k_plus_d(config):
     t = simulate(cc)
     assert np.array_equal(t['applied_torque_prev'][2:], np.clip(
         t['motor_torque_command'][:-2], -10.0, 10.0))
+
+
+def test_margins_agree_with_the_frequency_response(config):
+    """The gain margin (eigenvalues) sits where the loop gain crosses -180 deg, the delay margin
+    (eigenvalues) is what the phase margins of the crossovers allow, and the loop gain is the
+    open loop's frequency response (python-control)."""
+    import control
+    from backlash_control.core.sampled import loop_gain, margins, open_loop
+    loop = loop_of(config, 'fig16')
+    m = margins(loop)
+    f = np.geomspace(1e-2, 0.5 / loop.period * (1 - 1e-9), 200000)
+    L = loop_gain(loop, f)
+    crossing = (np.sign(L.imag[:-1]) != np.sign(L.imag[1:])) & (L.real[:-1] < 0)
+    at_crossings = np.abs(L[:-1][crossing])
+    assert np.min(np.abs(at_crossings * 10 ** (m.gain_margin_db / 20) - 1)) < 2e-3
+    gain = np.abs(L)
+    i = np.nonzero(np.sign(gain[:-1] - 1) != np.sign(gain[1:] - 1))[0]
+    lag = np.degrees((np.angle(L[i]) + np.pi) % (2 * np.pi))
+    assert m.phase_margin_deg == pytest.approx(lag.min(), abs=0.05)
+    # a delay adds lag 360 f Tc per period and leaves |L| alone: it first reaches -1 at the
+    # crossover with the least lag per period to spare
+    assert m.delay_margin_periods == int(np.min(lag / (360 * f[i] * loop.period)))
+    A, B, C = open_loop(loop)
+    G = control.ss(A, B, -C, 0, loop.period)
+    fs = np.array([1.0, 10.9, 24.1, 200.0, 1000.0])
+    ref = control.frequency_response(G, 2 * np.pi * fs)
+    assert np.allclose(loop_gain(loop, fs), np.asarray(ref.complex).ravel(), rtol=1e-9)
+    with pytest.raises(DesignError):
+        margins(loop_of(config, 'fig15'))       # an unstable loop has no margins
+
+
+def test_sampled_Kpf_tends_to_the_continuous_one(config):
+    """Z of the sampled motor-gear part tends to Z with the continuous observer as Tc -> 0, and
+    the sampled index is finite only where the compensated motor is stable."""
+    from backlash_control.core.design import optimal_Kpf
+    from backlash_control.core.sampled import sampled_tradeoff
+    m = config.model
+    continuous = optimal_Kpf(m, 8000.0)
+    fine = optimal_Kpf(m, grid=51, index=lambda ks: sampled_tradeoff(m, ks, 1e-6, 8000.0))
+    assert fine.Kpf == pytest.approx(continuous.Kpf, abs=2e-3)
+    assert fine.Z_min == pytest.approx(continuous.Z_min, rel=1e-2)

@@ -6,8 +6,8 @@ import json
 import math
 from typing import Any, Sequence
 
-from ..params import parse_setting
-from ..params.scenarios import CASE_NAMES, get_case
+from ..params import TestbenchConfig, load_config, parse_setting
+from ..params.scenarios import CASE_NAMES, at_rate, get_case
 
 
 def jsonable(value: Any) -> Any:
@@ -37,6 +37,15 @@ def settings(texts: Sequence[str]) -> dict[str, dict[str, Any]]:
     return overrides
 
 
+def configured(args) -> TestbenchConfig:
+    """The parameter file at the command's ``--control-period``/``--command-delay`` (for the
+    commands that have them)."""
+    config = load_config(args.params)
+    if hasattr(args, 'control_period'):
+        config = at_rate(config, args.control_period, args.command_delay)
+    return config
+
+
 def names(scenario: str) -> list[str]:
     """The scenarios ``--scenario`` names (``all``: every one)."""
     return list(CASE_NAMES) if scenario == 'all' else [get_case(scenario).name]
@@ -46,7 +55,8 @@ def parents() -> dict[str, argparse.ArgumentParser]:
     """The option groups several commands share, written once.
 
     ``params``: the parameter file; ``json``: one JSON object; ``nodes``: how the nodes run
-    (``--composed``, ``--no-record``); ``set``: what a run may override (``--set``).
+    (``--composed``, ``--no-record``); ``set``: what a run may override (``--set``); ``rate``:
+    the control period and command delay (``--control-period``, ``--command-delay``).
     """
     params = argparse.ArgumentParser(add_help=False)
     params.add_argument('--params', metavar='FILE', help='ROS 2 parameter file '
@@ -62,4 +72,11 @@ def parents() -> dict[str, argparse.ArgumentParser]:
                       help='override a parameter of the file for this run, after the scenario\'s '
                       'own settings (*.NAME: every node), e.g. plant.command_delay_periods=1; '
                       'repeatable')
-    return {'params': params, 'json': json_, 'nodes': nodes, 'set': set_}
+    rate = argparse.ArgumentParser(add_help=False)
+    rate.add_argument('--control-period', type=float, metavar='T',
+                      help='control period Tc (s) for every node; the observer bandwidth becomes '
+                      'min(the file\'s, 0.6 pi/Tc) unless --set')
+    rate.add_argument('--command-delay', type=int, metavar='N',
+                      help='periods from a sample to the period its command is applied in '
+                      '(plant.command_delay_periods; 1: as a drive)')
+    return {'params': params, 'json': json_, 'nodes': nodes, 'set': set_, 'rate': rate}

@@ -1,6 +1,7 @@
 """``design``, ``simulate``, ``reproduce`` and ``run``: the paper's design and experiments."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Sequence
 
@@ -9,7 +10,7 @@ from ..params import TestbenchConfig, load_config
 from ..params.scenarios import CASE_NAMES, get_case
 from ..tools.workflows import (MODES, design_report, progress, reproduce, run_case, sensitivity,
                                write_figures)
-from .common import names, print_json, settings
+from .common import configured, names, print_json, settings
 
 
 def print_design(d: dict) -> None:
@@ -34,16 +35,29 @@ def print_design(d: dict) -> None:
         lo, hi = d['Kpf_flat_band_observer']
         print(f'Kpf* = {d["Kpf_opt_observer"]:.4f} with the observer bandwidth '
               f'{d["observer_bandwidth"]:g} rad/s (flat band [{lo:.3f}, {hi:.3f}])')
-    print(f'Sampled loop at Tc = {d["control_period"]:g} s (observer, PID, compensator, bench in '
-          'contact):')
+    print(f'Sampled loop at Tc = {d["control_period"]:g} s, command delay '
+          f'{d["command_delay_periods"]} period(s) (observer, PID, compensator, bench in contact):')
     for key, what in (('', f'Kpf* = {d["Kpf_opt"]:.4f}'), ('_without_compensation', 'Kpf = 0')):
         stable = 'stable' if d[f'sampled_loop_stable{key}'] else 'UNSTABLE'
         print(f'  {what}: {stable} (spectral radius {d[f"sampled_spectral_radius{key}"]:.6f}, '
               f'slowest or growing mode at {d[f"sampled_dominant_hz{key}"]:.4g} Hz)')
+    if d['gain_margin_db'] is not None:
+        def db(v):
+            return 'none within 80 dB' if v is None or not math.isfinite(v) else f'{v:.2f} dB'
+        print(f'  margins at the motor-torque input with Kpf*: gain {db(d["gain_margin_db"])} up, '
+              f'{db(d["gain_reduction_margin_db"])} down; phase {d["phase_margin_deg"]:.1f} deg '
+              f'at {d["gain_crossover_hz"]:.3g} Hz; modulus {d["modulus_margin"]:.3f}; '
+              f'{d["delay_margin_periods"]} more period(s) of delay')
+    lo, hi = d['Kpf_flat_band_sampled']
+    print(f'  Kpf* of the sampled motor-gear part (Z with the discrete observer, '
+          f'{d["observer_discretization"]}, and the delay): {d["Kpf_opt_sampled"]:.4f} '
+          f'(flat band [{lo:.3f}, {hi:.3f}])')
 
 
 def cmd_design(args) -> int:
-    config = load_config(args.params)
+    config = configured(args)
+    if args.set:
+        config = config.with_overrides(settings(args.set))
     d = design_report(config)
     if args.plot:
         from ..tools.plots import plot_design
@@ -82,7 +96,7 @@ def _plot_runs(runs: dict, config: TestbenchConfig, path) -> None:
 
 
 def cmd_simulate(args) -> int:
-    config = load_config(args.params)
+    config = configured(args)
     runs, entries = {}, []
     for name in names(args.scenario):
         runs[name], entry = run_case(name, config, overrides=settings(args.set))
@@ -97,7 +111,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    config = load_config(args.params)
+    config = configured(args)
     report, runs = reproduce(config, args.mode, None if args.no_record else Path(args.bag_root))
     if args.sensitivity:
         report['sensitivity'] = sensitivity(config)
@@ -148,18 +162,19 @@ def cmd_run(args) -> int:
 def register(sub, parents) -> None:
     """The four commands' parsers."""
     common = [parents['params'], parents['json']]
-    p = sub.add_parser('design', parents=common, help='CDM gains, eq. (17)-(19), Z(Kpf) and Kpf*')
+    p = sub.add_parser('design', parents=common + [parents['rate'], parents['set']],
+                       help='CDM gains, eq. (17)-(19), Z(Kpf), Kpf* and the sampled loop')
     p.add_argument('--plot', metavar='FILE', help='draw Figs. 7-10 into FILE (PNG)')
     p.set_defaults(func=cmd_design)
 
-    p = sub.add_parser('simulate', parents=common + [parents['set']],
+    p = sub.add_parser('simulate', parents=common + [parents['rate'], parents['set']],
                        help='run experiments offline and print their metrics')
     p.add_argument('--scenario', default='all', choices=list(CASE_NAMES) + ['all'],
                    help='fig13 .. fig17, or all (default)')
     p.add_argument('--plot', metavar='FILE', help='draw the step responses into FILE (PNG)')
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser('reproduce', parents=common,
+    p = sub.add_parser('reproduce', parents=common + [parents['rate']],
                        help='design + the five experiments + the paper\'s claims')
     p.add_argument('--plot', metavar='FILE', help='draw the five step responses into FILE (PNG)')
     p.add_argument('--figures', metavar='DIR',

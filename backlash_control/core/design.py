@@ -335,13 +335,18 @@ class KpfChoice:
 
 
 def optimal_Kpf(model: PlantModel, bandwidth: float | None = None, tolerance: float = 0.01,
-                grid: int = 201) -> KpfChoice:
-    """Eq. (15): Kpf* = argmin Z(Kpf) over 0 <= Kpf < 1, refined to 1e-9, with its flat band."""
+                grid: int = 201, index=None) -> KpfChoice:
+    """Eq. (15): Kpf* = argmin Z(Kpf) over 0 <= Kpf < 1, refined to 1e-9, with its flat band.
+
+    ``index(Kpf_array) -> (Ep, Fr, Z)`` replaces :func:`tradeoff` (the sampled loop's, say).
+    """
+    index = index or (lambda ks: tradeoff(model, ks, bandwidth))
+
     def Z(k):
-        return float(tradeoff(model, [k], bandwidth)[2][0])
+        return float(index(np.array([k]))[2][0])
 
     ks = np.linspace(0.0, 1.0, grid)[:-1]
-    zs = tradeoff(model, ks, bandwidth)[2]
+    zs = index(ks)[2]
     if not np.any(np.isfinite(zs)):
         raise DesignError('Z(Kpf) is infinite everywhere: the mesh needs contact damping c_gear > 0')
     i = int(np.nanargmin(zs))

@@ -9,9 +9,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import math
+
 from ..core.design import optimal_Kpf
 from .config import TestbenchConfig
-from .specs import COMPENSATOR, CONTROLLER, PLANT
+from .specs import COMPENSATOR, CONTROLLER, NODES, OBSERVER, PLANT
+
+#: At another control period the observer bandwidth becomes min(the file's, this x pi/Tc): a
+#: discrete observer near the Nyquist rate pi/Tc is all phase lag.
+OBSERVER_BANDWIDTH_PER_NYQUIST = 0.6
 
 
 @dataclass(frozen=True)
@@ -69,3 +75,19 @@ def case_config(case: Case | str, config: TestbenchConfig) -> TestbenchConfig:
     """The validated configuration of one experiment."""
     case = get_case(case) if isinstance(case, str) else case
     return config.with_overrides(case_overrides(case, config))
+
+
+def at_rate(config: TestbenchConfig, period: float | None = None,
+            command_delay_periods: int | None = None) -> TestbenchConfig:
+    """The configuration at control period ``period`` (s; every node, and the observer bandwidth
+    by :data:`OBSERVER_BANDWIDTH_PER_NYQUIST`) and with the plant's command delay; ``None``
+    leaves either as the file has it. ``--set`` applies afterwards, so a bandwidth set there wins.
+    """
+    overrides: dict[str, dict[str, Any]] = {}
+    if period is not None:
+        overrides = {n: {'control_period': period} for n in NODES}
+        g = config.node(OBSERVER)['bandwidth']
+        overrides[OBSERVER]['bandwidth'] = min(g, OBSERVER_BANDWIDTH_PER_NYQUIST * math.pi / period)
+    if command_delay_periods is not None:
+        overrides.setdefault(PLANT, {})['command_delay_periods'] = command_delay_periods
+    return config.with_overrides(overrides) if overrides else config

@@ -12,14 +12,14 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from ..core.claims import design_claims, experiment_claims
-from ..core.design import design_summary, speed_controller_design
+from ..core.design import design_summary, optimal_Kpf, speed_controller_design
 from ..core.loop import Trajectory
 from ..core.metrics import run_metrics
-from ..core.sampled import sampled_stability
+from ..core.sampled import margins, sampled_stability, sampled_tradeoff
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
 from ..params.scenarios import CASE_NAMES, CASES, case_config, get_case
-from ..params.wiring import sampled_loop, simulate
+from ..params.wiring import command_delay_periods, sampled_loop, simulate
 from .recorded import trajectory_from_topics
 
 #: How a scenario runs: offline (the core loop alone) or the nodes over DDS.
@@ -39,16 +39,32 @@ def warnings_only(msg: str) -> None:
 
 def design_report(config: TestbenchConfig) -> dict:
     """The design (CDM gains, eqs. 17-19, Kpf* by Z) and the sampled loop at the file's control
-    period and observer: stable or not with Kpf* and without compensation (Kpf = 0)."""
+    period, observer and command delay (the plant's: ``command_delay_periods`` in lockstep, one
+    period on a wall-clock bridge): stable or not with Kpf* and without compensation (Kpf = 0),
+    and with Kpf* its margins at the motor-torque input."""
     obs = config.node(OBSERVER)['bandwidth']
     d = design_summary(config.model, config.node(CONTROLLER), observer_bandwidth=obs)
+    delay = command_delay_periods(config.node(PLANT))
+    d['control_period'] = config.control_period
+    d['command_delay_periods'] = delay
     for key, Kpf in (('', d['Kpf_opt']), ('_without_compensation', 0.0)):
-        s = sampled_stability(sampled_loop(config.node(OBSERVER), config.node(CONTROLLER),
-                                           {**config.node(COMPENSATOR), 'Kpf': Kpf}))
+        loop = sampled_loop(config.node(OBSERVER), config.node(CONTROLLER),
+                            {**config.node(COMPENSATOR), 'Kpf': Kpf}, delay)
+        s = sampled_stability(loop)
         d[f'sampled_loop_stable{key}'] = s.stable
         d[f'sampled_spectral_radius{key}'] = s.spectral_radius
         d[f'sampled_dominant_hz{key}'] = s.dominant_hz
-    d['control_period'] = config.control_period
+        if not key:
+            m = margins(loop) if s.stable else None
+            for name in ('gain_margin_db', 'gain_reduction_margin_db', 'phase_margin_deg',
+                         'gain_crossover_hz', 'modulus_margin', 'delay_margin_periods'):
+                d[name] = None if m is None else getattr(m, name)
+    o = config.node(OBSERVER)
+    choice = optimal_Kpf(config.model, grid=51, index=lambda ks: sampled_tradeoff(
+        config.model, ks, config.control_period, o['bandwidth'], o['discretization'], delay))
+    d['observer_discretization'] = o['discretization']
+    d['Kpf_opt_sampled'] = choice.Kpf
+    d['Kpf_flat_band_sampled'] = choice.band
     return d
 
 
