@@ -8,8 +8,8 @@ from typing import Sequence
 from ..core.metrics import METRIC_KEYS
 from ..params import TestbenchConfig, load_config
 from ..params.scenarios import CASE_NAMES, get_case
-from ..tools.workflows import (MODES, design_report, progress, reproduce, run_case, sensitivity,
-                               write_figures)
+from ..tools.workflows import (MODES, design_report, progress, rate_table, reproduce, run_case,
+                               sensitivity, write_figures)
 from .common import configured, names, print_json, settings
 
 
@@ -63,11 +63,33 @@ def cmd_design(args) -> int:
         from ..tools.plots import plot_design
         path = plot_design(config.model, d['Kpf_opt'], d['Kpf_flat_band'], args.plot)
         progress(f'wrote {path}')
+    if args.rates:
+        d['rates'] = rate_table(config)
     if args.json:
         print_json(d)
     else:
         print_design(d)
+        if args.rates:
+            print_rate_table(d['rates'])
     return 0
+
+
+def print_rate_table(rows: Sequence[dict]) -> None:
+    print('\nThe method at the rate a bench holds (Figs. 15 and 16 offline at each rate; the '
+          'observer bandwidth min(g, 0.6 pi/Tc)):')
+    print(f'{"rate":>8} {"delay":>5} {"g rad/s":>8} {"loop, Kpf*":>14} {"GM dB":>6} '
+          f'{"PM deg":>6} {"Kpf* samp.":>10} {"vib fig15":>9} {"vib fig16":>9}  compensator')
+    for r in rows:
+        loop = f'{"stable" if r["sampled_loop_stable"] else "UNSTABLE"} {r["sampled_spectral_radius"]:.4f}'
+        gm = '-' if r['gain_margin_db'] is None else f'{r["gain_margin_db"]:.1f}'
+        pm = '-' if r['phase_margin_deg'] is None else f'{r["phase_margin_deg"]:.0f}'
+        print(f'{1e-3 / r["control_period"]:>6g} kHz {r["command_delay_periods"]:>5} '
+              f'{r["observer_bandwidth"]:>8.0f} {loop:>14} {gm:>6} {pm:>6} '
+              f'{r["Kpf_opt_sampled"]:>10.3f} {r["backlash_vib_speed_fig15"]:>9.3g} '
+              f'{r["backlash_vib_speed_fig16"]:>9.3g}  '
+              f'{"suppresses" if r["suppresses"] else "does NOT suppress"}')
+    print('vib: backlash_vib_speed (rad/s); the compensator suppresses when Fig. 16 shows at most '
+          'half of Fig. 15\'s')
 
 
 def print_metrics_table(entries: Sequence[dict]) -> None:
@@ -165,6 +187,10 @@ def register(sub, parents) -> None:
     p = sub.add_parser('design', parents=common + [parents['rate'], parents['set']],
                        help='CDM gains, eq. (17)-(19), Z(Kpf), Kpf* and the sampled loop')
     p.add_argument('--plot', metavar='FILE', help='draw Figs. 7-10 into FILE (PNG)')
+    p.add_argument('--rates', action='store_true',
+                   help='also the table over rates (10, 5, 2, 1, 0.5 kHz, lockstep and with a '
+                   'drive\'s delay): down to which rate the compensator suppresses backlash '
+                   'vibration')
     p.set_defaults(func=cmd_design)
 
     p = sub.add_parser('simulate', parents=common + [parents['rate'], parents['set']],

@@ -18,7 +18,7 @@ from ..core.metrics import run_metrics
 from ..core.sampled import margins, sampled_stability, sampled_tradeoff
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
-from ..params.scenarios import CASE_NAMES, CASES, case_config, get_case
+from ..params.scenarios import CASE_NAMES, CASES, at_rate, case_config, get_case
 from ..params.wiring import command_delay_periods, sampled_loop, simulate
 from .recorded import trajectory_from_topics
 
@@ -191,6 +191,40 @@ def sensitivity(config: TestbenchConfig) -> list[dict]:
                      'reproduced': sum(c.reproduced for c in claims), 'total': len(claims),
                      'not_reproduced': [c.id for c in claims if not c.reproduced]})
         progress(f'sensitivity: {label}: {rows[-1]["reproduced"]} of {len(claims)} claims')
+    return rows
+
+
+#: The rates ``design --rates`` compares (s): 10, 5, 2, 1 and 0.5 kHz.
+RATE_TABLE_PERIODS = (1e-4, 2e-4, 5e-4, 1e-3, 2e-3)
+#: The compensator still suppresses backlash vibration at a rate when Fig. 16 (Kpf*) shows at
+#: most this fraction of Fig. 15's (Kpf = 0) backlash_vib_speed at that rate.
+SUPPRESSION_RATIO = 0.5
+
+
+def rate_table(config: TestbenchConfig, periods=RATE_TABLE_PERIODS, delays=(0, 1)) -> list[dict]:
+    """At each control period and command delay: the sampled loop with Kpf* (stable, margins),
+    Kpf* of the sampled motor-gear part, and Figs. 15 and 16 simulated there (offline), with the
+    verdict whether the compensator still suppresses backlash vibration."""
+    rows = []
+    for period in periods:
+        for delay in delays:
+            cfg = at_rate(config, period, delay)
+            d = design_report(cfg)
+            vib = {name: run_config(name, case_config(name, cfg), quiet=True)[1]['metrics']
+                   for name in ('fig15', 'fig16')}
+            b15, b16 = (vib[n]['backlash_vib_speed'] for n in ('fig15', 'fig16'))
+            rows.append({
+                'control_period': period, 'command_delay_periods': delay,
+                'observer_bandwidth': cfg.node(OBSERVER)['bandwidth'],
+                'sampled_loop_stable': d['sampled_loop_stable'],
+                'sampled_spectral_radius': d['sampled_spectral_radius'],
+                'gain_margin_db': d['gain_margin_db'], 'phase_margin_deg': d['phase_margin_deg'],
+                'Kpf_opt_sampled': d['Kpf_opt_sampled'],
+                'backlash_vib_speed_fig15': b15, 'backlash_vib_speed_fig16': b16,
+                'overshoot_pct_fig16': vib['fig16']['overshoot_pct'],
+                'suppresses': bool(b16 <= SUPPRESSION_RATIO * b15)})
+            progress(f'rates: Tc = {period:g} s, delay {delay}: '
+                     f'{"suppresses" if rows[-1]["suppresses"] else "does NOT suppress"}')
     return rows
 
 
