@@ -58,6 +58,8 @@ plant:
 gear_torque_observer:
   ros__parameters:
     bandwidth: 8000.0               # rad/s, observer bandwidth g (nominal Jm from model.J_motor)
+    discretization: momentum        # momentum: exact for a held torque; zoh: method.md's held-wm
+                                    # form, biased by (g Tc/(1 - exp(-g Tc)) - 1) Jmn alpha
 
 speed_controller:
   ros__parameters:

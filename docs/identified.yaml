@@ -1,31 +1,31 @@
 # Identified by backlash-testbench identify from:
 #   out/docs-bags/chirp
 #   out/docs-bags/reversal
-# on the template /work/main/config/testbench.yaml. Estimates (value +/- standard uncertainty, SI):
-#   J_1       = 0.00401605 +/- 2.5e-07 kg*m^2
-#   J_motor   = 0.00250002 +/- 1.7e-07 kg*m^2
-#   J_gear    = 0.00151603 +/- 1.3e-07 kg*m^2
-#   J_load    = 0.00292181 +/- 1.9e-07 kg*m^2
-#   K_shaft   = 39.2206 +/- 0.0025 N*m/rad
-#   c_shaft   = 0 +/- 3.4e-06 N*m*s/rad  (not distinguishable from zero)
-#   K_gear    = 1500.02 +/- 0.12 N*m/rad
-#   c_gear    = 0.0349973 +/- 2.3e-05 N*m*s/rad
-#   B_load    = 0 +/- 4.8e-06 N*m*s/rad  (not distinguishable from zero)
-#   backlash  = 0.0259973 +/- 3.8e-06 rad  (from 1 reversal run(s))
+# on the template config/testbench.yaml. Estimates (value +/- standard uncertainty, SI):
+#   J_1       = 0.00401594 +/- 2.5e-08 kg*m^2
+#   J_motor   = 0.00249997 +/- 1.7e-08 kg*m^2
+#   J_gear    = 0.00151598 +/- 1.3e-08 kg*m^2
+#   J_load    = 0.00292098 +/- 1.9e-08 kg*m^2
+#   K_shaft   = 39.2091 +/- 0.00025 N*m/rad
+#   c_shaft   = 0 +/- 3.4e-07 N*m*s/rad  (not distinguishable from zero)
+#   K_gear    = 1499.98 +/- 0.012 N*m/rad
+#   c_gear    = 0.0349995 +/- 2.4e-06 N*m*s/rad
+#   B_load    = 6.93728e-06 +/- 4.9e-07 N*m*s/rad
+#   backlash  = 0.0259993 +/- 5.7e-07 rad  (from 1 reversal run(s))
 /**:
   ros__parameters:
     control_period: 0.0001
     model:
-      J_motor: 0.0025000224716073484
-      J_gear: 0.0015160319500627274
-      J_load: 0.002921809817719278
-      K_shaft: 39.220566541756305
+      J_motor: 0.0024999650582980776
+      J_gear: 0.0015159764458329773
+      J_load: 0.002920976113866612
+      K_shaft: 39.20913587051325
       c_shaft: 0.0
-      K_gear: 1500.0215549749857
-      c_gear: 0.034997267184281255
+      K_gear: 1499.9773231288013
+      c_gear: 0.03499945606427897
       B_motor: 0.0
-      B_load: 0.0
-      backlash: 0.025997315744880872
+      B_load: 6.937279496866668e-06
+      backlash: 0.025999291522682443
       torque_limit: 10.0
 plant:
   ros__parameters:
@@ -43,6 +43,7 @@ plant:
       lockstep: false
     substeps: 10
     rigid_gear: false
+    command_delay_periods: 0
     scenario:
       speed_reference: 20.0
       reference_time: 0.0
@@ -60,6 +61,7 @@ plant:
 gear_torque_observer:
   ros__parameters:
     bandwidth: 8000.0
+    discretization: momentum
 speed_controller:
   ros__parameters:
     gains_from_design: true

@@ -44,19 +44,21 @@ def test_design_json(tmp_path):
 def test_design_of_the_sampled_loop():
     """Issue 13: the sampled loop at a rate and delay, with its margins and its own Kpf*."""
     keys = ('sampled_loop_stable', 'gain_margin_db', 'phase_margin_deg', 'Kpf_opt_sampled')
-    d = json.loads(run('design', '--control-period', '1e-3', '--command-delay', '1',
-                       '--json').stdout)
+    slow = ('design', '--control-period', '1e-3', '--command-delay', '1', '--json')
+    d = json.loads(run(*slow).stdout)
     assert all(k in d for k in keys)
     assert d['control_period'] == 1e-3 and d['command_delay_periods'] == 1
     assert d['observer_bandwidth'] == pytest.approx(0.6 * math.pi / 1e-3)   # the rate's rule
-    assert d['sampled_loop_stable'] is False and d['gain_margin_db'] is None   # no margin left
+    assert d['sampled_loop_stable'] is True and 0 < d['gain_margin_db'] < 6   # momentum: holds
+    d = json.loads(run(*slow, '--set', 'gear_torque_observer.discretization=zoh').stdout)
+    assert d['sampled_loop_stable'] is False and d['gain_margin_db'] is None   # zoh: does not
     d = json.loads(run('design', '--json').stdout)               # 10 kHz, lockstep: stable
     assert d['sampled_loop_stable'] is True and d['sampled_loop_stable_without_compensation'] is False
     assert 0 < d['gain_margin_db'] < 6 and 20 < d['phase_margin_deg'] < 60
     assert 0 <= d['Kpf_opt_sampled'] < 1
-    momentum = json.loads(run('design', '--json', '--set',
-                              'gear_torque_observer.discretization=momentum').stdout)
-    assert momentum['gain_margin_db'] != d['gain_margin_db']     # --set reaches the analysis
+    zoh = json.loads(run('design', '--json', '--set',
+                         'gear_torque_observer.discretization=zoh').stdout)
+    assert zoh['gain_margin_db'] != d['gain_margin_db']     # --set reaches the analysis
 
 
 def test_design_text():

@@ -268,13 +268,14 @@ def test_an_unpaired_torque_reference_shifts_nothing(spawn, config, tmp_path):
 
 
 def test_a_wall_clock_bridge_adds_its_command_delay_to_the_live_check(spawn, tmp_path):
-    """Item 10: Fig. 17's Kpf = 0.5 at 1 kHz is stable in lockstep (spectral radius 0.979) but not
-    with the bridge's one period of command delay (1.015): against a sim_realtime plant the
-    compensator refuses it and says why."""
+    """Item 10: Fig. 17's Kpf = 0.5 at 1 kHz with the zoh observer is stable in lockstep (spectral
+    radius 0.979) but not with the bridge's one period of command delay (1.015): against a
+    sim_realtime plant the compensator refuses it and says why."""
     rate = tmp_path / '1khz.yaml'
     rate.write_text('/**:\n  ros__parameters:\n    control_period: 0.001\n'
                     'plant:\n  ros__parameters:\n    backend: sim_realtime\n'
-                    'gear_torque_observer:\n  ros__parameters:\n    bandwidth: 1885.0\n')
+                    'gear_torque_observer:\n  ros__parameters:\n    bandwidth: 1885.0\n'
+                    '    discretization: zoh\n')
     for exe in ('plant_node', 'gear_torque_observer', 'speed_controller',
                 'gear_torque_compensator'):
         spawn.popen([bin_path(exe), '--ros-args', '--params-file', str(CONFIG),

@@ -137,3 +137,19 @@ def test_one_number_syntax_for_files_and_settings(tmp_path):
             'Kpf'] == v
     with pytest.raises(ConfigError, match='at most'):
         parse_values('0:1e12:1')                    # refused before anything is allocated
+
+
+def test_the_default_observer_is_the_momentum_form_everywhere(config):
+    """Issue 17: offline tools, the specs the nodes declare from, the core block and the sampled
+    analysis read one default (the nodes' own, over DDS, in test_ros_nodes)."""
+    from backlash_control.core.observer import DEFAULT_DISCRETIZATION, GearTorqueObserver
+    from backlash_control.core.sampled import SampledLoop
+    from backlash_control.params import OBSERVER
+    from backlash_control.params.specs import NODE_SPECS, validate_node
+    assert DEFAULT_DISCRETIZATION == 'momentum'
+    spec = next(s for s in NODE_SPECS[OBSERVER] if s.name == 'discretization')
+    assert spec.default == 'momentum'
+    p = {k: v for k, v in config.node(OBSERVER).items() if k != 'discretization'}
+    assert validate_node(OBSERVER, p, 'test')['discretization'] == 'momentum'
+    assert GearTorqueObserver(2.5e-3, 8000.0, 1e-4).discretization == 'momentum'
+    assert SampledLoop.__dataclass_fields__['observer_form'].default == 'momentum'

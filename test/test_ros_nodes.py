@@ -58,6 +58,17 @@ def test_a_delayed_command_in_lockstep_equals_simulate(spawn, config, offline, s
     assert procs['metrics'] != offline[scenario]
 
 
+def test_a_node_without_the_setting_runs_the_momentum_observer(spawn, tmp_path):
+    """Issue 17: the observer node's own default, with a parameter file that does not say."""
+    bare = tmp_path / 'bare.yaml'
+    text = CONFIG.read_text().replace('discretization: momentum', '')
+    assert 'discretization' not in text.split('gear_torque_observer:')[1].split('speed_controller')[0]
+    bare.write_text(text)
+    spawn.popen([bin_path('gear_torque_observer'), '--ros-args', '--params-file', str(bare)])
+    res = spawn.run([EXE, 'param', 'get', 'gear_torque_observer', 'discretization'], timeout=60)
+    assert res.returncode == 0 and res.stdout.strip() == "'momentum'", res.stdout + res.stderr
+
+
 def test_sigint_to_one_node_ends_the_run_cleanly(spawn, tmp_path):
     long = tmp_path / 'long.yaml'
     long.write_text(CONFIG.read_text().replace('duration: 0.3 ', 'duration: 30.0 '))

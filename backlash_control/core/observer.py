@@ -2,13 +2,22 @@
 
     T_hat_g = g/(s + g) * (Tm - Jmn s wm)
 
-realised without differentiating wm, in the exact zero-order-hold form for period Tc, a = exp(-g Tc)::
+realised without differentiating wm, for period Tc, a = exp(-g Tc), in one of two forms.
+
+``momentum`` (the default, method.md §2's correction): filter the momentum balance over the last
+period, which is exact for a torque held over the period whatever g Tc is::
+
+    T_hat_g[k] = a T_hat_g[k-1] + (1 - a) (Tm[k-1] - Jmn (wm[k] - wm[k-1]) / Tc)
+
+``zoh`` (method.md's original form): the zero-order-hold form with wm held over the period::
 
     T_hat_g[k] = z[k] - g Jmn wm[k]
     z[k+1]     = a z[k] + (1 - a) (Tm[k] + g Jmn wm[k])
 
-Tm is the torque actually applied (after the drive's saturation). wm[k] is used in both lines; mixing
-in wm[k+1] would make the estimate behave as if Jmn were several times too small.
+While the motor accelerates at alpha the held wm biases it by (g Tc / (1 - a) - 1) Jmn alpha (45 %
+of Jmn alpha at g = 8000 rad/s, Tc = 0.1 ms), so the compensated motor looks heavier than Jmn + Jgn
+and the bench's best Kpf moves away from Z's. Tm is the torque actually applied (after the
+drive's saturation).
 """
 from __future__ import annotations
 
@@ -17,9 +26,12 @@ import math
 from ..errors import ConfigError
 from .inputs import InputBounds, checked
 
-#: 'zoh': method.md's form (wm held over the period). 'momentum': filter the momentum balance
-#: Tm[k-1] - Jmn (wm[k] - wm[k-1]) / Tc, which is exact for a held torque whatever g Tc is.
+#: 'zoh': method.md's form (wm held over the period, biased while accelerating). 'momentum': filter
+#: the momentum balance Tm[k-1] - Jmn (wm[k] - wm[k-1]) / Tc, exact for a held torque.
 DISCRETIZATIONS = ('zoh', 'momentum')
+#: The form every node and tool uses unless told otherwise.
+DEFAULT_DISCRETIZATION = 'momentum'
+
 
 
 class GearTorqueObserver:
@@ -36,7 +48,7 @@ class GearTorqueObserver:
     """
 
     def __init__(self, J_motor_nominal: float, bandwidth: float, period: float,
-                 discretization: str = 'zoh', bounds: InputBounds = InputBounds()):
+                 discretization: str = DEFAULT_DISCRETIZATION, bounds: InputBounds = InputBounds()):
         self.bounds = bounds
         if discretization not in DISCRETIZATIONS:
             raise ConfigError(f'gear torque observer: discretization must be one of '

@@ -23,7 +23,7 @@ from ..errors import DesignError
 from .compensator import ideal_gear_torque_ratio
 from .linear import contact_state_space
 from .model import PlantModel
-from .observer import DISCRETIZATIONS
+from .observer import DEFAULT_DISCRETIZATION, DISCRETIZATIONS
 from .pid import PidGains
 
 #: |eigenvalue| at or above this is not asymptotically stable (a pure integrator sits at 1 exactly).
@@ -44,7 +44,7 @@ class SampledLoop:
     period: float
     Kpf: float
     observer_bandwidth: float
-    observer_form: str = 'zoh'
+    observer_form: str = DEFAULT_DISCRETIZATION
     derivative_filter: float = 0.0
     command_delay_periods: int = 0
     rigid: bool = False
@@ -287,7 +287,7 @@ def _motor_gear_system(model: PlantModel, Kpf: float, period: float, observer_ba
 
 
 def motor_gear_responses(model: PlantModel, Kpf: float, frequency_hz, period: float,
-                         observer_bandwidth: float, observer_form: str = 'zoh',
+                         observer_bandwidth: float, observer_form: str = DEFAULT_DISCRETIZATION,
                          command_delay_periods: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """E and F of method.md §3 for the sampled motor-gear part (discrete observer, compensator,
     command delay, torques held over each period): E = (Jmn + Jgn) j w wm/Tm* with Ts = 0 and
@@ -304,7 +304,7 @@ def motor_gear_responses(model: PlantModel, Kpf: float, frequency_hz, period: fl
 
 
 def sampled_tradeoff(model: PlantModel, Kpf, period: float, observer_bandwidth: float,
-                     observer_form: str = 'zoh', command_delay_periods: int = 0,
+                     observer_form: str = DEFAULT_DISCRETIZATION, command_delay_periods: int = 0,
                      points: int = 4000):
     """Ep, Fr and Z (eqs. 12-14) of the sampled motor-gear part for each ``Kpf``: Ep the peak of
     |E| below the Nyquist frequency (a log grid refined around its best point), Fr = |F| at the

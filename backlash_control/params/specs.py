@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from ..core.excitation import EXCITATION_KINDS
-from ..core.observer import DISCRETIZATIONS
+from ..core.observer import DEFAULT_DISCRETIZATION, DISCRETIZATIONS
 from ..errors import ConfigError
 
 #: Node names, as the executables name their nodes and the parameter file addresses them.
@@ -215,8 +215,9 @@ OBSERVER_SPECS = (
     ParamSpec('bandwidth', 'double', 'gear torque observer bandwidth g', 'rad/s', low=0.0,
               low_open=True),
     ParamSpec('discretization', 'string',
-              'zoh: method.md form (wm held); momentum: filtered momentum balance, exact for a '
-              'held torque', choices=DISCRETIZATIONS, default='zoh', read_only=True),
+              'momentum: filtered momentum balance, exact for a held torque (default); zoh: '
+              'method.md form, wm held over the period (biased while the motor accelerates)',
+              choices=DISCRETIZATIONS, default=DEFAULT_DISCRETIZATION, read_only=True),
 )
 
 CONTROLLER_SPECS = (

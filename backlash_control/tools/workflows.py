@@ -15,6 +15,7 @@ from ..core.claims import design_claims, experiment_claims
 from ..core.design import design_summary, optimal_Kpf, speed_controller_design
 from ..core.loop import Trajectory
 from ..core.metrics import run_metrics
+from ..core.observer import DISCRETIZATIONS
 from ..core.sampled import margins, sampled_stability, sampled_tradeoff
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
@@ -165,7 +166,8 @@ def _everywhere(name: str, value) -> dict[str, dict[str, Any]]:
 #: What the sensitivity sweep varies: (label, overrides for a configuration).
 SENSITIVITY = (
     ('as configured', lambda c: {}),
-    ('observer momentum form', lambda c: {OBSERVER: {'discretization': 'momentum'}}),
+    ('observer: the other form', lambda c: {OBSERVER: {'discretization': next(
+        f for f in DISCRETIZATIONS if f != c.node(OBSERVER)['discretization'])}}),
     ('observer g / 2', lambda c: {OBSERVER: {'bandwidth': c.node(OBSERVER)['bandwidth'] / 2}}),
     ('observer g x 2', lambda c: {OBSERVER: {'bandwidth': c.node(OBSERVER)['bandwidth'] * 2}}),
     ('Tc x 2', lambda c: _everywhere('control_period', c.control_period * 2)),

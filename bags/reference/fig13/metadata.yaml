@@ -12,32 +12,33 @@ rosbag2_bagfile_information:
       \    rt_priority: 0\n    can:\n      interface: virtual\n      channel: backlash_vcan\n\
       \      bitrate: 1000000\n      node_id: 1\n      eds_file: ''\n      lockstep:
       false\n      emulate_drive: true\n    substeps: 10\n    rigid_gear: true\n \
-      \   scenario:\n      speed_reference: 20.0\n      reference_time: 0.0\n    \
-      \  disturbance_torque: 1.0\n      disturbance_time: 0.15\n      duration: 0.3\n\
-      \      excitation:\n        kind: none\n        start: 0.0\n        torque_amplitude:
-      0.0\n        frequency_low: 1.0\n        frequency_high: 500.0\n        speed_amplitude:
-      0.0\n        reversal_period: 1.0\n    hold_steps: []\ngear_torque_observer:\n\
+      \   command_delay_periods: 0\n    scenario:\n      speed_reference: 20.0\n \
+      \     reference_time: 0.0\n      disturbance_torque: 1.0\n      disturbance_time:
+      0.15\n      duration: 0.3\n      excitation:\n        kind: none\n        start:
+      0.0\n        torque_amplitude: 0.0\n        frequency_low: 1.0\n        frequency_high:
+      500.0\n        speed_amplitude: 0.0\n        reversal_period: 1.0\n    hold_steps:
+      []\ngear_torque_observer:\n  ros__parameters:\n    control_period: 0.0001\n\
+      \    model:\n      J_motor: 0.0025\n      J_gear: 0.001516\n      J_load: 0.002921\n\
+      \      K_shaft: 39.21\n      c_shaft: 0.0\n      K_gear: 2000.0\n      c_gear:
+      0.0515\n      B_motor: 0.0\n      B_load: 0.0\n      backlash: 0.017453292519943295\n\
+      \      torque_limit: 10.0\n    input_bound:\n      speed: 10000.0\n      torque:
+      10000.0\n    bandwidth: 8000.0\n    discretization: momentum\nspeed_controller:\n\
       \  ros__parameters:\n    control_period: 0.0001\n    model:\n      J_motor:
       0.0025\n      J_gear: 0.001516\n      J_load: 0.002921\n      K_shaft: 39.21\n\
       \      c_shaft: 0.0\n      K_gear: 2000.0\n      c_gear: 0.0515\n      B_motor:
       0.0\n      B_load: 0.0\n      backlash: 0.017453292519943295\n      torque_limit:
-      10.0\n    input_bound:\n      speed: 10000.0\n      torque: 10000.0\n    bandwidth:
-      8000.0\n    discretization: zoh\nspeed_controller:\n  ros__parameters:\n   \
-      \ control_period: 0.0001\n    model:\n      J_motor: 0.0025\n      J_gear: 0.001516\n\
-      \      J_load: 0.002921\n      K_shaft: 39.21\n      c_shaft: 0.0\n      K_gear:
-      2000.0\n      c_gear: 0.0515\n      B_motor: 0.0\n      B_load: 0.0\n      backlash:
-      0.017453292519943295\n      torque_limit: 10.0\n    input_bound:\n      speed:
-      10000.0\n      torque: 10000.0\n    gains_from_design: true\n    gamma:\n  \
-      \  - 2.5\n    - 2.0\n    - 2.0\n    adjust_Kd: false\n    Kd_margin: 0.2\n \
-      \   Kp: 0.0\n    Ki: 0.0\n    Kd: 0.0\n    setpoint_weight: 0.3\n    derivative_filter:
-      0.0\n    torque_limit: 10.0\ngear_torque_compensator:\n  ros__parameters:\n\
-      \    control_period: 0.0001\n    model:\n      J_motor: 0.0025\n      J_gear:
-      0.001516\n      J_load: 0.002921\n      K_shaft: 39.21\n      c_shaft: 0.0\n\
-      \      K_gear: 2000.0\n      c_gear: 0.0515\n      B_motor: 0.0\n      B_load:
-      0.0\n      backlash: 0.017453292519943295\n      torque_limit: 10.0\n    input_bound:\n\
-      \      speed: 10000.0\n      torque: 10000.0\n    Kpf: 0.0\n"
+      10.0\n    input_bound:\n      speed: 10000.0\n      torque: 10000.0\n    gains_from_design:
+      true\n    gamma:\n    - 2.5\n    - 2.0\n    - 2.0\n    adjust_Kd: false\n  \
+      \  Kd_margin: 0.2\n    Kp: 0.0\n    Ki: 0.0\n    Kd: 0.0\n    setpoint_weight:
+      0.3\n    derivative_filter: 0.0\n    torque_limit: 10.0\ngear_torque_compensator:\n\
+      \  ros__parameters:\n    control_period: 0.0001\n    model:\n      J_motor:
+      0.0025\n      J_gear: 0.001516\n      J_load: 0.002921\n      K_shaft: 39.21\n\
+      \      c_shaft: 0.0\n      K_gear: 2000.0\n      c_gear: 0.0515\n      B_motor:
+      0.0\n      B_load: 0.0\n      backlash: 0.017453292519943295\n      torque_limit:
+      10.0\n    input_bound:\n      speed: 10000.0\n      torque: 10000.0\n    Kpf:
+      0.0\n"
     backlash_control.run: '{"scenario": "fig13", "mode": "processes", "control_period":
-      0.0001, "started": "2026-12-14T00:17:16+0000", "backlash_control": "0.1.0"}'
+      0.0001, "started": "2026-12-14T01:01:10+0000", "backlash_control": "0.1.0"}'
   duration:
     nanoseconds: 299900000
   files:
