@@ -75,3 +75,20 @@ def test_offline_runs_are_deterministic(config):
     a, b = simulate(cc), simulate(cc)
     for col in a.columns:
         assert (a[col] == b[col]).all()
+
+
+def test_fig9_on_the_bench_needs_the_unbiased_observer(config):
+    """Issue 17: the measured Fig. 9 claim comes from a Kpf sweep of Fig. 16 (step 0.05); with
+    the momentum observer the measured trade-off is smallest inside Z's flat band, with the
+    biased held-wm form it is not (0.7 against 0.9, as the composed sweeps measured)."""
+    from backlash_control.core.claims import bench_tradeoff_claim
+    from backlash_control.params import OBSERVER
+    from backlash_control.tools.workflows import bench_tradeoff, design_report
+    verdicts = {}
+    for form in ('momentum', 'zoh'):
+        cfg = config.with_overrides({OBSERVER: {'discretization': form}})
+        sweep = bench_tradeoff(cfg)
+        assert len(sweep['values']) == 21 and sweep['values'][-1] == 1.0
+        claim = bench_tradeoff_claim(sweep, design_report(cfg))
+        verdicts[form] = (claim.reproduced, claim.numbers['measured_min_Kpf'])
+    assert verdicts == {'momentum': (True, 0.7), 'zoh': (False, 0.9)}

@@ -130,3 +130,26 @@ def experiment_claims(m: Mapping[str, Mapping[str, Any]]) -> list[Claim]:
              'at Kpf = 0.5 shaft vibration is well suppressed', shaft, 'fig16', 'fig17', None)):
         out.append(_compared(cid, source, statement, quantity, larger, smaller, factor))
     return out
+
+
+def bench_tradeoff_claim(sweep: Mapping[str, Any], design: Mapping[str, Any]) -> Claim:
+    """Fig. 9 measured: the bench's trade-off over Kpf (the measured index of a Kpf sweep of
+    Fig. 16, :func:`backlash_control.core.sweep.measured_index`) is smallest inside Z's flat band.
+
+    ``sweep``: ``values`` (Kpf) and ``measured_index``; ``design``: ``Kpf_opt`` and
+    ``Kpf_flat_band``.
+    """
+    ks = list(sweep['values'])
+    index = [np.nan if v is None else v for v in sweep['measured_index']]
+    i = int(np.nanargmin(index))
+    lo, hi = design['Kpf_flat_band']
+    near = int(np.argmin([abs(k - design['Kpf_opt']) for k in ks]))
+    return Claim(
+        'fig9_bench', '§3.2, Fig. 9 (measured)',
+        "the bench's measured trade-off over Kpf is smallest inside Z's flat band",
+        f'argmin over the Kpf sweep (step {ks[1] - ks[0]:g}) of backlash x shaft vibration '
+        f'(relative to Kpf = {ks[0]:g}) within Z\'s 1 % band [{lo:.3f}, {hi:.3f}]',
+        {'measured_min_Kpf': _r(ks[i]), 'measured_index_min': _r(index[i]),
+         'Kpf_opt': _r(design['Kpf_opt']), 'flat_band': [_r(lo), _r(hi)],
+         f'measured_index_at_{ks[near]:g}': _r(index[near])},
+        bool(lo <= ks[i] <= hi))

@@ -11,11 +11,12 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from ..core.claims import design_claims, experiment_claims
+from ..core.claims import bench_tradeoff_claim, design_claims, experiment_claims
 from ..core.design import design_summary, optimal_Kpf, speed_controller_design
 from ..core.loop import Trajectory
 from ..core.metrics import run_metrics
 from ..core.observer import DISCRETIZATIONS
+from ..core.sweep import measured_index, sweep_table
 from ..core.sampled import margins, sampled_stability, sampled_tradeoff
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
@@ -153,10 +154,27 @@ def reproduce(config: TestbenchConfig, mode: str = 'offline',
                                                                                   bag_root)
         runs[case.name], entries[case.name] = run_case(case.name, config, mode, bag)
     metrics = {n: e['metrics'] for n, e in entries.items()}
-    claims = design_claims(d) + experiment_claims(metrics)
-    report = {'design': d, 'scenarios': entries, 'claims': [c.as_dict() for c in claims],
+    sweep = bench_tradeoff(config)
+    claims = design_claims(d) + experiment_claims(metrics) + [bench_tradeoff_claim(sweep, d)]
+    report = {'design': d, 'scenarios': entries, 'bench_tradeoff': sweep,
+              'claims': [c.as_dict() for c in claims],
               'reproduced': sum(c.reproduced for c in claims), 'claims_total': len(claims)}
     return report, runs
+
+
+#: The Kpf grid of the measured Fig. 9 (0 .. 1).
+BENCH_TRADEOFF_STEP = 0.05
+
+
+def bench_tradeoff(config: TestbenchConfig, step: float = BENCH_TRADEOFF_STEP) -> dict:
+    """A Kpf sweep of Fig. 16 (offline: the lockstep bench to rounding), its metrics and the
+    measured index, for the measured Fig. 9."""
+    values = [round(i * step, 12) for i in range(int(round(1.0 / step)) + 1)]
+    entries = [run_config('fig16', case_config('fig16', config).with_overrides(
+        {COMPENSATOR: {'Kpf': v}}), quiet=True)[1] for v in values]
+    table = sweep_table(values, entries)
+    table['measured_index'] = measured_index(table)
+    return table
 
 
 def _everywhere(name: str, value) -> dict[str, dict[str, Any]]:
@@ -188,7 +206,8 @@ def sensitivity(config: TestbenchConfig) -> list[dict]:
         d = design_report(cfg)
         metrics = {c.name: run_config(c.name, case_config(c.name, cfg), quiet=True)[1]['metrics']
                    for c in CASES}
-        claims = design_claims(d) + experiment_claims(metrics)
+        claims = (design_claims(d) + experiment_claims(metrics)
+                  + [bench_tradeoff_claim(bench_tradeoff(cfg), d)])
         rows.append({'variation': label, 'Kpf_opt': d['Kpf_opt'],
                      'reproduced': sum(c.reproduced for c in claims), 'total': len(claims),
                      'not_reproduced': [c.id for c in claims if not c.reproduced]})
