@@ -41,6 +41,10 @@ bench: $(STAMP)
 # A worn gear on the simulated bench (more backlash, a softer, less damped mesh), identified from
 # its own recorded experiments, and a Kpf sweep on the nominal bench.
 WORN := --set plant.model.backlash=0.026 --set plant.model.K_gear=1500.0 --set plant.model.c_gear=0.035
+# Fig. 7 on the bench: a small chirp (the gear stays in contact at Kpf = 1) under a PID without the
+# eq. (19) Kd (with it the loop at Kpf = 0 is unstable when sampled and has no linear response).
+FIG7 := --torque-amplitude 0.05 --set speed_controller.gains_from_design=false \
+  --set speed_controller.Kp=0.435 --set speed_controller.Ki=14.26 --set speed_controller.Kd=0.0
 docs: $(STAMP)
 	$(BIN)/backlash-testbench reproduce --sensitivity --figures docs > docs/reproduce.txt
 	rm -rf out/docs-bags
@@ -50,6 +54,10 @@ docs: $(STAMP)
 	  --write-params docs/identified.yaml --plot docs/identify.png > docs/identify.txt
 	$(BIN)/backlash-testbench sweep --param gear_torque_compensator.Kpf --values 0:1:0.05 \
 	  --scenario fig16 --composed --bag-root out/docs-bags --plot docs/sweep.png > docs/sweep.txt
+	for k in 0 1; do $(BIN)/backlash-testbench excite --kind chirp --composed $(FIG7) \
+	  --set gear_torque_compensator.Kpf=$$k --bag-dir out/docs-bags/fig7_kpf$$k || exit 1; done
+	$(BIN)/backlash-testbench measure-e out/docs-bags/fig7_kpf0 out/docs-bags/fig7_kpf1 \
+	  --plot docs/fig07_bench.png > docs/fig07_bench.txt
 
 # One small recorded run per paper scenario, kept in the repository (bags/reference/).
 SCENARIOS := fig13 fig14 fig15 fig16 fig17

@@ -1,4 +1,5 @@
 """The paper's experiments on the default configuration: the robust claims of method.md §6."""
+import numpy as np
 import pytest
 
 from backlash_control.core.claims import design_claims, experiment_claims
@@ -92,3 +93,33 @@ def test_fig9_on_the_bench_needs_the_unbiased_observer(config):
         claim = bench_tradeoff_claim(sweep, design_report(cfg))
         verdicts[form] = (claim.reproduced, claim.numbers['measured_min_Kpf'])
     assert verdicts == {'momentum': (True, 0.7), 'zoh': (False, 0.9)}
+
+
+def _chirp_run(config, Kpf):
+    """A chirp of 0.05 N*m (2-500 Hz, 2 s) on the nominal bench at ``Kpf``, offline, held by a PID
+    without the eq. (19) Kd (with it, Kpf = 0 is unstable when sampled: no linear response)."""
+    from types import SimpleNamespace
+    from backlash_control.cli.identification import _excitation_overrides
+    args = SimpleNamespace(kind='chirp', settle=0.5, window=2.0, band=None, preload=None,
+                           bias=None, torque_amplitude=0.05)
+    cc = case_config('fig16', config).with_overrides({
+        PLANT: _excitation_overrides(args, config), COMPENSATOR: {'Kpf': Kpf},
+        CONTROLLER: {'gains_from_design': False, 'Kp': 0.435, 'Ki': 14.26, 'Kd': 0.0}})
+    return simulate(cc), cc
+
+
+def test_fig7_on_the_bench_matches_the_designed_E(config):
+    """Issue 17: E measured from the recorded Tm* and wm equals the designed E (with the observer
+    bandwidth) above twice wr, where the shaft the designed E leaves out no longer matters: 95 % of
+    the chirp's bins within 2 dB at Kpf = 0 and Kpf = 1; the compensator flattens it to 0 dB."""
+    from backlash_control.tools.workflows import measured_E
+    out = {}
+    for Kpf in (0.0, 1.0):
+        traj, cc = _chirp_run(config, Kpf)
+        r = measured_E(traj, cc, f'Kpf={Kpf}')
+        assert r['contact_loss_fraction'] == 0.0
+        assert r['deviation_db']['p95'] <= 2.0, r['deviation_db']
+        out[Kpf] = r
+    assert abs(out[1.0]['median_E_db']) < 0.5                      # one nominal inertia
+    high = out[0.0]['frequency_hz'] >= out[0.0]['compare_from_hz']
+    assert 20 * np.log10(np.max(np.abs(out[0.0]['E'][high]))) > 20   # the mesh resonance

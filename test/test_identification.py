@@ -293,3 +293,26 @@ def test_sweep_records_one_run_per_value_and_draws_the_tradeoff(spawn):
     plot = spawn.cwd / out['plot']
     assert plot.name == 'sweep.png' and plot.stat().st_size > 20000
     assert json.loads((plot.parent / 'sweep.json').read_text())['values'] == out['values']
+
+
+def test_measure_e_on_a_recorded_chirp(spawn, tmp_path):
+    """Fig. 7 from a bag: a recorded chirp at Kpf = 1 (composed, 1.5 s) gives E within 2 dB of the
+    design on 95 % of its bins above 2 wr, flat at 0 dB, and the plot."""
+    bag = tmp_path / 'kpf1'
+    res = spawn.run([EXE, 'excite', '--kind', 'chirp', '--composed', '--window', '1.5',
+                     '--torque-amplitude', '0.05', '--bag-dir', str(bag),
+                     '--set', 'gear_torque_compensator.Kpf=1.0',
+                     '--set', 'speed_controller.gains_from_design=false',
+                     '--set', 'speed_controller.Kp=0.435', '--set', 'speed_controller.Ki=14.26',
+                     '--set', 'speed_controller.Kd=0.0'], timeout=240)
+    assert res.returncode == 0, res.stderr[-2000:]
+    plot = tmp_path / 'fig7.png'
+    res = spawn.run([EXE, 'measure-e', str(bag), '--json', '--plot', str(plot)], timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    run = json.loads(res.stdout)['runs'][0]
+    assert run['Kpf'] == 1.0 and run['contact_loss_fraction'] == 0.0
+    assert run['deviation_db']['p95'] <= 2.0 and abs(run['median_E_db']) < 0.5
+    assert plot.read_bytes()[:4] == b'\x89PNG'
+    res = spawn.run([EXE, 'measure-e', str(CONFIG.parent.parent / 'bags' / 'reference' / 'fig16')],
+                    timeout=120)
+    assert res.returncode == 2 and 'no frequency response' in res.stderr

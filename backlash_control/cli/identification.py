@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import ConfigError, IdentificationError
 from ..params import COMPENSATOR, CONTROLLER, PLANT, TestbenchConfig, load_config, parse_setting
 from ..params import default_params_file
@@ -193,6 +195,35 @@ def _apply_design(design: dict, timeout: float) -> int:
     return 1 if failed else 0
 
 
+def cmd_measure_e(args) -> int:
+    from ..tools.workflows import measured_E
+    results = []
+    for bag in args.bags:
+        _, cc, traj = load_recorded_run(bag)
+        results.append(measured_E(traj, cc, str(bag)))
+    if args.plot:
+        from ..tools.plots import plot_measured_E
+        progress(f'wrote {plot_measured_E(results, args.plot)}')
+    if args.json:
+        print_json({'runs': [{k: v for k, v in r.items() if k not in
+                              ('frequency_hz', 'E', 'E_design', 'E_design_observer')}
+                             | {'frequency_hz': r['frequency_hz'], 'E_db': 20 * np.log10(np.abs(
+                                 r['E']))} for r in results]})
+        return 0
+    print(f'{"bag":<40} {"Kpf":>5} {"median |E| dB":>13} {"dev. median":>11} {"p95":>6} '
+          f'{"max":>6}  (dB, against the design with the observer, from '
+          f'{results[0]["compare_from_hz"]:.0f} Hz)')
+    for r in results:
+        d = r['deviation_db']
+        print(f'{r["source"][-40:]:<40} {r["Kpf"]:>5g} {r["median_E_db"]:>13.2f} '
+              f'{d["median"]:>11.2f} {d["p95"]:>6.2f} {d["max"]:>6.2f}')
+        if r['contact_loss_fraction']:
+            print(f'warning: {r["source"]}: the gear was out of contact '
+                  f'{r["contact_loss_fraction"]:.1%} of the excitation window: a smaller '
+                  '--torque-amplitude gives a linear response')
+    return 0
+
+
 def cmd_sweep(args) -> int:
     import datetime
     from tqdm import tqdm
@@ -265,7 +296,7 @@ def cmd_sweep(args) -> int:
 
 
 def register(sub, parents) -> None:
-    """The three commands' parsers."""
+    """The four commands' parsers."""
     p = sub.add_parser('excite', parents=[parents['params'], parents['json'], parents['nodes'],
                                              parents['set']],
                        help='run an identification experiment on the bench, recorded')
@@ -315,6 +346,14 @@ def register(sub, parents) -> None:
     p.add_argument('--timeout', type=float, default=10.0, metavar='S',
                    help='--apply: how long to wait for the nodes (default 10 s)')
     p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser('measure-e', parents=[parents['json']],
+                       help='Fig. 7 on the bench: the compensated motor\'s E(jw) from recorded '
+                       'chirp runs, over the designed E for the same Kpf')
+    p.add_argument('bags', nargs='+', metavar='BAG', help='recorded chirp or PRBS runs '
+                   '(lockstep), one per Kpf')
+    p.add_argument('--plot', metavar='FILE', help='draw |E| measured over the design (PNG)')
+    p.set_defaults(func=cmd_measure_e)
 
     p = sub.add_parser('sweep', parents=[parents['params'], parents['json'], parents['nodes'],
                                              parents['set']],

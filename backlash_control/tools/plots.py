@@ -250,3 +250,29 @@ def plot_sweep(table: dict, parameter: str, path, model: PlantModel | None = Non
         bottom.axis('off')
     bottom.set_xlabel(parameter)
     return _save(fig, path)
+
+
+def plot_measured_E(results, path) -> Path:
+    """Fig. 7 on the bench: |E| measured (dots) over the designed E (ideal observer dashed, the
+    run's observer bandwidth solid) for each recorded Kpf."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, r in enumerate(sorted(results, key=lambda r: r['Kpf'])):
+        color = f'C{i}'
+        f = r['frequency_hz']
+        ax.semilogx(f, _db(r['E']), '.', ms=3, color=color, alpha=0.35,
+                    label=f'measured, Kpf = {r["Kpf"]:g}')
+        ax.semilogx(f, _db(r['E_design_observer']), '-', lw=1.4, color='k' if i == 0 else
+                    'tab:red', zorder=3, label=f'design, Kpf = {r["Kpf"]:g}')
+        ax.semilogx(f, _db(r['E_design']), '--', lw=0.9, color='k' if i == 0 else 'tab:red',
+                    zorder=3)
+    if results:
+        ax.axvspan(results[0]['frequency_hz'][0], results[0]['compare_from_hz'], color='0.92',
+                   zorder=0, label='shaft band (not compared)')
+    ax.axhline(0.0, color='k', lw=0.6)
+    ax.set_xlabel('frequency (Hz)')
+    ax.set_ylabel('|E| (dB)')
+    ax.set_title('Fig. 7 on the bench: E = (Jmn + Jgn) s wm / Tm* (lines: design; dashed: ideal '
+                 'observer)', fontsize=9)
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)

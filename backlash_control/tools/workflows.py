@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+import numpy as np
+
 from ..core.claims import bench_tradeoff_claim, design_claims, experiment_claims
 from ..core.design import design_summary, optimal_Kpf, speed_controller_design
 from ..core.loop import Trajectory
@@ -175,6 +177,38 @@ def bench_tradeoff(config: TestbenchConfig, step: float = BENCH_TRADEOFF_STEP) -
     table = sweep_table(values, entries)
     table['measured_index'] = measured_index(table)
     return table
+
+
+#: Fig. 7 measured is compared with the design from this multiple of the two-inertia resonance up:
+#: below it the bench's shaft, which the designed E leaves out (Ts = 0), shapes the response.
+E_COMPARE_FROM_OMEGA_R = 2.0
+
+
+def measured_E(traj: Trajectory, cc: TestbenchConfig, source: str = '') -> dict:
+    """Fig. 7 on the bench from one recorded chirp run: E measured and designed (ideal observer,
+    and with the run's observer bandwidth), and how far apart they are above
+    :data:`E_COMPARE_FROM_OMEGA_R` x wr (dB, per bin: median, 95th percentile, max)."""
+    from ..core.design import E_response, EF_response_observer
+    from ..core.excitation import Excitation
+    from ..core.identification import compensated_E, contact_loss
+    from ..core.compensator import ideal_gear_torque_ratio
+    m = cc.model
+    Kpf = cc.node(COMPENSATOR)['Kpf']
+    exc = Excitation.from_params(cc.node(PLANT))
+    f, E = compensated_E(traj, exc, Kpf, ideal_gear_torque_ratio(m.J_motor, m.J_gear), m.J_1,
+                         source)
+    w = 2 * np.pi * f
+    ideal = E_response(m, Kpf, w)
+    observer = EF_response_observer(m, Kpf, w, cc.node(OBSERVER)['bandwidth'])[0]
+    lo = E_COMPARE_FROM_OMEGA_R * m.omega_r / (2 * np.pi)
+    dev = np.abs(20 * np.log10(np.abs(E[f >= lo]) / np.abs(observer[f >= lo])))
+    return {'source': source, 'Kpf': Kpf, 'frequency_hz': f, 'E': E, 'E_design': ideal,
+            'E_design_observer': observer, 'compare_from_hz': lo,
+            'contact_loss_fraction': contact_loss(traj, exc),
+            'deviation_db': {'median': float(np.median(dev)), 'p95': float(np.percentile(dev, 95)),
+                             'max': float(np.max(dev))} if dev.size else None,
+            'median_E_db': float(np.median(20 * np.log10(np.abs(E[f >= lo])))) if dev.size
+            else None}
 
 
 def _everywhere(name: str, value) -> dict[str, dict[str, Any]]:

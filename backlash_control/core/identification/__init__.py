@@ -38,11 +38,12 @@ from .backlash import BacklashEstimate, estimate_backlash
 from .estimates import (LOAD_RANGE, MAX_RELATIVE_STD, MIN_INPUT_FRACTION, QUANTITIES, Estimate,
                         undetermined)
 from .fit import ResponseFit, fit_response, response_estimates
-from .response import FrequencyResponse, contact_loss, excitation_window, measured_response
+from .response import (FrequencyResponse, compensated_E, contact_loss, excitation_window,
+                       measured_response)
 
 __all__ = ['BacklashEstimate', 'Estimate', 'Experiment', 'FrequencyResponse', 'Identification',
            'LOAD_RANGE', 'MAX_RELATIVE_STD', 'MIN_INPUT_FRACTION', 'MODEL_FIELDS', 'QUANTITIES',
-           'ResponseFit', 'contact_loss', 'estimate_backlash', 'excitation_window',
+           'ResponseFit', 'compensated_E', 'contact_loss', 'estimate_backlash', 'excitation_window',
            'fit_response', 'identify', 'measured_response', 'response_estimates', 'undetermined']
 
 

@@ -86,3 +86,41 @@ def contact_loss(traj: Trajectory, excitation: Excitation) -> float | None:
     if len(tg) == 0 or not np.all(np.isfinite(tg)):
         return None
     return float(np.mean(tg == 0.0))
+
+
+def compensated_E(traj: Trajectory, excitation: Excitation, Kpf: float, Kb: float, J_1: float,
+                  source: str = '') -> tuple[np.ndarray, np.ndarray]:
+    """Fig. 7 measured: (frequency_hz, E) with E(jw) = (Jmn + Jgn) jw wm/Tm* of the compensated
+    motor, from a chirp or PRBS run of the whole loop (lockstep, so Tm* is recorded per step).
+
+    The excitation r enters at the drive beside the compensator's output, so the motor, the
+    observer and the compensator all see v = (1 - Kpf Kb) Tm* + r (the estimate acts on the sum).
+    wm/v is then the DFT ratio on the excited bins, whatever the PID feeds back, and
+    wm/Tm* = (1 - Kpf Kb) wm/v. ``Kb``, ``J_1``: the design model's (Jgn/(Jmn + Jgn), Jmn + Jgn).
+    """
+    if excitation.kind not in ('chirp', 'prbs'):
+        raise IdentificationError(f'{source}: a {excitation.kind!r} run has no frequency response')
+    first, last = excitation_window(excitation, traj.steps)
+    tm_star = traj['torque_reference'][first:last]
+    wm = traj['omega_motor'][first:last]
+    if last - first < 64:
+        raise IdentificationError(f'{source}: the excitation window holds {max(last - first, 0)} '
+                                  'steps; record a longer run')
+    if not (np.all(np.isfinite(tm_star)) and np.all(np.isfinite(wm))):
+        raise IdentificationError(f'{source}: E needs the torque reference of every step: a '
+                                  'lockstep run (backend sim, or cia402 with can.lockstep)')
+    r = excitation.torque_array(last, first)
+    v = (1.0 - Kpf * Kb) * tm_star + r
+    V, W, R = (np.fft.rfft(x - np.mean(x)) for x in (v, wm, r))
+    f = np.fft.rfftfreq(last - first, excitation.period)
+    level = float(np.median(np.abs(R[(f >= excitation.frequency_low)
+                                     & (f <= excitation.frequency_high)]))) if len(f) else 0.0
+    use = ((f >= excitation.frequency_low) & (f <= excitation.frequency_high)
+           & (np.abs(R) > MIN_INPUT_FRACTION * level) & (np.abs(V) > 0))
+    if excitation.kind == 'prbs':
+        use &= (np.arange(len(f)) % ((last - first) // excitation.prbs_period_steps) == 0)
+    if not level > 0 or np.count_nonzero(use) < 8:
+        raise IdentificationError(f'{source}: the run carries no excitation '
+                                  f'(torque_amplitude {excitation.torque_amplitude:g} N*m)')
+    w = 2 * np.pi * f[use]
+    return f[use], J_1 * 1j * w * (1.0 - Kpf * Kb) * W[use] / V[use]
