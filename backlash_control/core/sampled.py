@@ -34,9 +34,10 @@ STABILITY_RADIUS = 1.0 - 1e-9
 class SampledLoop:
     """What the sampled loop consists of (SI units).
 
-    ``model``: the bench (nominal parameters); ``J_motor_nominal``: the observer's and the
-    compensator's Jmn (default ``model.J_motor``); ``command_delay_periods``: 0 = the command
-    computed from sample k is applied from sample k (lockstep), 1 = from sample k + 1 (a drive).
+    ``model``: the bench as the nodes know it (nominal parameters; the observer's and the
+    compensator's Jmn, Jgn are its J_motor, J_gear); ``command_delay_periods``: 0 = the command
+    computed from sample k is applied from sample k (lockstep), 1 = from sample k + 1 (a drive);
+    ``rigid``: the two-inertia bench.
     """
 
     model: PlantModel
