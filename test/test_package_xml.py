@@ -2,9 +2,11 @@
 import a test_depend (as rosdep keys for Jazzy), and nothing is declared that nobody imports; and
 the real rosdep resolves every key against the rosdistro snapshot where it is available."""
 import ast
+import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import pytest
 
@@ -21,7 +23,11 @@ ROSDEP_KEY = {
 #: Imported by tests, with no rosdep key: installed from requirements-test.txt.
 PIP_ONLY = {'grimp'}
 OURS = {'backlash_control', 'plant_node', 'conftest'}
-ROSDEP_CHECK = ROOT.parent / 'shared' / 'tools' / 'rosdep-check'
+#: The offline rosdep of this machine: $ROSDEP_CHECK, else beside the clone, else the team's copy.
+ROSDEP_CHECK = next((p for p in (Path(os.environ.get('ROSDEP_CHECK', '/nonexistent')),
+                                 ROOT.parent / 'shared' / 'tools' / 'rosdep-check',
+                                 Path('/work/shared/tools/rosdep-check')) if p.exists()),
+                    Path('/nonexistent'))
 
 
 def _imports(folders) -> set[str]:
