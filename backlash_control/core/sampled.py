@@ -97,6 +97,25 @@ def open_loop(loop: SampledLoop) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return A, B, C
 
 
+def _observe(form: str, g: float, Jmn: float, Tc: float, z: float, wm: float, wm_prev: float,
+             applied_prev: float) -> tuple[float, float]:
+    """(z, T_hat_g) of observer.GearTorqueObserver.step after its first sample."""
+    a = math.exp(-g * Tc)
+    if form == 'momentum':
+        z = a * z + (1.0 - a) * (applied_prev - Jmn * (wm - wm_prev) / Tc)
+        return z, z
+    z = a * z + (1.0 - a) * (applied_prev + g * Jmn * wm_prev)
+    return z, z - g * Jmn * wm
+
+
+def _delayed(command: float, commands: np.ndarray) -> tuple[float, np.ndarray]:
+    """The drive's delay line: (the command applied now, the line after this sample), with
+    ``commands`` = [Tm[k-1], ..., Tm[k-d]] (empty without delay)."""
+    if not len(commands):
+        return command, commands
+    return commands[-1], np.concatenate([[command], commands[:-1]])
+
+
 def _step(loop: SampledLoop, Ad, Bd, c_wm, n: int, X: np.ndarray,
           u: float | None = None) -> tuple[np.ndarray, float]:
     """One period from state X: (next state, the torque the controllers apply). ``u`` given: the
@@ -106,17 +125,11 @@ def _step(loop: SampledLoop, Ad, Bd, c_wm, n: int, X: np.ndarray,
     z, wm_prev, integral, derivative_prev = X[n:n + 4]
     commands = X[n + 4:n + 4 + d]             # Tm[k-1], ..., Tm[k-d]
     applied_prev = X[n + 4 + d]               # the torque the bench felt over the last period
-    Tc, g = loop.period, loop.observer_bandwidth
+    Tc = loop.period
     Jmn = loop.model.J_motor
-    a = math.exp(-g * Tc)
     wm = c_wm @ x
-    # Gear torque observer (observer.GearTorqueObserver.step after its first sample).
-    if loop.observer_form == 'momentum':
-        z = a * z + (1.0 - a) * (applied_prev - Jmn * (wm - wm_prev) / Tc)
-        estimate = z
-    else:
-        z = a * z + (1.0 - a) * (applied_prev + g * Jmn * wm_prev)
-        estimate = z - g * Jmn * wm
+    z, estimate = _observe(loop.observer_form, loop.observer_bandwidth, Jmn, Tc, z, wm, wm_prev,
+                           applied_prev)
     # Two-degree-of-freedom PID (pid.TwoDofPid.update), reference 0.
     Tf = loop.derivative_filter
     derivative = (Tf * derivative_prev + (wm - wm_prev)) / (Tf + Tc)
@@ -126,12 +139,10 @@ def _step(loop: SampledLoop, Ad, Bd, c_wm, n: int, X: np.ndarray,
     # Compensator (compensator.GearTorqueCompensator.update).
     Kb = ideal_gear_torque_ratio(Jmn, loop.model.J_gear)
     command = torque_reference + loop.Kpf * (estimate - Kb * torque_reference)
-    y = command if d == 0 else commands[d - 1]  # what the drive applies now: Tm[k-d]
+    y, commands = _delayed(command, commands)  # what the drive applies now: Tm[k-d]
     applied = y if u is None else u
     x = Ad @ x + Bd * applied
-    return (np.concatenate([x, [z, wm, integral, derivative], [command], commands[:-1],
-                            [applied]]) if d else
-            np.concatenate([x, [z, wm, integral, derivative], [applied]])), y
+    return np.concatenate([x, [z, wm, integral, derivative], commands, [applied]]), y
 
 
 @dataclass(frozen=True)
@@ -264,22 +275,15 @@ def _motor_gear_system(model: PlantModel, Kpf: float, period: float, observer_ba
                   [1.0, -1.0, 0.0]])
     B = np.array([[1.0 / Jm, 0.0], [0.0, -1.0 / Jg], [0.0, 0.0]])
     Ad, Bd, *_ = cont2discrete((A, B, np.eye(3), np.zeros((3, 2))), Tc, method='zoh')
-    a, Kb = math.exp(-g * Tc), ideal_gear_torque_ratio(Jm, Jg)
+    Kb = ideal_gear_torque_ratio(Jm, Jg)
 
     def step(X, r, Ts):
         x, (z, wm_prev), commands, applied_prev = X[:3], X[3:5], X[5:5 + d], X[5 + d]
         wm = x[0]
-        if observer_form == 'momentum':
-            z = a * z + (1.0 - a) * (applied_prev - Jm * (wm - wm_prev) / Tc)
-            estimate = z
-        else:
-            z = a * z + (1.0 - a) * (applied_prev + g * Jm * wm_prev)
-            estimate = z - g * Jm * wm
-        command = r + Kpf * (estimate - Kb * r)
-        applied = command if d == 0 else commands[d - 1]
+        z, estimate = _observe(observer_form, g, Jm, Tc, z, wm, wm_prev, applied_prev)
+        applied, commands = _delayed(r + Kpf * (estimate - Kb * r), commands)
         x = Ad @ x + Bd @ np.array([applied, Ts])
-        return np.concatenate([x, [z, wm], [command], commands[:-1], [applied]] if d else
-                              [x, [z, wm], [applied]])
+        return np.concatenate([x, [z, wm], commands, [applied]])
 
     size = 5 + d + 1
     M = np.column_stack([step(e, 0.0, 0.0) for e in np.eye(size)])
