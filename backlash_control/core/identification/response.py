@@ -42,26 +42,16 @@ def excitation_window(excitation: Excitation, steps: int) -> tuple[int, int]:
     return first, last
 
 
-def measured_response(traj: Trajectory, excitation: Excitation, source: str = '') -> FrequencyResponse:
-    """wm/Tm and wl/Tm from a chirp or PRBS run, over the excited band.
+def _excited_ratios(excitation: Excitation, first: int, u: np.ndarray, outputs, source: str):
+    """(frequency_hz, [Y/U for each output]) on the bins the excitation carries.
 
-    Raises :class:`IdentificationError` naming ``source`` when the run has no usable excitation.
+    The excitation itself (regenerated from the recorded parameters) says which bins carry it:
+    within its band, above :data:`MIN_INPUT_FRACTION` of its median level, and for a PRBS only
+    the harmonics of its period. ``u`` and every output cover steps ``first`` .. ``first + n``.
     """
-    if excitation.kind not in ('chirp', 'prbs'):
-        raise IdentificationError(f'{source}: a {excitation.kind!r} run has no frequency response')
-    first, last = excitation_window(excitation, traj.steps)
-    n = last - first
-    if n < 64:
-        raise IdentificationError(f'{source}: the excitation window holds {max(n, 0)} steps; '
-                                  'record a longer run')
-    u = traj['applied_torque_prev'][first + 1:last + 1]
-    ym = traj['omega_motor'][first:last]
-    yl = traj['omega_load'][first:last]
-    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(ym)) and np.all(np.isfinite(yl))):
-        raise IdentificationError(f'{source}: non-finite samples in the excitation window')
-    # The excitation itself (regenerated from the recorded parameters) says which bins carry it.
-    r = excitation.torque_array(last, first)
-    U, Ym, Yl, R = (np.fft.rfft(x - np.mean(x)) for x in (u, ym, yl, r))
+    n = len(u)
+    r = excitation.torque_array(first + n, first)
+    U, R = np.fft.rfft(u - np.mean(u)), np.fft.rfft(r - np.mean(r))
     f = np.fft.rfftfreq(n, excitation.period)
     in_band = (f >= excitation.frequency_low) & (f <= excitation.frequency_high)
     if not np.any(in_band):
@@ -75,7 +65,33 @@ def measured_response(traj: Trajectory, excitation: Excitation, source: str = ''
     if not level > 0 or np.count_nonzero(use) < 8:
         raise IdentificationError(f'{source}: the run carries no excitation '
                                   f'(torque_amplitude {excitation.torque_amplitude:g} N*m)')
-    return FrequencyResponse(f[use], Ym[use] / U[use], Yl[use] / U[use], excitation.period, source)
+    return f[use], [np.fft.rfft(y - np.mean(y))[use] / U[use] for y in outputs]
+
+
+def _window(traj: Trajectory, excitation: Excitation, source: str) -> tuple[int, int]:
+    """The excitation window of a chirp or PRBS run, long enough for a transform."""
+    if excitation.kind not in ('chirp', 'prbs'):
+        raise IdentificationError(f'{source}: a {excitation.kind!r} run has no frequency response')
+    first, last = excitation_window(excitation, traj.steps)
+    if last - first < 64:
+        raise IdentificationError(f'{source}: the excitation window holds {max(last - first, 0)} '
+                                  'steps; record a longer run')
+    return first, last
+
+
+def measured_response(traj: Trajectory, excitation: Excitation, source: str = '') -> FrequencyResponse:
+    """wm/Tm and wl/Tm from a chirp or PRBS run, over the excited band.
+
+    Raises :class:`IdentificationError` naming ``source`` when the run has no usable excitation.
+    """
+    first, last = _window(traj, excitation, source)
+    u = traj['applied_torque_prev'][first + 1:last + 1]
+    ym = traj['omega_motor'][first:last]
+    yl = traj['omega_load'][first:last]
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(ym)) and np.all(np.isfinite(yl))):
+        raise IdentificationError(f'{source}: non-finite samples in the excitation window')
+    f, (motor, load) = _excited_ratios(excitation, first, u, (ym, yl), source)
+    return FrequencyResponse(f, motor, load, excitation.period, source)
 
 
 def contact_loss(traj: Trajectory, excitation: Excitation) -> float | None:
@@ -98,29 +114,12 @@ def compensated_E(traj: Trajectory, excitation: Excitation, Kpf: float, Kb: floa
     wm/v is then the DFT ratio on the excited bins, whatever the PID feeds back, and
     wm/Tm* = (1 - Kpf Kb) wm/v. ``Kb``, ``J_1``: the design model's (Jgn/(Jmn + Jgn), Jmn + Jgn).
     """
-    if excitation.kind not in ('chirp', 'prbs'):
-        raise IdentificationError(f'{source}: a {excitation.kind!r} run has no frequency response')
-    first, last = excitation_window(excitation, traj.steps)
+    first, last = _window(traj, excitation, source)
     tm_star = traj['torque_reference'][first:last]
     wm = traj['omega_motor'][first:last]
-    if last - first < 64:
-        raise IdentificationError(f'{source}: the excitation window holds {max(last - first, 0)} '
-                                  'steps; record a longer run')
     if not (np.all(np.isfinite(tm_star)) and np.all(np.isfinite(wm))):
         raise IdentificationError(f'{source}: E needs the torque reference of every step: a '
                                   'lockstep run (backend sim, or cia402 with can.lockstep)')
-    r = excitation.torque_array(last, first)
-    v = (1.0 - Kpf * Kb) * tm_star + r
-    V, W, R = (np.fft.rfft(x - np.mean(x)) for x in (v, wm, r))
-    f = np.fft.rfftfreq(last - first, excitation.period)
-    level = float(np.median(np.abs(R[(f >= excitation.frequency_low)
-                                     & (f <= excitation.frequency_high)]))) if len(f) else 0.0
-    use = ((f >= excitation.frequency_low) & (f <= excitation.frequency_high)
-           & (np.abs(R) > MIN_INPUT_FRACTION * level) & (np.abs(V) > 0))
-    if excitation.kind == 'prbs':
-        use &= (np.arange(len(f)) % ((last - first) // excitation.prbs_period_steps) == 0)
-    if not level > 0 or np.count_nonzero(use) < 8:
-        raise IdentificationError(f'{source}: the run carries no excitation '
-                                  f'(torque_amplitude {excitation.torque_amplitude:g} N*m)')
-    w = 2 * np.pi * f[use]
-    return f[use], J_1 * 1j * w * (1.0 - Kpf * Kb) * W[use] / V[use]
+    v = (1.0 - Kpf * Kb) * tm_star + excitation.torque_array(last, first)
+    f, (wm_over_v,) = _excited_ratios(excitation, first, v, (wm,), source)
+    return f, J_1 * 2j * np.pi * f * (1.0 - Kpf * Kb) * wm_over_v
