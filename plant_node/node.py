@@ -23,7 +23,6 @@ import sys
 import threading
 import time
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -38,7 +37,7 @@ from backlash_control.errors import InputError
 from backlash_control.params.specs import PLANT, is_lockstep
 from backlash_control.params.wiring import build_plant
 from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
-                                             subscription, validating_callback)
+                                             ros_time, subscription, validating_callback)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
                                              LOAD_TORQUE, MOTOR_TORQUE_COMMAND,
                                              NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE,
@@ -50,12 +49,6 @@ from .safety import SafetySupervisor
 
 #: How often the executor reports what the wall-clock loop found (a fault, the end), s.
 REPORT_PERIOD_S = 0.02
-
-
-def stamp(step: int, step_ns: int) -> Time:
-    """Simulation time of sample ``step`` as a ROS time, exact in integer nanoseconds."""
-    ns = step * step_ns
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def make_backend(p) -> PlantBackend:
@@ -168,7 +161,7 @@ class PlantNode(Node):
                 ('missing_commands', c.missing), ('limited_commands', c.limited),
                 ('faults', '; '.join(c.faults)))])
         msg = DiagnosticArray(status=[status])
-        msg.header.stamp = stamp(self.step, self.period_ns)
+        msg.header.stamp = ros_time(self.step * self.period_ns)
         self.pub_diag.publish(msg)
 
     def _report_fault(self) -> None:
@@ -244,7 +237,7 @@ class PlantNode(Node):
     # ------------------------------------------------------------------ the loop
     def publish_sample(self) -> None:
         k = self.step
-        t = stamp(k, self.period_ns)
+        t = ros_time(k * self.period_ns)   # simulation time of sample k, exact in ns
         ref, dist = self.signals.at(k)
         m = self.backend.read()
         js = JointState()

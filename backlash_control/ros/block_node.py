@@ -231,7 +231,7 @@ class Pairing:
 
 
 def ros_time(stamp: int):
-    """builtin_interfaces/Time of ``stamp`` ns (the sample stamp a block's output carries on)."""
+    """builtin_interfaces/Time of ``stamp`` ns: a sample's stamp, exact in integer nanoseconds."""
     from builtin_interfaces.msg import Time
     return Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
 

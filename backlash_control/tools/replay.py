@@ -75,8 +75,8 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
 
 def _publish(node, executor, conns, messages, rate, loop, clock, wait, bag, progress) -> int:
     """Publish ``messages`` (topic, log time ns, data) paced by ``rate``; returns 0."""
-    from builtin_interfaces.msg import Time
     from rosgraph_msgs.msg import Clock
+    from ..ros.block_node import ros_time
     pubs = {c.topic: node.create_publisher(_message_class(c.msgtype), c.topic, _qos_for(c))
             for c in conns}
     clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
@@ -93,7 +93,7 @@ def _publish(node, executor, conns, messages, rate, loop, clock, wait, bag, prog
             if delay > 0:
                 time.sleep(delay)
             if clock_pub is not None:
-                clock_pub.publish(Clock(clock=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9)))
+                clock_pub.publish(Clock(clock=ros_time(t_ns)))
             pubs[topic].publish(data)
             count += 1
         if not loop:

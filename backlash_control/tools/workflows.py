@@ -18,7 +18,7 @@ from ..core.design import design_summary, optimal_Kpf, speed_controller_design
 from ..core.loop import Trajectory
 from ..core.metrics import run_metrics
 from ..core.observer import DISCRETIZATIONS
-from ..core.sweep import measured_index, sweep_table
+from ..core.sweep import measured_index, parse_values, sweep_table
 from ..core.sampled import margins, sampled_stability, sampled_tradeoff
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
@@ -171,7 +171,7 @@ BENCH_TRADEOFF_STEP = 0.05
 def bench_tradeoff(config: TestbenchConfig, step: float = BENCH_TRADEOFF_STEP) -> dict:
     """A Kpf sweep of Fig. 16 (offline: the lockstep bench to rounding), its metrics and the
     measured index, for the measured Fig. 9."""
-    values = [round(i * step, 12) for i in range(int(round(1.0 / step)) + 1)]
+    values = parse_values(f'0:1:{step!r}')
     entries = [run_config('fig16', case_config('fig16', config).with_overrides(
         {COMPENSATOR: {'Kpf': v}}), quiet=True)[1] for v in values]
     table = sweep_table(values, entries)
