@@ -12,6 +12,7 @@ as the lockstep simulation runs it (no delay).
 from __future__ import annotations
 
 import array
+import time
 from typing import Any
 
 from rclpy.node import Node
@@ -31,6 +32,10 @@ PLANT_NAMES = ('backend', 'can.lockstep', 'command_delay_periods')
 UNCHECKED = 'the sampled-loop check needs the current parameters of'
 #: How often (s, wall clock) a view asks a peer that has not answered yet.
 POLL_S = 0.05
+#: A request unanswered this long (s) is asked again: a service the graph already shows can still
+#: lose a request sent before its reply path matched (seen in CI: a view that never completed
+#: refused every change of the run).
+ANSWER_WAIT_S = 1.0
 
 
 def plain(value: Any) -> Any:
@@ -54,7 +59,7 @@ class LoopView:
         self._clients = {p: AsyncParameterClient(node, f'{ns}/{p}') for p in self._asking}
         self._fetched: dict[str, dict[str, Any]] = {}
         self._events: dict[str, dict[str, Any]] = {p: {} for p in self._asking}
-        self._asked: set[str] = set()
+        self._asked: dict[str, float] = {}      # peer -> when (monotonic s) it was last asked
         self._warned = False
         self._names = {p: [s.name for s in NODE_SPECS[p]] for p in self.peers}
         self._names[PLANT] = list(PLANT_NAMES)
@@ -63,20 +68,25 @@ class LoopView:
         self._timer = node.create_timer(POLL_S, self._poll)
 
     def _poll(self) -> None:
+        now = time.monotonic()
         for peer, client in self._clients.items():
-            if peer not in self._asked and client.services_are_ready():
-                self._asked.add(peer)
+            if peer in self._fetched:
+                continue
+            asked = self._asked.get(peer)
+            if (asked is None or now - asked > ANSWER_WAIT_S) and client.services_are_ready():
+                self._asked[peer] = now
                 names = self._names[peer]
                 client.get_parameters(names).add_done_callback(
                     lambda future, peer=peer, names=names: self._on_fetched(peer, names, future))
-        if len(self._asked) == len(self._asking):
+        if all(p in self._fetched for p in self._asking):
             self._timer.cancel()
 
     def _on_fetched(self, peer: str, names: list[str], future) -> None:
         result = future.result()
+        if peer in self._fetched:                # a late answer to a request asked again
+            return
         if result is None:                       # the service call failed: ask again
-            self._asked.discard(peer)
-            self._timer.reset()
+            self._asked.pop(peer, None)
             return
         values = {n: plain(parameter_value_to_python(v)) for n, v in zip(names, result.values)}
         # NOT_SET (None) leaves the spec's default; a change seen meanwhile is newer than the reply.
