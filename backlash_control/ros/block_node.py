@@ -15,6 +15,7 @@ from collections import deque
 from typing import Any, Callable, Iterable
 
 import rclpy
+from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
@@ -232,7 +233,6 @@ class Pairing:
 
 def ros_time(stamp: int):
     """builtin_interfaces/Time of ``stamp`` ns: a sample's stamp, exact in integer nanoseconds."""
-    from builtin_interfaces.msg import Time
     return Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
 
 
