@@ -2,7 +2,7 @@
 
 - :mod:`.experiments` — ``design``, ``simulate``, ``reproduce``, ``run``;
 - :mod:`.identification` — ``excite``, ``identify``, ``sweep``;
-- :mod:`.recorded` — ``report``, ``replay``;
+- :mod:`.recorded` — ``report``, ``replay``, ``whatif``, ``bag``;
 - :mod:`.param` — ``param get|set|list``.
 
 Every subcommand reads the parameter file (``--params``, default ``config/testbench.yaml``), prints a

@@ -1,13 +1,16 @@
-"""``report``, ``replay`` and ``bag``: a recorded run's metrics and plots, its messages
-republished, and the bag itself (``bag info``, ``bag repair``)."""
+"""``report``, ``replay``, ``whatif`` and ``bag``: a recorded run's metrics and plots, its
+messages republished, one block re-run on its recorded inputs, and the bag itself (``bag info``,
+``bag repair``)."""
 from __future__ import annotations
 
 from ..core.metrics import run_metrics
 from ..core.timebase import run_steps
+from ..errors import BacklashControlError
 from ..params import PLANT
 from ..tools.recorded import load_recorded_run
+from ..tools.replay import LOCKSTEP_NODES
 from ..tools.workflows import case_entry, progress
-from .common import print_json
+from .common import print_json, settings
 from .experiments import print_metrics_table
 
 
@@ -45,10 +48,29 @@ def cmd_report(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    from ..tools.replay import replay
+    from ..tools.replay import lockstep_command, replay
+    if args.lockstep:
+        given = [o for o, v in (('--topics', args.topics), ('--loop', args.loop),
+                                ('--clock', args.clock), ('--start-offset', args.start_offset),
+                                ('--rate', args.rate != 1.0)) if v]
+        if given:
+            raise BacklashControlError(f'--lockstep sends {args.lockstep}\'s own inputs, one '
+                                       f'sample per answer: {", ".join(given)} does not apply')
+        return lockstep_command(args.bag, args.lockstep, args.wait, args.ack_timeout, progress)
     return replay(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
                   start_offset=args.start_offset, clock=args.clock, wait=args.wait,
-                  progress=progress)
+                  ack_timeout=args.ack_timeout, allow_loss=args.allow_loss, progress=progress)
+
+
+def cmd_whatif(args) -> int:
+    from ..tools.whatif import print_whatif, whatif
+    result = whatif(args.bag, args.node, settings(args.set), params=args.params,
+                    output=args.output, plot=args.plot, progress=progress)
+    if args.json:
+        print_json(result.as_dict())
+    else:
+        print_whatif(result)
+    return 0
 
 
 def cmd_bag(args) -> int:
@@ -93,8 +115,30 @@ def register(sub, parents) -> None:
     p.add_argument('--clock', action='store_true',
                    help='publish /clock from the recorded times (the recorded /clock is skipped)')
     p.add_argument('--wait', type=float, default=0.0, metavar='S',
-                   help='wait up to S seconds for a subscriber on every replayed topic')
+                   help='wait up to S seconds for a subscriber on every replayed topic '
+                   '(--lockstep: for the node, default 30)')
+    p.add_argument('--ack-timeout', type=float, default=10.0, metavar='S',
+                   help='how long subscribers may take to acknowledge (with --lockstep: the '
+                   'node to answer a sample) before that counts as lost (default 10)')
+    p.add_argument('--allow-loss', action='store_true',
+                   help='exit 0 even when a subscriber missed messages (they are still listed)')
+    p.add_argument('--lockstep', metavar='NODE', choices=LOCKSTEP_NODES,
+                   help='send NODE\'s recorded inputs one sample at a time, each when NODE has '
+                   'answered the previous one: deterministic at any speed '
+                   f'({", ".join(LOCKSTEP_NODES)})')
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser('whatif', parents=[parents['json'], parents['set']],
+                       help='one block with changed parameters on a recorded run\'s inputs '
+                       '(open loop), against the recorded outputs')
+    p.add_argument('bag', metavar='BAG', help='the bag folder')
+    p.add_argument('--node', required=True, choices=LOCKSTEP_NODES, help='the block to re-run')
+    p.add_argument('--params', metavar='FILE',
+                   help='start from this parameter file instead of the one the bag carries')
+    p.add_argument('--output', metavar='DIR',
+                   help='the new bag (default bags/<time>_whatif_<node>)')
+    p.add_argument('--plot', metavar='FILE', help='recorded against what-if, into FILE (PNG)')
+    p.set_defaults(func=cmd_whatif)
 
     p = sub.add_parser('bag', parents=[parents['json']],
                        help='a bag: info (topics, counts, validity) or repair (rebuild a bag whose '

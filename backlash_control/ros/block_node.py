@@ -175,10 +175,10 @@ def publisher(node: Node, iface: Interface):
 
 def subscription(node: Node, iface: Interface, callback: Callable, raw: bool = False,
                  qos: QosSpec | None = None):
-    """A subscription to ``iface`` (its QoS unless ``qos``); ``raw``: the callback gets the
-    serialized bytes."""
+    """A subscription to ``iface`` (its subscribers' QoS unless ``qos``); ``raw``: the callback
+    gets the serialized bytes."""
     return node.create_subscription(message_class(iface.type), iface.topic, callback,
-                                    (qos or iface.qos).to_rclpy(), raw=raw)
+                                    (qos or iface.input_qos).to_rclpy(), raw=raw)
 
 
 class Pairing:

@@ -71,6 +71,12 @@ class QosSpec:
 #: after the first message still receives it. In lockstep one message per topic is in flight; on
 #: the wall clock the depth absorbs a slow reader's hiccups (10 kHz: 0.1 s).
 LOOP_QOS = QosSpec(reliable=True, transient_local=True, depth=1000)
+#: What a loop subscriber asks for: the same, keeping every message until its node has taken it.
+#: A reliable publisher that runs ahead is then held back (its unacknowledged messages wait)
+#: instead of messages being overwritten in the subscriber's queue, which no publisher can see:
+#: a replay at 10x lost half its joint states there and reported all sent. Publishers keep the
+#: last ``depth``, so a wall-clock plant is never blocked by a slow reader.
+LOOP_INPUT_QOS = QosSpec(reliable=True, transient_local=True, depth=1000, keep_all=True)
 #: The bridge's command on the wall clock: only the newest counts. With the loop's depth a reader
 #: that fell behind kept a backlog of up to a second of old commands and applied them after the
 #: controller had died (the watchdog, fed by them, tripped a second late).
@@ -92,13 +98,18 @@ class Scalar:
     joint: str
     field: str
 
+    @property
+    def unit(self) -> str:
+        return {'velocity': 'rad/s', 'effort': 'N*m'}[self.field]
+
 
 @dataclass(frozen=True)
 class Interface:
     """One topic: name, message type, QoS, the node that publishes it and the nodes that
     subscribe (besides the launcher's recorder). ``publisher`` None: every node (ROS's own).
     ``scalar``: the topic carries one number of a sample (see :class:`Scalar`); ``legacy_types``:
-    what older recordings of it hold (bags before the loop was stamped: std_msgs/Float64)."""
+    what older recordings of it hold (bags before the loop was stamped: std_msgs/Float64).
+    ``subscriber_qos``: what subscribers ask for, when it differs from the publisher's ``qos``."""
 
     topic: str
     type: str
@@ -107,6 +118,12 @@ class Interface:
     subscribers: tuple[str, ...] = ()
     scalar: Scalar | None = None
     legacy_types: tuple[str, ...] = ()
+    subscriber_qos: QosSpec | None = None
+
+    @property
+    def input_qos(self) -> QosSpec:
+        """The QoS a subscription to this topic asks for."""
+        return self.subscriber_qos or self.qos
 
     @property
     def key(self) -> str:
@@ -114,22 +131,26 @@ class Interface:
         return self.topic.lstrip('/')
 
 
-JOINT_STATES = Interface('joint_states', JOINT_STATE, LOOP_QOS, PLANT, (OBSERVER, CONTROLLER))
+JOINT_STATES = Interface('joint_states', JOINT_STATE, LOOP_QOS, PLANT, (OBSERVER, CONTROLLER),
+                         subscriber_qos=LOOP_INPUT_QOS)
 #: w* (rad/s): the velocity of joint ``motor`` the controller is asked for at this sample.
 SPEED_REFERENCE = Interface('speed_reference', JOINT_STATE, LOOP_QOS, PLANT, (CONTROLLER,),
-                            Scalar('motor', 'velocity'), (FLOAT64,))
+                            Scalar('motor', 'velocity'), (FLOAT64,), LOOP_INPUT_QOS)
 #: The load disturbance (N*m), for the record only: nobody pairs it, a plain number serves.
-LOAD_TORQUE = Interface('load_torque', FLOAT64, LOOP_QOS, PLANT)
+LOAD_TORQUE = Interface('load_torque', FLOAT64, LOOP_QOS, PLANT, subscriber_qos=LOOP_INPUT_QOS)
 #: T_hat_g (N*m) of joint ``gear``, stamped with the joint_states sample it was estimated from.
 GEAR_TORQUE_ESTIMATE = Interface('gear_torque_estimate', JOINT_STATE, LOOP_QOS, OBSERVER,
-                                 (COMPENSATOR,), Scalar('gear', 'effort'), (FLOAT64,))
+                                 (COMPENSATOR,), Scalar('gear', 'effort'), (FLOAT64,),
+                                 LOOP_INPUT_QOS)
 #: Tm* (N*m) of joint ``motor``, stamped with its sample.
 TORQUE_REFERENCE = Interface('torque_reference', JOINT_STATE, LOOP_QOS, CONTROLLER,
-                             (COMPENSATOR,), Scalar('motor', 'effort'), (FLOAT64,))
+                             (COMPENSATOR,), Scalar('motor', 'effort'), (FLOAT64,),
+                             LOOP_INPUT_QOS)
 #: Tm (N*m) of joint ``motor``, stamped with the sample it was computed from (a drive applies it
 #: after that sample).
 MOTOR_TORQUE_COMMAND = Interface('motor_torque_command', JOINT_STATE, LOOP_QOS, COMPENSATOR,
-                                 (PLANT,), Scalar('motor', 'effort'), (FLOAT64,))
+                                 (PLANT,), Scalar('motor', 'effort'), (FLOAT64,),
+                                 LOOP_INPUT_QOS)
 #: The loop: in lockstep, exactly one message per topic and step, the i-th belonging to step i.
 LOOP = (JOINT_STATES, SPEED_REFERENCE, LOAD_TORQUE, GEAR_TORQUE_ESTIMATE, TORQUE_REFERENCE,
         MOTOR_TORQUE_COMMAND)

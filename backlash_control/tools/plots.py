@@ -276,3 +276,23 @@ def plot_measured_E(results, path) -> Path:
     ax.grid(True, which='both', alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+def plot_whatif(curves: Mapping[str, tuple], path, title: str) -> Path:
+    """A what-if against its recording: per output, both series over time (s) and their
+    difference below. ``curves``: topic -> (t, recorded, whatif, unit)."""
+    fig, axs = plt.subplots(2 * len(curves), 1, figsize=(9, 2.6 * 2 * len(curves)), sharex=True,
+                            squeeze=False, gridspec_kw={'height_ratios': [2, 1] * len(curves)})
+    for k, (topic, (t, rec, wif, unit)) in enumerate(curves.items()):
+        top, bottom = axs[2 * k, 0], axs[2 * k + 1, 0]
+        top.plot(t, rec, color='0.55', lw=1.6, label='recorded')
+        top.plot(t, wif, color='tab:red', lw=0.8, label='what-if')
+        top.set_ylabel(f'{topic} ({unit})', fontsize=8)
+        top.legend(fontsize=8, loc='upper right')
+        bottom.plot(t, wif - rec, color='tab:blue', lw=0.8)
+        bottom.set_ylabel('what-if - recorded', fontsize=8)
+        for ax in (top, bottom):
+            ax.grid(True, alpha=0.3)
+    axs[-1, 0].set_xlabel('time from the first sample (s)')
+    axs[0, 0].set_title(title, fontsize=9)
+    return _save(fig, path)

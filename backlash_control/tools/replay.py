@@ -1,18 +1,46 @@
-"""``backlash-testbench replay``: republish a bag's messages with their recorded spacing.
+"""``backlash-testbench replay``: republish a bag's messages, and account for what arrived.
 
-Messages go out serialized, as they were recorded, on publishers with the QoS the recording's
-publishers offered (so a live node with the loop's transient-local subscriptions accepts them).
+Paced (the default): messages go out serialized, as recorded, with their recorded spacing divided
+by ``rate``, on reliable publishers that keep every message no subscriber has acknowledged yet
+(KEEP_ALL), with the durability the recording's publishers offered. A subscriber that falls behind
+then holds the replay back (it runs slower than asked, and says so) instead of losing messages.
+Subscribers are followed on the graph while the replay runs: one that leaves before the end or
+joins after the start is named with about how many messages it missed, and at the end every
+publisher waits for all its reliable subscribers to acknowledge everything. A loss exits non-zero
+unless the caller allows it.
+
+What a subscriber overwrites in its own shallow KEEP_LAST queue no publisher can see (DDS does not
+even advertise a subscriber's history); the testbench's nodes keep all
+(:data:`~backlash_control.ros.interfaces.LOOP_INPUT_QOS`), so towards them acknowledged means
+received and processed.
+
+Lockstep (:func:`replay_lockstep`): one node's recorded inputs, one sample at a time, each sample
+sent only when the node has answered the previous one with its outputs for that sample (matched by
+stamp) — the protocol the lockstep plant uses — so the replay is deterministic at any machine
+speed and as fast as the node can go.
 """
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from rosbags.rosbag2 import Reader
 
 from ..errors import BacklashControlError
-from ..ros.interfaces import QosSpec, message_class
-from .bag import BagError, read_bag
+from ..params.specs import NODES, PLANT
+from ..ros.interfaces import LOOP, Interface, QosSpec, message_class
+from .bag import TYPESTORE, BagError, read_bag
+
+#: Exit code of a replay that lost messages (errors are 2, Ctrl-C 130).
+EXIT_LOST = 1
+#: How often (s) the replay looks at the graph for subscribers that came or went.
+GRAPH_POLL_S = 0.1
+#: What the graph calls a node whose name has not been discovered yet.
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+#: The nodes a lockstep replay can drive: those that answer each sample of their inputs.
+LOCKSTEP_NODES = tuple(n for n in NODES if n != PLANT)
 
 
 def _message_class(msgtype: str):
@@ -22,41 +50,151 @@ def _message_class(msgtype: str):
         raise BacklashControlError(str(exc)) from None
 
 
-def _qos_for(connection):
-    """What the recording's publishers offered: reliable unless all were best effort,
-    transient-local if any was; a deep history for bursts."""
+def _qos_for(connection) -> QosSpec:
+    """Reliable unless every recorded publisher was best effort, transient-local if any was, and
+    KEEP_ALL: an unacknowledged message is never overwritten."""
     offered = [QosSpec.from_profile(q) for q in
                list(getattr(connection.ext, 'offered_qos_profiles', []) or [])]
     reliable = not offered or any(q.reliable for q in offered)
     transient = any(q.transient_local for q in offered)
-    return QosSpec(reliable=reliable, transient_local=transient, depth=1000).to_rclpy()
+    return QosSpec(reliable=reliable, transient_local=transient, depth=1000, keep_all=True)
 
 
-def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
-           start_offset: float = 0.0, clock: bool = False, wait: float = 0.0,
-           progress=None) -> int:
-    """Publish the bag's messages in log-time order, paced by ``rate``; returns an exit code."""
-    from .session import tool_session
+def _publish_error():
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+    return rclpy_implementation.RCLError
 
-    progress = progress or (lambda msg: None)
-    if not rate > 0:
-        raise BacklashControlError(f'--rate must be positive, got {rate}')
+
+# --------------------------------------------------------------------------- accounting
+@dataclass
+class SubscriberSeen:
+    """One subscription seen on a replayed topic: who, how, and when (in messages published)."""
+
+    name: str
+    reliable: bool
+    joined: int
+    left: int | None = None
+
+
+@dataclass
+class TopicAccount:
+    """What one topic's replay sent and what its subscribers got."""
+
+    topic: str
+    to_publish: int
+    published: int = 0
+    subscribers: dict[bytes, SubscriberSeen] = field(default_factory=dict)
+    #: every reliable subscriber acknowledged every message (None: nobody to wait for)
+    acknowledged: bool | None = None
+    #: the reliable subscribers still there when acknowledgement did not come
+    unacknowledged_by: list[str] = field(default_factory=list)
+
+    def see(self, endpoints) -> None:
+        """The topic's subscriptions on the graph now."""
+        present = set()
+        for e in endpoints:
+            gid = bytes(e.endpoint_gid)
+            present.add(gid)
+            name = f'{e.node_namespace.rstrip("/")}/{e.node_name}'
+            seen = self.subscribers.get(gid)
+            if seen is None or seen.left is not None:
+                reliable = getattr(e.qos_profile.reliability, 'name', '') == 'RELIABLE'
+                self.subscribers[gid] = SubscriberSeen(name, reliable, self.published)
+            elif UNKNOWN_NODE in seen.name:
+                seen.name = name      # the graph learns a node's name after its endpoints
+        for gid, s in self.subscribers.items():
+            if gid not in present and s.left is None:
+                s.left = self.published
+
+    def losses(self) -> list[str]:
+        """Each loss, one sentence naming the subscriber and the messages it missed."""
+        out = []
+        if self.published < self.to_publish:
+            out.append(f'{self.topic}: only {self.published} of {self.to_publish} published: '
+                       'the subscribers acknowledged nothing for too long')
+        for s in self.subscribers.values():
+            if not s.reliable:
+                continue
+            if s.joined > 0:
+                out.append(f'{self.topic}: {s.name} subscribed after about {s.joined} of '
+                           f'{self.published} messages and missed those (replay --wait S)')
+            if s.left is not None and s.left < self.published:
+                out.append(f'{self.topic}: {s.name} left after about {s.left} of '
+                           f'{self.published} messages and missed at least '
+                           f'{self.published - s.left}')
+        if self.acknowledged is False:
+            out.append(f'{self.topic}: not acknowledged in time by '
+                       + (', '.join(self.unacknowledged_by) or 'a subscriber that has gone')
+                       + ': it fell behind and had not taken every message')
+        return out
+
+    def summary(self) -> str:
+        reliable = sorted({s.name for s in self.subscribers.values() if s.reliable})
+        best_effort = sorted({s.name for s in self.subscribers.values() if not s.reliable})
+        text = f'{self.topic}: {self.published} published'
+        if self.acknowledged:
+            text += ', every one acknowledged by ' + ', '.join(reliable)
+        elif not self.subscribers:
+            text += ', nobody subscribed'
+        if best_effort:
+            text += '; best effort, not accounted: ' + ', '.join(best_effort)
+        return text
+
+
+@dataclass
+class ReplayResult:
+    """A paced replay's account: per topic, and how long it took against the bag's span."""
+
+    topics: dict[str, TopicAccount]
+    bag_span_s: float
+    wall_s: float
+    rate: float
+
+    @property
+    def losses(self) -> list[str]:
+        return [line for a in self.topics.values() for line in a.losses()]
+
+    @property
+    def achieved_rate(self) -> float:
+        return self.bag_span_s / self.wall_s if self.wall_s > 0 else float('inf')
+
+
+# --------------------------------------------------------------------------- reading
+def _read_messages(bag, wanted: set[str] | None, skip: set[str] = frozenset()):
+    """(connections, [(topic, log time ns, raw)], bag start ns) of the wanted topics."""
     read_bag(bag, topics=[])          # validates the bag (metadata, readable) before anything
-    wanted = None if topics is None else {'/' + t.lstrip('/') for t in topics}
     with Reader(bag) as reader:
-        conns = [c for c in reader.connections if (wanted is None or c.topic in wanted)
-                 and not (clock and c.topic == '/clock')]
         missing = (wanted or set()) - {c.topic for c in reader.connections}
         if missing:
             raise BagError(f'{bag}: no topic {", ".join(sorted(missing))} in the bag '
                            f'(topics: {", ".join(sorted(c.topic for c in reader.connections))})')
+        conns = [c for c in reader.connections if (wanted is None or c.topic in wanted)
+                 and c.topic not in skip]
         if not conns:
             raise BagError(f'{bag}: nothing to replay')
         try:
             messages = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages(connections=conns)]
         except Exception as exc:  # noqa: BLE001
             raise BagError(f'{bag}: cannot read the bag ({exc})') from None
-        start_ns = reader.start_time
+        return conns, messages, reader.start_time
+
+
+# --------------------------------------------------------------------------- paced replay
+def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
+           start_offset: float = 0.0, clock: bool = False, wait: float = 0.0,
+           ack_timeout: float = 10.0, allow_loss: bool = False, progress=None) -> int:
+    """Publish the bag's messages in log-time order, paced by ``rate``; print what each topic's
+    subscribers got; return the exit code (0, :data:`EXIT_LOST` on a loss unless
+    ``allow_loss``, 130 on Ctrl-C)."""
+    from .session import tool_session
+
+    progress = progress or (lambda msg: None)
+    if not rate > 0:
+        raise BacklashControlError(f'--rate must be positive, got {rate}')
+    if not ack_timeout > 0:
+        raise BacklashControlError(f'--ack-timeout must be positive, got {ack_timeout}')
+    wanted = None if topics is None else {'/' + t.lstrip('/') for t in topics}
+    conns, messages, start_ns = _read_messages(bag, wanted, {'/clock'} if clock else set())
     if not messages:
         raise BagError(f'{bag}: nothing to replay')
     if not (start_offset >= 0 and start_offset * 1e9 <= messages[-1][1] - start_ns):
@@ -66,41 +204,247 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
     messages = [m for m in messages if m[1] - start_ns >= offset_ns]
     with tool_session('testbench_replay') as (node, executor):
         try:
-            return _publish(node, executor, conns, messages, rate, loop, clock, wait, bag,
-                            progress)
+            result = _publish(node, executor, conns, messages, rate, loop, clock, wait,
+                              ack_timeout)
         except KeyboardInterrupt:
             progress('replay interrupted')
             return 130
+    for account in result.topics.values():
+        progress(account.summary())
+    if result.achieved_rate < 0.9 * rate:
+        progress(f'asked for {rate:g}x, ran at {result.achieved_rate:.3g}x: the subscribers '
+                 'held the replay back (nothing is dropped to keep a rate)')
+    sent = sum(a.published for a in result.topics.values())
+    progress(f'replayed {sent} messages on {len(result.topics)} topics from {bag}')
+    losses = result.losses
+    for line in losses:
+        progress(f'LOST: {line}')
+    if losses and not allow_loss:
+        progress('messages were lost (see above); --allow-loss accepts that')
+        return EXIT_LOST
+    return 0
 
 
-def _publish(node, executor, conns, messages, rate, loop, clock, wait, bag, progress) -> int:
-    """Publish ``messages`` (topic, log time ns, data) paced by ``rate``; returns 0."""
+def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeout
+             ) -> ReplayResult:
+    from rclpy.duration import Duration
     from rosgraph_msgs.msg import Clock
+
     from ..ros.block_node import ros_time
-    pubs = {c.topic: node.create_publisher(_message_class(c.msgtype), c.topic, _qos_for(c))
-            for c in conns}
+    rcl_error = _publish_error()
+    pubs = {c.topic: node.create_publisher(_message_class(c.msgtype), c.topic,
+                                           _qos_for(c).to_rclpy()) for c in conns}
     clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
+    per_topic = {t: 0 for t in pubs}
+    for topic, _, _ in messages:
+        per_topic[topic] += 1
+    accounts = {t: TopicAccount(t, n) for t, n in per_topic.items()}
     deadline = time.monotonic() + wait
     while wait > 0 and time.monotonic() < deadline and not all(
             p.get_subscription_count() > 0 for p in pubs.values()):
         executor.spin_once(timeout_sec=0.05)
-    count = 0
-    while True:
+
+    def look() -> None:
+        for t, a in accounts.items():
+            a.see(node.get_subscriptions_info_by_topic(t))
+
+    look()
+    t_begin = time.perf_counter()
+    next_look = time.monotonic() + GRAPH_POLL_S
+    stalled = False
+    while not stalled:
         t0_bag = messages[0][1]
         t0_wall = time.perf_counter()
         for topic, t_ns, data in messages:
             delay = t0_wall + (t_ns - t0_bag) * 1e-9 / rate - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
+            if time.monotonic() >= next_look:
+                look()
+                next_look = time.monotonic() + GRAPH_POLL_S
             if clock_pub is not None:
                 clock_pub.publish(Clock(clock=ros_time(t_ns)))
-            pubs[topic].publish(data)
-            count += 1
+            # A full history of unacknowledged messages refuses the publish: wait for the
+            # subscribers (back-pressure), up to ack_timeout without progress.
+            give_up = None
+            while True:
+                try:
+                    pubs[topic].publish(data)
+                    break
+                except rcl_error:
+                    now = time.monotonic()
+                    give_up = give_up or now + ack_timeout
+                    if now > give_up:
+                        stalled = True
+                        break
+                    time.sleep(0.001)
+            if stalled:
+                break
+            accounts[topic].published += 1
         if not loop:
             break
-    # let reliable, transient-local deliveries finish before the publishers go away
-    end = time.monotonic() + 1.0
-    while time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.05)
-    progress(f'replayed {count} messages on {len(pubs)} topics from {bag}')
+        for a in accounts.values():
+            a.to_publish = a.published + per_topic[a.topic]
+    wall = time.perf_counter() - t_begin
+    look()
+    end = time.monotonic() + ack_timeout
+    for topic, pub in pubs.items():
+        a = accounts[topic]
+        if not any(s.reliable and s.left is None for s in a.subscribers.values()):
+            continue
+        left = max(0.05, end - time.monotonic())
+        a.acknowledged = bool(pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))))
+        if not a.acknowledged:
+            look()
+            a.unacknowledged_by = sorted({s.name for s in a.subscribers.values()
+                                          if s.reliable and s.left is None})
+    look()
+    return ReplayResult(accounts, (messages[-1][1] - messages[0][1]) * 1e-9, wall, rate)
+
+
+# --------------------------------------------------------------------------- lockstep replay
+def node_inputs(node: str) -> tuple[Interface, ...]:
+    """The loop topics ``node`` subscribes to."""
+    return tuple(i for i in LOOP if node in i.subscribers)
+
+
+def node_outputs(node: str) -> tuple[Interface, ...]:
+    """The loop topics ``node`` publishes."""
+    return tuple(i for i in LOOP if i.publisher == node)
+
+
+@dataclass
+class LockstepRun:
+    """What a lockstep replay sent to a node and what it answered.
+
+    ``sent``: per input topic, (log time ns, raw) in order; ``answers``: per output topic,
+    stamp ns -> raw; ``samples``: the stamps sent, in order; ``incomplete``: samples of the bag
+    that lacked one of the node's inputs (not sent: the node would wait for its partner).
+    """
+
+    node: str
+    samples: list[int]
+    sent: dict[str, list[tuple[int, bytes]]]
+    answers: dict[str, dict[int, bytes]]
+    answer_log_ns: dict[int, int]
+    incomplete: int
+    wall_s: float
+
+
+def recorded_samples(bag, node: str) -> tuple[list[tuple[int, int, dict[str, bytes]]], int]:
+    """``node``'s recorded inputs grouped by sample: [(stamp, log time, {topic: raw})] in stamp
+    order, and how many samples lacked an input. Raises :class:`BagError` for a bag without them
+    or with unstamped (std_msgs/Float64) inputs."""
+    inputs = node_inputs(node)
+    wanted = {'/' + i.key for i in inputs}
+    conns, messages, _ = _read_messages(bag, wanted)
+    types = {c.topic: c.msgtype for c in conns}
+    for i in inputs:
+        if types['/' + i.key] != i.type:
+            raise BagError(f'{bag}: /{i.key} is recorded as {types["/" + i.key]}, not {i.type} '
+                           '(a bag from before the loop was stamped): a lockstep replay pairs '
+                           'by stamp and cannot feed it')
+    slots: dict[int, dict[str, bytes]] = {}
+    log_ns: dict[int, int] = {}
+    for topic, t_ns, raw in messages:
+        msg = TYPESTORE.deserialize_cdr(raw, types[topic])
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        slots.setdefault(stamp, {}).setdefault(topic, raw)   # a duplicate: the first counts
+        log_ns.setdefault(stamp, t_ns)
+    complete = [(s, log_ns[s], slots[s]) for s in sorted(slots) if len(slots[s]) == len(wanted)]
+    return complete, len(slots) - len(complete)
+
+
+def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 10.0,
+                    progress: Callable[[str], None] | None = None,
+                    before_sample: Callable[[int, int], None] | None = None) -> LockstepRun:
+    """Feed ``node`` (running on this domain) its recorded inputs, one sample at a time, each when
+    it has answered the previous one on every output; return what it answered.
+
+    ``before_sample(index, log_ns)`` is called before each sample is sent. Raises
+    :class:`BacklashControlError` naming the node when it does not appear within ``wait`` s or
+    does not answer a sample within ``answer_timeout`` s.
+    """
+    from rclpy.serialization import deserialize_message
+
+    from ..ros.block_node import subscription
+    from ..ros.interfaces import stamp_ns
+    from .session import tool_session
+
+    progress = progress or (lambda msg: None)
+    if node not in LOCKSTEP_NODES:
+        raise BacklashControlError(f'--lockstep {node!r}: one of {", ".join(LOCKSTEP_NODES)}')
+    samples, incomplete = recorded_samples(bag, node)
+    if not samples:
+        raise BagError(f'{bag}: no sample holds every input of {node} '
+                       f'({", ".join(i.key for i in node_inputs(node))})')
+    inputs, outputs = node_inputs(node), node_outputs(node)
+    with tool_session('testbench_replay') as (tool, executor):
+        pubs = {'/' + i.key: tool.create_publisher(message_class(i.type), i.topic,
+                                                   QosSpec(keep_all=True, transient_local=True,
+                                                           depth=10).to_rclpy())
+                for i in inputs}
+        answers: dict[str, dict[int, bytes]] = {o.key: {} for o in outputs}
+        strangers = [0]
+
+        def on_answer(data: bytes, key: str, cls) -> None:
+            stamp = stamp_ns(deserialize_message(data, cls))
+            if stamp in answers[key]:
+                strangers[0] += 1
+            answers[key].setdefault(stamp, data)
+
+        subs = [subscription(tool, o, lambda d, k=o.key, c=message_class(o.type):
+                             on_answer(d, k, c), raw=True) for o in outputs]
+        deadline = time.monotonic() + wait
+        while not (all(p.get_subscription_count() > 0 for p in pubs.values())
+                   and all(s.get_publisher_count() > 0 for s in subs)):
+            if time.monotonic() > deadline:
+                raise BacklashControlError(
+                    f'no {node} on the graph within {wait:g} s (it must subscribe to '
+                    f'{", ".join(i.key for i in inputs)} and publish '
+                    f'{", ".join(o.key for o in outputs)}): is it running on this '
+                    'ROS_DOMAIN_ID?')
+            executor.spin_once(timeout_sec=0.05)
+        sent: dict[str, list[tuple[int, bytes]]] = {'/' + i.key: [] for i in inputs}
+        answer_log: dict[int, int] = {}
+        t0 = time.perf_counter()
+        next_report = time.monotonic() + 5.0
+        for index, (stamp, log_ns, raws) in enumerate(samples):
+            if before_sample is not None:
+                before_sample(index, log_ns)
+            for topic, raw in raws.items():
+                pubs[topic].publish(raw)
+                sent[topic].append((log_ns, raw))
+            give_up = time.monotonic() + answer_timeout
+            while not all(stamp in a for a in answers.values()):
+                if time.monotonic() > give_up:
+                    raise BacklashControlError(
+                        f'{node} did not answer the sample stamped {stamp * 1e-9:.6f} s '
+                        f'(sample {index + 1} of {len(samples)}) within {answer_timeout:g} s '
+                        f'on {", ".join(k for k, a in answers.items() if stamp not in a)}')
+                executor.spin_once(timeout_sec=0.01)
+            answer_log[stamp] = log_ns
+            if time.monotonic() > next_report:
+                progress(f'{node}: {index + 1} of {len(samples)} samples answered')
+                next_report = time.monotonic() + 5.0
+        wall = time.perf_counter() - t0
+    if strangers[0]:
+        progress(f'{node} answered {strangers[0]} samples twice (the first answer counts)')
+    return LockstepRun(node, [s for s, _, _ in samples], sent, answers, answer_log, incomplete,
+                       wall)
+
+
+def lockstep_command(bag, node: str, wait: float, answer_timeout: float, progress) -> int:
+    """``replay --lockstep NODE``: feed the node and say what it answered."""
+    try:
+        run = replay_lockstep(bag, node, wait=wait or 30.0, answer_timeout=answer_timeout,
+                              progress=progress)
+    except KeyboardInterrupt:
+        progress('replay interrupted')
+        return 130
+    outputs = ', '.join(f'{k} {len(a)}' for k, a in run.answers.items())
+    progress(f'lockstep: {len(run.samples)} samples of {bag} into {node} in {run.wall_s:.2f} s, '
+             f'every one answered ({outputs})'
+             + (f'; {run.incomplete} recorded samples lacked an input and were not sent'
+                if run.incomplete else ''))
     return 0
