@@ -1,11 +1,10 @@
-"""Runs recorded to bags, read back with rosbags and the mcap library, reported and replayed."""
+"""Runs recorded to bags, read back with rosbags and the mcap library, and reported (replay:
+test_replay.py)."""
 import json
 import os
 import shutil
 import signal
 import subprocess
-import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from backlash_control.params.scenarios import CASE_NAMES, case_config
 from backlash_control.params.wiring import simulate
 
 from conftest import (CONFIG, ROOT, assert_same_metrics, bin_path, children_of, cmdline,
-                      topic_values, wait_for_line)
+                      wait_for_line)
 
 EXE = bin_path('backlash-testbench')
 REFERENCE = ROOT / 'bags' / 'reference'
@@ -280,64 +279,6 @@ def test_kill_9_of_a_node_leaves_a_readable_bag(spawn, tmp_path):
     assert f'the bag holds the run up to this point: {bag}' in err
     run = read_bag(bag)
     assert len(run.topics['joint_states']) > 100
-
-
-COLLECT = textwrap.dedent('''
-    import json, sys, time
-    import rclpy
-    from sensor_msgs.msg import JointState
-    from backlash_control.ros.block_node import make_executor
-    from backlash_control.ros.interfaces import LOOP_QOS
-    n, out = int(sys.argv[1]), sys.argv[2]
-    rclpy.init()
-    node = rclpy.create_node('collect_estimates')
-    got = []
-    sub = node.create_subscription(JointState, 'gear_torque_estimate',
-                                   lambda m: got.append(m.effort[0]),
-                                   LOOP_QOS.to_rclpy())
-    ex = make_executor()
-    ex.add_node(node)
-    while sub.get_publisher_count() < 1:
-        ex.spin_once(timeout_sec=0.05)
-    print('ready', flush=True)
-    deadline = time.monotonic() + 120
-    while len(got) < n and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.05)
-    json.dump(got, open(out, 'w'))
-''')
-
-
-def test_replay_drives_a_live_observer(spawn, tmp_path):
-    """Recorded joint states into a live observer: it re-estimates the recorded gear torque."""
-    bag = REFERENCE / 'fig16'
-    recorded = read_bag(bag)
-    params = tmp_path / 'params.yaml'
-    params.write_text(recorded.params_yaml)
-    n = len(recorded.topics['joint_states'])
-    out = tmp_path / 'estimates.json'
-    observer = spawn.popen([bin_path('gear_torque_observer'), '--ros-args', '--params-file',
-                            str(params)])
-    collector = spawn.popen([sys.executable, '-c', COLLECT, str(n), str(out)])
-    wait_for_line(collector.stdout, 'ready', timeout=60)
-    res = spawn.run([EXE, 'replay', str(bag), '--topics', 'joint_states', '--rate', '0.2',
-                     '--wait', '30'], timeout=120)
-    assert res.returncode == 0, res.stderr
-    assert f'replayed {n} messages on 1 topics' in res.stderr
-    collector.wait(timeout=120)
-    estimates = json.loads(out.read_text())
-    expected = topic_values(recorded, 'gear_torque_estimate')
-    assert len(estimates) == n
-    assert estimates == expected       # the same observer on the same samples, bit for bit
-    assert observer.poll() is None
-
-
-def test_replay_errors(tmp_path):
-    res = subprocess.run([EXE, 'replay', str(REFERENCE / 'fig13'), '--topics', 'nope'],
-                         capture_output=True, text=True, timeout=60)
-    assert res.returncode == 2 and '/nope' in res.stderr
-    res = subprocess.run([EXE, 'replay', str(tmp_path / 'none')], capture_output=True, text=True,
-                         timeout=60)
-    assert res.returncode == 2 and 'no such bag' in res.stderr
 
 
 def test_a_signal_waits_for_the_section_it_arrives_in():

@@ -69,14 +69,16 @@ class QosSpec:
 
 #: Reliable and in order, so no step is lost; transient-local, so a subscriber whose match completes
 #: after the first message still receives it. In lockstep one message per topic is in flight; on
-#: the wall clock the depth absorbs a slow reader's hiccups (10 kHz: 0.1 s).
-LOOP_QOS = QosSpec(reliable=True, transient_local=True, depth=1000)
+#: the wall clock and in a replay faster than real time the depth absorbs a slow reader's hiccups
+#: (10 kHz: 1 s; with 0.1 s a replay at 10x lost estimates between the observer and a subscriber
+#: that fell 1,000 behind).
+LOOP_QOS = QosSpec(reliable=True, transient_local=True, depth=10_000)
 #: What a loop subscriber asks for: the same, keeping every message until its node has taken it.
 #: A reliable publisher that runs ahead is then held back (its unacknowledged messages wait)
 #: instead of messages being overwritten in the subscriber's queue, which no publisher can see:
 #: a replay at 10x lost half its joint states there and reported all sent. Publishers keep the
 #: last ``depth``, so a wall-clock plant is never blocked by a slow reader.
-LOOP_INPUT_QOS = QosSpec(reliable=True, transient_local=True, depth=1000, keep_all=True)
+LOOP_INPUT_QOS = QosSpec(reliable=True, transient_local=True, depth=10_000, keep_all=True)
 #: The bridge's command on the wall clock: only the newest counts. With the loop's depth a reader
 #: that fell behind kept a backlog of up to a second of old commands and applied them after the
 #: controller had died (the watchdog, fed by them, tripped a second late).

@@ -88,6 +88,8 @@ class TopicAccount:
     acknowledged: bool | None = None
     #: the reliable subscribers still there when acknowledgement did not come
     unacknowledged_by: list[str] = field(default_factory=list)
+    #: how long the replay waited for a subscriber (0: it did not ask for one)
+    waited_s: float = 0.0
 
     def see(self, endpoints) -> None:
         """The topic's subscriptions on the graph now."""
@@ -109,6 +111,9 @@ class TopicAccount:
     def losses(self) -> list[str]:
         """Each loss, one sentence naming the subscriber and the messages it missed."""
         out = []
+        if self.waited_s > 0 and not self.subscribers:
+            out.append(f'{self.topic}: nobody subscribed within --wait {self.waited_s:g} s, '
+                       f'the {self.published} messages reached no one')
         if self.published < self.to_publish:
             out.append(f'{self.topic}: only {self.published} of {self.to_publish} published: '
                        'the subscribers acknowledged nothing for too long')
@@ -238,7 +243,7 @@ def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeo
     per_topic = {t: 0 for t in pubs}
     for topic, _, _ in messages:
         per_topic[topic] += 1
-    accounts = {t: TopicAccount(t, n) for t, n in per_topic.items()}
+    accounts = {t: TopicAccount(t, n, waited_s=wait) for t, n in per_topic.items()}
     deadline = time.monotonic() + wait
     while wait > 0 and time.monotonic() < deadline and not all(
             p.get_subscription_count() > 0 for p in pubs.values()):
@@ -287,6 +292,13 @@ def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeo
             a.to_publish = a.published + per_topic[a.topic]
     wall = time.perf_counter() - t_begin
     look()
+    # the graph learns node names after the endpoints (seconds on a loaded host): a report
+    # names its subscribers
+    named_by = time.monotonic() + 3.0
+    while time.monotonic() < named_by and any(
+            UNKNOWN_NODE in s.name for a in accounts.values() for s in a.subscribers.values()):
+        time.sleep(0.05)
+        look()
     end = time.monotonic() + ack_timeout
     for topic, pub in pubs.items():
         a = accounts[topic]

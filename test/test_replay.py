@@ -1,0 +1,224 @@
+"""Replay accounts for what it sent; lockstep replay and what-if reproduce a recorded block bit for
+bit. Real processes over DDS: the package's own observer, controller and compensator nodes."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from backlash_control.tools.bag import read_bag
+from backlash_control.tools.replay import SubscriberSeen, TopicAccount
+
+from conftest import ROOT, bin_path, topic_values, wait_for_line
+
+EXE = bin_path('backlash-testbench')
+BAG = ROOT / 'bags' / 'reference' / 'fig16'
+
+#: The README's subscriber: reliable, transient-local, depth 10,000, counting the estimates.
+COLLECT = textwrap.dedent('''
+    import json, sys, time
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from backlash_control.ros.block_node import make_executor
+    from backlash_control.ros.interfaces import QosSpec
+    n, out = int(sys.argv[1]), sys.argv[2]
+    rclpy.init()
+    node = rclpy.create_node('collect_estimates')
+    got = []
+    sub = node.create_subscription(JointState, 'gear_torque_estimate',
+                                   lambda m: got.append(m.effort[0]),
+                                   QosSpec(transient_local=True, depth=10000).to_rclpy())
+    ex = make_executor()
+    ex.add_node(node)
+    while sub.get_publisher_count() < 1:
+        ex.spin_once(timeout_sec=0.05)
+    print('ready', flush=True)
+    deadline = time.monotonic() + float(sys.argv[3])
+    while len(got) < n and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+    json.dump(got, open(out, 'w'))
+''')
+
+
+@pytest.fixture(scope='module')
+def recorded():
+    run = read_bag(BAG)
+    return run, len(run.topics['joint_states'])
+
+
+def _observer_and_collector(spawn, tmp_path, recorded, wait_s=120):
+    run, n = recorded
+    params = tmp_path / 'params.yaml'
+    params.write_text(run.params_yaml)
+    observer = spawn.popen([bin_path('gear_torque_observer'), '--ros-args', '--params-file',
+                            str(params)])
+    out = tmp_path / 'estimates.json'
+    collector = spawn.popen([sys.executable, '-c', COLLECT, str(n), str(out), str(wait_s)])
+    wait_for_line(collector.stdout, 'ready', timeout=60)
+    return observer, collector, out
+
+
+# ------------------------------------------------------------------ the account, without DDS
+def test_the_account_names_who_missed_what():
+    a = TopicAccount('/joint_states', to_publish=3000, published=3000)
+    a.subscribers[b'1'] = SubscriberSeen('/gear_torque_observer', True, joined=0, left=1200)
+    a.subscribers[b'2'] = SubscriberSeen('/late', True, joined=40)
+    a.subscribers[b'3'] = SubscriberSeen('/viewer', False, joined=500)
+    losses = a.losses()
+    assert any('/gear_torque_observer left after about 1200 of 3000' in x
+               and 'missed at least 1800' in x for x in losses)
+    assert any('/late subscribed after about 40' in x for x in losses)
+    assert not any('/viewer' in x for x in losses)          # best effort: not accounted
+    assert 'best effort, not accounted: /viewer' in a.summary()
+    a = TopicAccount('/joint_states', to_publish=3000, published=2000, acknowledged=False,
+                     unacknowledged_by=['/gear_torque_observer'])
+    assert len(a.losses()) == 2
+    assert 'nobody subscribed within --wait 5 s' in TopicAccount('/x', 3, 3, waited_s=5).losses()[0]
+    assert TopicAccount('/x', 3, 3).losses() == []          # nobody asked for: a warning only
+    ok = TopicAccount('/joint_states', 3000, 3000, acknowledged=True)
+    ok.subscribers[b'1'] = SubscriberSeen('/gear_torque_observer', True, joined=0)
+    assert ok.losses() == [] and 'every one acknowledged by /gear_torque_observer' in ok.summary()
+
+
+# ------------------------------------------------------------------ paced replay over DDS
+@pytest.mark.parametrize('rate', [1, 10])
+def test_the_readme_replay_loses_nothing(spawn, tmp_path, recorded, rate):
+    """The README example at 1x and 10x: every estimate arrives (the observer holds the replay
+    back instead of losing joint states), in order, equal to the recorded ones."""
+    run, n = recorded
+    observer, collector, out = _observer_and_collector(spawn, tmp_path, recorded)
+    res = spawn.run([EXE, 'replay', str(BAG), '--topics', 'joint_states', '--wait', '30',
+                     '--rate', str(rate)], timeout=180)
+    assert res.returncode == 0, res.stderr
+    assert f'/joint_states: {n} published, every one acknowledged by /gear_torque_observer' \
+        in res.stderr, res.stderr
+    assert 'LOST' not in res.stderr
+    collector.wait(timeout=150)
+    assert json.loads(out.read_text()) == topic_values(run, 'gear_torque_estimate')
+    assert observer.poll() is None
+
+
+def test_a_subscriber_that_stops_taking_is_named_and_the_replay_fails(spawn, tmp_path, recorded):
+    """An observer frozen (SIGSTOP) a second into a 3 s replay acknowledges nothing more: the
+    replay names it and exits 1; with --allow-loss (and nobody answering discovery any more) it
+    exits 0 and still lists the loss."""
+    observer, collector, out = _observer_and_collector(spawn, tmp_path, recorded)
+    args = [EXE, 'replay', str(BAG), '--topics', 'joint_states', '--wait', '30', '--ack-timeout',
+            '3']
+    replay = spawn.popen(args + ['--rate', '0.1'])
+    time.sleep(4.0)          # start-up (~1-2 s) and about a second of replay
+    os.kill(observer.pid, signal.SIGSTOP)
+    try:
+        _, err = replay.communicate(timeout=120)
+        assert replay.returncode == 1, err
+        assert 'LOST: /joint_states: not acknowledged in time by /gear_torque_observer' \
+            in err, err
+        assert '--allow-loss accepts that' in err
+        res = spawn.run(args + ['--wait', '3', '--allow-loss'], timeout=120)
+        assert res.returncode == 0 and 'LOST: /joint_states' in res.stderr, res.stderr
+    finally:
+        os.kill(observer.pid, signal.SIGCONT)
+
+
+def test_a_subscriber_that_leaves_is_named_with_what_it_missed(spawn, tmp_path, recorded):
+    """The observer stopped (SIGINT) a second into a 3 s replay: named, with at least how many
+    messages it missed, exit 1."""
+    run, n = recorded
+    observer, collector, out = _observer_and_collector(spawn, tmp_path, recorded)
+    replay = spawn.popen([EXE, 'replay', str(BAG), '--topics', 'joint_states', '--wait', '30',
+                          '--rate', '0.1'])
+    time.sleep(4.0)          # start-up (~1-2 s) and about a second of replay
+    observer.send_signal(signal.SIGINT)
+    observer.wait(timeout=30)
+    _, err = replay.communicate(timeout=120)
+    assert replay.returncode == 1, err
+    lost = [line for line in err.splitlines() if 'LOST' in line]
+    assert any('/gear_torque_observer left after about' in x and 'missed at least' in x
+               for x in lost), err
+    missed = int(next(x for x in lost if 'missed at least' in x).split()[-1])
+    assert 0 < missed < n
+
+
+# ------------------------------------------------------------------ lockstep replay and what-if
+def test_lockstep_replay_equals_the_recorded_run(spawn, tmp_path, recorded):
+    run, n = recorded
+    observer, collector, out = _observer_and_collector(spawn, tmp_path, recorded)
+    res = spawn.run([EXE, 'replay', str(BAG), '--lockstep', 'gear_torque_observer'], timeout=180)
+    assert res.returncode == 0, res.stderr
+    assert f'lockstep: {n} samples' in res.stderr and f'gear_torque_estimate {n}' in res.stderr
+    collector.wait(timeout=150)
+    assert json.loads(out.read_text()) == topic_values(run, 'gear_torque_estimate')
+
+
+def test_lockstep_replay_options(tmp_path):
+    res = subprocess.run([EXE, 'replay', str(BAG), '--lockstep', 'gear_torque_observer',
+                          '--rate', '3'], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and '--rate does not apply' in res.stderr
+    res = subprocess.run([EXE, 'replay', str(BAG), '--lockstep', 'plant'],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and 'invalid choice' in res.stderr
+
+
+@pytest.mark.parametrize('node,output', [('gear_torque_observer', 'gear_torque_estimate'),
+                                         ('speed_controller', 'torque_reference'),
+                                         ('gear_torque_compensator', 'motor_torque_command')])
+def test_whatif_without_a_change_reproduces_the_recorded_outputs(spawn, tmp_path, recorded,
+                                                                 node, output):
+    run, n = recorded
+    out_bag = tmp_path / 'whatif'
+    res = spawn.run([EXE, 'whatif', str(BAG), '--node', node, '--output', str(out_bag),
+                     '--json'], timeout=180)
+    assert res.returncode == 0, res.stderr
+    report = json.loads(res.stdout)
+    cmp = report['outputs'][output]
+    assert cmp['identical'] and cmp['samples'] == n and cmp['rms_difference'] == 0.0
+    assert report['open_loop'] and 'open loop' in report['note']
+    written = read_bag(out_bag)
+    assert topic_values(written, output) == topic_values(run, output)     # bit for bit
+    assert written.run_info['whatif'] == node
+
+
+def test_whatif_with_a_changed_bandwidth_differs_and_says_by_how_much(spawn, tmp_path, recorded):
+    run, n = recorded
+    res = spawn.run([EXE, 'whatif', str(BAG), '--node', 'gear_torque_observer', '--set',
+                     'gear_torque_observer.bandwidth=800', '--output', str(tmp_path / 'w'),
+                     '--plot', str(tmp_path / 'w.png')], timeout=180)
+    assert res.returncode == 0, res.stderr
+    assert 'bandwidth 8000.0 -> 800.0' in res.stdout
+    line = next(x for x in res.stdout.splitlines() if 'gear_torque_estimate:' in x)
+    rms = float(line.split('RMS difference ')[1].split(',')[0])
+    assert rms > 0.05              # a tenth of the bandwidth: a visibly slower estimate
+    assert (tmp_path / 'w.png').stat().st_size > 10_000
+    # slower observer: less of the estimate above the backlash band edge than recorded
+    hf = line.split('recorded ')[1]
+    hf_recorded, hf_whatif = float(hf.split(',')[0]), float(hf.split('what-if ')[1].split()[0])
+    assert hf_whatif < hf_recorded
+
+
+def test_whatif_errors(tmp_path):
+    def whatif(*args):
+        return subprocess.run([EXE, 'whatif', *map(str, args)], capture_output=True, text=True,
+                              timeout=60)
+    res = whatif(BAG, '--node', 'gear_torque_observer', '--set', 'gear_torque_observer.nope=1')
+    assert res.returncode == 2 and "no node has a parameter 'nope'" in res.stderr
+    res = whatif(BAG, '--node', 'gear_torque_observer', '--set',
+                 'gear_torque_observer.bandwidth=-5')
+    assert res.returncode == 2 and 'bandwidth' in res.stderr
+    (tmp_path / 'exists').mkdir()
+    res = whatif(BAG, '--node', 'gear_torque_observer', '--output', tmp_path / 'exists')
+    assert res.returncode == 2 and 'already exists' in res.stderr
+    res = whatif(tmp_path / 'none', '--node', 'gear_torque_observer')
+    assert res.returncode == 2 and 'no such bag' in res.stderr
+
+
+def test_replay_errors(tmp_path):
+    res = subprocess.run([EXE, 'replay', str(BAG), '--topics', 'nope'],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and '/nope' in res.stderr
+    res = subprocess.run([EXE, 'replay', str(tmp_path / 'none')], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 2 and 'no such bag' in res.stderr
