@@ -58,6 +58,9 @@ docs: $(STAMP)
 	  --set gear_torque_compensator.Kpf=$$k --bag-dir out/docs-bags/fig7_kpf$$k || exit 1; done
 	$(BIN)/backlash-testbench measure-e out/docs-bags/fig7_kpf0 out/docs-bags/fig7_kpf1 \
 	  --plot docs/fig07_bench.png > docs/fig07_bench.txt
+	$(BIN)/backlash-testbench whatif bags/reference/fig16 --node gear_torque_observer \
+	  --set gear_torque_observer.bandwidth=2000 --output out/docs-bags/whatif \
+	  --plot docs/whatif_observer.png > docs/whatif_observer.txt
 
 # One small recorded run per paper scenario, kept in the repository (bags/reference/).
 SCENARIOS := fig13 fig14 fig15 fig16 fig17

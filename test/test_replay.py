@@ -222,3 +222,23 @@ def test_replay_errors(tmp_path):
     res = subprocess.run([EXE, 'replay', str(tmp_path / 'none')], capture_output=True, text=True,
                          timeout=60)
     assert res.returncode == 2 and 'no such bag' in res.stderr
+
+
+def test_whatif_on_a_wall_clock_cia402_run(spawn, tmp_path):
+    """A bag from the bridge on the wall clock (CiA 402, emulated drive, 1 kHz): what-if with no
+    change reproduces every recorded output of the compensator (stateless) and the observer (fed
+    every recorded joint state, as the live one was) on the samples both hold."""
+    bag = tmp_path / 'cia402'
+    res = spawn.run([EXE, 'run', '--scenario', 'fig17', '--set', 'plant.backend=cia402',
+                     '--set', '*.control_period=0.001', '--set',
+                     'gear_torque_observer.bandwidth=2000.0', '--set',
+                     'plant.watchdog_periods=1000', '--bag-dir', str(bag), '--json'], timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    for node, output in (('gear_torque_compensator', 'motor_torque_command'),
+                         ('gear_torque_observer', 'gear_torque_estimate')):
+        res = spawn.run([EXE, 'whatif', str(bag), '--node', node, '--output',
+                         str(tmp_path / node), '--json'], timeout=180)
+        assert res.returncode == 0, (node, res.stderr)
+        cmp = json.loads(res.stdout)['outputs'][output]
+        assert cmp['samples'] > 250, cmp            # 300 periods, a few may lack a partner
+        assert cmp['peak_difference'] == 0.0, (node, cmp)
