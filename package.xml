@@ -32,9 +32,12 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- The mcap library (bag repair) has no key of its own; mcap-ros2-support depends on it. -->
   <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- The live view (the foxglove option of run) needs foxglove-sdk, which has no rosdep key for Jazzy:
+       pip install foxglove-sdk (README, "On a ROS 2 install"); without it only that option fails. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python-control-pip</test_depend>
+  <test_depend>python3-websockets</test_depend>
   <!-- import-linter and grimp (test/test_architecture.py) have no rosdep key: they come from
        requirements-test.txt (pip); without them that test module is skipped and says why. -->
 

@@ -18,8 +18,10 @@ ROSDEP_KEY = {
     'matplotlib': 'python3-matplotlib', 'tqdm': 'python3-tqdm', 'can': 'python3-can',
     'canopen': 'canopen-pip', 'rosbags': 'python3-rosbags-pip',
     'mcap': 'mcap-ros2-support',            # no key of its own; this package depends on it
-    'pytest': 'python3-pytest', 'control': 'python-control-pip',
+    'pytest': 'python3-pytest', 'control': 'python-control-pip', 'websockets': 'python3-websockets',
 }
+#: Imported at run time with no rosdep key for Jazzy (package.xml says how to install them).
+NO_ROSDEP_KEY = {'foxglove'}       # foxglove-sdk, for the live view only
 #: Imported by tests, with no rosdep key: installed from requirements-test.txt.
 PIP_ONLY = {'grimp'}
 OURS = {'backlash_control', 'plant_node', 'conftest'}
@@ -50,8 +52,12 @@ def _declared(tag: str) -> set[str]:
 
 
 def test_run_time_imports_are_exec_depends():
-    needed = {ROSDEP_KEY.get(m, m) for m in _imports(['backlash_control', 'plant_node'])}
+    imported = _imports(['backlash_control', 'plant_node'])
+    needed = {ROSDEP_KEY.get(m, m) for m in imported - NO_ROSDEP_KEY}
     assert needed == _declared('exec_depend')
+    assert NO_ROSDEP_KEY <= imported       # an exception nobody needs any more goes
+    text = (ROOT / 'package.xml').read_text()
+    assert all(f'pip install {m}' in text for m in ('foxglove-sdk',))
 
 
 def test_test_imports_are_test_depends():

@@ -4,9 +4,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from contextlib import contextmanager
 from typing import Any, Sequence
 
 from ..params import TestbenchConfig, load_config, parse_setting
+from ..tools.live_view import DEFAULT_HOST, DEFAULT_PORT
 from ..params.scenarios import CASE_NAMES, at_rate, get_case
 
 
@@ -46,6 +48,20 @@ def configured(args) -> TestbenchConfig:
     return config
 
 
+@contextmanager
+def live_view(args):
+    """The live view ``--foxglove`` asks for (None without it), closed when the command ends."""
+    if getattr(args, 'foxglove', None) is None:
+        yield None
+        return
+    from ..tools.live_view import LiveView
+    from ..tools.workflows import progress
+    with LiveView(args.foxglove, args.foxglove_host) as view:
+        progress(f'live view: {view.url} (Foxglove app: Open connection, Foxglove WebSocket; '
+                 'layout docs/foxglove_layout.json)')
+        yield view
+
+
 def names(scenario: str) -> list[str]:
     """The scenarios ``--scenario`` names (``all``: every one)."""
     return list(CASE_NAMES) if scenario == 'all' else [get_case(scenario).name]
@@ -67,6 +83,12 @@ def parents() -> dict[str, argparse.ArgumentParser]:
     nodes.add_argument('--composed', action='store_true',
                        help='the four nodes in this process and one executor (default: processes)')
     nodes.add_argument('--no-record', action='store_true', help='do not record bags')
+    nodes.add_argument('--foxglove', nargs='?', type=int, const=DEFAULT_PORT, metavar='PORT',
+                       help='serve the run\'s topics live to the Foxglove app (WebSocket, '
+                       f'default port {DEFAULT_PORT}; 0: any free port)')
+    nodes.add_argument('--foxglove-host', default=DEFAULT_HOST, metavar='HOST',
+                       help=f'interface the live view listens on (default {DEFAULT_HOST}, this '
+                       'host only; 0.0.0.0 opens it to the network)')
     set_ = argparse.ArgumentParser(add_help=False)
     set_.add_argument('--set', action='append', default=[], metavar='NODE.NAME=VALUE',
                       help='override a parameter of the file for this run, after the scenario\'s '

@@ -10,7 +10,7 @@ from ..params import TestbenchConfig, load_config
 from ..params.scenarios import CASE_NAMES, get_case
 from ..tools.workflows import (MODES, design_report, progress, rate_table, reproduce, run_case,
                                sensitivity, write_figures)
-from .common import configured, names, print_json, settings
+from .common import configured, live_view, names, print_json, settings
 
 
 def print_design(d: dict) -> None:
@@ -172,8 +172,9 @@ def cmd_run(args) -> int:
     bag_dir = None if args.no_record else Path(args.bag_dir or default_bag_dir(name))
     progress(f'running {name} over DDS ({mode})'
              + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
-    _, entry = run_case(name, config, mode, bag_dir, args.compress, retunes,
-                        overrides=settings(args.set))
+    with live_view(args) as live:
+        _, entry = run_case(name, config, mode, bag_dir, args.compress, retunes,
+                            overrides=settings(args.set), live=live)
     if args.json:
         print_json(entry)
     else:

@@ -16,7 +16,7 @@ from ..params import default_params_file
 from ..params.scenarios import CASE_NAMES, case_config, get_case
 from ..tools.recorded import load_recorded_run
 from ..tools.workflows import design_report, progress, run_config
-from .common import jsonable, print_json, settings
+from .common import jsonable, live_view, print_json, settings
 from .experiments import print_design
 
 
@@ -69,7 +69,8 @@ def cmd_excite(args) -> int:
     progress(f'identification experiment {args.kind} with the {args.scenario} controllers over '
               f'DDS ({mode})' + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
     cc = case_config(args.scenario, config).with_overrides(overrides)
-    traj, entry = run_config(label, cc, mode, bag_dir)
+    with live_view(args) as live:
+        traj, entry = run_config(label, cc, mode, bag_dir, live=live)
     p = cc.node(PLANT)
     exc = Excitation.from_params(p)
     summary = {'kind': args.kind, 'bag': entry.get('bag'), 'steps': traj.steps,
@@ -249,16 +250,18 @@ def cmd_sweep(args) -> int:
     entries = []
     bar = tqdm(total=len(values), desc=f'sweep {args.param}', unit='run', file=sys.stderr,
                dynamic_ncols=True)
-    try:
-        for i, (v, cc) in enumerate(zip(values, configs)):
-            bar.set_postfix_str(f'{pname}={v:g}')
-            bag = None if args.no_record else folder / f'{i:02d}_{pname}_{v:g}'
-            _, entry = run_config(f'{name}_{pname}_{v:g}', cc, mode, bag, quiet=True)
-            entry['value'] = v
-            entries.append(entry)
-            bar.update(1)
-    finally:
-        bar.close()
+    with live_view(args) as live:
+        try:
+            for i, (v, cc) in enumerate(zip(values, configs)):
+                bar.set_postfix_str(f'{pname}={v:g}')
+                bag = None if args.no_record else folder / f'{i:02d}_{pname}_{v:g}'
+                _, entry = run_config(f'{name}_{pname}_{v:g}', cc, mode, bag, quiet=True,
+                                      live=live)
+                entry['value'] = v
+                entries.append(entry)
+                bar.update(1)
+        finally:
+            bar.close()
     table = sweep_table(values, entries)
     table['measured_index'] = measured_index(table)
     report = {'scenario': name, 'parameter': args.param, 'mode': mode, **table,

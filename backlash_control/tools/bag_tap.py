@@ -1,5 +1,6 @@
 """The launcher's ear on the run: it receives every recorded topic as it travelled (serialized),
-keeps the loop's messages for the metrics, and writes everything into the bag with its log time.
+keeps the loop's messages for the metrics, and writes everything into the bag with its log time
+(and relays it to the live view, when one is open).
 
 Log time is the sample time: the k-th message of a loop topic (and of ``/clock``) belongs to step k
 and is logged at k*Tc; messages without a step of their own (status, diagnostics, parameter
@@ -18,14 +19,18 @@ from ..ros.interfaces import (CLOCK, DIAGNOSTICS, LOOP, PARAMETER_EVENTS, RECORD
 
 
 class BagTap:
-    """Subscriptions of the launcher's node onto the run, feeding ``recorder`` (or None).
+    """Subscriptions of the launcher's node onto the run, feeding ``recorder`` (or None) and
+    ``live`` (a :class:`~.live_view.LiveView`, or None) with the same serialized messages.
 
     ``on_status(data)`` receives every serialized ``testbench_status`` message.
     """
 
     def __init__(self, recorder, period_ns: int, on_status: Callable[[bytes], None],
-                 on_diagnostics: Callable[[bytes], None] = lambda data: None):
+                 on_diagnostics: Callable[[bytes], None] = lambda data: None, live=None):
         self.recorder = recorder
+        self.live = live
+        #: somebody takes every message: the bag, the live view or both
+        self.relaying = recorder is not None or live is not None
         self.period_ns = period_ns
         self.on_status = on_status
         self.on_diagnostics = on_diagnostics
@@ -40,20 +45,19 @@ class BagTap:
 
     def subscribe(self, node) -> None:
         """Create the subscriptions on ``node`` (the loop and the status always; the rest when
-        recording)."""
-        rec = self.recorder
+        recording or relaying to a live view)."""
         for iface in LOOP:
             def callback(data, store=self.raw[iface.topic], topic=iface.topic):
                 if self._early is not None:          # before the run: not this run's
                     self.foreign[topic] += 1
                     return
-                if rec is not None:
-                    rec.write(topic, len(store) * self.period_ns, data)   # log time = sample time
+                if self.relaying:
+                    self._write(topic, len(store) * self.period_ns, data)   # log time = sample time
                 store.append(data)
             subscription(node, iface, callback, raw=True)
         subscription(node, RUN_STATUS, self._on_status, raw=True)
         subscription(node, DIAGNOSTICS, self._on_diagnostics, raw=True)
-        if rec is not None:
+        if self.relaying:
             subscription(node, CLOCK, self._on_clock, raw=True)
             subscription(node, PARAMETER_EVENTS, self._on_parameter_event, raw=True)
             subscription(node, ROSOUT, lambda d: self.record_now(ROSOUT.topic, d), raw=True)
@@ -61,16 +65,22 @@ class BagTap:
     def declare(self, node) -> None:
         """The bag's connections, with the QoS each topic's publishers offer; then the buffer.
         From here on, loop messages belong to the run."""
-        if self.recorder is None:
-            self._early = None
-            return
-        for iface in RECORDED:
-            offered = [QosSpec.from_profile(i.qos_profile).to_rosbags()
-                       for i in node.get_publishers_info_by_topic(iface.topic)]
-            self.recorder.add_topic(iface.topic, iface.type, offered)
-        early, self._early = self._early, None
+        for iface in RECORDED if self.relaying else ():
+            if self.live is not None:
+                self.live.add_topic(iface.topic, iface.type)
+            if self.recorder is not None:
+                offered = [QosSpec.from_profile(i.qos_profile).to_rosbags()
+                           for i in node.get_publishers_info_by_topic(iface.topic)]
+                self.recorder.add_topic(iface.topic, iface.type, offered)
+        early, self._early = self._early or [], None
         for topic, t_ns, data in early:
+            self._write(topic, t_ns, data)
+
+    def _write(self, topic: str, t_ns: int, data: bytes) -> None:
+        if self.recorder is not None:
             self.recorder.write(topic, t_ns, data)
+        if self.live is not None:
+            self.live.write(topic, t_ns, data)
 
     def foreign_messages(self) -> dict[str, int]:
         """Messages that were not this run's, per topic (the tap's and the recorder's)."""
@@ -96,19 +106,19 @@ class BagTap:
         self.record_now(PARAMETER_EVENTS.topic, data)
 
     def _on_clock(self, data: bytes) -> None:
-        self.recorder.write(CLOCK.topic, self.clock_count * self.period_ns, data)
+        self._write(CLOCK.topic, self.clock_count * self.period_ns, data)
         self.clock_count += 1
 
     def record_now(self, topic: str, data: bytes) -> None:
         """A message without a step of its own, logged at the latest sample time."""
-        if self.recorder is None:
+        if not self.relaying:
             return
         step = self.hold_step if self.hold_step is not None else max(0, self.clock_count - 1)
         t_ns = step * self.period_ns
         if self._early is not None:
             self._early.append((topic, t_ns, data))
         else:
-            self.recorder.write(topic, t_ns, data)
+            self._write(topic, t_ns, data)
 
     # ------------------------------------------------------------------ the nothing-lost check
     @staticmethod

@@ -55,7 +55,7 @@ class TestbenchRun:
 
     def __init__(self, config: TestbenchConfig, composed: bool = False,
                  work_dir: Path | None = None, recorder=None, progress=None,
-                 retunes: list[Retune] = (), domain: DomainClaim | None = None):
+                 retunes: list[Retune] = (), domain: DomainClaim | None = None, live=None):
         plant = config.node(PLANT)
         self.progress = progress or (lambda msg: None)
         self.scheduler = RetuneScheduler(retunes, plant['control_period'], self.progress,
@@ -72,7 +72,7 @@ class TestbenchRun:
         self.grace_s = 0.0 if self.lockstep else min(
             5.0, 2.0 + plant['watchdog_periods'] * plant['control_period'])
         self.tap = BagTap(recorder, period_ns(plant['control_period']), self._on_status,
-                          self._on_diagnostics)
+                          self._on_diagnostics, live=live)
         self.processes = ProcessSet(self.work_dir)
         self.executables: dict[str, str] = {}
         self.nodes: list = []
@@ -338,8 +338,9 @@ def run_nodes(config: TestbenchConfig, composed: bool = False, work_dir: Path | 
 
 def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
                  bag_dir: Path | None = None, compress: bool = False, retunes=(),
-                 progress=None) -> RunResult:
-    """:func:`run_nodes`, recorded into ``bag_dir`` (None: not recorded).
+                 progress=None, live=None) -> RunResult:
+    """:func:`run_nodes`, recorded into ``bag_dir`` (None: not recorded), relayed to ``live``
+    (a :class:`~.live_view.LiveView`) if given.
 
     The bag is finalized whatever happens; afterwards each topic's published, received and
     written counts are printed and must agree, else :class:`~backlash_control.tools.bag.BagError`.
@@ -348,11 +349,12 @@ def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
     # what can refuse the run does so before a bag exists: the retunes, the domain
     RetuneScheduler(retunes, config.control_period, progress, run_steps(config.node(PLANT)))
     with DomainClaim() as domain:
-        return _run_recorded(name, config, composed, bag_dir, compress, retunes, progress, domain)
+        return _run_recorded(name, config, composed, bag_dir, compress, retunes, progress, domain,
+                             live)
 
 
 def _run_recorded(name, config, composed, bag_dir, compress, retunes, progress,
-                  domain) -> RunResult:
+                  domain, live) -> RunResult:
     from .. import __version__
     from .bag import META_FOREIGN, META_PARAMS, META_RUN, BagError, BagRecorder
     recorder = None
@@ -367,7 +369,7 @@ def _run_recorded(name, config, composed, bag_dir, compress, retunes, progress,
     run = None
     try:
         run = TestbenchRun(config, composed, None if recorder is None else recorder.path / 'logs',
-                           recorder, progress, retunes, domain)
+                           recorder, progress, retunes, domain, live)
         result = run.run()
     except BaseException:
         if recorder is not None:

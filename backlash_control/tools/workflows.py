@@ -74,8 +74,10 @@ def design_report(config: TestbenchConfig) -> dict:
 
 def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
              bag_dir: Path | None = None, compress: bool = False,
-             retunes: Sequence = (), overrides: dict | None = None) -> tuple[Trajectory, dict]:
-    """Run one case offline or over DDS (recorded into ``bag_dir`` if given).
+             retunes: Sequence = (), overrides: dict | None = None,
+             live=None) -> tuple[Trajectory, dict]:
+    """Run one case offline or over DDS (recorded into ``bag_dir`` if given, relayed to the
+    live view ``live`` if given).
 
     ``overrides`` (``{node: {name: value}}``) apply after the case's own settings. Returns the
     trajectory and its report entry (see :func:`run_config`).
@@ -83,12 +85,13 @@ def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
     cc = case_config(name, config)
     if overrides:
         cc = cc.with_overrides(overrides)
-    return run_config(name, cc, mode, bag_dir, compress, retunes)
+    return run_config(name, cc, mode, bag_dir, compress, retunes, live=live)
 
 
 def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                bag_dir: Path | None = None, compress: bool = False,
-               retunes: Sequence = (), quiet: bool = False) -> tuple[Trajectory, dict]:
+               retunes: Sequence = (), quiet: bool = False,
+               live=None) -> tuple[Trajectory, dict]:
     """Run one complete configuration ``cc`` offline or over DDS; ``name`` names it in the bag
     and the report. Both paths use the same core objects, so the metrics agree to rounding.
 
@@ -103,7 +106,7 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
         from .launcher import run_recorded
         result = run_recorded(name, cc, composed=(mode == 'composed'), bag_dir=bag_dir,
                               compress=compress, retunes=retunes,
-                              progress=warnings_only if quiet else progress)
+                              progress=warnings_only if quiet else progress, live=live)
         traj = trajectory_from_topics(result.topics, cc.control_period,
                                       lockstep=cc.node(PLANT)['backend'] == 'sim')
         loop_wall = result.loop_wall_s

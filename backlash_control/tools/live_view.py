@@ -1,0 +1,79 @@
+"""Watch a run live in the Foxglove app: the run's topics served over foxglove-sdk's WebSocket
+server, relaying the serialized messages the launcher's bag tap already receives (CDR as it
+travelled, never re-encoded), each channel with its ``ros2msg`` schema from the ROS 2 Jazzy type
+store.
+
+The server listens on the loopback interface unless the user names another host
+(``--foxglove-host``): a live view of a bench is not for the whole network by default. Messages
+are logged with the wall-clock time they reached the launcher, so the app's timeline is the run's
+real time (the bag keeps the sample time).
+"""
+from __future__ import annotations
+
+import time
+
+from ..errors import BacklashControlError
+
+#: Foxglove's usual WebSocket port.
+DEFAULT_PORT = 8765
+DEFAULT_HOST = '127.0.0.1'
+
+
+class LiveView:
+    """A Foxglove WebSocket server and one channel per topic; ``write`` relays one message.
+
+    Parameters
+    ----------
+    port : int
+        TCP port (0: any free one; :attr:`port` says which).
+    host : str
+        Interface to listen on (default loopback).
+    """
+
+    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST):
+        import foxglove
+
+        from .bag import TYPESTORE
+        self._foxglove = foxglove
+        self._typestore = TYPESTORE
+        self._context = foxglove.Context()
+        try:
+            self._server = foxglove.start_server(name='backlash_control', host=host, port=port,
+                                                 context=self._context)
+        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error for a busy port
+            raise BacklashControlError(f'cannot serve the live view on {host}:{port}: '
+                                       f'{exc}') from None
+        self.host = host
+        self.port = int(self._server.port)
+        self._channels: dict[str, object] = {}
+
+    @property
+    def url(self) -> str:
+        return f'ws://{self.host}:{self.port}'
+
+    def add_topic(self, topic: str, msgtype: str) -> None:
+        """A channel for ``topic`` (once; a sweep's runs share the server and its channels)."""
+        name = topic if topic.startswith('/') else '/' + topic
+        if name in self._channels:
+            return
+        definition, _ = self._typestore.generate_msgdef(msgtype, ros_version=2)
+        schema = self._foxglove.Schema(name=msgtype, encoding='ros2msg',
+                                       data=definition.encode())
+        self._channels[name] = self._foxglove.Channel(name, schema=schema,
+                                                      message_encoding='cdr',
+                                                      context=self._context)
+
+    def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Relay one serialized message (the bag's log time is the sample's; the view's is now)."""
+        channel = self._channels.get(topic if topic.startswith('/') else '/' + topic)
+        if channel is not None:
+            channel.log(bytes(data), log_time=time.time_ns())
+
+    def close(self) -> None:
+        self._server.stop()
+
+    def __enter__(self) -> 'LiveView':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
