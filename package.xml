@@ -32,6 +32,10 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- The mcap library (bag repair) has no key of its own; mcap-ros2-support depends on it. -->
   <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- launch/testbench.launch.py, and the ros2 launch command that runs it -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
   <!-- The live view (the foxglove option of run) needs foxglove-sdk, which has no rosdep key for Jazzy:
        pip install foxglove-sdk (README, "On a ROS 2 install"); without it only that option fails. -->
 

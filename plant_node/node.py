@@ -9,7 +9,8 @@ Backends (parameter ``backend``):
 - ``sim_realtime`` and ``cia402`` — the wall clock at the control rate, as hardware runs: at each
   period the plant publishes the sample and applies the latest command it has, fresh or not.
 
-The run begins when ``~/start`` (std_srvs/Trigger) is called. Before each step listed in
+The run begins when ``~/start`` (std_srvs/Trigger) is called, or with ``autostart`` by itself once
+every loop topic has its publisher and subscribers (``ros2 launch``). Before each step listed in
 ``hold_steps`` a lockstep plant holds (status ``held``) until ``~/start`` is called again: the
 launcher changes parameters there, so a scheduled retune takes effect exactly at that step.
 
@@ -39,7 +40,7 @@ from backlash_control.params.wiring import build_plant
 from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
                                              ros_time, subscription, validating_callback)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
-                                             LOAD_TORQUE, MOTOR_TORQUE_COMMAND,
+                                             LOAD_TORQUE, LOOP, MOTOR_TORQUE_COMMAND,
                                              NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE,
                                              scalar_message, scalar_value, stamp_ns)
 from .backends import PlantBackend, SimBackend
@@ -49,6 +50,8 @@ from .safety import SafetySupervisor
 
 #: How often the executor reports what the wall-clock loop found (a fault, the end), s.
 REPORT_PERIOD_S = 0.02
+#: How often an ``autostart`` plant looks at the graph (s).
+AUTOSTART_POLL_S = 0.1
 
 
 def make_backend(p) -> PlantBackend:
@@ -119,6 +122,8 @@ class PlantNode(Node):
         self.add_on_set_parameters_callback(validating_callback(PLANT, self.params,
                                                                 self._accept_change))
         self.create_service(Trigger, '~/start', self.on_start)
+        self._autostart = (self.create_timer(AUTOSTART_POLL_S, self._start_when_matched)
+                           if p['autostart'] else None)
         self.create_service(Trigger, '~/reset_fault', self.on_reset_fault)
         if not self.lockstep:
             self.create_timer(0.5, self._publish_periodic)
@@ -195,6 +200,19 @@ class PlantNode(Node):
             self.backend.halt()
 
     # ------------------------------------------------------------------ services
+    def _start_when_matched(self) -> None:
+        """``autostart``: start once the graph shows every loop topic with its publisher and
+        its subscribers, as the launcher checks before it calls ~/start."""
+        if self.state != 'ready':
+            self._autostart.cancel()
+            return
+        if any(self.count_publishers(i.topic) < 1 or self.count_subscribers(i.topic)
+               < len(i.subscribers) for i in LOOP):
+            return
+        self._autostart.cancel()
+        self.get_logger().info('autostart: every loop topic matched, starting the run')
+        self.on_start(Trigger.Request(), Trigger.Response())
+
     def on_start(self, request, response):
         if self.state not in ('ready', 'held'):
             response.success, response.message = False, f'already {self.state}'

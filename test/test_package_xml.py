@@ -22,6 +22,10 @@ ROSDEP_KEY = {
 }
 #: Imported at run time with no rosdep key for Jazzy (package.xml says how to install them).
 NO_ROSDEP_KEY = {'foxglove'}       # foxglove-sdk, for the live view only
+#: Declared for a command users type, imported by nothing (``ros2 launch`` runs the launch file).
+COMMANDS = {'ros2launch'}
+#: Where run-time code lives (the launch file runs on a ROS install, as the nodes do).
+RUN_TIME = ['backlash_control', 'plant_node', 'launch']
 #: Imported by tests, with no rosdep key: installed from requirements-test.txt.
 PIP_ONLY = {'grimp'}
 OURS = {'backlash_control', 'plant_node', 'conftest'}
@@ -52,16 +56,16 @@ def _declared(tag: str) -> set[str]:
 
 
 def test_run_time_imports_are_exec_depends():
-    imported = _imports(['backlash_control', 'plant_node'])
+    imported = _imports(RUN_TIME)
     needed = {ROSDEP_KEY.get(m, m) for m in imported - NO_ROSDEP_KEY}
-    assert needed == _declared('exec_depend')
+    assert needed | COMMANDS == _declared('exec_depend')
     assert NO_ROSDEP_KEY <= imported       # an exception nobody needs any more goes
     text = (ROOT / 'package.xml').read_text()
     assert all(f'pip install {m}' in text for m in ('foxglove-sdk',))
 
 
 def test_test_imports_are_test_depends():
-    run_time = _imports(['backlash_control', 'plant_node'])
+    run_time = _imports(RUN_TIME)
     needed = {ROSDEP_KEY.get(m, m) for m in _imports(['test']) - run_time - PIP_ONLY}
     assert needed == _declared('test_depend')
 

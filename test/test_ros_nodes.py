@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
@@ -158,6 +159,16 @@ def test_colcon_build_and_ros2_run_layout(spawn, tmp_path, offline):
         'print(get_package_prefix("backlash_control"))')], env=env, capture_output=True,
         text=True, timeout=60)
     assert lookup.stdout.strip() == str(prefix), lookup.stderr
+    # ros2 launch backlash_control testbench.launch.py: installed, and what it starts is there
+    assert (prefix / 'share' / 'backlash_control' / 'launch' / 'testbench.launch.py').is_file()
+    plan = subprocess.run([sys.executable, '-c', (
+        'import json; from backlash_control.ros.launch_plan import launch_plan;'
+        'print(json.dumps([[n.executable, n.parameters[0]] for n in launch_plan()]))')],
+        env=env, capture_output=True, text=True, timeout=60)
+    assert plan.returncode == 0, plan.stderr
+    for exe, params in json.loads(plan.stdout):
+        assert os.access(prefix / 'lib' / 'backlash_control' / exe, os.X_OK), exe
+        assert Path(params).is_file() and Path(params).name == 'testbench.yaml'
     for exe in ('plant_node', 'gear_torque_observer', 'speed_controller',
                 'gear_torque_compensator', 'backlash-testbench'):
         assert os.access(prefix / 'lib' / 'backlash_control' / exe, os.X_OK), exe

@@ -209,6 +209,9 @@ PLANT_SPECS = (
               default=1.0),
     ParamSpec('hold_steps', 'integer_array', 'steps before which the plant holds until ~/start is '
               'called again (scheduled retunes)', low=1, default=[], read_only=True),
+    ParamSpec('autostart', 'bool', 'start the run by itself once every loop topic has its '
+              'publisher and subscribers (ros2 launch); false: wait for ~/start', default=False,
+              read_only=True),
 )
 
 OBSERVER_SPECS = (

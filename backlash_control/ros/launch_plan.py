@@ -1,0 +1,78 @@
+"""What ``ros2 launch backlash_control testbench.launch.py`` starts, as plain data: the nodes of
+the interfaces table's ``NODE_TABLE`` (the same table the ``run`` launcher starts), each with the
+package's parameter file and the launch arguments' overrides.
+
+``launch/testbench.launch.py`` turns the plan into launch_ros ``Node`` actions; this module imports
+neither launch nor rclpy, so the plan is checked (and a bad argument refused with the parameter's
+name) where launch is not installed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import ConfigError
+from ..params import load_config
+from ..params.files import default_params_file
+from ..params.scenarios import CASE_NAMES, case_overrides, get_case
+from ..params.specs import PLANT
+from .interfaces import NODE_TABLE
+
+#: The launch arguments: name, default ('' = the parameter file's own), description.
+LAUNCH_ARGUMENTS = (
+    ('params_file', '', 'ROS 2 parameter file of all four nodes (default: the package\'s '
+     'config/testbench.yaml)'),
+    ('scenario', '', f'paper experiment to set up: {", ".join(CASE_NAMES)} (default: the file '
+     'as it is)'),
+    ('backend', '', 'plant backend: sim (lockstep), sim_realtime or cia402 (default: the file\'s)'),
+    ('use_sim_time', 'false', 'nodes take their time from /clock'),
+    ('namespace', '', 'namespace of the whole bench'),
+    ('autostart', 'true', 'the plant starts the run once every node is matched (false: '
+     'call /plant/start)'),
+)
+
+
+@dataclass(frozen=True)
+class NodeLaunch:
+    """One node to start: executable of this package, node name, namespace, and its parameters
+    (the file, then a dict of overrides, in launch_ros's ``parameters`` order)."""
+
+    name: str
+    executable: str
+    namespace: str
+    parameters: list[Any] = field(default_factory=list)
+
+
+def _flag(name: str, text: str | bool) -> bool:
+    if isinstance(text, bool):
+        return text
+    value = str(text).strip().lower()
+    if value not in ('true', 'false'):
+        raise ConfigError(f'launch argument {name}:={text!r}: true or false')
+    return value == 'true'
+
+
+def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str = '',
+                use_sim_time: str | bool = False, namespace: str = '',
+                autostart: str | bool = True) -> list[NodeLaunch]:
+    """The nodes ``testbench.launch.py`` starts, from the launch arguments (strings, as launch
+    gives them). Raises :class:`ConfigError` naming the argument or parameter that is wrong; the
+    configuration is validated as a whole, as ``run`` does, before anything starts."""
+    path = Path(params_file) if params_file else default_params_file()
+    config = load_config(path)
+    overrides: dict[str, dict[str, Any]] = {}
+    if scenario:
+        try:
+            overrides = case_overrides(get_case(scenario), config)
+        except KeyError as exc:
+            raise ConfigError(f'launch argument scenario:={scenario}: {exc.args[0]}') from None
+    if backend:
+        overrides.setdefault(PLANT, {})['backend'] = backend
+    overrides.setdefault(PLANT, {})['autostart'] = _flag('autostart', autostart)
+    config.with_overrides(overrides)          # refuses a bad combination before anything runs
+    sim_time = _flag('use_sim_time', use_sim_time)
+    return [NodeLaunch(entry.name, entry.executable, namespace.strip('/'),
+                       [str(path), {**overrides.get(entry.name, {}),
+                                    'use_sim_time': sim_time}])
+            for entry in NODE_TABLE]

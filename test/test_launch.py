@@ -1,0 +1,97 @@
+"""What ``ros2 launch backlash_control testbench.launch.py`` starts (the launch plan), and that the
+nodes started that way — four processes, no launcher — run a scenario to its end by themselves."""
+import ast
+import json
+import sys
+import textwrap
+
+import pytest
+import yaml
+
+from backlash_control.errors import ConfigError
+from backlash_control.params import load_config
+from backlash_control.params.scenarios import case_overrides, get_case
+from backlash_control.ros.interfaces import NODE_TABLE
+from backlash_control.ros.launch_plan import LAUNCH_ARGUMENTS, launch_plan
+
+from conftest import CONFIG, ROOT, bin_path, wait_for_line
+
+LAUNCH_FILE = ROOT / 'launch' / 'testbench.launch.py'
+
+
+def test_the_plan_is_the_node_table_with_the_parameter_file():
+    plan = launch_plan(CONFIG)
+    assert [(n.name, n.executable) for n in plan] == [(e.name, e.executable) for e in NODE_TABLE]
+    for n in plan:
+        assert n.parameters[0] == str(CONFIG) and n.namespace == ''
+        assert n.parameters[1]['use_sim_time'] is False
+    assert plan[0].parameters[1]['autostart'] is True
+
+
+def test_a_scenario_and_a_backend_become_overrides():
+    plan = {n.name: n for n in launch_plan(CONFIG, scenario='fig16', backend='sim_realtime',
+                                           namespace='/bench1', use_sim_time='true',
+                                           autostart='false')}
+    expected = case_overrides(get_case('fig16'), load_config(CONFIG))
+    assert plan['gear_torque_compensator'].parameters[1]['Kpf'] == pytest.approx(
+        expected['gear_torque_compensator']['Kpf'])
+    assert plan['plant'].parameters[1]['backend'] == 'sim_realtime'
+    assert plan['plant'].parameters[1]['autostart'] is False
+    assert all(n.namespace == 'bench1' and n.parameters[1]['use_sim_time'] for n in plan.values())
+
+
+@pytest.mark.parametrize('args,needle', [
+    ({'scenario': 'fig99'}, 'scenario:=fig99'),
+    ({'backend': 'ethercat'}, 'backend'),
+    ({'autostart': 'maybe'}, 'autostart:='),
+    ({'params_file': '/nonexistent.yaml'}, '/nonexistent.yaml'),
+])
+def test_a_bad_launch_argument_is_refused_by_name(args, needle):
+    with pytest.raises(ConfigError, match=needle.replace('.', r'\.')):
+        launch_plan(**{'params_file': CONFIG, **args})
+
+
+def test_the_launch_file_declares_every_argument_of_the_plan():
+    """The launch file (launch_ros is not installed here) passes each declared argument on."""
+    tree = ast.parse(LAUNCH_FILE.read_text())
+    names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+    assert {'LAUNCH_ARGUMENTS', 'launch_plan', 'generate_launch_description'} <= names | {
+        f.name for f in ast.walk(tree) if isinstance(f, ast.FunctionDef)}
+    import inspect
+    assert [a[0] for a in LAUNCH_ARGUMENTS] == list(inspect.signature(launch_plan).parameters)
+
+
+STATUS = textwrap.dedent('''
+    import json, sys, time
+    import rclpy
+    from std_msgs.msg import String
+    from backlash_control.ros.interfaces import RUN_STATUS
+    rclpy.init()
+    node = rclpy.create_node('watch_status')
+    states = []
+    node.create_subscription(String, RUN_STATUS.topic, lambda m: states.append(
+        json.loads(m.data)), RUN_STATUS.qos.to_rclpy())
+    print('ready', flush=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not any(s.get('state') == 'done' for s in states):
+        rclpy.spin_once(node, timeout_sec=0.1)
+    print(json.dumps(states[-1] if states else {}), flush=True)
+''')
+
+
+def test_nodes_started_as_the_launch_file_does_run_by_themselves(spawn, tmp_path):
+    """Each node as ``ros2 launch`` starts it (its executable, the package's parameter file, the
+    plan's overrides as a second file): the plant starts the run once all are matched, and runs
+    it to the end, no launcher involved."""
+    plan = launch_plan(CONFIG, scenario='fig13')
+    watcher = spawn.popen([sys.executable, '-c', STATUS])
+    wait_for_line(watcher.stdout, 'ready', timeout=60)
+    for n in plan:
+        overrides = tmp_path / f'{n.name}.yaml'
+        overrides.write_text(yaml.safe_dump({n.name: {'ros__parameters': n.parameters[1]}}))
+        spawn.popen([bin_path(n.executable), '--ros-args', '-r', f'__node:={n.name}',
+                     '--params-file', n.parameters[0], '--params-file', str(overrides)])
+    out, _ = watcher.communicate(timeout=180)
+    final = json.loads(out.strip().splitlines()[-1])
+    assert final.get('state') == 'done', final
+    assert final['step'] == final['steps']
