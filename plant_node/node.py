@@ -24,7 +24,6 @@ import sys
 import threading
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -37,6 +36,7 @@ from backlash_control.core.timebase import period_ns
 from backlash_control.errors import InputError
 from backlash_control.params.specs import PLANT, is_lockstep
 from backlash_control.params.wiring import build_plant
+from backlash_control.ros import diagnostics
 from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
                                              ros_time, subscription, validating_callback)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
@@ -125,6 +125,7 @@ class PlantNode(Node):
         self._autostart = (self.create_timer(AUTOSTART_POLL_S, self._start_when_matched)
                            if p['autostart'] else None)
         self.create_service(Trigger, '~/reset_fault', self.on_reset_fault)
+        self.create_timer(p['diagnostics_period'], self.publish_diagnostics)
         if not self.lockstep:
             self.create_timer(0.5, self._publish_periodic)
             # The loop thread only samples and commands; what it found is logged and published
@@ -153,21 +154,29 @@ class PlantNode(Node):
             'limited_commands': c.limited, 'fault_step': self.fault_step,
             'timing': self.timing})))
 
+    def hardware_id(self) -> str:
+        """What the bench is: the simulation, or the drive (interface, channel, node id)."""
+        p = self.params
+        if p['backend'] == 'cia402':
+            return (f'CiA 402 drive: {p["can.interface"]} {p["can.channel"]}, node '
+                    f'{p["can.node_id"]}')
+        return f'simulated bench ({p["backend"]}) on {diagnostics.HOST}'
+
     def publish_diagnostics(self) -> None:
         s = self.safety
         c = s.counters
-        status = DiagnosticStatus(
-            level=DiagnosticStatus.ERROR if s.fault else DiagnosticStatus.OK,
-            name='plant: safety', hardware_id=self.params['backend'],
-            message=s.fault or 'ok',
-            values=[KeyValue(key=k, value=str(v)) for k, v in (
-                ('step', self.step), ('state', self.state), ('fault_step', self.fault_step),
-                ('rejected_nonfinite_commands', c.rejected_nonfinite),
-                ('missing_commands', c.missing), ('limited_commands', c.limited),
-                ('faults', '; '.join(c.faults)))])
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = ros_time(self.step * self.period_ns)
-        self.pub_diag.publish(msg)
+        t = self.timing
+        timing = [(k, t[k]) for k in ('achieved_rate_hz', 'jitter_p99_s', 'jitter_max_s',
+                                      'missed_deadlines') if k in t]
+        status = diagnostics.status(
+            'plant', 'safety', self.hardware_id(), diagnostics.ERROR if s.fault else diagnostics.OK,
+            s.fault or 'ok',
+            (('step', self.step), ('steps', self.signals.steps), ('state', self.state),
+             ('fault_step', self.fault_step),
+             ('rejected_nonfinite_commands', c.rejected_nonfinite),
+             ('missing_commands', c.missing), ('limited_commands', c.limited),
+             ('faults', '; '.join(c.faults)), *timing))
+        self.pub_diag.publish(diagnostics.message([status], ros_time(self.step * self.period_ns)))
 
     def _report_fault(self) -> None:
         """Log, publish and put in the status a fault the first time it is seen."""

@@ -247,11 +247,17 @@ COMPENSATOR_SPECS = (
               high=1.0),
 )
 
+#: What every node has, each its own value.
+NODE_STATUS_SPECS = (
+    ParamSpec('diagnostics_period', 'double', 'period of the node\'s /diagnostics status', 's',
+              low=0.0, low_open=True, high=60.0, default=1.0, read_only=True),
+)
+
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
-    PLANT: SHARED_SPECS + PLANT_SPECS,
-    OBSERVER: SHARED_SPECS + OBSERVER_SPECS,
-    CONTROLLER: SHARED_SPECS + CONTROLLER_SPECS,
-    COMPENSATOR: SHARED_SPECS + COMPENSATOR_SPECS,
+    PLANT: SHARED_SPECS + PLANT_SPECS + NODE_STATUS_SPECS,
+    OBSERVER: SHARED_SPECS + OBSERVER_SPECS + NODE_STATUS_SPECS,
+    CONTROLLER: SHARED_SPECS + CONTROLLER_SPECS + NODE_STATUS_SPECS,
+    COMPENSATOR: SHARED_SPECS + COMPENSATOR_SPECS + NODE_STATUS_SPECS,
 }
 
 

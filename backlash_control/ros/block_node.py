@@ -11,7 +11,7 @@ import signal
 import sys
 import threading
 import time
-from collections import deque
+from collections import Counter
 from typing import Any, Callable, Iterable
 
 import rclpy
@@ -26,7 +26,8 @@ from rclpy.parameter import Parameter
 
 from ..errors import BacklashControlError, ConfigError
 from ..params.specs import NODE_SPECS, ParamSpec, did_you_mean, validate_node
-from .interfaces import Interface, QosSpec, message_class, scalar_value, stamp_ns
+from . import diagnostics
+from .interfaces import DIAGNOSTICS, Interface, QosSpec, message_class, scalar_value, stamp_ns
 from .loop_view import LoopView, plain
 
 _ROS_TYPES = {
@@ -131,7 +132,14 @@ class BlockNode(Node):
     rejected when it would leave the sampled loop (this block with the other two as they are now,
     :class:`~.loop_view.LoopView`) unstable; the reason reaches the caller of set_parameters. A
     rejected change leaves parameter and block as they were.
+
+    Every ``diagnostics_period`` the node publishes its status ``<node>: <TASK>`` on
+    ``/diagnostics``: outputs, the last sample, inputs waiting for a partner, and what it dropped
+    or refused (WARN while that grows).
     """
+
+    #: What the block does, in its /diagnostics status name.
+    TASK = 'block'
 
     def __init__(self, kind: str, retune: Callable[[Any, dict], None], **kwargs):
         super().__init__(kind, **kwargs)
@@ -139,11 +147,52 @@ class BlockNode(Node):
         self._retune = retune
         self._pending: dict[str, Any] | None = None
         self.loop = LoopView(self, kind, self.params)
-        self.add_on_set_parameters_callback(validating_callback(kind, self.params, self._accept))
+        #: outputs, malformed_dropped, rejected_parameter_changes
+        self.counts: Counter = Counter()
+        self.last_sample_ns: int | None = None
+        self._reported: dict[str, int] = {}
+        checked = validating_callback(kind, self.params, self._accept)
+
+        def on_set(params):
+            result = checked(params)
+            if not result.successful:
+                self.counts['rejected_parameter_changes'] += 1
+            return result
+        self.add_on_set_parameters_callback(on_set)
+        self._pub_diagnostics = publisher(self, DIAGNOSTICS)
+        self.create_timer(self.params['diagnostics_period'], self.publish_diagnostics)
+        self.publish_diagnostics()      # up (transient-local: a late listener still hears it)
 
     def _accept(self, params: dict[str, Any]) -> None:
         self.loop.check(params)
         self._pending = params
+
+    def count_output(self, stamp: int) -> None:
+        """One output published for the sample stamped ``stamp`` (ns)."""
+        self.counts['outputs'] += 1
+        self.last_sample_ns = stamp
+
+    def dropped_malformed(self, text: str) -> None:
+        """A malformed input, reported and dropped."""
+        self.counts['malformed_dropped'] += 1
+        self.get_logger().error(text)
+
+    def publish_diagnostics(self) -> None:
+        pairing = getattr(self, 'pairing', None)
+        troubles = {'malformed_dropped': self.counts['malformed_dropped'],
+                    'unpaired_dropped': pairing.mismatches if pairing else 0,
+                    'rejected_parameter_changes': self.counts['rejected_parameter_changes']}
+        grew = [k for k, v in troubles.items() if v > self._reported.get(k, 0)]
+        self._reported = troubles
+        values = [('outputs', self.counts['outputs']),
+                  ('last_sample_s', None if self.last_sample_ns is None
+                   else f'{self.last_sample_ns * 1e-9:.9f}'),
+                  ('pending_inputs', pairing.pending() if pairing else {}), *troubles.items()]
+        st = diagnostics.status(self.get_name(), self.TASK, diagnostics.HOST,
+                                diagnostics.WARN if grew else diagnostics.OK,
+                                ('since the last report: ' + ', '.join(grew)) if grew else 'ok',
+                                values)
+        self._pub_diagnostics.publish(diagnostics.message([st], self.get_clock().now().to_msg()))
 
     def pair_scalar(self, iface: Interface, name: str) -> None:
         """Subscribe to the scalar topic ``iface``; each value goes to ``self.pairing`` as
@@ -152,7 +201,7 @@ class BlockNode(Node):
             try:
                 value = scalar_value(iface, msg)
             except ValueError as exc:
-                self.get_logger().error(f'malformed message dropped: {exc}')
+                self.dropped_malformed(f'malformed message dropped: {exc}')
                 return
             self.pairing.put(name, stamp_ns(msg), value)
         subscription(self, iface, callback)

@@ -18,6 +18,8 @@ from .interfaces import (GEAR_TORQUE_ESTIMATE, MOTOR_TORQUE_COMMAND, TORQUE_REFE
 
 
 class GearTorqueCompensatorNode(BlockNode):
+    TASK = 'gear torque compensation'
+
     def __init__(self, **kwargs):
         super().__init__(COMPENSATOR, retune_compensator, **kwargs)
         self.compensator = build_compensator(self.params)
@@ -31,9 +33,10 @@ class GearTorqueCompensatorNode(BlockNode):
         try:
             out = self.compensator.update(reference, estimate)
         except InputError as exc:
-            self.get_logger().error(f'non-finite input, step skipped: {exc}')
+            self.dropped_malformed(f'non-finite input, step skipped: {exc}')
             return
         self.pub.publish(scalar_message(MOTOR_TORQUE_COMMAND, out, ros_time(stamp)))
+        self.count_output(stamp)
 
 
 def main(args=None):

@@ -19,6 +19,8 @@ from .interfaces import (JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE, scalar
 
 
 class SpeedControllerNode(BlockNode):
+    TASK = 'speed control'
+
     def __init__(self, **kwargs):
         super().__init__(CONTROLLER, retune_controller, **kwargs)
         self.pid, design = build_controller(self.params)
@@ -37,9 +39,10 @@ class SpeedControllerNode(BlockNode):
             i = list(state.name).index('motor')
             out = self.pid.update(reference, state.velocity[i])
         except (ValueError, IndexError, InputError) as exc:
-            self.get_logger().error(f'malformed input, step skipped: {exc}')
+            self.dropped_malformed(f'malformed input, step skipped: {exc}')
             return
         self.pub.publish(scalar_message(TORQUE_REFERENCE, out, ros_time(stamp)))
+        self.count_output(stamp)
 
 
 def main(args=None):

@@ -159,7 +159,8 @@ LOOP = (JOINT_STATES, SPEED_REFERENCE, LOAD_TORQUE, GEAR_TORQUE_ESTIMATE, TORQUE
 
 CLOCK = Interface('/clock', 'rosgraph_msgs/msg/Clock', LOOP_QOS, PLANT)
 RUN_STATUS = Interface('testbench_status', 'std_msgs/msg/String', STATUS_QOS, PLANT)
-DIAGNOSTICS = Interface('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', STATUS_QOS, PLANT)
+#: Every node's status (``node: task``), as diagnostic_updater publishes it.
+DIAGNOSTICS = Interface('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', STATUS_QOS, None)
 PARAMETER_EVENTS = Interface('/parameter_events', 'rcl_interfaces/msg/ParameterEvent',
                              PARAMETER_EVENTS_QOS, None)
 ROSOUT = Interface('/rosout', 'rcl_interfaces/msg/Log', ROSOUT_QOS, None)

@@ -13,10 +13,12 @@ from ..errors import InputError
 from ..params.specs import OBSERVER
 from ..params.wiring import build_observer, retune_observer
 from .block_node import BlockNode, node_main, publisher, subscription
-from .interfaces import GEAR_TORQUE_ESTIMATE, JOINT_STATES, scalar_message
+from .interfaces import GEAR_TORQUE_ESTIMATE, JOINT_STATES, scalar_message, stamp_ns
 
 
 class GearTorqueObserverNode(BlockNode):
+    TASK = 'gear torque estimate'
+
     def __init__(self, **kwargs):
         super().__init__(OBSERVER, retune_observer, **kwargs)
         self.observer = build_observer(self.params)
@@ -29,9 +31,10 @@ class GearTorqueObserverNode(BlockNode):
             i = list(msg.name).index('motor')
             estimate = self.observer.step(msg.velocity[i], msg.effort[i])
         except (ValueError, IndexError, InputError) as exc:
-            self.get_logger().error(f'malformed joint_states, step skipped: {exc}')
+            self.dropped_malformed(f'malformed joint_states, step skipped: {exc}')
             return
         self.pub.publish(scalar_message(GEAR_TORQUE_ESTIMATE, estimate, msg.header.stamp))
+        self.count_output(stamp_ns(msg))
 
 
 def main(args=None):

@@ -1,0 +1,101 @@
+"""Every node's /diagnostics, as diagnostic_updater publishes it: periodic, ``node: task``, a
+hardware id, a level and key-values; over DDS from the real nodes, and in a run's bag."""
+import json
+import sys
+import textwrap
+
+from backlash_control.tools.bag import read_bag
+
+from conftest import CONFIG, bin_path
+
+EXE = bin_path('backlash-testbench')
+
+#: Feeds a live observer good and malformed joint states and a bad parameter change, and prints
+#: the diagnostics statuses it hears (JSON lines).
+PROBE = textwrap.dedent('''
+    import json, sys, time
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from backlash_control.ros.block_node import make_executor, ros_time
+    from backlash_control.ros.interfaces import DIAGNOSTICS, JOINT_STATES
+    rclpy.init()
+    node = rclpy.create_node('probe')
+    heard = []
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS.topic,
+                             lambda m: heard.extend(m.status), DIAGNOSTICS.qos.to_rclpy())
+    pub = node.create_publisher(JointState, JOINT_STATES.topic, JOINT_STATES.qos.to_rclpy())
+    client = node.create_client(SetParameters, '/gear_torque_observer/set_parameters')
+    ex = make_executor()
+    ex.add_node(node)
+    def spin(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.02)
+    while pub.get_subscription_count() < 1 or not client.service_is_ready():
+        spin(0.05)
+    for k in range(5):
+        pub.publish(JointState(name=['motor', 'gear', 'load'], position=[0.0] * 3,
+                               velocity=[0.1 * k] * 3, effort=[0.0] * 3))
+    pub.publish(JointState(name=['elbow'], velocity=[1.0], effort=[0.0]))   # no motor joint
+    future = client.call_async(SetParameters.Request(parameters=[
+        Parameter('bandwidth', value=-1.0).to_parameter_msg()]))
+    spin(1.5)
+    print(json.dumps({'refused': not future.result().results[0].successful}), flush=True)
+    for s in heard:
+        print(json.dumps({'name': s.name, 'level': int.from_bytes(s.level, 'little')
+                          if isinstance(s.level, bytes) else int(s.level),
+                          'hardware_id': s.hardware_id, 'message': s.message,
+                          'values': {v.key: v.value for v in s.values}}), flush=True)
+''')
+
+
+def test_a_node_reports_what_it_did_dropped_and_refused(spawn, tmp_path):
+    params = tmp_path / 'diag.yaml'
+    params.write_text('gear_torque_observer:\n  ros__parameters:\n    diagnostics_period: 0.2\n')
+    spawn.popen([bin_path('gear_torque_observer'), '--ros-args', '--params-file', str(CONFIG),
+                 '--params-file', str(params)])
+    probe = spawn.popen([sys.executable, '-c', PROBE])
+    out, err = probe.communicate(timeout=120)
+    assert probe.returncode == 0, err[-2000:]
+    lines = [json.loads(x) for x in out.splitlines()]
+    assert lines[0] == {'refused': True}
+    ours = [s for s in lines[1:] if s['name'] == 'gear_torque_observer: gear torque estimate']
+    assert len(ours) >= 4, lines             # the first at start-up, then every 0.2 s
+    assert all(s['hardware_id'] for s in ours)
+    last = ours[-1]['values']
+    assert last['outputs'] == '5' and last['malformed_dropped'] == '1'
+    assert last['rejected_parameter_changes'] == '1'
+    assert float(last['last_sample_s']) == 0.0        # the probe's samples carry no stamp
+    warned = [s for s in ours if s['level'] == 1]
+    assert warned and 'malformed_dropped' in warned[0]['message']
+    assert ours[-1]['level'] == 0            # back to OK once nothing more went wrong
+
+
+def test_every_node_s_status_is_in_the_bag(spawn, tmp_path):
+    bag = tmp_path / 'fig13'
+    res = spawn.run([EXE, 'run', '--scenario', 'fig13', '--bag-dir', str(bag), '--json'],
+                    timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    run = read_bag(bag, topics=['diagnostics'])
+    names = {s.name: s for d in run.topics['diagnostics'] for s in d.status}
+    assert {'plant: safety', 'gear_torque_observer: gear torque estimate',
+            'speed_controller: speed control',
+            'gear_torque_compensator: gear torque compensation'} <= set(names), set(names)
+    plant = names['plant: safety']
+    assert plant.hardware_id.startswith('simulated bench (sim)')
+    assert {v.key for v in plant.values} >= {'step', 'steps', 'missing_commands'}
+
+
+def test_the_drive_is_named_in_the_hardware_id(spawn, tmp_path):
+    bag = tmp_path / 'cia402'
+    res = spawn.run([EXE, 'run', '--scenario', 'fig17', '--set', 'plant.backend=cia402',
+                     '--set', 'plant.can.lockstep=true', '--set', 'plant.can.interface=virtual',
+                     '--bag-dir', str(bag), '--json'], timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    run = read_bag(bag, topics=['diagnostics'])
+    ids = {s.hardware_id for d in run.topics['diagnostics'] for s in d.status
+           if s.name == 'plant: safety'}
+    assert ids == {'CiA 402 drive: virtual backlash_vcan, node 1'}, ids
