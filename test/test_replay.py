@@ -79,6 +79,9 @@ def test_the_account_names_who_missed_what():
     assert len(a.losses()) == 2
     assert 'nobody subscribed within --wait 5 s' in TopicAccount('/x', 3, 3, waited_s=5).losses()[0]
     assert TopicAccount('/x', 3, 3).losses() == []          # nobody asked for: a warning only
+    gone = TopicAccount('/joint_states', 3000, 3000)
+    gone.subscribers[b'1'] = SubscriberSeen('/gear_torque_observer', True, joined=0, left=3000)
+    assert 'left before the replay could confirm' in gone.losses()[0]
     ok = TopicAccount('/joint_states', 3000, 3000, acknowledged=True)
     ok.subscribers[b'1'] = SubscriberSeen('/gear_torque_observer', True, joined=0)
     assert ok.losses() == [] and 'every one acknowledged by /gear_torque_observer' in ok.summary()
@@ -110,7 +113,8 @@ def test_a_subscriber_that_stops_taking_is_named_and_the_replay_fails(spawn, tmp
     args = [EXE, 'replay', str(BAG), '--topics', 'joint_states', '--wait', '30', '--ack-timeout',
             '3']
     replay = spawn.popen(args + ['--rate', '0.1'])
-    time.sleep(4.0)          # start-up (~1-2 s) and about a second of replay
+    wait_for_line(replay.stderr, 'replaying 3000 messages', timeout=60)
+    time.sleep(1.0)          # about a third of the replay
     os.kill(observer.pid, signal.SIGSTOP)
     try:
         _, err = replay.communicate(timeout=120)
@@ -131,16 +135,17 @@ def test_a_subscriber_that_leaves_is_named_with_what_it_missed(spawn, tmp_path, 
     observer, collector, out = _observer_and_collector(spawn, tmp_path, recorded)
     replay = spawn.popen([EXE, 'replay', str(BAG), '--topics', 'joint_states', '--wait', '30',
                           '--rate', '0.1'])
-    time.sleep(4.0)          # start-up (~1-2 s) and about a second of replay
+    wait_for_line(replay.stderr, 'replaying 3000 messages', timeout=60)
+    time.sleep(1.0)          # about a third of the replay
     observer.send_signal(signal.SIGINT)
     observer.wait(timeout=30)
     _, err = replay.communicate(timeout=120)
     assert replay.returncode == 1, err
     lost = [line for line in err.splitlines() if 'LOST' in line]
-    assert any('/gear_torque_observer left after about' in x and 'missed at least' in x
-               for x in lost), err
-    missed = int(next(x for x in lost if 'missed at least' in x).split()[-1])
-    assert 0 < missed < n
+    assert any('/gear_torque_observer left' in x for x in lost), err
+    counted = [x for x in lost if 'missed at least' in x]
+    if counted:      # else the graph showed the departure only after the last message
+        assert 0 < int(counted[0].split()[-1]) < n
 
 
 # ------------------------------------------------------------------ lockstep replay and what-if

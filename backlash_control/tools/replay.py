@@ -127,6 +127,11 @@ class TopicAccount:
                 out.append(f'{self.topic}: {s.name} left after about {s.left} of '
                            f'{self.published} messages and missed at least '
                            f'{self.published - s.left}')
+            elif s.left is not None:
+                # the graph showed its departure only after the last message: it may have died
+                # mid-replay (a loaded host propagates a departure late) or taken everything
+                out.append(f'{self.topic}: {s.name} left before the replay could confirm it had '
+                           f'all {self.published} messages (seen gone only after the last one)')
         if self.acknowledged is False:
             out.append(f'{self.topic}: not acknowledged in time by '
                        + (', '.join(self.unacknowledged_by) or 'a subscriber that has gone')
@@ -210,7 +215,7 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
     with tool_session('testbench_replay') as (node, executor):
         try:
             result = _publish(node, executor, conns, messages, rate, loop, clock, wait,
-                              ack_timeout)
+                              ack_timeout, progress)
         except KeyboardInterrupt:
             progress('replay interrupted')
             return 130
@@ -230,8 +235,8 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
     return 0
 
 
-def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeout
-             ) -> ReplayResult:
+def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeout,
+             progress) -> ReplayResult:
     from rclpy.duration import Duration
     from rosgraph_msgs.msg import Clock
 
@@ -254,6 +259,9 @@ def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeo
             a.see(node.get_subscriptions_info_by_topic(t))
 
     look()
+    progress(f'replaying {len(messages)} messages at {rate:g}x to ' + '; '.join(
+        f'{t} ({sum(s.left is None for s in a.subscribers.values())} subscribers)'
+        for t, a in accounts.items()))
     t_begin = time.perf_counter()
     next_look = time.monotonic() + GRAPH_POLL_S
     stalled = False
