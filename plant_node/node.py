@@ -118,7 +118,7 @@ class PlantNode(Node):
         self.pub_diag = publisher(self, DIAGNOSTICS)
         self.backend: PlantBackend = make_backend(p)
         subscription(self, MOTOR_TORQUE_COMMAND, self.on_command,
-                     qos=None if self.lockstep else NEWEST_COMMAND_QOS)
+                     qos=None if self.lockstep else NEWEST_COMMAND_QOS, overridable=True)
         self.add_on_set_parameters_callback(validating_callback(PLANT, self.params,
                                                                 self._accept_change))
         self.create_service(Trigger, '~/start', self.on_start)

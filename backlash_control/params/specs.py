@@ -267,16 +267,50 @@ def did_you_mean(name: str, known) -> str:
     return f' (did you mean {close[0]!r}?)' if close else ''
 
 
+#: rclpy's QoS override parameters ``qos_overrides.<topic>.<publisher|subscription>.<policy>``
+#: the nodes accept for their loop topics (read once, at start-up), and their values.
+QOS_OVERRIDE_PREFIX = 'qos_overrides.'
+QOS_OVERRIDE_VALUES = {'reliability': ('reliable', 'best_effort'),
+                       'durability': ('volatile', 'transient_local'),
+                       'history': ('keep_last', 'keep_all'), 'depth': None}
+
+
+def check_qos_override(node: str, key: str, value: Any, source: str) -> Any:
+    """One ``qos_overrides.…`` entry, checked; raises naming ``source`` and the key."""
+    where = f'{source}: {node}.{key}'
+    try:
+        topic, entity, policy = key[len(QOS_OVERRIDE_PREFIX):].rsplit('.', 2)
+    except ValueError:
+        raise ConfigError(f'{where}: expected qos_overrides.<topic>.<publisher|subscription>.'
+                          '<policy>') from None
+    if not topic.startswith('/') or entity not in ('publisher', 'subscription'):
+        raise ConfigError(f'{where}: expected qos_overrides./<topic>.<publisher|subscription>.'
+                          '<policy> (a fully qualified topic)')
+    if policy not in QOS_OVERRIDE_VALUES:
+        raise ConfigError(f'{where}: policy {policy!r} cannot be overridden here (one of '
+                          f'{", ".join(QOS_OVERRIDE_VALUES)})')
+    choices = QOS_OVERRIDE_VALUES[policy]
+    if choices is None:
+        if type(value) is not int or value < 1:
+            raise ConfigError(f'{where}: a depth is a positive integer, got {value!r}')
+    elif value not in choices:
+        raise ConfigError(f'{where}: {value!r} is not one of {", ".join(choices)}')
+    return value
+
+
 def validate_node(node: str, values: Mapping[str, Any], source: str,
                   specs: tuple[ParamSpec, ...] | None = None) -> dict[str, Any]:
     """Check ``values`` against the node's specs; fill defaults; raise naming ``source`` and key.
 
     Unknown keys are errors too: a misspelt ``Kfp`` must not silently leave ``Kpf`` at its default.
+    rclpy's QoS overrides (:data:`QOS_OVERRIDE_PREFIX`) are checked and kept.
     """
     specs = NODE_SPECS[node] if specs is None else specs
     known = {s.name: s for s in specs}
+    qos = {k: check_qos_override(node, k, v, source) for k, v in values.items()
+           if k.startswith(QOS_OVERRIDE_PREFIX)}
     for key in values:
-        if key not in known:
+        if key not in known and key not in qos:
             raise ConfigError(f'{source}: {node}.{key}: unknown parameter{did_you_mean(key, known)}'
                               f' (known: {", ".join(sorted(known))})')
     out: dict[str, Any] = {}
@@ -291,6 +325,7 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
         except ValueError as exc:
             raise ConfigError(f'{source}: {node}.{spec.name}: {exc}') from None
     _check_combinations(node, out, source)
+    out.update(qos)
     return out
 
 

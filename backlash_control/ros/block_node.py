@@ -23,9 +23,12 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSPolicyKind
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from ..errors import BacklashControlError, ConfigError
-from ..params.specs import NODE_SPECS, ParamSpec, did_you_mean, validate_node
+from ..params.specs import (NODE_SPECS, QOS_OVERRIDE_PREFIX, ParamSpec, did_you_mean,
+                            validate_node)
 from . import diagnostics
 from .interfaces import DIAGNOSTICS, Interface, QosSpec, message_class, scalar_value, stamp_ns
 from .loop_view import LoopView, plain
@@ -83,7 +86,7 @@ def declare_and_validate(node: Node, node_kind: str) -> dict[str, Any]:
     # Kpf at its default without a word, so a name the node does not know stops it (as offline).
     overrides = getattr(node, '_parameter_overrides', {})   # rclpy keeps them here, unexposed
     unknown = sorted(n for n in overrides if not node.has_parameter(n)
-                     and not n.startswith('qos_overrides.'))
+                     and not n.startswith(QOS_OVERRIDE_PREFIX))
     if unknown:
         raise ConfigError(f'{name}: unknown parameter{"s" if len(unknown) > 1 else ""} '
                           + ', '.join(f'{u!r}{did_you_mean(u, [s.name for s in specs])}'
@@ -110,6 +113,11 @@ def validating_callback(node_kind: str, current: dict[str, Any],
     A rejected change leaves both the parameter and the active value as they were.
     """
     def callback(params: list[Parameter]) -> SetParametersResult:
+        # rclpy declares a publisher's or subscription's QoS override parameters (read-only)
+        # when it creates one: nothing of the block changes
+        params = [p for p in params if not p.name.startswith(QOS_OVERRIDE_PREFIX)]
+        if not params:
+            return SetParametersResult(successful=True)
         proposed = dict(current)
         for p in params:
             proposed[p.name] = plain(p.value)
@@ -204,7 +212,7 @@ class BlockNode(Node):
                 self.dropped_malformed(f'malformed message dropped: {exc}')
                 return
             self.pairing.put(name, stamp_ns(msg), value)
-        subscription(self, iface, callback)
+        subscription(self, iface, callback, overridable=True)
 
     def report_mismatch(self, text: str) -> None:
         """A message that could not be paired with its sample (at most one line a second)."""
@@ -217,17 +225,32 @@ class BlockNode(Node):
             self._pending = None
 
 
-def publisher(node: Node, iface: Interface):
-    """A publisher of ``iface`` (its type and QoS from the interfaces table)."""
-    return node.create_publisher(message_class(iface.type), iface.topic, iface.qos.to_rclpy())
+#: What a user may override per topic of a node (rclpy's ``qos_overrides.<topic>.<publisher|
+#: subscription>.<policy>`` parameters, read at start-up), e.g. a volatile subscription for a
+#: publisher with rclpy's default QoS.
+OVERRIDABLE_POLICIES = (QoSPolicyKind.RELIABILITY, QoSPolicyKind.DURABILITY,
+                        QoSPolicyKind.HISTORY, QoSPolicyKind.DEPTH)
+
+
+def _overriding(overridable: bool):
+    return QoSOverridingOptions(OVERRIDABLE_POLICIES) if overridable else None
+
+
+def publisher(node: Node, iface: Interface, overridable: bool = True):
+    """A publisher of ``iface`` (its type and QoS from the interfaces table; a node's publishers
+    take QoS overrides)."""
+    return node.create_publisher(message_class(iface.type), iface.topic, iface.qos.to_rclpy(),
+                                 qos_overriding_options=_overriding(overridable))
 
 
 def subscription(node: Node, iface: Interface, callback: Callable, raw: bool = False,
-                 qos: QosSpec | None = None):
+                 qos: QosSpec | None = None, overridable: bool = False):
     """A subscription to ``iface`` (its subscribers' QoS unless ``qos``); ``raw``: the callback
-    gets the serialized bytes."""
+    gets the serialized bytes; ``overridable``: the node's QoS override parameters apply (the
+    nodes' own inputs; not the tools')."""
     return node.create_subscription(message_class(iface.type), iface.topic, callback,
-                                    (qos or iface.input_qos).to_rclpy(), raw=raw)
+                                    (qos or iface.input_qos).to_rclpy(), raw=raw,
+                                    qos_overriding_options=_overriding(overridable))
 
 
 class Pairing:

@@ -30,7 +30,8 @@ class SpeedControllerNode(BlockNode):
             f'b={g.setpoint_weight:g}' + ('; Kd adjusted by eq. (19)' if design.Kd_adjusted else ''))
         self.pairing = Pairing(('state', 'reference'), self.on_step, self.report_mismatch)
         self.pub = publisher(self, TORQUE_REFERENCE)
-        subscription(self, JOINT_STATES, lambda m: self.pairing.put('state', stamp_ns(m), m))
+        subscription(self, JOINT_STATES, lambda m: self.pairing.put('state', stamp_ns(m), m),
+                     overridable=True)
         self.pair_scalar(SPEED_REFERENCE, 'reference')
 
     def on_step(self, stamp: int, state, reference: float) -> None:

@@ -23,7 +23,7 @@ class GearTorqueObserverNode(BlockNode):
         super().__init__(OBSERVER, retune_observer, **kwargs)
         self.observer = build_observer(self.params)
         self.pub = publisher(self, GEAR_TORQUE_ESTIMATE)
-        subscription(self, JOINT_STATES, self.on_joint_states)
+        subscription(self, JOINT_STATES, self.on_joint_states, overridable=True)
 
     def on_joint_states(self, msg) -> None:
         self.apply_pending(self.observer)
