@@ -148,6 +148,22 @@ def test_a_subscriber_that_leaves_is_named_with_what_it_missed(spawn, tmp_path, 
         assert 0 < int(counted[0].split()[-1]) < n
 
 
+def test_ctrl_c_ends_a_loop_with_its_account(spawn, tmp_path, recorded):
+    """`--loop` ends with Ctrl-C: exit 130, and the account of what went out until then."""
+    run, n = recorded
+    _observer_and_collector(spawn, tmp_path, recorded)
+    replay = spawn.popen([EXE, 'replay', str(BAG), '--topics', 'joint_states', '--wait', '30',
+                          '--loop'])
+    wait_for_line(replay.stderr, 'replaying 3000 messages', timeout=60)
+    time.sleep(2.0)          # several passes over the 0.3 s bag
+    replay.send_signal(signal.SIGINT)
+    _, err = replay.communicate(timeout=60)
+    assert replay.returncode == 130, err
+    line = next(x for x in err.splitlines() if x.startswith('/joint_states: '))
+    assert int(line.split()[1]) > n and 'every one acknowledged by /gear_torque_observer' in line
+    assert 'LOST' not in err and 'replay interrupted' in err
+
+
 # ------------------------------------------------------------------ lockstep replay and what-if
 def test_lockstep_replay_equals_the_recorded_run(spawn, tmp_path, recorded):
     run, n = recorded

@@ -159,6 +159,8 @@ class ReplayResult:
     bag_span_s: float
     wall_s: float
     rate: float
+    #: Ctrl-C ended the publishing (the account covers what went out until then)
+    interrupted: bool = False
 
     @property
     def losses(self) -> list[str]:
@@ -221,7 +223,7 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
             return 130
     for account in result.topics.values():
         progress(account.summary())
-    if result.achieved_rate < 0.9 * rate:
+    if result.achieved_rate < 0.9 * rate and not result.interrupted:
         progress(f'asked for {rate:g}x, ran at {result.achieved_rate:.3g}x: the subscribers '
                  'held the replay back (nothing is dropped to keep a rate)')
     sent = sum(a.published for a in result.topics.values())
@@ -229,6 +231,9 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
     losses = result.losses
     for line in losses:
         progress(f'LOST: {line}')
+    if result.interrupted:
+        progress('replay interrupted')
+        return 130
     if losses and not allow_loss:
         progress('messages were lost (see above); --allow-loss accepts that')
         return EXIT_LOST
@@ -240,8 +245,6 @@ def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeo
     from rclpy.duration import Duration
     from rosgraph_msgs.msg import Clock
 
-    from ..ros.block_node import ros_time
-    rcl_error = _publish_error()
     pubs = {c.topic: node.create_publisher(_message_class(c.msgtype), c.topic,
                                            _qos_for(c).to_rclpy()) for c in conns}
     clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
@@ -263,9 +266,50 @@ def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeo
         f'{t} ({sum(s.left is None for s in a.subscribers.values())} subscribers)'
         for t, a in accounts.items()))
     t_begin = time.perf_counter()
+    interrupted, passes = False, 0
+    try:
+        passes = _paced(messages, pubs, accounts, per_topic, rate, loop, clock_pub, look,
+                        ack_timeout)
+    except KeyboardInterrupt:             # how --loop ends: account for what went out
+        interrupted = True
+        for a in accounts.values():
+            a.to_publish = a.published
+    wall = time.perf_counter() - t_begin
+    look()
+    # the graph learns node names after the endpoints (seconds on a loaded host): a report
+    # names its subscribers
+    named_by = time.monotonic() + 3.0
+    while time.monotonic() < named_by and any(
+            UNKNOWN_NODE in s.name for a in accounts.values() for s in a.subscribers.values()):
+        time.sleep(0.05)
+        look()
+    end = time.monotonic() + ack_timeout
+    for topic, pub in pubs.items():
+        a = accounts[topic]
+        if not any(s.reliable and s.left is None for s in a.subscribers.values()):
+            continue
+        left = max(0.05, end - time.monotonic())
+        a.acknowledged = bool(pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))))
+        if not a.acknowledged:
+            look()
+            a.unacknowledged_by = sorted({s.name for s in a.subscribers.values()
+                                          if s.reliable and s.left is None})
+    look()
+    span = (messages[-1][1] - messages[0][1]) * 1e-9
+    return ReplayResult(accounts, span * max(1, passes), wall, rate, interrupted)
+
+
+def _paced(messages, pubs, accounts, per_topic, rate, loop, clock_pub, look,
+           ack_timeout) -> int:
+    """Publish ``messages`` paced by ``rate`` (again and again with ``loop``), counting into
+    ``accounts`` and looking at the graph now and then; returns the passes completed."""
+    from rosgraph_msgs.msg import Clock
+
+    from ..ros.block_node import ros_time
+    rcl_error = _publish_error()
     next_look = time.monotonic() + GRAPH_POLL_S
-    stalled = False
-    while not stalled:
+    passes = 0
+    while True:
         t0_bag = messages[0][1]
         t0_wall = time.perf_counter()
         for topic, t_ns, data in messages:
@@ -288,38 +332,14 @@ def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeo
                     now = time.monotonic()
                     give_up = give_up or now + ack_timeout
                     if now > give_up:
-                        stalled = True
-                        break
+                        return passes       # stalled: the account says what did not go out
                     time.sleep(0.001)
-            if stalled:
-                break
             accounts[topic].published += 1
+        passes += 1
         if not loop:
-            break
+            return passes
         for a in accounts.values():
             a.to_publish = a.published + per_topic[a.topic]
-    wall = time.perf_counter() - t_begin
-    look()
-    # the graph learns node names after the endpoints (seconds on a loaded host): a report
-    # names its subscribers
-    named_by = time.monotonic() + 3.0
-    while time.monotonic() < named_by and any(
-            UNKNOWN_NODE in s.name for a in accounts.values() for s in a.subscribers.values()):
-        time.sleep(0.05)
-        look()
-    end = time.monotonic() + ack_timeout
-    for topic, pub in pubs.items():
-        a = accounts[topic]
-        if not any(s.reliable and s.left is None for s in a.subscribers.values()):
-            continue
-        left = max(0.05, end - time.monotonic())
-        a.acknowledged = bool(pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))))
-        if not a.acknowledged:
-            look()
-            a.unacknowledged_by = sorted({s.name for s in a.subscribers.values()
-                                          if s.reliable and s.left is None})
-    look()
-    return ReplayResult(accounts, (messages[-1][1] - messages[0][1]) * 1e-9, wall, rate)
 
 
 # --------------------------------------------------------------------------- lockstep replay
