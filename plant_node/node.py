@@ -1,6 +1,8 @@
 """Node ``plant``: the bench or its hardware bridge. Publishes ``joint_states``, ``speed_reference``,
-``load_torque``, ``/clock`` and ``/diagnostics``; applies ``motor_torque_command``; plays the
-scenario; keeps the machine safe whatever the controllers send.
+``load_torque``, ``/diagnostics`` and, in lockstep (where the simulation owns time), ``/clock``;
+applies ``motor_torque_command``; plays the scenario; keeps the machine safe whatever the
+controllers send. Samples are stamped with the simulation time in lockstep and with the node's
+clock on the wall clock.
 
 Backends (parameter ``backend``):
 
@@ -38,7 +40,8 @@ from backlash_control.params.specs import PLANT, is_lockstep
 from backlash_control.params.wiring import build_plant
 from backlash_control.ros import diagnostics
 from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
-                                             ros_time, subscription, validating_callback)
+                                             ros_time, steady_timer, subscription,
+                                             validating_callback)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
                                              LOAD_TORQUE, LOOP, MOTOR_TORQUE_COMMAND,
                                              NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE,
@@ -110,7 +113,7 @@ class PlantNode(Node):
         self._backend_lock = threading.Lock()      # the loop and the watchdog both command it
         self._watchdog: Watchdog | None = None
         self._loop_ended = False
-        self.pub_clock = publisher(self, CLOCK)
+        self.pub_clock = publisher(self, CLOCK) if self.lockstep else None
         self.pub_ref = publisher(self, SPEED_REFERENCE)
         self.pub_load = publisher(self, LOAD_TORQUE)
         self.pub_js = publisher(self, JOINT_STATES)
@@ -122,16 +125,16 @@ class PlantNode(Node):
         self.add_on_set_parameters_callback(validating_callback(PLANT, self.params,
                                                                 self._accept_change))
         self.create_service(Trigger, '~/start', self.on_start)
-        self._autostart = (self.create_timer(AUTOSTART_POLL_S, self._start_when_matched)
+        self._autostart = (steady_timer(self, AUTOSTART_POLL_S, self._start_when_matched)
                            if p['autostart'] else None)
         self.create_service(Trigger, '~/reset_fault', self.on_reset_fault)
-        self.create_timer(p['diagnostics_period'], self.publish_diagnostics)
+        steady_timer(self, p['diagnostics_period'], self.publish_diagnostics)
         if not self.lockstep:
-            self.create_timer(0.5, self._publish_periodic)
+            steady_timer(self, 0.5, self._publish_periodic)
             # The loop thread only samples and commands; what it found is logged and published
             # from here, on the executor, so neither a log line nor a status message can hold
             # up a period (a trip used to be reported from the loop, which then stalled once).
-            self.create_timer(REPORT_PERIOD_S, self._report_from_loop)
+            steady_timer(self, REPORT_PERIOD_S, self._report_from_loop)
         self.publish_status()
         self.publish_diagnostics()
         self.get_logger().info(f'backend {p["backend"]}: {self.signals.steps} steps of '
@@ -176,7 +179,7 @@ class PlantNode(Node):
              ('rejected_nonfinite_commands', c.rejected_nonfinite),
              ('missing_commands', c.missing), ('limited_commands', c.limited),
              ('faults', '; '.join(c.faults)), *timing))
-        self.pub_diag.publish(diagnostics.message([status], ros_time(self.step * self.period_ns)))
+        self.pub_diag.publish(diagnostics.message([status], self._stamp()))
 
     def _report_fault(self) -> None:
         """Log, publish and put in the status a fault the first time it is seen."""
@@ -262,9 +265,16 @@ class PlantNode(Node):
         return response
 
     # ------------------------------------------------------------------ the loop
+    def _stamp(self):
+        """Now: in lockstep the simulation's time of this step (exact in ns, what /clock says);
+        on the wall clock the node's clock, as a driver stamps what it measured."""
+        if self.lockstep:
+            return ros_time(self.step * self.period_ns)
+        return self.get_clock().now().to_msg()
+
     def publish_sample(self) -> None:
         k = self.step
-        t = ros_time(k * self.period_ns)   # simulation time of sample k, exact in ns
+        t = self._stamp()
         ref, dist = self.signals.at(k)
         m = self.backend.read()
         js = JointState()
@@ -273,11 +283,13 @@ class PlantNode(Node):
         js.position = list(m.positions)
         js.velocity = list(m.velocities)
         js.effort = list(m.efforts)
-        # What the loop waits for goes out first; /clock and load_torque are for the record.
+        # What the loop waits for goes out first; load_torque is for the record, and /clock
+        # exists where the simulation owns time (lockstep) only.
         self.pub_ref.publish(scalar_message(SPEED_REFERENCE, ref, t))
         self.pub_js.publish(js)
         self.pub_load.publish(Float64(data=dist))
-        self.pub_clock.publish(Clock(clock=t))
+        if self.pub_clock is not None:
+            self.pub_clock.publish(Clock(clock=t))
         self._speeds = m.velocities
 
     def _apply(self, command: float | None) -> None:

@@ -49,7 +49,7 @@ def test_bag_tap_counts_what_the_protocol_fixes():
     lockstep = BagTap.published_counts(42, lockstep=True)
     assert lockstep == {**{i.topic: 42 for i in LOOP}, '/clock': 42}
     wall = BagTap.published_counts(42, lockstep=False)
-    assert set(wall) == {'joint_states', 'speed_reference', 'load_torque', '/clock'}
+    assert set(wall) == {'joint_states', 'speed_reference', 'load_torque'}     # no /clock
     tap = BagTap(None, 100_000, on_status=lambda d: None)
     assert tap.received() == 0 and set(tap.raw) == {i.topic for i in LOOP}
     tap.record_now('/rosout', b'')                  # not recording: nothing kept, no error

@@ -168,7 +168,7 @@ class BlockNode(Node):
             return result
         self.add_on_set_parameters_callback(on_set)
         self._pub_diagnostics = publisher(self, DIAGNOSTICS)
-        self.create_timer(self.params['diagnostics_period'], self.publish_diagnostics)
+        steady_timer(self, self.params['diagnostics_period'], self.publish_diagnostics)
         self.publish_diagnostics()      # up (transient-local: a late listener still hears it)
 
     def _accept(self, params: dict[str, Any]) -> None:
@@ -306,6 +306,13 @@ class Pairing:
 def ros_time(stamp: int):
     """builtin_interfaces/Time of ``stamp`` ns: a sample's stamp, exact in integer nanoseconds."""
     return Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
+
+
+def steady_timer(node: Node, period_s: float, callback: Callable):
+    """A timer on the steady clock: housekeeping (diagnostics, polls) keeps its pace whether or
+    not the node takes its time from /clock (``use_sim_time``), which stands still between runs."""
+    from rclpy.clock import Clock, ClockType
+    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 def make_executor(context=None):

@@ -65,7 +65,8 @@ class LoopView:
         self._names[PLANT] = list(PLANT_NAMES)
         node.create_subscription(message_class(PARAMETER_EVENTS.type), PARAMETER_EVENTS.topic,
                                  self._on_event, PARAMETER_EVENTS.qos.to_rclpy())
-        self._timer = node.create_timer(POLL_S, self._poll)
+        from .block_node import steady_timer      # (block_node imports this module)
+        self._timer = steady_timer(node, POLL_S, self._poll)
 
     def _poll(self) -> None:
         now = time.monotonic()

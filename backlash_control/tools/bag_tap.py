@@ -2,13 +2,16 @@
 keeps the loop's messages for the metrics, and writes everything into the bag with its log time
 (and relays it to the live view, when one is open).
 
-Log time is the sample time: the k-th message of a loop topic (and of ``/clock``) belongs to step k
-and is logged at k*Tc; messages without a step of their own (status, diagnostics, parameter
-events, logs) at the latest sample's time, or at the step the plant holds before during a retune.
+In lockstep, log time is the sample time: the k-th message of a loop topic (and of ``/clock``)
+belongs to step k and is logged at k*Tc; messages without a step of their own (status,
+diagnostics, parameter events, logs) at the latest sample's time, or at the step the plant holds
+before during a retune. On the wall clock (no ``/clock``) every message is logged at the wall time
+it arrived.
 Those that arrive before the bag's topics are declared wait in a buffer and are written then.
 """
 from __future__ import annotations
 
+import time
 from collections import Counter
 from typing import Any, Callable
 
@@ -26,8 +29,11 @@ class BagTap:
     """
 
     def __init__(self, recorder, period_ns: int, on_status: Callable[[bytes], None],
-                 on_diagnostics: Callable[[bytes], None] = lambda data: None, live=None):
+                 on_diagnostics: Callable[[bytes], None] = lambda data: None, live=None,
+                 lockstep: bool = True):
         self.recorder = recorder
+        #: the simulation owns time (sample-time log times, a /clock to record)
+        self.lockstep = lockstep
         self.live = live
         #: somebody takes every message: the bag, the live view or both
         self.relaying = recorder is not None or live is not None
@@ -52,13 +58,15 @@ class BagTap:
                     self.foreign[topic] += 1
                     return
                 if self.relaying:
-                    self._write(topic, len(store) * self.period_ns, data)   # log time = sample time
+                    self._write(topic, len(store) * self.period_ns if self.lockstep
+                                else time.time_ns(), data)
                 store.append(data)
             subscription(node, iface, callback, raw=True)
         subscription(node, RUN_STATUS, self._on_status, raw=True)
         subscription(node, DIAGNOSTICS, self._on_diagnostics, raw=True)
-        if self.relaying:
+        if self.relaying and self.lockstep:
             subscription(node, CLOCK, self._on_clock, raw=True)
+        if self.relaying:
             subscription(node, PARAMETER_EVENTS, self._on_parameter_event, raw=True)
             subscription(node, ROSOUT, lambda d: self.record_now(ROSOUT.topic, d), raw=True)
 
@@ -66,6 +74,8 @@ class BagTap:
         """The bag's connections, with the QoS each topic's publishers offer; then the buffer.
         From here on, loop messages belong to the run."""
         for iface in RECORDED if self.relaying else ():
+            if iface is CLOCK and not self.lockstep:
+                continue                     # nobody publishes /clock on the wall clock
             if self.live is not None:
                 self.live.add_topic(iface.topic, iface.type)
             if self.recorder is not None:
@@ -114,7 +124,7 @@ class BagTap:
         if not self.relaying:
             return
         step = self.hold_step if self.hold_step is not None else max(0, self.clock_count - 1)
-        t_ns = step * self.period_ns
+        t_ns = step * self.period_ns if self.lockstep else time.time_ns()
         if self._early is not None:
             self._early.append((topic, t_ns, data))
         else:
@@ -127,10 +137,10 @@ class BagTap:
 
         The plant publishes one sample per step and every other loop node one message per sample;
         the plant's own step counter (``testbench_status``) says how many steps ran. On the wall
-        clock only the plant's own output is fixed.
+        clock only the plant's own output is fixed (and there is no /clock).
         """
         if not lockstep:
-            return {i.topic: steps_done for i in LOOP + (CLOCK,) if i.publisher == PLANT}
+            return {i.topic: steps_done for i in LOOP if i.publisher == PLANT}
         counts: dict[str, int | None] = {i.topic: steps_done for i in LOOP}
         counts[CLOCK.topic] = steps_done
         return counts

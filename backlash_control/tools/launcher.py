@@ -20,6 +20,7 @@ from typing import Any
 
 from ..core.timebase import period_ns, run_steps
 from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
+from ..params.specs import is_lockstep
 from ..ros.interfaces import (JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE, message_class)
 from ..ros.block_node import LIFELINE_ENV
 from .bag_tap import BagTap
@@ -72,7 +73,7 @@ class TestbenchRun:
         self.grace_s = 0.0 if self.lockstep else min(
             5.0, 2.0 + plant['watchdog_periods'] * plant['control_period'])
         self.tap = BagTap(recorder, period_ns(plant['control_period']), self._on_status,
-                          self._on_diagnostics, live=live)
+                          self._on_diagnostics, live=live, lockstep=is_lockstep(plant))
         self.processes = ProcessSet(self.work_dir)
         self.executables: dict[str, str] = {}
         self.nodes: list = []
