@@ -40,8 +40,8 @@ from backlash_control.params.specs import PLANT, is_lockstep
 from backlash_control.params.wiring import build_plant
 from backlash_control.ros import diagnostics
 from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
-                                             ros_time, steady_timer, subscription,
-                                             validating_callback)
+                                             ros_time, subscription, validating_callback)
+from backlash_control.ros.clocks import steady_timer
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
                                              LOAD_TORQUE, LOOP, MOTOR_TORQUE_COMMAND,
                                              NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE,

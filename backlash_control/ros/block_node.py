@@ -30,6 +30,7 @@ from ..errors import BacklashControlError, ConfigError
 from ..params.specs import (NODE_SPECS, QOS_OVERRIDE_PREFIX, ParamSpec, did_you_mean,
                             validate_node)
 from . import diagnostics
+from .clocks import steady_timer
 from .interfaces import DIAGNOSTICS, Interface, QosSpec, message_class, scalar_value, stamp_ns
 from .loop_view import LoopView, plain
 
@@ -306,13 +307,6 @@ class Pairing:
 def ros_time(stamp: int):
     """builtin_interfaces/Time of ``stamp`` ns: a sample's stamp, exact in integer nanoseconds."""
     return Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
-
-
-def steady_timer(node: Node, period_s: float, callback: Callable):
-    """A timer on the steady clock: housekeeping (diagnostics, polls) keeps its pace whether or
-    not the node takes its time from /clock (``use_sim_time``), which stands still between runs."""
-    from rclpy.clock import Clock, ClockType
-    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 def make_executor(context=None):

@@ -22,6 +22,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from ..errors import ConfigError
 from ..params.specs import COMPENSATOR, CONTROLLER, NODE_SPECS, OBSERVER, PLANT, validate_node
 from ..params.wiring import check_loop_change, command_delay_periods
+from .clocks import steady_timer
 from .interfaces import PARAMETER_EVENTS, message_class
 
 #: The nodes whose parameters the sampled loop check reads.
@@ -65,7 +66,6 @@ class LoopView:
         self._names[PLANT] = list(PLANT_NAMES)
         node.create_subscription(message_class(PARAMETER_EVENTS.type), PARAMETER_EVENTS.topic,
                                  self._on_event, PARAMETER_EVENTS.qos.to_rclpy())
-        from .block_node import steady_timer      # (block_node imports this module)
         self._timer = steady_timer(node, POLL_S, self._poll)
 
     def _poll(self) -> None:
