@@ -5,6 +5,8 @@ import json
 import re
 import socket
 import struct
+import subprocess
+import sys
 
 import pytest
 import websockets
@@ -130,3 +132,13 @@ def test_the_layout_names_what_the_run_serves():
     assert all(t in types for t in topics)
     assert {i.topic.lstrip('/') for i in LOOP} >= {p.split('.')[0].lstrip('/') for p in paths
                                                   if not p.startswith('/testbench_status')}
+
+
+def test_without_foxglove_sdk_the_option_says_what_to_install():
+    code = ('import sys; sys.modules["foxglove"] = None\n'
+            'from backlash_control.tools.live_view import LiveView\n'
+            'from backlash_control.errors import BacklashControlError\n'
+            'try:\n    LiveView(port=0)\nexcept BacklashControlError as e:\n    print(e)\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60)
+    assert 'pip install foxglove-sdk' in out.stdout, out.stderr

@@ -31,7 +31,12 @@ class LiveView:
     """
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST):
-        import foxglove
+        try:
+            import foxglove
+        except ImportError:
+            raise BacklashControlError('the live view needs foxglove-sdk, which is not installed '
+                                       'here: pip install foxglove-sdk (it has no rosdep key)'
+                                       ) from None
 
         from .bag import TYPESTORE
         self._foxglove = foxglove
