@@ -6,16 +6,13 @@ import sys
 import textwrap
 import time
 
+from backlash_control.ros.interfaces import stamp_ns
 from backlash_control.tools.bag import read_bag
 
 from conftest import CONFIG, ROOT, bin_path, wait_for_line
 
 EXE = bin_path('backlash-testbench')
 REFERENCE = ROOT / 'bags' / 'reference' / 'fig13'
-
-
-def _stamp(m) -> int:
-    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
 
 
 def test_a_wall_clock_run_is_stamped_and_logged_in_wall_time(spawn, tmp_path):
@@ -30,7 +27,7 @@ def test_a_wall_clock_run_is_stamped_and_logged_in_wall_time(spawn, tmp_path):
     run = read_bag(bag)
     assert 'clock' not in run.topics                 # nobody publishes /clock on the wall clock
     js = run.topics['joint_states']
-    stamps = [_stamp(m) for m in js]
+    stamps = [stamp_ns(m) for m in js]
     assert before < stamps[0] < stamps[-1] < after   # the node's clock, not k*Tc since 1970
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
     # ~1 kHz of wall time between samples (loose: a loaded machine is late now and then)
@@ -44,7 +41,7 @@ def test_a_lockstep_run_keeps_simulation_time_and_its_clock():
     run = read_bag(REFERENCE)
     period_ns = round(run.run_info['control_period'] * 1e9)
     js = run.topics['joint_states']
-    assert [_stamp(m) for m in js] == [k * period_ns for k in range(len(js))]
+    assert [stamp_ns(m) for m in js] == [k * period_ns for k in range(len(js))]
     assert [c.clock.sec * 10**9 + c.clock.nanosec for c in run.topics['clock']] == [
         k * period_ns for k in range(len(js))]
 

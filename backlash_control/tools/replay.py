@@ -30,7 +30,7 @@ from rosbags.rosbag2 import Reader
 
 from ..errors import BacklashControlError
 from ..params.specs import NODES, PLANT
-from ..ros.interfaces import LOOP, Interface, QosSpec, message_class
+from ..ros.interfaces import LOOP, Interface, QosSpec, message_class, stamp_ns
 from .bag import TYPESTORE, BagError, read_bag
 
 #: Exit code of a replay that lost messages (errors are 2, Ctrl-C 130).
@@ -388,7 +388,7 @@ def recorded_samples(bag, node: str) -> tuple[list[tuple[int, int, dict[str, byt
     log_ns: dict[int, int] = {}
     for topic, t_ns, raw in messages:
         msg = TYPESTORE.deserialize_cdr(raw, types[topic])
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        stamp = stamp_ns(msg)
         slots.setdefault(stamp, {}).setdefault(topic, raw)   # a duplicate: the first counts
         log_ns.setdefault(stamp, t_ns)
     complete = [(s, log_ns[s], slots[s]) for s in sorted(slots) if len(slots[s]) == len(wanted)]
@@ -408,7 +408,6 @@ def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 
     from rclpy.serialization import deserialize_message
 
     from ..ros.block_node import subscription
-    from ..ros.interfaces import stamp_ns
     from .session import tool_session
 
     progress = progress or (lambda msg: None)

@@ -27,7 +27,7 @@ from ..core.metrics import BACKLASH_BAND_EDGE, highpass_rms
 from ..errors import BacklashControlError
 from ..params import load_config
 from ..params.files import params_yaml, write_params_file
-from ..ros.interfaces import NODE_TABLE, LOOP_QOS, scalar_value
+from ..ros.interfaces import NODE_TABLE, LOOP_QOS, scalar_value, stamp_ns
 from .bag import (META_PARAMS, META_RUN, TYPESTORE, BagError, BagRecorder, default_bag_dir,
                   parameter_changes, read_bag)
 from .replay import LOCKSTEP_NODES, node_outputs, replay_lockstep
@@ -89,8 +89,7 @@ def _config(recorded, params: str | None, overrides: dict, node: str):
 def _series(iface, messages) -> dict[int, float]:
     out = {}
     for m in messages:
-        stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
-        out.setdefault(stamp, scalar_value(iface, m))
+        out.setdefault(stamp_ns(m), scalar_value(iface, m))
     return out
 
 
