@@ -100,7 +100,8 @@ class PlantNode(Node):
         self.state = 'ready'
         self.safety = SafetySupervisor(
             p['model.torque_limit'], p['speed_limit'],
-            None if self.lockstep else p['watchdog_periods'] * self.period)
+            None if self.lockstep else p['watchdog_periods'] * self.period,
+            None if self.lockstep else p['first_command_timeout'])
         self.timing: dict = {}
         self._latest: float | None = None        # wall-clock backends: the newest command
         self._lock = threading.Lock()
@@ -238,6 +239,7 @@ class PlantNode(Node):
             # notifier threads: hand it over every 0.2 ms, not every 5 ms (CPython's default),
             # or a period can wait a whole switch interval.
             sys.setswitchinterval(2e-4)
+            self.safety.start(time.perf_counter())
             prio = self.params['rt_priority']
             self._watchdog = Watchdog(self.period, self.safety.check, self._halt,
                                       priority=min(99, prio + 1) if prio else 0)

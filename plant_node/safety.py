@@ -7,7 +7,8 @@ measured; the supervisor returns the torque to apply:
 - a missing command: the last good one is held, as a drive holds its setpoint;
 - no fresh command for ``watchdog_timeout`` seconds of wall time, once the first command has
   arrived, trips the ``watchdog`` fault (time, not periods: a loop that runs late must not trip it
-  by itself);
+  by itself); no first command within ``first_command_timeout`` seconds of the start trips it too
+  (a controller that died, or never connected, before it commanded anything);
 - a command beyond the torque limit is clipped to it (counted);
 - a measured speed beyond the speed limit trips the ``overspeed`` fault;
 - in a fault the torque is zero, and it stays so until :meth:`reset` — never by itself.
@@ -49,14 +50,17 @@ class SafetySupervisor:
     watchdog_timeout : float or None
         Seconds without a fresh finite command that trip the watchdog; None disables it (the
         lockstep simulation, where the plant waits for every command).
+    first_command_timeout : float or None
+        Seconds from :meth:`start` within which the first finite command must arrive, else the
+        watchdog trips; None: wait for it for ever.
     """
 
     def __init__(self, torque_limit: float, speed_limit: float,
-                 watchdog_timeout: float | None):
-        if not torque_limit > 0 or not speed_limit > 0 or (
-                watchdog_timeout is not None and not watchdog_timeout > 0):
-            raise ConfigError('safety: torque_limit, speed_limit and watchdog_timeout must be '
-                             'positive')
+                 watchdog_timeout: float | None, first_command_timeout: float | None = None):
+        if not torque_limit > 0 or not speed_limit > 0 or any(
+                t is not None and not t > 0 for t in (watchdog_timeout, first_command_timeout)):
+            raise ConfigError('safety: torque_limit, speed_limit, watchdog_timeout and '
+                             'first_command_timeout must be positive')
         self.torque_limit = float(torque_limit)
         self.speed_limit = float(speed_limit)
         self.watchdog_timeout = watchdog_timeout
@@ -65,6 +69,8 @@ class SafetySupervisor:
         self._held = 0.0                  # the last good command
         self._last_fresh: float | None = None      # the last finite command applied
         self._last_arrival: float | None = None    # the last finite command received
+        self.first_command_timeout = first_command_timeout
+        self._started: float | None = None         # when the run (re)started without a command
         self._lock = threading.RLock()
 
     def arrived(self, command: float, now: float) -> None:
@@ -73,12 +79,29 @@ class SafetySupervisor:
             with self._lock:
                 self._last_arrival = now
 
+    def start(self, now: float) -> None:
+        """The run starts (or resumes) at ``now``: the first command is due within
+        ``first_command_timeout`` unless one has already arrived."""
+        with self._lock:
+            if self._last_arrival is None:
+                self._started = now
+
     def check(self, now: float) -> bool:
         """The watchdog on its own thread: trip if no finite command was received for longer than
-        the timeout at ``now``; True while in a fault."""
+        the timeout at ``now``, or none at all in the first ``first_command_timeout`` of the run;
+        True while in a fault."""
         with self._lock:
             self._check_age(now, self._last_arrival)
+            self._check_first(now)
             return self.fault is not None
+
+    def _check_first(self, now: float) -> None:
+        if self.first_command_timeout is not None and self._last_arrival is None \
+                and self._started is not None and now - self._started > self.first_command_timeout:
+            self.trip(f'watchdog: no motor_torque_command in the first '
+                      f'{(now - self._started) * 1e3:.0f} ms of the run (limit '
+                      f'{self.first_command_timeout * 1e3:g} ms): is the compensator running '
+                      'and matched?')
 
     def _check_age(self, now: float, last: float | None) -> None:
         if self.watchdog_timeout is not None and last is not None \
@@ -103,6 +126,7 @@ class SafetySupervisor:
         if command is None:
             c.missing += 1
             self._check_age(now, self._last_fresh)
+            self._check_first(now)
         else:
             c.commands += 1
             self._last_fresh = now
@@ -132,5 +156,5 @@ class SafetySupervisor:
         with self._lock:
             cleared, self.fault = self.fault, None
             self._held = 0.0
-            self._last_fresh = self._last_arrival = None
+            self._last_fresh = self._last_arrival = self._started = None
             return cleared

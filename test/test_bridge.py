@@ -51,7 +51,7 @@ def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
     assert len(applied) > fault_step + 5                     # recorded past the trip
 
 
-REACTIONS = textwrap.dedent('''
+BRIDGE_CLIENT = textwrap.dedent('''
     import json, sys, time
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -84,6 +84,9 @@ REACTIONS = textwrap.dedent('''
         while not f.done():
             spin(0.01)
         return f.result()
+''')
+
+REACTIONS = BRIDGE_CLIENT + textwrap.dedent('''
     while pub.get_subscription_count() < 1:
         spin(0.05)
     call(start)
@@ -106,6 +109,32 @@ REACTIONS = textwrap.dedent('''
     out['diag_last'] = [(lvl(s), s.message) for s in diags[-3:]]
     print(json.dumps(out))
 ''')
+
+
+FIRST_COMMAND = BRIDGE_CLIENT + textwrap.dedent('''
+    t0 = time.monotonic()
+    call(start)
+    error = lambda s: (s.level if isinstance(s.level, int) else ord(s.level)) == 2
+    while not any(error(s) for s in diags) and time.monotonic() - t0 < 30:
+        spin(0.05)
+    errors = [s.message for s in diags if error(s)]
+    print(json.dumps({'after_s': time.monotonic() - t0, 'errors': errors, 'applied': applied[-1]}))
+''')
+
+
+def test_a_run_without_any_command_trips_the_first_command_watchdog(spawn):
+    """The bridge started with no compensator at all: it trips once first_command_timeout has
+    passed without a command, instead of running open loop to the end."""
+    plant = spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(CONFIG),
+                         '-p', 'plant:backend:=sim_realtime', '-p', 'plant:control_period:=0.002',
+                         '-p', 'plant:scenario.duration:=30.0',
+                         '-p', 'plant:first_command_timeout:=0.5'])
+    res = spawn.run([sys.executable, '-c', FIRST_COMMAND], timeout=120)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out['errors'] and 'no motor_torque_command in the first' in out['errors'][0], out
+    assert 0.5 <= out['after_s'] < 20.0 and out['applied'] == 0.0
+    assert plant.poll() is None
 
 
 def test_nan_over_limit_and_stale_commands(spawn, tmp_path):

@@ -93,7 +93,9 @@ def test_kill_9_of_the_compensator_trips_the_watchdog_every_time(spawn, tmp_path
         bag = tmp_path / f'bag{attempt}'
         launcher = spawn.popen([EXE, 'run', '--scenario', 'fig17', *WALL_CLOCK_1KHZ,
                                 '--set', 'plant.scenario.duration=5.0', '--bag-dir', str(bag)])
-        wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
+        # killed while it commands the drive (one killed before its first command is the
+        # first-command timeout's case: test_safety)
+        wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
         time.sleep(1.0 + 0.3 * attempt)
         (victim,) = [p for p in children_of(launcher.pid)
                      if 'gear_torque_compensator' in cmdline(p)]

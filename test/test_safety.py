@@ -36,6 +36,23 @@ def test_watchdog_arms_at_the_first_command_and_latches():
     assert s.command(4.0, now=5.001) == 4.0
 
 
+def test_no_first_command_within_the_timeout_trips_the_watchdog():
+    """A controller that died (or never matched) before it commanded anything: the bridge must
+    not run on, open loop, for the rest of the run."""
+    s = SafetySupervisor(10.0, 100.0, watchdog_timeout=0.010, first_command_timeout=0.5)
+    assert not s.check(100.0)                             # not started: nothing is due yet
+    s.start(100.0)
+    assert not s.check(100.4) and s.command(None, now=100.45) == 0.0 and s.fault is None
+    assert s.check(100.6) and 'no motor_torque_command in the first 600 ms' in s.fault
+    assert s.reset() and not s.check(200.0)               # re-armed by the next command only
+    s.start(300.0)
+    s.arrived(1.0, 300.1)                                 # in time: the ordinary watchdog rules
+    assert not s.check(300.105) and s.check(300.2) and 'no fresh' in s.fault
+    late = SafetySupervisor(10.0, 100.0, watchdog_timeout=0.010, first_command_timeout=0.5)
+    late.start(0.0)
+    assert late.command(None, now=0.51) == 0.0 and 'in the first' in late.fault  # the loop's check
+
+
 def test_overspeed_trips():
     s = SafetySupervisor(10.0, 100.0, watchdog_timeout=None)
     assert s.command(1.0, speeds=(50.0, math.nan, -99.0)) == 1.0
@@ -54,6 +71,8 @@ def test_bad_settings_are_refused():
         SafetySupervisor(0.0, 100.0, None)
     with pytest.raises(ValueError):
         SafetySupervisor(10.0, 100.0, 0.0)
+    with pytest.raises(ValueError, match='first_command_timeout'):
+        SafetySupervisor(10.0, 100.0, 0.01, math.nan)
 
 
 # ------------------------------------------------------------------ CiA 402

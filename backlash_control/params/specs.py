@@ -154,6 +154,10 @@ PLANT_SPECS = (
     ParamSpec('watchdog_periods', 'integer', 'wall-clock backends: watchdog_periods x '
               'control_period of wall time without a fresh finite command (after the first one) '
               'trips the watchdog fault', low=1, high=1000000, default=10, read_only=True),
+    ParamSpec('first_command_timeout', 'double', 'wall-clock backends: no finite '
+              'motor_torque_command at all this long after the start trips the watchdog fault '
+              '(a controller that never connected)', 's', low=0.0, low_open=True, high=3600.0,
+              default=5.0, read_only=True),
     ParamSpec('rt_priority', 'integer', 'wall-clock backends: SCHED_FIFO priority of the plant '
               'loop thread, the watchdog thread one above (1-98; 0: ordinary scheduling); needs '
               'CAP_SYS_NICE, else a warning',

@@ -31,6 +31,7 @@ from .session import DomainClaim, isolate_environment
 __all__ = ['LaunchError', 'Retune', 'RunResult', 'TestbenchRun', 'run_nodes', 'run_recorded']
 
 START_TIMEOUT_S = 60.0      # processes up and matched
+START_ANSWER_S = 10.0       # the plant's answer to ~/start
 STALL_TIMEOUT_S = 20.0      # no new sample in the run
 GRAPH_CHECK_S = 1.0         # how often the run looks for publishers that are not its own
 
@@ -79,6 +80,7 @@ class TestbenchRun:
         self.nodes: list = []
         self.status: dict[str, Any] = {}
         self._started = False
+        self._t_run = time.monotonic()     # when the plant said it runs
         self.domain = domain
         self._owns_domain = domain is None     # claimed (and released) by run() itself
         #: Why the recording is not this run alone (foreign publishers), once that is known.
@@ -264,12 +266,21 @@ class TestbenchRun:
     def _start_plant(self) -> None:
         from std_srvs.srv import Trigger
         self._started = True
+        deadline = time.monotonic() + START_ANSWER_S
         future = self.start_client.call_async(Trigger.Request())
         while not future.done():
             self.executor.spin_once(timeout_sec=0.05)
             self._check_processes('while starting the run')
-        if not future.result().success:
+            if time.monotonic() > deadline:
+                # Fast DDS drops a reply whose reader it has not matched yet: the plant may be
+                # running anyway, and its status says so.
+                if self.status.get('state') == 'running':
+                    break
+                raise LaunchError(f'the plant did not answer ~/start within {START_ANSWER_S:g} s '
+                                  'and its status does not say it runs')
+        if future.done() and not future.result().success:
             raise LaunchError(f'plant refused to start: {future.result().message}')
+        self._t_run = time.monotonic()
 
     def _apply_retunes(self, step: int) -> None:
         self.scheduler.apply(step, self.launcher, self.executor, self.tap,
@@ -301,6 +312,9 @@ class TestbenchRun:
                                       'run; its metrics come from a record with gaps')
                     return
             count = len(raw[MOTOR_TORQUE_COMMAND.topic])
+            if count and not last_count and not self.lockstep:
+                self.progress('the loop is closed: the first motor_torque_command came '
+                              f'{(time.monotonic() - self._t_run) * 1e3:.0f} ms after the start')
             if self.status.get('state') == 'held' and self.scheduler.due(self.status['step']):
                 self._apply_retunes(self.status['step'])
                 self.status['state'] = 'resuming'
@@ -308,11 +322,15 @@ class TestbenchRun:
             now = time.monotonic()
             if count != last_count:
                 last_count, last_change = count, now
-            self._check_processes(f'during the run, at step {count} of {steps}')
+            self._check_processes(f'during the run, at step {count} of {steps} (received: '
+                                  f'{self._received()})')
             if now - last_change > STALL_TIMEOUT_S:
                 raise LaunchError(f'the run stalled at step {count} of {steps}: no message for '
-                                  f'{STALL_TIMEOUT_S:g} s (received: ' + ', '.join(
-                                      f'{t}={len(v)}' for t, v in raw.items()) + ')')
+                                  f'{STALL_TIMEOUT_S:g} s (received: {self._received()})')
+
+    def _received(self) -> str:
+        """How many messages of each loop topic the launcher has, for an error message."""
+        return ', '.join(f'{t}={len(v)}' for t, v in self.tap.raw.items())
 
     def _drain(self, quiet_s: float = 0.1, limit_s: float = 1.0, always: bool = False) -> None:
         """Take in what is still in flight (a run cut short by a signal), until quiet."""

@@ -17,6 +17,8 @@ from ..params.files import load_yaml
 from .bag import parameter_value
 
 SERVICE_TIMEOUT_S = 10.0
+#: A read unanswered this long (s) is sent again (see :meth:`ParamClient._wait`).
+RESEND_S = 2.0
 #: A loop node that has just started may not have heard from its peers yet and refuses changes it
 #: cannot check; a set retries that refusal for this long (s) before it reports it.
 UNCHECKED_RETRY_S = 5.0
@@ -79,13 +81,24 @@ class ParamClient:
         self.client = AsyncParameterClient(node, self.remote)
         self._check = check or (lambda: None)
 
-    def _wait(self, future, what: str, timeout: float = SERVICE_TIMEOUT_S):
+    def _wait(self, request, what: str, timeout: float = SERVICE_TIMEOUT_S,
+              resend_s: float | None = RESEND_S):
+        """The answer to ``request()`` (which sends it and returns its future).
+
+        A request is sent again after ``resend_s`` without an answer (None: never): Fast DDS
+        drops a reply whose reader the server has not matched yet, which happens to a client
+        that has just appeared (seen in CI). Only for reads; a set is sent once.
+        """
         deadline = time.monotonic() + timeout
+        future, sent = request(), time.monotonic()
         while not future.done():
             self.executor.spin_once(timeout_sec=0.02)
             self._check()
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > deadline:
                 raise ParamToolError(f'/{self.remote} did not answer {what} within {timeout:g} s')
+            if resend_s is not None and now - sent > resend_s:
+                future, sent = request(), now
         return future.result()
 
     def wait_for_services(self, timeout: float = SERVICE_TIMEOUT_S) -> None:
@@ -99,10 +112,10 @@ class ParamClient:
                                      'this ROS_DOMAIN_ID?)')
 
     def list(self) -> list[str]:
-        return sorted(self._wait(self.client.list_parameters(), 'list_parameters').result.names)
+        return sorted(self._wait(self.client.list_parameters, 'list_parameters').result.names)
 
     def describe(self, name: str):
-        d = self._wait(self.client.describe_parameters([name]), 'describe_parameters')
+        d = self._wait(lambda: self.client.describe_parameters([name]), 'describe_parameters')
         desc = d.descriptors[0] if d.descriptors else None
         if desc is None or desc.type == _types().PARAMETER_NOT_SET:
             raise ParamToolError(f'/{self.remote} has no parameter {name!r}')
@@ -112,7 +125,7 @@ class ParamClient:
         """The value, or None for a parameter declared but not set (as ``ros2 param get``'s
         "Parameter not set")."""
         self.describe(name)
-        values = self._wait(self.client.get_parameters([name]), 'get_parameters').values
+        values = self._wait(lambda: self.client.get_parameters([name]), 'get_parameters').values
         return parameter_value(values[0]) if values else None
 
     def set(self, name: str, text: str) -> SetResult:
@@ -128,8 +141,8 @@ class ParamClient:
         ptype = Parameter.Type(desc.type)
         deadline = time.monotonic() + UNCHECKED_RETRY_S
         while True:
-            res = self._wait(self.client.set_parameters([Parameter(name, ptype, value)]),
-                             'set_parameters').results[0]
+            res = self._wait(lambda: self.client.set_parameters([Parameter(name, ptype, value)]),
+                             'set_parameters', resend_s=None).results[0]
             if res.successful or not res.reason.startswith(UNCHECKED) \
                     or time.monotonic() > deadline:
                 break
