@@ -42,8 +42,10 @@ from backlash_control.ros import diagnostics
 from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
                                              ros_time, subscription, validating_callback)
 from backlash_control.ros.clocks import steady_timer
+from backlash_control.ros.readiness import (MatchWatch, matched_values, output_matches,
+                                            reported_matches, unready_loop_topics)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
-                                             LOAD_TORQUE, LOOP, MOTOR_TORQUE_COMMAND,
+                                             LOAD_TORQUE, MOTOR_TORQUE_COMMAND,
                                              NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE,
                                              scalar_message, scalar_value, stamp_ns)
 from .backends import PlantBackend, SimBackend
@@ -126,8 +128,11 @@ class PlantNode(Node):
         self.add_on_set_parameters_callback(validating_callback(PLANT, self.params,
                                                                 self._accept_change))
         self.create_service(Trigger, '~/start', self.on_start)
-        self._autostart = (steady_timer(self, AUTOSTART_POLL_S, self._start_when_matched)
-                           if p['autostart'] else None)
+        self._autostart = None
+        if p['autostart']:
+            self._matches: dict[str, int] = {}      # what the other loop nodes report
+            subscription(self, DIAGNOSTICS, self._on_diagnostics)
+            self._autostart = steady_timer(self, AUTOSTART_POLL_S, self._start_when_matched)
         self.create_service(Trigger, '~/reset_fault', self.on_reset_fault)
         steady_timer(self, p['diagnostics_period'], self.publish_diagnostics)
         if not self.lockstep:
@@ -138,6 +143,7 @@ class PlantNode(Node):
             steady_timer(self, REPORT_PERIOD_S, self._report_from_loop)
         self.publish_status()
         self.publish_diagnostics()
+        MatchWatch(self, self.publish_diagnostics)
         self.get_logger().info(f'backend {p["backend"]}: {self.signals.steps} steps of '
                                f'{self.period:g} s, waiting for ~/start')
 
@@ -179,7 +185,7 @@ class PlantNode(Node):
              ('fault_step', self.fault_step),
              ('rejected_nonfinite_commands', c.rejected_nonfinite),
              ('missing_commands', c.missing), ('limited_commands', c.limited),
-             ('faults', '; '.join(c.faults)), *timing))
+             ('faults', '; '.join(c.faults)), *timing, *matched_values(self)))
         self.pub_diag.publish(diagnostics.message([status], self._stamp()))
 
     def _report_fault(self) -> None:
@@ -213,14 +219,17 @@ class PlantNode(Node):
             self.backend.halt()
 
     # ------------------------------------------------------------------ services
+    def _on_diagnostics(self, msg) -> None:
+        for st in msg.status:
+            self._matches.update(reported_matches(st.values))
+
     def _start_when_matched(self) -> None:
-        """``autostart``: start once the graph shows every loop topic with its publisher and
-        its subscribers, as the launcher checks before it calls ~/start."""
+        """``autostart``: start once every loop topic is ready (:mod:`backlash_control.ros.
+        readiness`), as the launcher checks before it calls ~/start."""
         if self.state != 'ready':
             self._autostart.cancel()
             return
-        if any(self.count_publishers(i.topic) < 1 or self.count_subscribers(i.topic)
-               < len(i.subscribers) for i in LOOP):
+        if unready_loop_topics(self, {**self._matches, **output_matches(self)}):
             return
         self._autostart.cancel()
         self.get_logger().info('autostart: every loop topic matched, starting the run')

@@ -87,6 +87,15 @@ def test_every_node_s_status_is_in_the_bag(spawn, tmp_path):
     plant = names['plant: safety']
     assert plant.hardware_id.startswith('simulated bench (sim)')
     assert {v.key for v in plant.values} >= {'step', 'steps', 'missing_commands'}
+    # what the run waited for before it started: each loop publisher matched to its table's
+    # subscribers and the recorder
+    from backlash_control.ros.interfaces import LOOP
+    from backlash_control.ros.readiness import reported_matches
+    reported = {}                # the most each reported (at the end the plant has gone)
+    for st in (s for d in run.topics['diagnostics'] for s in d.status):
+        for topic, n in reported_matches(st.values).items():
+            reported[topic] = max(n, reported.get(topic, 0))
+    assert reported == {i.topic: len(i.subscribers) + 1 for i in LOOP if i.subscribers}, reported
 
 
 def test_the_drive_is_named_in_the_hardware_id(spawn, tmp_path):

@@ -1,6 +1,7 @@
-"""QoS that interoperates: a subscriber with rclpy's default QoS receives every node's outputs,
-and with a QoS override (rclpy's qos_overrides parameters) a node takes its input from a publisher
-with rclpy's default QoS; overrides are checked and kept in a run's effective parameter file."""
+"""QoS that interoperates: a subscriber with rclpy's default QoS receives every node's outputs, a
+publisher with rclpy's default QoS feeds every node's inputs, and a QoS override (rclpy's
+qos_overrides parameters) changes what a node asks for; overrides are checked and kept in a run's
+effective parameter file."""
 import json
 import sys
 import textwrap
@@ -50,61 +51,95 @@ def test_a_default_qos_subscriber_hears_every_loop_topic(spawn, tmp_path):
     assert all(n > 100 for n in counts.values()), counts
 
 
-#: Publishes joint states with rclpy's default QoS and listens (default QoS) for estimates.
+#: Feeds NODE's inputs with rclpy's default QoS (reliable, volatile, depth 10), samples stamped
+#: k ms, and counts its answers (read as the recorder reads them). The plant answers a command
+#: with the next sample, so it is fed one command per joint state it publishes.
 DEFAULT_PUBLISHER = textwrap.dedent('''
     import json, sys, time
     import rclpy
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
-    from backlash_control.ros.block_node import make_executor
-    from backlash_control.ros.interfaces import GEAR_TORQUE_ESTIMATE, JOINT_STATES
+    from std_srvs.srv import Trigger
+    from backlash_control.ros.block_node import make_executor, ros_time
+    from backlash_control.ros.interfaces import (JOINT_STATES, LOOP_RECORDER_QOS, message_class,
+                                                 scalar_message, stamp_ns)
+    from backlash_control.tools.replay import node_inputs, node_outputs
+    target, wait_s, n = sys.argv[1], float(sys.argv[2]), 20
     rclpy.init()
     node = rclpy.create_node('default_qos_publisher')
-    got = []
-    node.create_subscription(JointState, GEAR_TORQUE_ESTIMATE.topic, got.append, QoSProfile(depth=10))
-    pub = node.create_publisher(JointState, JOINT_STATES.topic, QoSProfile(depth=10))
     ex = make_executor()
     ex.add_node(node)
-    end = time.monotonic() + float(sys.argv[1])
-    while time.monotonic() < end and pub.get_subscription_count() < 1:
+    pubs = {i.topic: node.create_publisher(message_class(i.type), i.topic, QoSProfile(depth=10))
+            for i in node_inputs(target)}
+    answer = next(o for o in node_outputs(target) if o.subscribers)
+    got = []
+    def sample(iface, k):
+        stamp = ros_time(k * 1_000_000)
+        if iface is JOINT_STATES:
+            msg = JointState(name=['motor', 'gear', 'load'], position=[0.0] * 3,
+                             velocity=[0.01 * k] * 3, effort=[0.0] * 3)
+            msg.header.stamp = stamp
+            return msg
+        return scalar_message(iface, 0.01 * k, stamp)
+    def on_answer(msg):
+        got.append(msg)
+        if target == 'plant' and len(got) <= n:     # the command for the sample just received
+            (pub,) = pubs.values()
+            cmd = scalar_message(next(iter(node_inputs(target))), 0.0, msg.header.stamp)
+            pub.publish(cmd)
+    node.create_subscription(message_class(answer.type), answer.topic, on_answer,
+                             LOOP_RECORDER_QOS.to_rclpy())
+    end = time.monotonic() + wait_s
+    while time.monotonic() < end and min(p.get_subscription_count() for p in pubs.values()) < 1:
         ex.spin_once(timeout_sec=0.05)
-    matched = pub.get_subscription_count()
-    if matched:
-        time.sleep(0.5)
-        for k in range(1, 21):
-            pub.publish(JointState(name=['motor', 'gear', 'load'], position=[0.0] * 3,
-                                   velocity=[0.01 * k] * 3, effort=[0.0] * 3))
-            ex.spin_once(timeout_sec=0.01)
-        end = time.monotonic() + 10
-        while time.monotonic() < end and len(got) < 20:
+    matched = min(p.get_subscription_count() for p in pubs.values())
+    if matched and target == 'plant':
+        start = node.create_client(Trigger, '/plant/start')
+        while not start.service_is_ready():
             ex.spin_once(timeout_sec=0.05)
-    print(json.dumps({'matched': matched, 'estimates': len(got)}), flush=True)
+        start.call_async(Trigger.Request())
+    elif matched:
+        for k in range(n):
+            for iface in node_inputs(target):
+                pubs[iface.topic].publish(sample(iface, k))
+            ex.spin_once(timeout_sec=0.005)
+    end = time.monotonic() + 20
+    while matched and time.monotonic() < end and len(got) < n:
+        ex.spin_once(timeout_sec=0.05)
+    print(json.dumps({'matched': matched, 'answers': len(got)}), flush=True)
 ''')
 
 
-def _observer(spawn, tmp_path, override: bool):
+def _node(spawn, tmp_path, name: str, durability: str | None = None):
+    """``name`` alone; with ``durability``, a QoS override of its first input's subscription."""
     files = ['--params-file', str(CONFIG)]
-    if override:
+    if durability:
+        from backlash_control.tools.replay import node_inputs
+        topic = '/' + node_inputs(name)[0].key
         extra = tmp_path / 'qos.yaml'
-        extra.write_text('gear_torque_observer:\n  ros__parameters:\n    qos_overrides:\n'
-                         '      /joint_states:\n        subscription:\n'
-                         '          durability: volatile\n')
+        extra.write_text(f'{name}:\n  ros__parameters:\n    qos_overrides:\n'
+                         f'      {topic}:\n        subscription:\n'
+                         f'          durability: {durability}\n')
         files += ['--params-file', str(extra)]
-    return spawn.popen([bin_path('gear_torque_observer'), '--ros-args', *files])
+    exe = 'plant_node' if name == 'plant' else name
+    return spawn.popen([bin_path(exe), '--ros-args', *files])
 
 
-def test_with_an_override_a_default_qos_publisher_feeds_a_node(spawn, tmp_path):
-    _observer(spawn, tmp_path, override=True)
-    probe = spawn.run([sys.executable, '-c', DEFAULT_PUBLISHER, '30'], timeout=90)
+@pytest.mark.parametrize('name', ['gear_torque_observer', 'speed_controller',
+                                  'gear_torque_compensator', 'plant'])
+def test_a_default_qos_publisher_feeds_every_node(spawn, tmp_path, name):
+    _node(spawn, tmp_path, name)
+    probe = spawn.run([sys.executable, '-c', DEFAULT_PUBLISHER, name, '30'], timeout=90)
     result = json.loads(probe.stdout.strip().splitlines()[-1])
-    assert result == {'matched': 1, 'estimates': 20}, (result, probe.stderr[-2000:])
+    assert result['matched'] == 1 and result['answers'] >= 20, (result, probe.stderr[-2000:])
 
 
-def test_without_it_a_default_qos_publisher_does_not_match(spawn, tmp_path):
-    """What the README says: the loop's inputs are transient-local by default (lockstep)."""
-    _observer(spawn, tmp_path, override=False)
-    probe = spawn.run([sys.executable, '-c', DEFAULT_PUBLISHER, '5'], timeout=90)
-    assert json.loads(probe.stdout.strip().splitlines()[-1]) == {'matched': 0, 'estimates': 0}
+def test_an_override_to_transient_local_shuts_a_default_qos_publisher_out(spawn, tmp_path):
+    """The override is applied: a transient-local input does not match a volatile publisher."""
+    _node(spawn, tmp_path, 'gear_torque_observer', durability='transient_local')
+    probe = spawn.run([sys.executable, '-c', DEFAULT_PUBLISHER, 'gear_torque_observer', '5'],
+                      timeout=90)
+    assert json.loads(probe.stdout.strip().splitlines()[-1]) == {'matched': 0, 'answers': 0}
 
 
 def _with_observer(key, value) -> str:

@@ -33,6 +33,7 @@ from . import diagnostics
 from .clocks import steady_timer
 from .interfaces import DIAGNOSTICS, Interface, QosSpec, message_class, scalar_value, stamp_ns
 from .loop_view import LoopView, plain
+from .readiness import MatchWatch, matched_values
 
 _ROS_TYPES = {
     'double': ParameterType.PARAMETER_DOUBLE,
@@ -171,6 +172,7 @@ class BlockNode(Node):
         self._pub_diagnostics = publisher(self, DIAGNOSTICS)
         steady_timer(self, self.params['diagnostics_period'], self.publish_diagnostics)
         self.publish_diagnostics()      # up (transient-local: a late listener still hears it)
+        MatchWatch(self, self.publish_diagnostics)     # and each match, for who starts the run
 
     def _accept(self, params: dict[str, Any]) -> None:
         self.loop.check(params)
@@ -196,7 +198,8 @@ class BlockNode(Node):
         values = [('outputs', self.counts['outputs']),
                   ('last_sample_s', None if self.last_sample_ns is None
                    else f'{self.last_sample_ns * 1e-9:.9f}'),
-                  ('pending_inputs', pairing.pending() if pairing else {}), *troubles.items()]
+                  ('pending_inputs', pairing.pending() if pairing else {}), *troubles.items(),
+                  *matched_values(self)]
         st = diagnostics.status(self.get_name(), self.TASK, diagnostics.HOST,
                                 diagnostics.WARN if grew else diagnostics.OK,
                                 ('since the last report: ' + ', '.join(grew)) if grew else 'ok',

@@ -67,18 +67,24 @@ class QosSpec:
                    depth=int(profile.depth), keep_all=policy(profile.history) == 'KEEP_ALL')
 
 
-#: Reliable and in order, so no step is lost; transient-local, so a subscriber whose match completes
-#: after the first message still receives it. In lockstep one message per topic is in flight; on
-#: the wall clock and in a replay faster than real time the depth absorbs a slow reader's hiccups
-#: (10 kHz: 1 s; with 0.1 s a replay at 10x lost estimates between the observer and a subscriber
-#: that fell 1,000 behind).
+#: Reliable and in order, so no step is lost; transient-local, so the recorder, whose match may
+#: complete after the first message, still receives it, and any subscriber matches (a volatile one
+#: too). In lockstep one message per topic is in flight; on the wall clock and in a replay faster
+#: than real time the depth absorbs a slow reader's hiccups (10 kHz: 1 s; with 0.1 s a replay at
+#: 10x lost estimates between the observer and a subscriber that fell 1,000 behind).
 LOOP_QOS = QosSpec(reliable=True, transient_local=True, depth=10_000)
-#: What a loop subscriber asks for: the same, keeping every message until its node has taken it.
-#: A reliable publisher that runs ahead is then held back (its unacknowledged messages wait)
-#: instead of messages being overwritten in the subscriber's queue, which no publisher can see:
-#: a replay at 10x lost half its joint states there and reported all sent. Publishers keep the
-#: last ``depth``, so a wall-clock plant is never blocked by a slow reader.
-LOOP_INPUT_QOS = QosSpec(reliable=True, transient_local=True, depth=10_000, keep_all=True)
+#: What a loop node's input asks for: volatile, so that a publisher with rclpy's default QoS (a
+#: user's node, a joint_state_broadcaster) feeds it — which leaves a message sent before the match
+#: lost, so the run starts only once every publisher has matched its table subscribers
+#: (:mod:`.readiness`). KEEP_ALL: every message is kept until the node has taken it, and a
+#: reliable publisher that runs ahead is held back (its unacknowledged messages wait) instead of
+#: messages being overwritten in the subscriber's queue, which no publisher can see: a replay at
+#: 10x lost half its joint states there and reported all sent. Publishers keep the last
+#: ``depth``, so a wall-clock plant is never blocked by a slow reader.
+LOOP_INPUT_QOS = QosSpec(reliable=True, transient_local=False, depth=10_000, keep_all=True)
+#: What the tools' readers of the loop ask for (the recorder, a lockstep replay's answers):
+#: transient-local as well, so nothing published before their match is lost to them.
+LOOP_RECORDER_QOS = QosSpec(reliable=True, transient_local=True, depth=10_000, keep_all=True)
 #: The bridge's command on the wall clock: only the newest counts. With the loop's depth a reader
 #: that fell behind kept a backlog of up to a second of old commands and applied them after the
 #: controller had died (the watchdog, fed by them, tripped a second late).

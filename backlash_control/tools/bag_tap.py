@@ -17,8 +17,8 @@ from typing import Any, Callable
 
 from ..params.specs import PLANT
 from ..ros.block_node import subscription
-from ..ros.interfaces import (CLOCK, DIAGNOSTICS, LOOP, PARAMETER_EVENTS, RECORDED, ROSOUT,
-                              RUN_STATUS, QosSpec)
+from ..ros.interfaces import (CLOCK, DIAGNOSTICS, LOOP, LOOP_RECORDER_QOS, PARAMETER_EVENTS,
+                              RECORDED, ROSOUT, RUN_STATUS, QosSpec)
 
 
 class BagTap:
@@ -61,7 +61,7 @@ class BagTap:
                     self._write(topic, len(store) * self.period_ns if self.lockstep
                                 else time.time_ns(), data)
                 store.append(data)
-            subscription(node, iface, callback, raw=True)
+            subscription(node, iface, callback, raw=True, qos=LOOP_RECORDER_QOS)
         subscription(node, RUN_STATUS, self._on_status, raw=True)
         subscription(node, DIAGNOSTICS, self._on_diagnostics, raw=True)
         if self.relaying and self.lockstep:

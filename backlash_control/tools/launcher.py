@@ -23,6 +23,7 @@ from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..params.specs import is_lockstep
 from ..ros.interfaces import (JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE, message_class)
 from ..ros.block_node import LIFELINE_ENV
+from ..ros.readiness import reported_matches, unready_loop_topics
 from .bag_tap import BagTap
 from .processes import LaunchError, ProcessSet, describe_exit
 from .retune import Retune, RetuneScheduler
@@ -81,6 +82,7 @@ class TestbenchRun:
         self.status: dict[str, Any] = {}
         self._started = False
         self._t_run = time.monotonic()     # when the plant said it runs
+        self.matches: dict[str, int] = {}  # loop topic -> subscribers its publisher matched
         self.domain = domain
         self._owns_domain = domain is None     # claimed (and released) by run() itself
         #: Why the recording is not this run alone (foreign publishers), once that is known.
@@ -174,10 +176,12 @@ class TestbenchRun:
         self.status.update(json.loads(deserialize_message(data, String).data))
 
     def _on_diagnostics(self, data: bytes) -> None:
-        """The bridge's fault from /diagnostics too: a second way for it to reach the launcher."""
+        """The loop nodes' matches (:mod:`..ros.readiness`), and the bridge's fault from
+        /diagnostics too: a second way for it to reach the launcher."""
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from rclpy.serialization import deserialize_message
         for s in deserialize_message(data, DiagnosticArray).status:
+            self.matches.update(reported_matches(s.values))
             if s.name == 'plant: safety' and s.level == DiagnosticStatus.ERROR \
                     and not self.status.get('fault'):
                 values = {v.key: v.value for v in s.values}
@@ -252,9 +256,7 @@ class TestbenchRun:
             self.executor.spin_once(timeout_sec=0.05)
             self._check_processes('while starting')
             self._check_graph()
-            missing = [i.topic for i in LOOP
-                       if node.count_publishers(i.topic) < 1
-                       or node.count_subscribers(i.topic) < len(i.subscribers) + 1]
+            missing = unready_loop_topics(node, self.matches, extra_subscribers=1)
             if not missing and self.start_client.service_is_ready():
                 break
             if time.monotonic() > deadline:

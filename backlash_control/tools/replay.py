@@ -30,7 +30,7 @@ from rosbags.rosbag2 import Reader
 
 from ..errors import BacklashControlError
 from ..params.specs import NODES, PLANT
-from ..ros.interfaces import LOOP, Interface, QosSpec, message_class, stamp_ns
+from ..ros.interfaces import LOOP, LOOP_RECORDER_QOS, Interface, QosSpec, message_class, stamp_ns
 from .bag import TYPESTORE, BagError, read_bag
 
 #: Exit code of a replay that lost messages (errors are 2, Ctrl-C 130).
@@ -253,8 +253,9 @@ def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeo
         per_topic[topic] += 1
     accounts = {t: TopicAccount(t, n, waited_s=wait) for t, n in per_topic.items()}
     deadline = time.monotonic() + wait
+    # every subscriber the graph shows matched (a volatile one loses what comes before)
     while wait > 0 and time.monotonic() < deadline and not all(
-            p.get_subscription_count() > 0 for p in pubs.values()):
+            0 < p.get_subscription_count() >= node.count_subscribers(t) for t, p in pubs.items()):
         executor.spin_once(timeout_sec=0.05)
 
     def look() -> None:
@@ -433,7 +434,8 @@ def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 
             answers[key].setdefault(stamp, data)
 
         subs = [subscription(tool, o, lambda d, k=o.key, c=message_class(o.type):
-                             on_answer(d, k, c), raw=True) for o in outputs]
+                             on_answer(d, k, c), raw=True, qos=LOOP_RECORDER_QOS)
+                for o in outputs]
         deadline = time.monotonic() + wait
         while not (all(p.get_subscription_count() > 0 for p in pubs.values())
                    and all(s.get_publisher_count() > 0 for s in subs)):
