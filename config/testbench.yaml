@@ -28,8 +28,7 @@ plant:
     speed_limit: 1000.0             # rad/s, a faster joint trips the bridge's fault
     watchdog_periods: 10            # wall-clock backends: no fresh command for this long -> fault
     first_command_timeout: 5.0      # s; wall-clock backends: no command at all after the start -> fault
-    rt_priority: 0                  # SCHED_FIFO priority of the bridge's threads (0: off; every node has it)
-    spin_wait: 0.0                  # s; wall-clock backends: spin, not sleep, this long before each deadline
+    rt_priority: 0                  # wall-clock backends: SCHED_FIFO priority of the bridge (0: off)
     can:                            # backend cia402 (CANopen CiA 402, cyclic synchronous torque)
       interface: virtual            # python-can interface: socketcan on a bench
       channel: backlash_vcan        # can0 ...

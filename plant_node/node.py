@@ -42,7 +42,6 @@ from backlash_control.ros import diagnostics
 from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
                                              ros_time, subscription, validating_callback)
 from backlash_control.ros.clocks import steady_timer
-from backlash_control.ros.scheduling import scheduling_of_this_thread, set_thread_fifo
 from backlash_control.ros.readiness import (MatchWatch, matched_values, output_matches,
                                             reported_matches, unready_loop_topics)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
@@ -50,7 +49,7 @@ from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JO
                                              NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE,
                                              scalar_message, scalar_value, stamp_ns)
 from .backends import PlantBackend, SimBackend
-from .realtime import PeriodClock, Watchdog
+from .realtime import PeriodClock, Watchdog, set_fifo_priority
 from .safety import SafetySupervisor
 
 
@@ -186,8 +185,7 @@ class PlantNode(Node):
              ('fault_step', self.fault_step),
              ('rejected_nonfinite_commands', c.rejected_nonfinite),
              ('missing_commands', c.missing), ('limited_commands', c.limited),
-             ('faults', '; '.join(c.faults)), *timing,
-             ('scheduling', scheduling_of_this_thread()), *matched_values(self)))
+             ('faults', '; '.join(c.faults)), *timing, *matched_values(self)))
         self.pub_diag.publish(diagnostics.message([status], self._stamp()))
 
     def _report_fault(self) -> None:
@@ -357,11 +355,11 @@ class PlantNode(Node):
 
     def _wall_clock_loop(self) -> None:
         """Wall-clock backends: sample, then the latest fresh command (or none), every period."""
-        refused = set_thread_fifo(self.params['rt_priority'])
+        refused = set_fifo_priority(self.params['rt_priority'])
         if refused:
             self.get_logger().warning(f'rt_priority {self.params["rt_priority"]}: SCHED_FIFO '
                                       f'refused ({refused}); running with ordinary scheduling')
-        clock = PeriodClock(self.period, self.params['spin_wait'])
+        clock = PeriodClock(self.period)
         try:
             while self.step < self.signals.steps and not self._stop.is_set():
                 began = clock.wait(self.step)

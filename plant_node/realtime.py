@@ -1,32 +1,35 @@
-"""The wall-clock side of the bridge: period deadlines, timing statistics, the watchdog thread.
+"""The wall-clock side of the bridge: period deadlines, real-time scheduling, timing statistics.
 
-Plain Python (no ROS; the SCHED_FIFO calls are :mod:`backlash_control.ros.scheduling`):
-:class:`PeriodClock` waits for each deadline k*Tc after the start and records when each period
-began and how long its work took; :func:`timing_summary` turns that into
+Plain Python (no ROS): :class:`PeriodClock` sleeps to each deadline k*Tc after the start and
+records when each period began and how long its work took; :func:`timing_summary` turns that into
 the figures ``testbench_status`` and the bench report (achieved rate, jitter, missed deadlines);
 :class:`Watchdog` checks the command age on a thread of its own.
 """
 from __future__ import annotations
 
 import math
+import os
 import statistics
 import threading
 import time
 
-from backlash_control.ros.scheduling import set_thread_fifo
+
+def set_fifo_priority(priority: int) -> str | None:
+    """SCHED_FIFO at ``priority`` for the calling thread (0: leave it); the reason if refused."""
+    if not priority:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return str(exc)
+    return None
 
 
 class PeriodClock:
-    """Deadlines ``t0 + k * period`` from the moment it is made, on ``time.perf_counter``.
+    """Deadlines ``t0 + k * period`` from the moment it is made, on ``time.perf_counter``."""
 
-    ``spin_s``: the last this many seconds before a deadline are spent spinning instead of
-    sleeping; a sleep ends when the scheduler next runs the thread, which can be well after the
-    time asked for (0: sleep only).
-    """
-
-    def __init__(self, period: float, spin_s: float = 0.0):
+    def __init__(self, period: float):
         self.period = float(period)
-        self.spin_s = float(spin_s)
         self.t0 = time.perf_counter()
         self.ticks: list[float] = []
         self.lateness: list[float] = []
@@ -35,13 +38,10 @@ class PeriodClock:
     def wait(self, k: int) -> float:
         """Sleep until the deadline of period ``k``; returns the time the period began."""
         deadline = self.t0 + k * self.period
-        delay = deadline - time.perf_counter() - self.spin_s
+        delay = deadline - time.perf_counter()
         if delay > 0:
             time.sleep(delay)
         now = time.perf_counter()
-        while now < deadline:
-            time.sleep(0)       # spins, but lets the executor thread take the GIL meanwhile
-            now = time.perf_counter()
         self.ticks.append(now)
         self.lateness.append(max(0.0, now - deadline))
         return now
@@ -101,7 +101,7 @@ class Watchdog:
             self._thread.join(timeout=2.0)
 
     def _run(self) -> None:
-        set_thread_fifo(self._priority)
+        set_fifo_priority(self._priority)
         latched = False
         while not self._stop.wait(self.period):
             tripped = self._check(time.perf_counter())

@@ -8,7 +8,6 @@ from contextlib import contextmanager
 from typing import Any, Sequence
 
 from ..params import TestbenchConfig, load_config, parse_setting
-from ..params.specs import NODE_SPECS
 from ..tools.live_view import DEFAULT_HOST, DEFAULT_PORT
 from ..params.scenarios import CASE_NAMES, at_rate, get_case
 
@@ -30,17 +29,10 @@ def print_json(obj: Any) -> None:
     print(json.dumps(jsonable(obj), indent=2, allow_nan=False))
 
 
-#: ``--realtime`` without a value: the chain's SCHED_FIFO priority (that of the kernel's threaded
-#: interrupt handlers; on a bench whose CAN card's interrupt thread must come first, choose less).
-REALTIME_PRIORITY = 50
-
-
-def settings(texts: Sequence[str], realtime: int | None = None) -> dict[str, dict[str, Any]]:
+def settings(texts: Sequence[str]) -> dict[str, dict[str, Any]]:
     """``--set NODE.NAME=VALUE`` options as overrides, applied (and checked) all at once, after
-    the scenario's own settings; ``realtime`` (``--realtime``): every node's ``rt_priority``
-    first, so that a ``--set`` still wins."""
-    overrides: dict[str, dict[str, Any]] = (
-        {node: {'rt_priority': realtime} for node in NODE_SPECS} if realtime else {})
+    the scenario's own settings."""
+    overrides: dict[str, dict[str, Any]] = {}
     for text in texts:
         for node, values in parse_setting(text).items():
             overrides.setdefault(node, {}).update(values)
@@ -91,12 +83,6 @@ def parents() -> dict[str, argparse.ArgumentParser]:
     nodes.add_argument('--composed', action='store_true',
                        help='the four nodes in this process and one executor (default: processes)')
     nodes.add_argument('--no-record', action='store_true', help='do not record bags')
-    nodes.add_argument('--realtime', nargs='?', type=int, const=REALTIME_PRIORITY,
-                       metavar='PRIO', help='the control chain at SCHED_FIFO PRIO (default '
-                       f'{REALTIME_PRIORITY}): every thread of each node process, and the '
-                       'bridge\'s loop (its watchdog one above); the launcher and the recorder '
-                       'stay at ordinary priority. Needs root or CAP_SYS_NICE (else each node '
-                       'warns and runs unprioritised)')
     nodes.add_argument('--foxglove', nargs='?', type=int, const=DEFAULT_PORT, metavar='PORT',
                        help='serve the run\'s topics live to the Foxglove app (WebSocket, '
                        f'default port {DEFAULT_PORT}; 0: any free port)')

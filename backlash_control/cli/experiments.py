@@ -174,7 +174,7 @@ def cmd_run(args) -> int:
              + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
     with live_view(args) as live:
         _, entry = run_case(name, config, mode, bag_dir, args.compress, retunes,
-                            overrides=settings(args.set, args.realtime), live=live)
+                            overrides=settings(args.set), live=live)
     if args.json:
         print_json(entry)
     else:

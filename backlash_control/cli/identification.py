@@ -61,7 +61,7 @@ def cmd_excite(args) -> int:
     from ..core.excitation import Excitation
     from ..core.identification import contact_loss
     config = load_config(args.params)
-    overrides = settings(args.set, args.realtime)
+    overrides = settings(args.set)
     overrides.setdefault(PLANT, {}).update(_excitation_overrides(args, config))
     label = f'excite_{args.kind}'
     mode = 'composed' if args.composed else 'processes'
@@ -237,7 +237,7 @@ def cmd_sweep(args) -> int:
         raise ConfigError(f'--param {args.param!r}: expected NODE.NAME, for example '
                           'gear_torque_compensator.Kpf')
     pname = args.param.split('.', 1)[1]
-    base = settings(args.set, args.realtime)
+    base = settings(args.set)
     configs = []
     for v in values:               # all built, hence checked, before the first run
         o = {n: dict(p) for n, p in base.items()}

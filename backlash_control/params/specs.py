@@ -154,14 +154,14 @@ PLANT_SPECS = (
     ParamSpec('watchdog_periods', 'integer', 'wall-clock backends: watchdog_periods x '
               'control_period of wall time without a fresh finite command (after the first one) '
               'trips the watchdog fault', low=1, high=1000000, default=10, read_only=True),
-    ParamSpec('spin_wait', 'double', 'wall-clock backends: the last spin_wait of each period '
-              'before its deadline is spent spinning, not sleeping (a sleep can end late by the '
-              'scheduler\'s latency); 0: sleep only', 's', low=0.0, high=0.01, default=0.0,
-              read_only=True),
     ParamSpec('first_command_timeout', 'double', 'wall-clock backends: no finite '
               'motor_torque_command at all this long after the start trips the watchdog fault '
               '(a controller that never connected)', 's', low=0.0, low_open=True, high=3600.0,
               default=5.0, read_only=True),
+    ParamSpec('rt_priority', 'integer', 'wall-clock backends: SCHED_FIFO priority of the plant '
+              'loop thread, the watchdog thread one above (1-98; 0: ordinary scheduling); needs '
+              'CAP_SYS_NICE, else a warning',
+              low=0, high=98, default=0, read_only=True),
     ParamSpec('can.interface', 'string', 'python-can interface (socketcan on a bench, virtual '
               'for the emulated drive)', default='virtual', read_only=True),
     ParamSpec('can.channel', 'string', 'CAN channel (can0 ...)', default='backlash_vcan',
@@ -253,11 +253,6 @@ COMPENSATOR_SPECS = (
 
 #: What every node has, each its own value.
 NODE_STATUS_SPECS = (
-    ParamSpec('rt_priority', 'integer', 'SCHED_FIFO priority of every thread of the node\'s '
-              'process once it is up, when it runs as a process of its own (1-98; 0: ordinary '
-              'scheduling; run --realtime sets it for the chain); the plant\'s wall-clock loop '
-              'thread runs at it and its watchdog thread one above, composed too; needs '
-              'CAP_SYS_NICE, else a warning', low=0, high=98, default=0, read_only=True),
     ParamSpec('diagnostics_period', 'double', 'period of the node\'s /diagnostics status', 's',
               low=0.0, low_open=True, high=60.0, default=1.0, read_only=True),
 )

@@ -34,7 +34,6 @@ from .clocks import steady_timer
 from .interfaces import DIAGNOSTICS, Interface, QosSpec, message_class, scalar_value, stamp_ns
 from .loop_view import LoopView, plain
 from .readiness import MatchWatch, matched_values
-from .scheduling import scheduling_of_this_thread, set_process_fifo
 
 _ROS_TYPES = {
     'double': ParameterType.PARAMETER_DOUBLE,
@@ -200,7 +199,7 @@ class BlockNode(Node):
                   ('last_sample_s', None if self.last_sample_ns is None
                    else f'{self.last_sample_ns * 1e-9:.9f}'),
                   ('pending_inputs', pairing.pending() if pairing else {}), *troubles.items(),
-                  ('scheduling', scheduling_of_this_thread()), *matched_values(self)]
+                  *matched_values(self)]
         st = diagnostics.status(self.get_name(), self.TASK, diagnostics.HOST,
                                 diagnostics.WARN if grew else diagnostics.OK,
                                 ('since the last report: ' + ', '.join(grew)) if grew else 'ok',
@@ -369,17 +368,6 @@ def _watch_lifeline() -> None:
     threading.Thread(target=watch, name='lifeline', daemon=True).start()
 
 
-def _go_real_time(node: Node) -> None:
-    """A node that is its process: every thread of it at its ``rt_priority`` (SCHED_FIFO)."""
-    priority = getattr(node, 'params', {}).get('rt_priority', 0)
-    refused = set_process_fifo(priority)
-    if refused:
-        node.get_logger().warning(f'rt_priority {priority}: SCHED_FIFO refused ({refused}); '
-                                  'running with ordinary scheduling')
-    elif priority:
-        node.get_logger().info(f'every thread of this process at SCHED_FIFO {priority}')
-
-
 def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
     """``main`` of an executable: init with the command line (``--ros-args``), build, spin, clean up.
 
@@ -407,7 +395,6 @@ def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
         print(f'{executable}: error: {exc}', file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
-    _go_real_time(node)
     try:
         spin_nodes([node])
     except BacklashControlError as exc:      # e.g. the simulated bench diverged mid-run
