@@ -96,6 +96,11 @@ def test_every_node_s_status_is_in_the_bag(spawn, tmp_path):
         for topic, n in reported_matches(st.values).items():
             reported[topic] = max(n, reported.get(topic, 0))
     assert reported == {i.topic: len(i.subscribers) + 1 for i in LOOP if i.subscribers}, reported
+    # lockstep: the nodes run on /clock (use_sim_time), so they stamp in simulation time
+    observer = [d for d in run.topics['diagnostics']
+                if d.status[0].name.startswith('gear_torque_observer')]
+    assert observer and all(d.header.stamp.sec < 1000 for d in observer)   # not since 1970
+    assert any(d.header.stamp.sec + d.header.stamp.nanosec > 0 for d in observer)
 
 
 def test_the_drive_is_named_in_the_hardware_id(spawn, tmp_path):

@@ -24,8 +24,10 @@ def test_the_plan_is_the_node_table_with_the_parameter_file():
     assert [(n.name, n.executable) for n in plan] == [(e.name, e.executable) for e in NODE_TABLE]
     for n in plan:
         assert n.parameters[0] == str(CONFIG) and n.namespace == ''
-        assert n.parameters[1]['use_sim_time'] is False
+        assert n.parameters[1]['use_sim_time'] is True     # lockstep sim: /clock owns time
     assert plan[0].parameters[1]['autostart'] is True
+    wall = launch_plan(CONFIG, backend='sim_realtime')
+    assert not any(n.parameters[1]['use_sim_time'] for n in wall)   # no /clock there
 
 
 def test_a_scenario_and_a_backend_become_overrides():

@@ -16,7 +16,7 @@ from ..errors import ConfigError
 from ..params import load_config
 from ..params.files import default_params_file
 from ..params.scenarios import CASE_NAMES, case_overrides, get_case
-from ..params.specs import PLANT
+from ..params.specs import PLANT, is_lockstep
 from .interfaces import NODE_TABLE
 
 #: The launch arguments: name, default ('' = the parameter file's own), description.
@@ -26,7 +26,8 @@ LAUNCH_ARGUMENTS = (
     ('scenario', '', f'paper experiment to set up: {", ".join(CASE_NAMES)} (default: the file '
      'as it is)'),
     ('backend', '', 'plant backend: sim (lockstep), sim_realtime or cia402 (default: the file\'s)'),
-    ('use_sim_time', 'false', 'nodes take their time from /clock'),
+    ('use_sim_time', '', 'nodes take their time from /clock (default: true where the '
+     'simulation owns time and publishes /clock, the lockstep backends; false on the wall clock)'),
     ('namespace', '', 'namespace of the whole bench'),
     ('autostart', 'true', 'the plant starts the run once every node is matched (false: '
      'call /plant/start)'),
@@ -54,7 +55,7 @@ def _flag(name: str, text: str | bool) -> bool:
 
 
 def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str = '',
-                use_sim_time: str | bool = False, namespace: str = '',
+                use_sim_time: str | bool = '', namespace: str = '',
                 autostart: str | bool = True) -> list[NodeLaunch]:
     """The nodes ``testbench.launch.py`` starts, from the launch arguments (strings, as launch
     gives them). Raises :class:`ConfigError` naming the argument or parameter that is wrong; the
@@ -70,8 +71,9 @@ def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str =
     if backend:
         overrides.setdefault(PLANT, {})['backend'] = backend
     overrides.setdefault(PLANT, {})['autostart'] = _flag('autostart', autostart)
-    config.with_overrides(overrides)          # refuses a bad combination before anything runs
-    sim_time = _flag('use_sim_time', use_sim_time)
+    merged = config.with_overrides(overrides)   # refuses a bad combination before anything runs
+    sim_time = (is_lockstep(merged.node(PLANT)) if use_sim_time in ('', None)
+                else _flag('use_sim_time', use_sim_time))
     return [NodeLaunch(entry.name, entry.executable, namespace.strip('/'),
                        [str(path), {**overrides.get(entry.name, {}),
                                     'use_sim_time': sim_time}])

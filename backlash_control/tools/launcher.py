@@ -70,6 +70,8 @@ class TestbenchRun:
         self.recorder = recorder
         self.steps = run_steps(plant)
         self.lockstep = plant['backend'] == 'sim'
+        #: /clock exists (lockstep, also CiA 402's): the nodes run on simulation time
+        self.sim_time = is_lockstep(plant)
         # how long a wall-clock run keeps recording after a controller died, for the bridge's
         # reaction (which should come after the watchdog time; a late one is still recorded)
         self.grace_s = 0.0 if self.lockstep else min(
@@ -107,10 +109,12 @@ class TestbenchRun:
         os.environ.update(env)
         os.environ.pop(LIFELINE_ENV)
         ros_args = ['--ros-args', '--params-file', str(params_file)]
+        if self.sim_time:       # the simulation owns time: the nodes take theirs from /clock
+            ros_args += ['-p', 'use_sim_time:=true']
         self.context = rclpy.Context()
         # Python's own SIGINT handling: Ctrl-C raises KeyboardInterrupt here, and the finally
         # below stops the nodes and finalizes the bag.
-        rclpy.init(args=['backlash-testbench'] + (ros_args if self.composed else []),
+        rclpy.init(args=['backlash-testbench'] + (ros_args[:3] if self.composed else []),
                    context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.executor = None
         codes: dict[str, int | None] = {}
@@ -191,7 +195,10 @@ class TestbenchRun:
 
     def _start_nodes(self, ros_args: list[str], env: dict[str, str]) -> None:
         if self.composed:       # the same node classes, loaded by name as a component container
-            self.nodes = [entry.load()(context=self.context) for entry in NODE_TABLE]
+            from rclpy.parameter import Parameter
+            sim_time = [Parameter('use_sim_time', value=True)] if self.sim_time else []
+            self.nodes = [entry.load()(context=self.context, parameter_overrides=sim_time)
+                          for entry in NODE_TABLE]
             for n in self.nodes:
                 self.executor.add_node(n)
             self.executables = {entry.name: 'composed' for entry in NODE_TABLE}
