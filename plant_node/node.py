@@ -26,6 +26,7 @@ import sys
 import threading
 import time
 
+from rclpy.clock import Clock as SystemClock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -92,6 +93,7 @@ class PlantNode(Node):
         self.params = declare_and_validate(self, PLANT)
         p = self.params
         self.lockstep = is_lockstep(p)
+        self._system_clock = SystemClock(clock_type=ClockType.SYSTEM_TIME)
         # the lockstep twin of a drive: the command of sample k applied from sample k + d
         self.delay = CommandDelay(p['command_delay_periods'])
         self.signals = ScenarioSignals.from_params(p)
@@ -278,10 +280,11 @@ class PlantNode(Node):
     # ------------------------------------------------------------------ the loop
     def _stamp(self):
         """Now: in lockstep the simulation's time of this step (exact in ns, what /clock says);
-        on the wall clock the node's clock, as a driver stamps what it measured."""
+        on the wall clock the system clock, as a driver stamps what it measured (not the node's
+        clock: with use_sim_time and no /clock, which a wall-clock bench has not, it reads 0)."""
         if self.lockstep:
             return ros_time(self.step * self.period_ns)
-        return self.get_clock().now().to_msg()
+        return self._system_clock.now().to_msg()
 
     def publish_sample(self) -> None:
         k = self.step

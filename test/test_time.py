@@ -106,3 +106,44 @@ def test_node_timers_keep_their_pace_under_use_sim_time(spawn, tmp_path):
     listener = spawn.popen([sys.executable, '-c', DIAGNOSTICS_LISTENER, '6'])
     got = json.loads(listener.communicate(timeout=60)[0].strip().splitlines()[-1])
     assert got.count('gear_torque_observer: gear torque estimate') >= 10, got
+
+
+#: Starts a lone plant and prints the stamps of the first 20 samples it publishes.
+STAMPS = textwrap.dedent('''
+    import json, time
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+    from backlash_control.ros.block_node import make_executor
+    from backlash_control.ros.interfaces import JOINT_STATES, LOOP_RECORDER_QOS, stamp_ns
+    rclpy.init()
+    node = rclpy.create_node('stamp_probe')
+    got = []
+    node.create_subscription(JointState, JOINT_STATES.topic, lambda m: got.append(stamp_ns(m)),
+                             LOOP_RECORDER_QOS.to_rclpy())
+    start = node.create_client(Trigger, '/plant/start')
+    ex = make_executor()
+    ex.add_node(node)
+    while not start.service_is_ready():
+        ex.spin_once(timeout_sec=0.05)
+    start.call_async(Trigger.Request())
+    end = time.monotonic() + 30
+    while len(got) < 20 and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+    print(json.dumps(got[:20]))
+''')
+
+
+def test_a_wall_clock_plant_stamps_in_wall_time_even_under_use_sim_time(spawn):
+    """use_sim_time with no /clock (a wall-clock bench has none): the node's clock would read 0;
+    the samples carry the system clock's time."""
+    before = time.time_ns()
+    spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(CONFIG),
+                 '-p', 'plant:backend:=sim_realtime', '-p', 'plant:control_period:=0.002',
+                 '-p', 'plant:use_sim_time:=true', '-p', 'plant:watchdog_periods:=100000',
+                 '-p', 'plant:first_command_timeout:=3600.0'])
+    res = spawn.run([sys.executable, '-c', STAMPS], timeout=120)
+    after = time.time_ns()
+    assert res.returncode == 0, res.stderr[-3000:]
+    stamps = json.loads(res.stdout.strip().splitlines()[-1])
+    assert len(stamps) == 20 and all(before < s < after for s in stamps), stamps[:3]
