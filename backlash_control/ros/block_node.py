@@ -328,6 +328,14 @@ def spin_nodes(nodes: list[Node]) -> None:
             executor.spin_once(timeout_sec=0.1)   # EventsExecutor.spin() busy-waits here
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:  # noqa: BLE001 - judged by whether shutdown caused it
+        # A callback torn by the shutdown itself: the EventsExecutor then raises pybind11's
+        # "Unable to convert call argument '0' to Python object" (twice in CI, after SIGINT).
+        # A stop, not a failure, when the context is already shut down; anything else is real.
+        if rclpy.ok():
+            raise
+        print(f'shutdown interrupted a callback: {type(exc).__name__}: {exc}', file=sys.stderr,
+              flush=True)
     finally:
         executor.shutdown()
 
