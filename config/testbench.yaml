@@ -41,6 +41,20 @@ plant:
     rigid_gear: false               # true: two-inertia plant without backlash (Fig. 13)
     command_delay_periods: 0        # lockstep: 1 = apply the command of sample k from k + 1, as a
                                     # drive does (the twin of a wall-clock bench)
+    # A real bench's imperfections, all off here (the ideal bench); `reproduce --sensitivity` runs
+    # a typical industrial one. Simulation backends only (the emulated CiA 402 drive is ideal).
+    friction:
+      coulomb_motor: 0.0            # N*m, Coulomb friction on the motor
+      coulomb_load: 0.0             # N*m, on the load
+      stribeck_ratio: 1.0           # breakaway / Coulomb (1: no Stribeck rise)
+      stribeck_speed: 0.1           # rad/s, the rise halves at this speed
+      smoothing_speed: 0.01         # rad/s, regularised sign() near zero speed
+    current_loop_bandwidth: 0.0     # rad/s, first-order lag command -> motor torque (0: none)
+    sensor:
+      encoder_counts_motor: 0       # counts/rev (0: exact); speed = count difference / Tc
+      encoder_counts_load: 0        # counts/rev
+      speed_noise: 0.0              # rad/s, std of white noise on each measured speed
+      noise_seed: 0
     scenario:
       speed_reference: 20.0         # rad/s, step height
       reference_time: 0.0           # s, step time

@@ -68,7 +68,7 @@ class SimBackend:
         self.period = float(period)
 
     def read(self) -> Measurement:
-        s = self.plant.state()
+        s = self.plant.measurement()
         return Measurement((s.theta_motor, s.theta_gear, s.theta_load),
                            (s.omega_motor, s.omega_gear, s.omega_load),
                            (self.plant.applied_torque, s.gear_torque, s.shaft_torque))

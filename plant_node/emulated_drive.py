@@ -114,7 +114,7 @@ class EmulatedDrive:
             torque = self.target * self.rated / 1000.0 if enabled else 0.0
             load = self.load * self.rated / 1000.0
             self.plant.advance(torque, load, self.period)
-            s = self.plant.state()
+            s = self.plant.measurement()
             t = self.node.tpdo
             t[1]['Torque actual value'].raw = int(round(self.plant.applied_torque * 1000.0
                                                         / self.rated))

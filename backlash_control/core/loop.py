@@ -2,7 +2,8 @@
 
 One step k (t_k = k Tc), in the order the distributed run follows too:
 
-1. the plant reports its state at t_k and the torque Tm[k-1] it applied over the last period;
+1. the plant reports its state at t_k as its sensors measure it, and the torque Tm[k-1] it applied
+   over the last period;
 2. the scenario gives the speed reference w*[k], the load torque Td[k] and, in an
    identification experiment, an excitation torque that the bridge adds to the command;
 3. the observer takes wm[k] and Tm[k-1] and estimates T_hat_g[k];
@@ -126,7 +127,7 @@ def run_loop(plant: ThreeInertiaPlant, observer: GearTorqueObserver, pid: TwoDof
     rec = TrajectoryRecorder()
     delay = CommandDelay(command_delay_periods)
     for k in range(signals.steps):
-        s = plant.state()
+        s = plant.measurement()
         tm_prev = plant.applied_torque
         ref, dist = signals.at(k)
         tg_hat = observer.step(s.omega_motor, tm_prev)

@@ -13,7 +13,12 @@ inertia J1 = Jm + Jg. Both integrate with fixed-step RK4 and ``substeps`` subste
 the motor torque held over the period (zero-order hold), saturated at ``torque_limit``.
 
 The same arithmetic serves one run (Python floats, the fast path for a control loop) and a batch of
-runs (numpy arrays of shape ``(n,)``, for sweeps): only the mesh's dead zone needs two spellings.
+runs (numpy arrays of shape ``(n,)``, for sweeps and populations of benches; the model's values may
+then be arrays too, one bench per column): only the mesh's dead zone needs two spellings.
+
+A real bench's imperfections (:mod:`~backlash_control.core.imperfections`: Coulomb/Stribeck
+friction, a current-loop lag, encoders and noise) are options, off by default; with any of them on
+the general integrator runs (the written-out fast path is the ideal bench's).
 """
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, InputError, SimulationError
+from .imperfections import Friction, SensorModel, Sensors, check_friction_step
 from .inputs import InputBounds
 from .model import PlantModel
 
@@ -79,13 +85,28 @@ class ThreeInertiaPlant:
         Treat Jm and Jg as one rigid inertia (no backlash, no mesh compliance).
     batch : int or None
         None for one run on Python floats; n for n runs on numpy arrays.
+    friction : Friction or None
+        Coulomb (and Stribeck) friction on the motor and the load; None: none.
+    current_loop_bandwidth : float
+        Bandwidth (rad/s) of the first-order lag from the command to the motor's torque; 0: none.
+    sensors : Sensors or None
+        Encoders and speed noise of :meth:`measurement`; None: exact.
+    sensor_seeds : sequence of int or None
+        A batch's noise seed per column (default: ``sensors.noise_seed`` for all).
     """
 
     def __init__(self, model: PlantModel, substeps: int = 10, rigid_gear: bool = False,
-                 batch: int | None = None, bounds: InputBounds = InputBounds()):
+                 batch: int | None = None, bounds: InputBounds = InputBounds(),
+                 friction: Friction | None = None, current_loop_bandwidth: Any = 0.0,
+                 sensors: Sensors | None = None, sensor_seeds=None):
         if substeps < 1:
             raise ConfigError(f'substeps must be >= 1, got {substeps}')
         self.model = model
+        self.friction = friction if friction is not None and friction.active else None
+        self.current_loop_bandwidth = current_loop_bandwidth
+        self._lag = bool(np.any(np.asarray(current_loop_bandwidth) > 0.0))
+        self.sensors = sensors if sensors is not None and not sensors.ideal else None
+        self._sensor_seeds = sensor_seeds
         #: beyond these speeds or internal torques the simulation has diverged (no bench does
         #: that), and :meth:`advance` says so before any block is handed such a sample
         self.bounds = bounds
@@ -94,14 +115,35 @@ class ThreeInertiaPlant:
         self.batch = batch
         self._half_gap = 0.5 * model.backlash
         self._mesh = mesh_torque if batch is None else mesh_torque_array
+        self._ideal = self.friction is None and not self._lag
+        self._friction_checked = None
         self.reset()
 
     def reset(self) -> None:
         """At rest, the gear in the middle of the gap (all angles zero), no torque applied."""
         zero = 0.0 if self.batch is None else np.zeros(self.batch)
-        self._x = [zero] * 6          # thm, wm, thg, wg, thl, wl
+        # thm, wm, thg, wg, thl, wl, and with a current loop the torque the motor produces
+        self._x = [zero] * (7 if self._lag else 6)
         self.time = 0.0
         self.applied_torque = zero    # Tm held over the last period, after saturation
+        self._sensor = (None if self.sensors is None
+                        else SensorModel(self.sensors, self.batch, self._sensor_seeds))
+        self._measure(None)
+
+    def _measure(self, dt: float | None) -> None:
+        """The sensors' view of the sample just reached (once per sample: they have a state)."""
+        s = self.state()
+        if self._sensor is not None:
+            thm, wm, thl, wl = self._sensor.measure(s.theta_motor, s.omega_motor, s.theta_load,
+                                                    s.omega_load, dt)
+            s = PlantState(thm, wm, s.theta_gear, s.omega_gear, thl, wl, s.gear_torque,
+                           s.shaft_torque)
+        self._measured = s
+
+    def measurement(self) -> PlantState:
+        """The current sample as the bench's sensors report it (:meth:`state` is the truth):
+        encoder angles and speeds, and the simulation's gear side and torques."""
+        return self._measured
 
     def saturate(self, torque_command):
         """The torque the drive applies for a command: clipped to +/- torque_limit."""
@@ -117,16 +159,24 @@ class ThreeInertiaPlant:
         return Tg, Ts
 
     def _rates(self, x, Tm, Td):
-        thm, wm, thg, wg, thl, wl = x
+        thm, wm, thg, wg, thl, wl = x[:6]
         m = self.model
         Ts = m.K_shaft * (thg - thl) + m.c_shaft * (wg - wl)
+        f = self.friction
+        Fm = 0.0 if f is None else f.torque(wm, f.coulomb_motor)
+        Fl = 0.0 if f is None else f.torque(wl, f.coulomb_load)
+        lag = ()
+        if self._lag:
+            # the motor's torque follows the command with a first-order lag
+            lag = (self.current_loop_bandwidth * (Tm - x[6]),)
+            Tm = x[6]
         if self.rigid_gear:
-            a1 = (Tm - Ts - m.B_motor * wm) / m.J_1
-            return (wm, a1, wm, a1, wl, (Ts - Td - m.B_load * wl) / m.J_load)
+            a1 = (Tm - Ts - m.B_motor * wm - Fm) / m.J_1
+            return (wm, a1, wm, a1, wl, (Ts - Td - m.B_load * wl - Fl) / m.J_load) + lag
         Tg = self._mesh(thm - thg, wm - wg, self._half_gap, m.K_gear, m.c_gear)
-        return (wm, (Tm - Tg - m.B_motor * wm) / m.J_motor,
+        return (wm, (Tm - Tg - m.B_motor * wm - Fm) / m.J_motor,
                 wg, (Tg - Ts) / m.J_gear,
-                wl, (Ts - Td - m.B_load * wl) / m.J_load)
+                wl, (Ts - Td - m.B_load * wl - Fl) / m.J_load) + lag
 
     def advance(self, torque_command, load_torque, dt: float) -> None:
         """Apply ``torque_command`` (N*m, saturated here) and ``load_torque`` Td (N*m) for ``dt`` s.
@@ -140,7 +190,11 @@ class ThreeInertiaPlant:
             if not finite:
                 raise InputError(f'plant {name} must be finite, got {value!r}')
         Tm = self.saturate(torque_command)
-        if self.batch is None and not self.rigid_gear:
+        if self.friction is not None and dt != self._friction_checked:
+            check_friction_step(self.friction, self.model.J_1 if self.rigid_gear
+                                else self.model.J_motor, self.model.J_load, dt / self.substeps)
+            self._friction_checked = dt
+        if self.batch is None and not self.rigid_gear and self._ideal:
             self._x = _rk4_three_inertia(self._x, Tm, load_torque, dt, self.substeps,
                                          self.model, self._half_gap)
         else:
@@ -156,6 +210,7 @@ class ThreeInertiaPlant:
             self._x = x
         self.applied_torque = Tm
         self.time += dt
+        self._measure(dt)
         if self.batch is None and self._diverged():
             raise SimulationError(
                 f'the simulated bench diverged at t = {self.time:.6g} s: its state is not finite '
@@ -169,7 +224,7 @@ class ThreeInertiaPlant:
         if not math.isfinite(sum(x)):
             return True
         speed = max(abs(x[1]), abs(x[3]), abs(x[5]))
-        torque = max(abs(t) for t in self._torques(*x)) if not self.rigid_gear else 0.0
+        torque = max(abs(t) for t in self._torques(*x[:6])) if not self.rigid_gear else 0.0
         return speed > self.bounds.speed or torque > self.bounds.torque
 
     def fastest_mode(self) -> float:
@@ -179,13 +234,16 @@ class ThreeInertiaPlant:
         return math.sqrt(stiff)
 
     def state(self) -> PlantState:
-        """Positions, speeds and internal torques now."""
-        thm, wm, thg, wg, thl, wl = self._x
+        """Positions, speeds and internal torques now (the simulation's truth)."""
+        thm, wm, thg, wg, thl, wl = self._x[:6]
         m = self.model
         if self.rigid_gear:
             Ts = m.K_shaft * (thg - thl) + m.c_shaft * (wg - wl)
             # The torque the rigid gear transmits between Jm and Jg: what Jg needs plus Ts.
-            Tg = (m.J_gear * (self.applied_torque - m.B_motor * wm) + m.J_motor * Ts) / m.J_1
+            Tm = self._x[6] if self._lag else self.applied_torque
+            if self.friction is not None:
+                Tm = Tm - self.friction.torque(wm, self.friction.coulomb_motor)
+            Tg = (m.J_gear * (Tm - m.B_motor * wm) + m.J_motor * Ts) / m.J_1
         else:
             Tg, Ts = self._torques(thm, wm, thg, wg, thl, wl)
         return PlantState(thm, wm, thg, wg, thl, wl, Tg, Ts)

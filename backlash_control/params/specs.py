@@ -181,6 +181,31 @@ PLANT_SPECS = (
               default=10, read_only=True),
     ParamSpec('rigid_gear', 'bool', 'simulate a rigid gear (two-inertia plant, no backlash)',
               default=False, read_only=True),
+    # A real bench's imperfections (core/imperfections.py), all off by default: the ideal bench.
+    ParamSpec('friction.coulomb_motor', 'double', 'Coulomb friction on the motor', 'N*m', low=0.0,
+              high=TORQUE_MAX, default=0.0, read_only=True),
+    ParamSpec('friction.coulomb_load', 'double', 'Coulomb friction on the load', 'N*m', low=0.0,
+              high=TORQUE_MAX, default=0.0, read_only=True),
+    ParamSpec('friction.stribeck_ratio', 'double', 'breakaway over Coulomb friction Fs/Fc '
+              '(1: no Stribeck rise)', low=1.0, high=10.0, default=1.0, read_only=True),
+    ParamSpec('friction.stribeck_speed', 'double', 'Stribeck speed ws: the rise decays to half '
+              'at this speed', 'rad/s', low=0.0, low_open=True, high=1.0e3, default=0.1,
+              read_only=True),
+    ParamSpec('friction.smoothing_speed', 'double', 'regularisation band of the sign function '
+              'at zero speed (must be resolved by the RK4 substeps)', 'rad/s', low=0.0,
+              low_open=True, high=1.0e3, default=0.01, read_only=True),
+    ParamSpec('current_loop_bandwidth', 'double', 'first-order lag from the torque command to '
+              'the motor torque (0: instantaneous)', 'rad/s', low=0.0, high=1.0e7, default=0.0,
+              read_only=True),
+    ParamSpec('sensor.encoder_counts_motor', 'integer', 'motor encoder resolution; speed from '
+              'the difference of counts over one period (0: exact angle and speed)', 'counts/rev',
+              low=0, high=2**40, default=0, read_only=True),
+    ParamSpec('sensor.encoder_counts_load', 'integer', 'load encoder resolution, likewise',
+              'counts/rev', low=0, high=2**40, default=0, read_only=True),
+    ParamSpec('sensor.speed_noise', 'double', 'standard deviation of white noise on each '
+              'measured speed', 'rad/s', low=0.0, high=1.0e3, default=0.0, read_only=True),
+    ParamSpec('sensor.noise_seed', 'integer', 'seed of the speed noise (a run is repeatable)',
+              low=0, high=2**63 - 1, default=0, read_only=True),
     ParamSpec('command_delay_periods', 'integer', 'lockstep: periods from the sample a command is '
               'computed from to the period it is applied in (0: the same period; 1: the next, '
               'as a drive does: the twin of a wall-clock bench)', low=0, high=100, default=0,

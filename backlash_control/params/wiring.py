@@ -10,6 +10,7 @@ from typing import Any, Mapping
 
 from ..core.compensator import GearTorqueCompensator, ideal_gear_torque_ratio
 from ..core.design import ControllerDesign, check_stable, speed_controller_design
+from ..core.imperfections import Friction, Sensors
 from ..core.inputs import InputBounds
 from ..core.loop import ScenarioSignals, Trajectory, run_loop
 from ..core.model import PlantModel
@@ -24,7 +25,10 @@ from .specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, is_lockstep
 def build_plant(p: Mapping[str, Any]) -> ThreeInertiaPlant:
     """The simulated bench from validated ``plant`` parameters."""
     return ThreeInertiaPlant(PlantModel.from_params(p), substeps=p['substeps'],
-                             rigid_gear=p['rigid_gear'], bounds=InputBounds.from_params(p))
+                             rigid_gear=p['rigid_gear'], bounds=InputBounds.from_params(p),
+                             friction=Friction.from_params(p),
+                             current_loop_bandwidth=p['current_loop_bandwidth'],
+                             sensors=Sensors.from_params(p))
 
 
 def build_observer(p: Mapping[str, Any]) -> GearTorqueObserver:
