@@ -3,7 +3,8 @@
 - :mod:`.experiments` — ``design``, ``simulate``, ``reproduce``, ``run``;
 - :mod:`.identification` — ``excite``, ``identify``, ``sweep``;
 - :mod:`.recorded` — ``report``, ``replay``, ``whatif``, ``bag``;
-- :mod:`.param` — ``param get|set|list``.
+- :mod:`.param` — ``param get|set|list``;
+- :mod:`.robust` — ``robust`` (the Kpf of a population of benches).
 
 Every subcommand reads the parameter file (``--params``, default ``config/testbench.yaml``), prints a
 readable summary, or one JSON object with ``--json``, and exits non-zero with a one-line reason on bad
@@ -17,7 +18,7 @@ from typing import Sequence
 
 from .. import __version__, interrupts
 from ..errors import BacklashControlError
-from . import experiments, identification, param, recorded
+from . import experiments, identification, param, recorded, robust
 from .common import parents
 
 
@@ -28,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--version', action='version', version=f'%(prog)s {__version__}')
     sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
     shared = parents()
-    for family in (experiments, identification, param, recorded):
+    for family in (experiments, identification, param, recorded, robust):
         family.register(sub, shared)
     return parser
 

@@ -109,12 +109,24 @@ class Sensors:
 
     @property
     def ideal(self) -> bool:
-        return (not self.encoder_counts_motor and not self.encoder_counts_load
-                and not self.speed_noise)
+        return not any(np.any(np.asarray(v)) for v in (
+            self.encoder_counts_motor, self.encoder_counts_load, self.speed_noise))
 
 
 def _quantum(counts) -> Any:
+    """Angle per count (rad), 0 for an exact sensor; per column for a batch's array of counts."""
+    if isinstance(counts, np.ndarray):
+        return np.where(counts > 0, 2.0 * math.pi / np.where(counts > 0, counts, 1), 0.0)
     return 2.0 * math.pi / counts if counts else 0.0
+
+
+def _quantised(theta, q):
+    if isinstance(q, np.ndarray):
+        step = np.where(q > 0.0, q, 1.0)
+        return np.where(q > 0.0, np.floor(theta / step) * step, theta)
+    if isinstance(theta, np.ndarray):
+        return np.floor(theta / q) * q
+    return math.floor(theta / q) * q
 
 
 class SensorModel:
@@ -126,8 +138,10 @@ class SensorModel:
         self.sensors = sensors
         self.batch = batch
         self._q = (_quantum(sensors.encoder_counts_motor), _quantum(sensors.encoder_counts_load))
+        self._counted = [bool(np.any(q)) for q in self._q]
         self._prev: list[Any] | None = None
-        if sensors.speed_noise:
+        self._noisy = bool(np.any(np.asarray(sensors.speed_noise)))
+        if self._noisy:
             if batch is None:
                 self._rngs = [np.random.default_rng(int(sensors.noise_seed))]
             else:
@@ -152,19 +166,27 @@ class SensorModel:
         """(theta_motor, omega_motor, theta_load, omega_load) as the sensors report them; ``dt``
         (s) since the last sample, None at the first."""
         out = [theta_motor, omega_motor, theta_load, omega_load]
-        floor = math.floor if self.batch is None else np.floor
+        counted = self._counted
         for i, q in enumerate(self._q):
-            if q:
-                out[2 * i] = floor(out[2 * i] / q) * q
-        if self._q[0] or self._q[1]:
+            if counted[i]:
+                out[2 * i] = _quantised(out[2 * i], q)
+        if any(counted):
             prev = self._prev
             for i, q in enumerate(self._q):
-                if q:
-                    out[2 * i + 1] = (0.0 * out[2 * i] if prev is None or dt is None
-                                      else (out[2 * i] - prev[i]) / dt)
+                if counted[i]:
+                    speed = (0.0 * out[2 * i] if prev is None or dt is None
+                             else (out[2 * i] - prev[i]) / dt)
+                    # a batch's exact sensors keep the true speed
+                    out[2 * i + 1] = (np.where(q > 0.0, speed, out[2 * i + 1])
+                                      if isinstance(q, np.ndarray) else speed)
             self._prev = [out[0], out[2]]
-        if self.sensors.speed_noise:
+        if self._noisy:
             n_m, n_l = self._noise()
             out[1] = out[1] + n_m
             out[3] = out[3] + n_l
         return tuple(out)
+
+    def hold(self, mask: np.ndarray) -> None:
+        """A batch's columns ``mask`` restart from rest (see ThreeInertiaPlant.hold_columns)."""
+        if self._prev is not None:
+            self._prev = [np.where(mask, 0.0, v) for v in self._prev]

@@ -31,6 +31,7 @@ Key names (stable; the README documents them):
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -53,13 +54,18 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0
 
 
+@functools.lru_cache(maxsize=256)
+def _butter(order: int, edges: tuple[float, ...], btype: str) -> np.ndarray:
+    # designed once per band: a population computes the same filters thousands of times
+    return butter(order, edges if len(edges) > 1 else edges[0], btype=btype, output='sos')
+
+
 def highpass_rms(x: np.ndarray, period: float, edge: float) -> float:
     """RMS of ``x`` above ``edge`` rad/s (zero-phase 4th-order Butterworth)."""
     nyquist = math.pi / period
     if edge >= nyquist or len(x) < 30:
         return 0.0
-    sos = butter(4, edge / nyquist, btype='highpass', output='sos')
-    return _rms(sosfiltfilt(sos, x - x[0]))
+    return _rms(sosfiltfilt(_butter(4, (edge / nyquist,), 'highpass'), x - x[0]))
 
 
 def bandpass_rms(x: np.ndarray, period: float, low: float, high: float) -> float:
@@ -67,8 +73,7 @@ def bandpass_rms(x: np.ndarray, period: float, low: float, high: float) -> float
     nyquist = math.pi / period
     if high >= nyquist or len(x) < 30:
         return 0.0
-    sos = butter(2, [low / nyquist, high / nyquist], btype='bandpass', output='sos')
-    return _rms(sosfiltfilt(sos, x - x[0]))
+    return _rms(sosfiltfilt(_butter(2, (low / nyquist, high / nyquist), 'bandpass'), x - x[0]))
 
 
 def _settling(t: np.ndarray, y: np.ndarray, target: float, band: float) -> float | None:

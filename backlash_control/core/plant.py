@@ -227,6 +227,25 @@ class ThreeInertiaPlant:
         torque = max(abs(t) for t in self._torques(*x[:6])) if not self.rigid_gear else 0.0
         return speed > self.bounds.speed or torque > self.bounds.torque
 
+    def diverged_columns(self) -> np.ndarray:
+        """A batch's runs whose state is not finite or beyond the input bounds (bool, (n,))."""
+        x = self._x
+        speed = np.maximum(np.maximum(np.abs(x[1]), np.abs(x[3])), np.abs(x[5]))
+        torque = np.zeros(self.batch)
+        if not self.rigid_gear:
+            torque = np.maximum(*(np.abs(t) for t in self._torques(*x[:6])))
+        return (~np.isfinite(sum(x)) | (speed > self.bounds.speed)
+                | (torque > self.bounds.torque))
+
+    def hold_columns(self, mask: np.ndarray) -> None:
+        """Put a batch's runs ``mask`` at rest (a diverged run, so that the others go on)."""
+        self._x = [np.where(mask, 0.0, v) for v in self._x]
+        self.applied_torque = np.where(mask, 0.0, self.applied_torque)
+        self._measured = PlantState(*(np.where(mask, 0.0, getattr(self._measured, f))
+                                      for f in PlantState.__dataclass_fields__))
+        if self._sensor is not None:
+            self._sensor.hold(mask)
+
     def fastest_mode(self) -> float:
         """sqrt(Kg / Jm + Kg / Jg) (rad/s): the mode the integration step must resolve."""
         m = self.model

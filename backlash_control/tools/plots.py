@@ -296,3 +296,54 @@ def plot_whatif(curves: Mapping[str, tuple], path, title: str) -> Path:
     axs[-1, 0].set_xlabel('time from the first sample (s)')
     axs[0, 0].set_title(title, fontsize=9)
     return _save(fig, path)
+
+
+def plot_robust(table: dict, path, nominal_Kpf: float | None = None) -> Path:
+    """The population's fan chart: per Kpf, median, 95th percentile and worst bench of each side of
+    the trade-off and of the measured index, the robust and the nominal Kpf marked."""
+    x = np.array(table['values'], dtype=float)
+    keys = (('backlash_vib_speed', 'backlash vibration: wm above 600 rad/s (rad/s rms)'),
+            ('shaft_vib', 'shaft vibration: wl around wr (rad/s rms)'),
+            ('measured_index', 'measured index: backlash x shaft, relative to the nominal bench'))
+    fig, axs = plt.subplots(len(keys) + 1, 1, figsize=(9, 11), sharex=True,
+                            gridspec_kw={'height_ratios': [3] * len(keys) + [1]})
+
+    def arr(v):
+        return np.array([np.nan if e is None else e for e in v], dtype=float)
+
+    for ax, (key, label) in zip(axs, keys):
+        q = table[key]
+        med, p95, worst = arr(q['median']), arr(q['p95']), arr(q['worst'])
+        ax.fill_between(x, med, worst, color='tab:blue', alpha=0.15, label='median .. worst')
+        ax.fill_between(x, med, p95, color='tab:blue', alpha=0.35, label='median .. p95')
+        ax.plot(x, med, 'o-', color='tab:blue', ms=3, label='median')
+        if key == 'measured_index':
+            ax.plot(x, arr(table['nominal_measured_index']), 'k.--', lw=1, label='nominal bench')
+        ax.set_yscale('log')
+        ax.set_title(label, fontsize=9)
+        ax.grid(True, which='both', alpha=0.3)
+    for ax in axs:
+        if table.get('robust_Kpf') is not None:
+            ax.axvline(table['robust_Kpf'], color='tab:red', lw=1.5)
+        if nominal_Kpf is not None:
+            ax.axvline(nominal_Kpf, color='k', ls='--', lw=1)
+    axs[0].legend(fontsize=8)
+    if table.get('robust_Kpf') is not None:
+        axs[2].annotate(f'robust Kpf = {table["robust_Kpf"]:g} (best p95)',
+                        (table['robust_Kpf'], 0.9), xycoords=('data', 'axes fraction'),
+                        xytext=(5, 0), textcoords='offset points', color='tab:red')
+    if nominal_Kpf is not None:
+        axs[2].annotate(f'nominal Kpf* = {nominal_Kpf:.3f} (Z)', (nominal_Kpf, 0.05),
+                        xycoords=('data', 'axes fraction'), xytext=(5, 0),
+                        textcoords='offset points')
+    share = axs[-1]
+    share.plot(x, 100 * np.array(table['unstable_fraction']), 'o-', color='tab:red', ms=3,
+               label='unstable (diverged)')
+    share.plot(x, 100 * np.array(table['saturated_fraction']), 's-', color='tab:orange', ms=3,
+               label='saturated')
+    share.set_ylabel('% of benches')
+    share.set_xlabel('Kpf')
+    share.legend(fontsize=8)
+    share.grid(True, alpha=0.3)
+    fig.suptitle(f'{table["benches"]} benches: the measured trade-off over the population')
+    return _save(fig, path)

@@ -1,0 +1,184 @@
+"""The robust-Kpf study: a population of benches x a Kpf grid, in chunks, on Dask or in-process.
+
+The study folder holds everything: ``study.json`` (what was asked, the full parameter file among
+it, so that ``--resume`` rebuilds the same benches), ``chunks/`` (one JSON per finished chunk of
+benches, written whole or not at all), and at the end ``robust.json``, ``robust.png`` and
+``robust.yaml`` (the parameter file with the robust Kpf). A chunk is a task: the benches
+``[first, last)`` at every Kpf as one batch run (:func:`run_chunk`). Results do not depend on the
+number of workers or on the chunk size: bench i is drawn and seeded by its index alone.
+
+Dask: ``workers`` > 0 starts a ``distributed.LocalCluster`` on this machine (loopback only, no
+dashboard); ``scheduler`` (``tcp://HOST:PORT``) uses an existing cluster instead, whose workers must
+have this package installed; ``workers`` = 0 runs the chunks in this process.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from ..core.design import optimal_Kpf
+from ..core.robust import summarise
+from ..errors import ConfigError
+from ..params import COMPENSATOR, PLANT, TestbenchConfig
+from ..params.files import load_config, params_yaml, write_params_file
+from ..params.population import run_population
+from ..params.scenarios import case_config, get_case
+from ..params.spread import Spread, draw_benches
+
+STUDY_FILE = 'study.json'
+CHUNK_FOLDER = 'chunks'
+RESULT_FILE = 'robust.json'
+#: Benches per chunk unless told: large enough that numpy's per-call cost is spread thin
+#: (the batch holds chunk x Kpf grid columns), small enough to keep finished work on Ctrl-C.
+DEFAULT_CHUNK = 25
+
+
+@dataclass(frozen=True)
+class Study:
+    """What a study runs; written to ``study.json`` as it is."""
+
+    scenario: str
+    values: list[float]
+    samples: int
+    seed: int
+    chunk_size: int
+    spread: list[dict] = field(default_factory=list)
+    params_text: str = ''
+
+    def spreads(self) -> list[Spread]:
+        return [Spread(d['name'], d['kind'], tuple(d['values']), d['relative'])
+                for d in self.spread]
+
+    def config(self) -> TestbenchConfig:
+        return load_config(text=self.params_text)
+
+    def chunks(self) -> list[tuple[int, int]]:
+        return [(i, min(i + self.chunk_size, self.samples))
+                for i in range(0, self.samples, self.chunk_size)]
+
+    @classmethod
+    def make(cls, config: TestbenchConfig, scenario: str, values: Sequence[float],
+             spreads: Sequence[Spread], samples: int, seed: int, chunk_size: int) -> 'Study':
+        if chunk_size < 1:
+            raise ConfigError(f'--chunk-size must be at least 1, got {chunk_size}')
+        return cls(get_case(scenario).name, [float(v) for v in values], int(samples), int(seed),
+                   int(chunk_size), [asdict(s) for s in spreads], params_yaml(config))
+
+
+def run_chunk(config: TestbenchConfig, benches: Sequence[dict], values: Sequence[float]) \
+        -> list[list[dict | None]]:
+    """One task: ``benches`` (validated plant parameters) at every Kpf of ``values``."""
+    return run_population(config, benches, values)
+
+
+def _write_whole(path: Path, obj: Any) -> None:
+    tmp = path.with_name(path.name + '.part')
+    tmp.write_text(json.dumps(obj, allow_nan=False))
+    os.replace(tmp, path)          # a chunk file is whole or absent, never half written
+
+
+def chunk_path(folder: Path, first: int, last: int) -> Path:
+    return folder / CHUNK_FOLDER / f'{first:07d}-{last:07d}.json'
+
+
+def start(study: Study, folder: Path) -> None:
+    """A new study folder (refuses one that already holds a study: that is ``--resume``)."""
+    if (folder / STUDY_FILE).exists():
+        raise ConfigError(f'{folder} already holds a study: continue it with --resume {folder}, '
+                          'or give another --output')
+    (folder / CHUNK_FOLDER).mkdir(parents=True, exist_ok=True)
+    _write_whole(folder / STUDY_FILE, asdict(study))
+
+
+def load(folder: Path) -> Study:
+    """The study of a folder, for ``--resume``."""
+    try:
+        return Study(**json.loads((folder / STUDY_FILE).read_text()))
+    except FileNotFoundError:
+        raise ConfigError(f'--resume {folder}: no {STUDY_FILE} there (not a study folder)') \
+            from None
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f'--resume {folder}: {STUDY_FILE} is unreadable: {exc}') from None
+
+
+def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = None,
+        progress: Callable[[int, int], None] | None = None,
+        log: Callable[[str], None] = lambda m: None) -> dict:
+    """Run the chunks not yet in ``folder`` and summarise all of them; returns the report."""
+    config = case_config(study.scenario, study.config())
+    benches = draw_benches(config, study.spreads(), study.samples, study.seed)  # all checked now
+    todo = [c for c in study.chunks() if not chunk_path(folder, *c).exists()]
+    done = study.samples - sum(b - a for a, b in todo)
+    if done:
+        log(f'robust: {done} of {study.samples} benches already done in {folder}')
+    if progress is not None:
+        progress(done, study.samples)
+    nominal = run_chunk(config, [config.node(PLANT)], study.values)[0]
+
+    def finished(first: int, last: int, rows) -> None:
+        nonlocal done
+        _write_whole(chunk_path(folder, first, last), {'benches': [first, last], 'metrics': rows})
+        done += last - first
+        if progress is not None:
+            progress(done, study.samples)
+
+    if todo and (workers > 0 or scheduler):
+        _run_on_dask(config, benches, study.values, todo, workers, scheduler, finished, log)
+    else:
+        for first, last in todo:
+            finished(first, last, run_chunk(config, benches[first:last], study.values))
+    metrics: list = []
+    for first, last in study.chunks():
+        metrics.extend(json.loads(chunk_path(folder, first, last).read_text())['metrics'])
+    return report(study, config, benches, metrics, nominal, folder)
+
+
+def _run_on_dask(config, benches, values, todo, workers, scheduler, finished, log) -> None:
+    from distributed import Client, LocalCluster, as_completed
+    if scheduler:
+        cluster, client = None, Client(scheduler, timeout='20s')
+        log(f'robust: on the Dask cluster at {scheduler} '
+            f'({len(client.scheduler_info()["workers"])} workers)')
+    else:
+        # loopback only, no dashboard: nothing listens beyond this host
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               host='127.0.0.1', dashboard_address=None)
+        client = Client(cluster)
+        log(f'robust: a local Dask cluster of {workers} workers')
+    try:
+        cfg = client.scatter(config, broadcast=True)
+        futures = {client.submit(run_chunk, cfg, benches[a:b], values, pure=False): (a, b)
+                   for a, b in todo}
+        for future in as_completed(futures):
+            finished(*futures[future], future.result())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def report(study: Study, config: TestbenchConfig, benches: Sequence[dict], metrics, nominal,
+           folder: Path) -> dict:
+    """The summary, the population's parameters, the failures; written with its plot and the
+    robust parameter file."""
+    from .plots import plot_robust
+    table = summarise(study.values, metrics, nominal)
+    names = [s.name for s in study.spreads()] + ['sensor.noise_seed']
+    out = {'scenario': study.scenario, 'samples': [
+        {'bench': i, **{n: b[n] for n in dict.fromkeys(names)}} for i, b in enumerate(benches)],
+        'nominal_Kpf': optimal_Kpf(config.model).Kpf, **table,
+        'failed': [{'bench': i, 'Kpf': study.values[j], 'reason': 'diverged'}
+                   for i, row in enumerate(metrics) for j, m in enumerate(row) if m is None],
+        'study': {k: v for k, v in asdict(study).items() if k != 'params_text'}}
+    out['quantiles'] = {k: out.pop(k) for k in
+                        ('backlash_vib_speed', 'shaft_vib', 'overshoot_pct', 'measured_index')}
+    out['plot'] = str(plot_robust({**table, 'benches': len(benches)}, folder / 'robust.png',
+                                  out['nominal_Kpf']))
+    if out['robust_Kpf'] is not None:
+        robust = config.with_overrides({COMPENSATOR: {'Kpf': out['robust_Kpf']}})
+        out['params_file'] = str(write_params_file(robust, folder / 'robust.yaml'))
+    _write_whole(folder / RESULT_FILE, out)
+    return out
