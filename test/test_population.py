@@ -125,6 +125,15 @@ def fig16(config):
     return case_config('fig16', config)
 
 
+#: The studies' tests run a shorter fig16 (the reference step and the disturbance, 0.2 s).
+SHORT = {'scenario.duration': 0.2, 'scenario.disturbance_time': 0.1}
+
+
+@pytest.fixture(scope='module')
+def fig16_short(fig16):
+    return fig16.with_overrides({PLANT: SHORT})
+
+
 def test_a_bench_of_the_batch_equals_the_same_bench_alone(fig16):
     """All options on, three different benches at three Kpf each: metrics to 1e-9."""
     benches = [fig16.with_overrides({PLANT: {**REALISTIC, 'model.K_gear': kg,
@@ -189,8 +198,8 @@ def test_benches_are_latin_hypercube_seeded_and_validated(fig16):
 
 
 # ------------------------------------------------------------------ the study
-def _study(fig16, chunk, samples=6):
-    return robust.Study.make(fig16, 'fig16', [0.0, 0.5, 0.75, 1.0], parse_spread(SPREAD, 's'),
+def _study(config, chunk, samples=6):
+    return robust.Study.make(config, 'fig16', [0.0, 0.5, 0.75, 1.0], parse_spread(SPREAD, 's'),
                              samples, 5, chunk)
 
 
@@ -204,8 +213,8 @@ STUDY_KEYS = ('quantiles', 'samples', 'robust_Kpf', 'failed', 'unstable_fraction
 
 
 @pytest.fixture(scope='module')
-def serial(fig16, tmp_path_factory):
-    return _run(_study(fig16, 2), tmp_path_factory.mktemp('serial'))
+def serial(fig16_short, tmp_path_factory):
+    return _run(_study(fig16_short, 2), tmp_path_factory.mktemp('serial'))
 
 
 def test_a_study_reports_what_the_issue_asks(serial, tmp_path):
@@ -221,26 +230,27 @@ def test_a_study_reports_what_the_issue_asks(serial, tmp_path):
         serial['robust_Kpf']
 
 
-def test_two_local_dask_workers_and_another_chunking_equal_the_serial_study(serial, fig16,
+def test_two_local_dask_workers_and_another_chunking_equal_the_serial_study(serial, fig16_short,
                                                                             tmp_path):
-    on_dask = _run(_study(fig16, 2), tmp_path / 'dask', workers=2)
-    other_chunks = _run(_study(fig16, 4), tmp_path / 'chunks')
+    on_dask = _run(_study(fig16_short, 2), tmp_path / 'dask', workers=2)
+    other_chunks = _run(_study(fig16_short, 4), tmp_path / 'chunks')
     for key in STUDY_KEYS:
         assert on_dask[key] == serial[key], key
         assert other_chunks[key] == serial[key], key
 
 
-def test_the_study_runs_on_an_existing_cluster_through_its_scheduler(serial, fig16, tmp_path):
+def test_the_study_runs_on_an_existing_cluster_through_its_scheduler(serial, fig16_short,
+                                                                      tmp_path):
     from distributed import LocalCluster
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host='127.0.0.1',
                       dashboard_address=None) as cluster:
-        remote = _run(_study(fig16, 3), tmp_path / 'remote', scheduler=cluster.scheduler_address)
+        remote = _run(_study(fig16_short, 3), tmp_path / 'remote', scheduler=cluster.scheduler_address)
     for key in STUDY_KEYS:
         assert remote[key] == serial[key], key
 
 
-def test_resume_runs_only_the_missing_chunks(serial, fig16, tmp_path):
-    study = _study(fig16, 2)
+def test_resume_runs_only_the_missing_chunks(serial, fig16_short, tmp_path):
+    study = _study(fig16_short, 2)
     folder = tmp_path / 'resumed'
     _run(study, folder)
     chunks = sorted((folder / robust.CHUNK_FOLDER).glob('*.json'))
@@ -259,7 +269,8 @@ def test_ctrl_c_keeps_the_finished_chunks_and_resume_finishes(spawn, tmp_path):
     spread.write_text(json.dumps(SPREAD))
     out = tmp_path / 'study'
     args = [EXE, 'robust', '--spread', spread, '--samples', '6', '--values', '0,0.75',
-            '--chunk-size', '1', '--workers', '0', '--output', out]
+            '--chunk-size', '1', '--workers', '0', '--output', out,
+            *(a for k, v in SHORT.items() for a in ('--set', f'plant.{k}={v!r}'))]
     p = spawn.popen([str(a) for a in args])
     deadline = time.monotonic() + 120
     while not list((out / robust.CHUNK_FOLDER).glob('*.json')) and time.monotonic() < deadline:
