@@ -100,6 +100,12 @@ def test_reproduce_sensitivity_rows():
     # the mesh damping moves Kpf*: the paper's 0.74 depends on it (method.md §3)
     damped = [r for r in rows if 'damping' in r['variation']][0]
     assert damped['Kpf_opt'] > rows[0]['Kpf_opt'] + 0.05
+    # a typical industrial bench, each imperfection alone and together: run, and each row says
+    # which claims survive (the design's Kpf* is the nominal one: the bench is not the model)
+    real = {r['variation']: r for r in rows[-4:]}
+    assert list(real) == ['encoders 2^17 counts/rev', 'current loop 0.5 kHz',
+                          'Coulomb friction 2 % of the limit', 'industrial bench (all three)']
+    assert all('error' not in r and r['Kpf_opt'] == rows[0]['Kpf_opt'] for r in real.values())
 
 
 def test_the_output_says_which_gains_ran():

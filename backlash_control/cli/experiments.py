@@ -155,9 +155,9 @@ def cmd_reproduce(args) -> int:
     print(f'\n{report["reproduced"]} of {report["claims_total"]} claims reproduced')
     for row in report.get('sensitivity', []):
         if 'error' in row:
-            print(f'  {row["variation"]:<30} not run: {row["error"]}')
+            print(f'  {row["variation"]:<34} not run: {row["error"]}')
         else:
-            print(f'  {row["variation"]:<30} Kpf* {row["Kpf_opt"]:.3f}  {row["reproduced"]:>2} of '
+            print(f'  {row["variation"]:<34} Kpf* {row["Kpf_opt"]:.3f}  {row["reproduced"]:>2} of '
                   f'{row["total"]} reproduced; not: {", ".join(row["not_reproduced"]) or "-"}')
     return 0
 

@@ -218,6 +218,19 @@ def _everywhere(name: str, value) -> dict[str, dict[str, Any]]:
     return {n: {name: value} for n in (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)}
 
 
+#: A typical industrial bench: 17-bit encoders on motor and load (speed from count differences),
+#: a current loop of 0.5 kHz bandwidth, Coulomb friction of 2 % of the torque limit on each side.
+INDUSTRIAL_ENCODERS = {'sensor.encoder_counts_motor': 2 ** 17, 'sensor.encoder_counts_load': 2 ** 17}
+INDUSTRIAL_CURRENT_LOOP = {'current_loop_bandwidth': 2 * np.pi * 500.0}
+INDUSTRIAL_FRICTION = 0.02
+
+
+def _industrial_friction(config: TestbenchConfig) -> dict[str, float]:
+    limit = config.plant_model.torque_limit
+    return {'friction.coulomb_motor': INDUSTRIAL_FRICTION * limit,
+            'friction.coulomb_load': INDUSTRIAL_FRICTION * limit}
+
+
 #: What the sensitivity sweep varies: (label, overrides for a configuration).
 SENSITIVITY = (
     ('as configured', lambda c: {}),
@@ -228,6 +241,12 @@ SENSITIVITY = (
     ('Tc x 2', lambda c: _everywhere('control_period', c.control_period * 2)),
     ('Tc / 2', lambda c: _everywhere('control_period', c.control_period / 2)),
     ('mesh damping cg / 2', lambda c: _everywhere('model.c_gear', c.model.c_gear / 2)),
+    # A real bench (core/imperfections.py): each imperfection alone, then all of them together.
+    ('encoders 2^17 counts/rev', lambda c: {PLANT: INDUSTRIAL_ENCODERS}),
+    ('current loop 0.5 kHz', lambda c: {PLANT: INDUSTRIAL_CURRENT_LOOP}),
+    ('Coulomb friction 2 % of the limit', lambda c: {PLANT: _industrial_friction(c)}),
+    ('industrial bench (all three)', lambda c: {PLANT: {
+        **INDUSTRIAL_ENCODERS, **INDUSTRIAL_CURRENT_LOOP, **_industrial_friction(c)}}),
 )
 
 
