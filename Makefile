@@ -37,6 +37,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_core.py
 	$(PY) bench/bench_ros.py
 	$(PY) bench/bench_bridge.py
+	$(PY) bench/bench_population.py
 
 # A worn gear on the simulated bench (more backlash, a softer, less damped mesh), identified from
 # its own recorded experiments, and a Kpf sweep on the nominal bench.

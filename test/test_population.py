@@ -94,8 +94,8 @@ def test_stribeck_friction_breaks_away_above_coulomb():
     assert f.torque(50.0, 0.1) == pytest.approx(0.1, rel=1e-3)
     assert f.torque(-0.005, 0.1) == -f.torque(0.005, 0.1)          # odd, and inside the band
     assert f.torque(0.005, 0.1) == pytest.approx(0.5 * 0.1 * (1 + 1 / (1 + 0.01 ** 2)))
-    assert f.torque(np.array([-50.0, 0.0, 50.0]), 0.1) == pytest.approx([-0.1, 0.0, 0.1],
-                                                                         rel=1e-3)
+    assert [f.torque(w, 0.1) for w in (-50.0, 0.0, 50.0)] == pytest.approx([-0.1, 0.0, 0.1],
+                                                                          rel=1e-3)
 
 
 def test_current_loop_lags_the_command_by_its_time_constant(model):

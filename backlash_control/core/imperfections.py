@@ -9,7 +9,7 @@ Friction (motor and load, N*m), Coulomb with an optional Stribeck rise, regulari
 
 The Stribeck curve is the rational (Lorentzian) shape rather than exp(-(w/ws)^2): the same breakaway
 and decay, no transcendental function in the integrator's inner loop, so a batch of benches gives
-bit-identical results whatever its size. ``w0`` (``smoothing_speed``) replaces the sign function's
+the same results compiled or not. ``w0`` (``smoothing_speed``) replaces the sign function's
 jump by a steep slope Fs / w0, which the fixed-step RK4 must resolve: :func:`check_friction_step`
 refuses a band too steep for the step.
 
@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -48,8 +48,8 @@ class Friction:
     """Coulomb friction on the motor and the load (N*m), Stribeck ratio Fs/Fc (>= 1, 1: none),
     Stribeck speed ws (rad/s) and the regularisation band w0 (rad/s)."""
 
-    coulomb_motor: Any = 0.0
-    coulomb_load: Any = 0.0
+    coulomb_motor: float = 0.0
+    coulomb_load: float = 0.0
     stribeck_ratio: float = 1.0
     stribeck_speed: float = 0.1
     smoothing_speed: float = 0.01
@@ -63,26 +63,22 @@ class Friction:
 
     @property
     def active(self) -> bool:
-        return bool(np.any(np.asarray(self.coulomb_motor) > 0.0)
-                    or np.any(np.asarray(self.coulomb_load) > 0.0))
+        return self.coulomb_motor > 0.0 or self.coulomb_load > 0.0
 
     def torque(self, omega, coulomb):
         """Friction torque (N*m, opposing ``omega`` in rad/s) for one side's Coulomb level."""
         x = omega / self.smoothing_speed
         r = omega / self.stribeck_speed
         level = coulomb * (1.0 + (self.stribeck_ratio - 1.0) / (1.0 + r * r))
-        if isinstance(x, np.ndarray):
-            return level * np.clip(x, -1.0, 1.0)
         return level * (x if -1.0 < x < 1.0 else (1.0 if x > 0.0 else -1.0))
 
 
-def check_friction_step(friction: Friction, J_motor, J_load, step: float) -> None:
+def check_friction_step(friction: Friction, J_motor: float, J_load: float, step: float) -> None:
     """Refuse a friction band too steep for RK4 steps of ``step`` s (it would oscillate or blow up
     at rest, an artefact of the integration, not friction)."""
     for side, coulomb, J in (('motor', friction.coulomb_motor, J_motor),
                              ('load', friction.coulomb_load, J_load)):
-        slope = np.max(np.asarray(coulomb) * friction.stribeck_ratio / friction.smoothing_speed
-                       / np.asarray(J))
+        slope = coulomb * friction.stribeck_ratio / friction.smoothing_speed / J
         if slope * step > RK4_STEP_LIMIT:
             raise ConfigError(
                 f'plant friction.smoothing_speed = {friction.smoothing_speed:g} rad/s is too steep '
@@ -99,7 +95,7 @@ class Sensors:
     encoder_counts_motor: int = 0
     encoder_counts_load: int = 0
     speed_noise: float = 0.0
-    noise_seed: Any = 0
+    noise_seed: int = 0
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any]) -> 'Sensors':
@@ -109,84 +105,45 @@ class Sensors:
 
     @property
     def ideal(self) -> bool:
-        return not any(np.any(np.asarray(v)) for v in (
-            self.encoder_counts_motor, self.encoder_counts_load, self.speed_noise))
-
-
-def _quantum(counts) -> Any:
-    """Angle per count (rad), 0 for an exact sensor; per column for a batch's array of counts."""
-    if isinstance(counts, np.ndarray):
-        return np.where(counts > 0, 2.0 * math.pi / np.where(counts > 0, counts, 1), 0.0)
-    return 2.0 * math.pi / counts if counts else 0.0
-
-
-def _quantised(theta, q):
-    if isinstance(q, np.ndarray):
-        step = np.where(q > 0.0, q, 1.0)
-        return np.where(q > 0.0, np.floor(theta / step) * step, theta)
-    if isinstance(theta, np.ndarray):
-        return np.floor(theta / q) * q
-    return math.floor(theta / q) * q
+        return not (self.encoder_counts_motor or self.encoder_counts_load or self.speed_noise)
 
 
 class SensorModel:
-    """The measurement of one bench (``batch`` None) or of a batch of them: call :meth:`measure`
-    once per sample, in order; ``seeds`` gives each column of a batch its own noise seed."""
+    """The measurement of one bench: call :meth:`measure` once per sample, in order (a batch of
+    benches measures in :mod:`~backlash_control.core.batch`, the same arithmetic)."""
 
-    def __init__(self, sensors: Sensors, batch: int | None = None,
-                 seeds: Sequence[int] | None = None):
+    def __init__(self, sensors: Sensors):
         self.sensors = sensors
-        self.batch = batch
-        self._q = (_quantum(sensors.encoder_counts_motor), _quantum(sensors.encoder_counts_load))
-        self._counted = [bool(np.any(q)) for q in self._q]
-        self._prev: list[Any] | None = None
-        self._noisy = bool(np.any(np.asarray(sensors.speed_noise)))
-        if self._noisy:
-            if batch is None:
-                self._rngs = [np.random.default_rng(int(sensors.noise_seed))]
-            else:
-                seeds = [sensors.noise_seed] * batch if seeds is None else list(seeds)
-                if len(seeds) != batch:
-                    raise ConfigError(f'sensor noise: {len(seeds)} seeds for a batch of {batch}')
-                self._rngs = [np.random.default_rng(int(s)) for s in seeds]
-            self._block = None
+        self._q = tuple(2.0 * math.pi / n if n else 0.0
+                        for n in (sensors.encoder_counts_motor, sensors.encoder_counts_load))
+        self._prev: tuple[float, float] | None = None
+        if sensors.speed_noise:
+            self._rng = np.random.default_rng(int(sensors.noise_seed))
+            self._block = np.zeros((0, 2))
             self._row = NOISE_BLOCK
 
-    def _noise(self):
+    def _noise(self) -> tuple[float, float]:
         if self._row == NOISE_BLOCK:
-            draws = [r.standard_normal((NOISE_BLOCK, 2)) for r in self._rngs]
-            # (block, 2) for one bench; (block, 2, batch) for a batch
-            self._block = draws[0] if self.batch is None else np.stack(draws, axis=-1)
+            self._block = self._rng.standard_normal((NOISE_BLOCK, 2))
             self._row = 0
         row = self._block[self._row]
         self._row += 1
         return row[0] * self.sensors.speed_noise, row[1] * self.sensors.speed_noise
 
-    def measure(self, theta_motor, omega_motor, theta_load, omega_load, dt: float | None):
+    def measure(self, theta_motor: float, omega_motor: float, theta_load: float,
+                omega_load: float, dt: float | None) -> tuple[float, float, float, float]:
         """(theta_motor, omega_motor, theta_load, omega_load) as the sensors report them; ``dt``
         (s) since the last sample, None at the first."""
         out = [theta_motor, omega_motor, theta_load, omega_load]
-        counted = self._counted
         for i, q in enumerate(self._q):
-            if counted[i]:
-                out[2 * i] = _quantised(out[2 * i], q)
-        if any(counted):
-            prev = self._prev
-            for i, q in enumerate(self._q):
-                if counted[i]:
-                    speed = (0.0 * out[2 * i] if prev is None or dt is None
-                             else (out[2 * i] - prev[i]) / dt)
-                    # a batch's exact sensors keep the true speed
-                    out[2 * i + 1] = (np.where(q > 0.0, speed, out[2 * i + 1])
-                                      if isinstance(q, np.ndarray) else speed)
-            self._prev = [out[0], out[2]]
-        if self._noisy:
+            if q:
+                out[2 * i] = math.floor(out[2 * i] / q) * q
+                prev = self._prev
+                out[2 * i + 1] = (0.0 * out[2 * i] if prev is None or dt is None
+                                  else (out[2 * i] - prev[i]) / dt)
+        self._prev = (out[0], out[2])
+        if self.sensors.speed_noise:
             n_m, n_l = self._noise()
             out[1] = out[1] + n_m
             out[3] = out[3] + n_l
-        return tuple(out)
-
-    def hold(self, mask: np.ndarray) -> None:
-        """A batch's columns ``mask`` restart from rest (see ThreeInertiaPlant.hold_columns)."""
-        if self._prev is not None:
-            self._prev = [np.where(mask, 0.0, v) for v in self._prev]
+        return out[0], out[1], out[2], out[3]

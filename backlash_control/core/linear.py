@@ -9,10 +9,35 @@ other and this model against the nonlinear simulation).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any, Mapping
+
 import numpy as np
 from scipy.signal import cont2discrete
 
 from .model import PlantModel
+
+
+@dataclass(frozen=True)
+class MeasurementChain:
+    """What lies between the model and the recorded signals of a bench
+    (:mod:`~backlash_control.core.imperfections`): the current loop's bandwidth (rad/s, 0: none)
+    between the recorded torque command and the motor's torque, and whether the motor and the load
+    speed are count differences of an encoder over one period (True) or speeds (False)."""
+
+    current_loop_bandwidth: float = 0.0
+    motor_differenced: bool = False
+    load_differenced: bool = False
+
+    @classmethod
+    def from_params(cls, p: Mapping[str, Any]) -> 'MeasurementChain':
+        """From a run's ``plant`` parameters (an older bag without them: the ideal chain)."""
+        return cls(float(p.get('current_loop_bandwidth', 0.0)),
+                   bool(p.get('sensor.encoder_counts_motor', 0)),
+                   bool(p.get('sensor.encoder_counts_load', 0)))
+
+
+IDEAL_CHAIN = MeasurementChain()
 
 
 def contact_state_space(m: PlantModel, rigid: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -40,21 +65,38 @@ def contact_state_space(m: PlantModel, rigid: bool = False) -> tuple[np.ndarray,
     return A, B, C
 
 
-def model_response(model: PlantModel, frequency_hz, period: float,
-                   rigid: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def model_response(model: PlantModel, frequency_hz, period: float, rigid: bool = False,
+                   chain: MeasurementChain = IDEAL_CHAIN) -> tuple[np.ndarray, np.ndarray]:
     """(wm/Tm, wl/Tm) of the linear bench sampled with a zero-order hold of ``period`` s.
 
     Exact for a torque held over each period and speeds sampled at its start, as the drive and
-    the recorded run do.
+    the recorded run do; with a ``chain``, exact for what such a bench records: the current loop
+    as a first-order lag inside the hold, and an encoder's speed as (theta[k] - theta[k-1]) / Tc.
     """
     A, B, C = contact_state_space(model, rigid)
+    n = A.shape[0]
+    # the motor's and the load's angle (integrators of the speeds) for the differenced outputs
+    A = np.block([[A, np.zeros((n, 2))], [C, np.zeros((2, 2))]])
+    B = np.vstack([B, np.zeros((2, 1))])
+    C = np.hstack([C, np.zeros((2, 2))])
+    angles = np.hstack([np.zeros((2, n)), np.eye(2)])
+    if chain.current_loop_bandwidth > 0.0:
+        wc = chain.current_loop_bandwidth
+        A = np.block([[A, B], [np.zeros((1, A.shape[1])), -wc * np.ones((1, 1))]])
+        B = np.vstack([np.zeros_like(B), [[wc]]])
+        C = np.hstack([C, np.zeros((2, 1))])
+        angles = np.hstack([angles, np.zeros((2, 1))])
     n = A.shape[0]
     Ad, Bd, *_ = cont2discrete((A, B, C, np.zeros((2, 1))), period, method='zoh')
     z = np.exp(2j * np.pi * np.asarray(frequency_hz, dtype=float) * period)
     X = np.linalg.solve(z[:, None, None] * np.eye(n)[None] - Ad[None],
-                        np.broadcast_to(Bd, (len(z), n, 1)))
-    H = np.einsum('oi,fi->fo', C, X[:, :, 0])
-    return H[:, 0], H[:, 1]
+                        np.broadcast_to(Bd, (len(z), n, 1)))[:, :, 0]
+    H = np.einsum('oi,fi->fo', C, X)
+    theta = np.einsum('oi,fi->fo', angles, X)
+    difference = (1.0 - 1.0 / z) / period
+    motor = theta[:, 0] * difference if chain.motor_differenced else H[:, 0]
+    load = theta[:, 1] * difference if chain.load_differenced else H[:, 1]
+    return motor, load
 
 
 def admittance(model: PlantModel, omega, rigid: bool = False) -> np.ndarray:

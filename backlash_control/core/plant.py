@@ -13,8 +13,8 @@ inertia J1 = Jm + Jg. Both integrate with fixed-step RK4 and ``substeps`` subste
 the motor torque held over the period (zero-order hold), saturated at ``torque_limit``.
 
 The same arithmetic serves one run (Python floats, the fast path for a control loop) and a batch of
-runs (numpy arrays of shape ``(n,)``, for sweeps and populations of benches; the model's values may
-then be arrays too, one bench per column): only the mesh's dead zone needs two spellings.
+runs (numpy arrays of shape ``(n,)``): only the mesh's dead zone needs two spellings. Populations of
+benches run compiled, in :mod:`~backlash_control.core.batch`.
 
 A real bench's imperfections (:mod:`~backlash_control.core.imperfections`: Coulomb/Stribeck
 friction, a current-loop lag, encoders and noise) are options, off by default; with any of them on
@@ -90,23 +90,24 @@ class ThreeInertiaPlant:
     current_loop_bandwidth : float
         Bandwidth (rad/s) of the first-order lag from the command to the motor's torque; 0: none.
     sensors : Sensors or None
-        Encoders and speed noise of :meth:`measurement`; None: exact.
-    sensor_seeds : sequence of int or None
-        A batch's noise seed per column (default: ``sensors.noise_seed`` for all).
+        Encoders and speed noise of :meth:`measurement`; None: exact (one run only: a batch of
+        realistic benches runs in :mod:`~backlash_control.core.batch`).
     """
 
     def __init__(self, model: PlantModel, substeps: int = 10, rigid_gear: bool = False,
                  batch: int | None = None, bounds: InputBounds = InputBounds(),
-                 friction: Friction | None = None, current_loop_bandwidth: Any = 0.0,
-                 sensors: Sensors | None = None, sensor_seeds=None):
+                 friction: Friction | None = None, current_loop_bandwidth: float = 0.0,
+                 sensors: Sensors | None = None):
         if substeps < 1:
             raise ConfigError(f'substeps must be >= 1, got {substeps}')
         self.model = model
         self.friction = friction if friction is not None and friction.active else None
-        self.current_loop_bandwidth = current_loop_bandwidth
-        self._lag = bool(np.any(np.asarray(current_loop_bandwidth) > 0.0))
+        self.current_loop_bandwidth = float(current_loop_bandwidth)
+        self._lag = self.current_loop_bandwidth > 0.0
         self.sensors = sensors if sensors is not None and not sensors.ideal else None
-        self._sensor_seeds = sensor_seeds
+        if batch is not None and self.sensors is not None:
+            raise ConfigError('a batch plant has exact sensors (populations of realistic benches '
+                              'run in core/batch.py)')
         #: beyond these speeds or internal torques the simulation has diverged (no bench does
         #: that), and :meth:`advance` says so before any block is handed such a sample
         self.bounds = bounds
@@ -126,8 +127,7 @@ class ThreeInertiaPlant:
         self._x = [zero] * (7 if self._lag else 6)
         self.time = 0.0
         self.applied_torque = zero    # Tm held over the last period, after saturation
-        self._sensor = (None if self.sensors is None
-                        else SensorModel(self.sensors, self.batch, self._sensor_seeds))
+        self._sensor = None if self.sensors is None else SensorModel(self.sensors)
         self._measure(None)
 
     def _measure(self, dt: float | None) -> None:
@@ -226,25 +226,6 @@ class ThreeInertiaPlant:
         speed = max(abs(x[1]), abs(x[3]), abs(x[5]))
         torque = max(abs(t) for t in self._torques(*x[:6])) if not self.rigid_gear else 0.0
         return speed > self.bounds.speed or torque > self.bounds.torque
-
-    def diverged_columns(self) -> np.ndarray:
-        """A batch's runs whose state is not finite or beyond the input bounds (bool, (n,))."""
-        x = self._x
-        speed = np.maximum(np.maximum(np.abs(x[1]), np.abs(x[3])), np.abs(x[5]))
-        torque = np.zeros(self.batch)
-        if not self.rigid_gear:
-            torque = np.maximum(*(np.abs(t) for t in self._torques(*x[:6])))
-        return (~np.isfinite(sum(x)) | (speed > self.bounds.speed)
-                | (torque > self.bounds.torque))
-
-    def hold_columns(self, mask: np.ndarray) -> None:
-        """Put a batch's runs ``mask`` at rest (a diverged run, so that the others go on)."""
-        self._x = [np.where(mask, 0.0, v) for v in self._x]
-        self.applied_torque = np.where(mask, 0.0, self.applied_torque)
-        self._measured = PlantState(*(np.where(mask, 0.0, getattr(self._measured, f))
-                                      for f in PlantState.__dataclass_fields__))
-        if self._sensor is not None:
-            self._sensor.hold(mask)
 
     def fastest_mode(self) -> float:
         """sqrt(Kg / Jm + Kg / Jg) (rad/s): the mode the integration step must resolve."""

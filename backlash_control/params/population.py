@@ -9,11 +9,9 @@ run_metrics` give for that bench alone.
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
-import numpy as np
-
-from ..core.batch import BatchController, run_batch
+from ..core.batch import BatchController, BenchColumn, run_batch
 from ..core.compensator import ideal_gear_torque_ratio
 from ..core.design import speed_controller_design
 from ..core.imperfections import Friction, Sensors
@@ -21,7 +19,6 @@ from ..core.inputs import InputBounds
 from ..core.loop import ScenarioSignals
 from ..core.metrics import run_metrics
 from ..core.model import PlantModel
-from ..core.plant import ThreeInertiaPlant
 from ..errors import ConfigError
 from .config import TestbenchConfig
 from .specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, is_lockstep
@@ -35,35 +32,20 @@ def varies(name: str) -> bool:
     return any(name == v or (v.endswith('.') and name.startswith(v)) for v in VARIABLE)
 
 
-def _column(benches: Sequence[Mapping[str, Any]], key: str, repeat: int):
-    values = [b[key] for b in benches]
-    if all(v == values[0] for v in values):
-        return values[0]                # one value: the scalar (cheaper, and exact)
-    return np.repeat(np.asarray(values, dtype=float if isinstance(values[0], float) else None),
-                     repeat)
+def bench_column(bench: Mapping[str, Any]) -> BenchColumn:
+    """One bench's validated ``plant`` parameters as a column of the batch."""
+    return BenchColumn(PlantModel.from_params(bench), Friction.from_params(bench),
+                       bench['current_loop_bandwidth'], Sensors.from_params(bench))
 
 
-def batch_plant(benches: Sequence[Mapping[str, Any]], repeat: int) -> ThreeInertiaPlant:
-    """One batch plant of ``len(benches) * repeat`` columns, bench i in columns i*repeat ..."""
+def check_population(benches: Sequence[Mapping[str, Any]]) -> None:
+    """Benches of one population differ only where :data:`VARIABLE` allows."""
     first = benches[0]
     for i, b in enumerate(benches):
         for key, value in b.items():
             if not varies(key) and value != first[key]:
                 raise ConfigError(f'bench {i}: plant.{key} = {value!r} differs from bench 0 '
                                   f'({first[key]!r}); only {", ".join(VARIABLE)} may vary')
-    col = {key: _column(benches, key, repeat) for key in first if varies(key)}
-    model = PlantModel(**{k[len('model.'):]: v for k, v in col.items() if k.startswith('model.')})
-    friction = Friction(col['friction.coulomb_motor'], col['friction.coulomb_load'],
-                        col['friction.stribeck_ratio'], col['friction.stribeck_speed'],
-                        col['friction.smoothing_speed'])
-    sensors = Sensors(col['sensor.encoder_counts_motor'], col['sensor.encoder_counts_load'],
-                      col['sensor.speed_noise'], 0)
-    seeds = np.repeat([b['sensor.noise_seed'] for b in benches], repeat)
-    return ThreeInertiaPlant(model, substeps=first['substeps'], rigid_gear=first['rigid_gear'],
-                             batch=len(benches) * repeat, bounds=InputBounds.from_params(first),
-                             friction=friction,
-                             current_loop_bandwidth=col['current_loop_bandwidth'],
-                             sensors=sensors, sensor_seeds=seeds)
 
 
 def batch_controller(config: TestbenchConfig) -> BatchController:
@@ -76,8 +58,7 @@ def batch_controller(config: TestbenchConfig) -> BatchController:
 
 
 def run_population(config: TestbenchConfig, benches: Sequence[Mapping[str, Any]],
-                   Kpf_values: Sequence[float],
-                   progress: Callable[[int, int], None] | None = None) -> list[list[dict | None]]:
+                   Kpf_values: Sequence[float]) -> list[list[dict | None]]:
     """``metrics[i][j]``: bench i at Kpf_values[j] (None where that run diverged).
 
     ``config`` gives the scenario and the controller; its plant section is replaced by each bench.
@@ -85,11 +66,14 @@ def run_population(config: TestbenchConfig, benches: Sequence[Mapping[str, Any]]
     plant_p = config.node(PLANT)
     if not is_lockstep(plant_p):
         raise ConfigError('a population runs offline: the plant backend must be sim')
+    check_population(benches)
     m = len(Kpf_values)
-    plant = batch_plant(benches, m)
-    Kpf = np.tile(np.asarray(Kpf_values, dtype=float), len(benches))
-    run = run_batch(plant, batch_controller(config), Kpf, ScenarioSignals.from_params(plant_p),
-                    plant_p['command_delay_periods'], progress)
+    columns = [bench_column(b) for b in benches for _ in range(m)]
+    Kpf = [float(k) for _ in benches for k in Kpf_values]
+    first = benches[0]
+    run = run_batch(columns, batch_controller(config), Kpf, ScenarioSignals.from_params(plant_p),
+                    plant_p['command_delay_periods'], first['substeps'], first['rigid_gear'],
+                    InputBounds.from_params(first))
     out: list[list[dict | None]] = []
     for i, bench in enumerate(benches):
         out.append([None if run.diverged_at[i * m + j] >= 0

@@ -155,7 +155,7 @@ def plot_identification(result, path) -> Path:
     if fit is not None:
         for r in fit.responses:
             f = r.frequency_hz
-            gm, gl = model_response(fit.model, f, r.period, fit.rigid)
+            gm, gl = model_response(fit.model, f, r.period, fit.rigid, r.chain)
             used_load = np.abs(r.load) > LOAD_RANGE * np.max(np.abs(r.load))
             for col, (meas, model, what, used) in enumerate((
                     (r.motor, gm, 'wm/Tm', np.ones(len(f), bool)),

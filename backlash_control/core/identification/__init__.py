@@ -32,6 +32,7 @@ import numpy as np
 
 from ...errors import IdentificationError
 from ..excitation import Excitation
+from ..linear import MeasurementChain
 from ..loop import Trajectory
 from ..model import PlantModel
 from .backlash import BacklashEstimate, estimate_backlash
@@ -109,7 +110,8 @@ def identify(experiments: Sequence[Experiment], prior: PlantModel) -> Identifica
         kind = e.excitation.kind
         if kind in ('chirp', 'prbs'):
             try:
-                responses.append(measured_response(e.trajectory, e.excitation, e.source))
+                responses.append(measured_response(e.trajectory, e.excitation, e.source,
+                                                   MeasurementChain.from_params(e.plant_params)))
             except IdentificationError as exc:
                 notes.append(str(exc))
                 continue

@@ -9,7 +9,7 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..linear import mode_frequencies, model_response
+from ..linear import IDEAL_CHAIN, MeasurementChain, mode_frequencies, model_response
 from ..model import PlantModel
 from .estimates import LOAD_RANGE, MAX_RELATIVE_STD, QUANTITIES, Estimate, undetermined
 from .response import FrequencyResponse
@@ -117,14 +117,18 @@ def _solve(fun, x0: np.ndarray, **options) -> np.ndarray:
         r0 = fun(x0)
         if not np.all(np.isfinite(r0)):
             return x0
-        sol = least_squares(fun, x0, **options)
+        try:
+            sol = least_squares(fun, x0, **options)
+        except (ValueError, np.linalg.LinAlgError):   # a trial point far out: non-finite
+            return x0
     if np.all(np.isfinite(sol.fun)) and np.sum(sol.fun ** 2) < np.sum(r0 ** 2):
         return sol.x
     return x0
 
 
 def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.ndarray,
-                   Hm: np.ndarray, Hl: np.ndarray, period: float, fixed: Sequence[str] = ()):
+                   Hm: np.ndarray, Hl: np.ndarray, period: float, fixed: Sequence[str] = (),
+                   chain: MeasurementChain = IDEAL_CHAIN):
     """Fit ``names`` (less ``fixed``) of ``start`` to the responses.
 
     Returns (values, std, covariance, rms log error) of all ``names``; the uncertainties mean
@@ -145,7 +149,7 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
         return np.where(linear, scale * p, scale * np.exp(np.where(linear, 0.0, p)))
 
     def residuals(p, phase=True):
-        gm, gl = model_response(_model_from(names, values_of(p), start), f, period, rigid)
+        gm, gl = model_response(_model_from(names, values_of(p), start), f, period, rigid, chain)
         # The log of the ratio: log-magnitude error and phase error wrapped to (-pi, pi].
         em = np.log(gm / Hm) * weight
         el = (np.log(gl / Hl) * weight)[load_ok]
@@ -212,9 +216,10 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
     return values, std, cov, float(math.sqrt(np.mean(fun ** 2)))
 
 
-def _rms_log_error(model: PlantModel, rigid: bool, f, Hm, Hl, period: float) -> float:
+def _rms_log_error(model: PlantModel, rigid: bool, f, Hm, Hl, period: float,
+                   chain: MeasurementChain = IDEAL_CHAIN) -> float:
     """rms of the log error of a model on the motor response (for choosing between models)."""
-    gm, _ = model_response(model, f, period, rigid)
+    gm, _ = model_response(model, f, period, rigid, chain)
     return float(np.sqrt(np.mean(np.abs(np.log(gm / Hm)) ** 2)))
 
 
@@ -232,7 +237,7 @@ def fit_response(responses: Sequence[FrequencyResponse], prior: PlantModel,
     main = max(responses, key=lambda r: len(r.frequency_hz))
     features = _features(main)
     start = _start(features, prior)
-    period = main.period
+    period, chain = main.period, main.chain
     f = np.concatenate([r.frequency_hz for r in responses])
     Hm = np.concatenate([r.motor for r in responses])
     Hl = np.concatenate([r.load for r in responses])
@@ -242,7 +247,8 @@ def fit_response(responses: Sequence[FrequencyResponse], prior: PlantModel,
     low = f < 0.5 * features['omega_ga'] / (2 * math.pi) if 'omega_ga' in features else f > 0
     if np.count_nonzero(low) < 16:
         low = f > 0
-    values, std, cov, rms = _least_squares(_RIGID, start, True, f[low], Hm[low], Hl[low], period)
+    values, std, cov, rms = _least_squares(_RIGID, start, True, f[low], Hm[low], Hl[low], period,
+                                           chain=chain)
     best = ResponseFit(_model_from(_RIGID, values, start), True, _RIGID, values, std, cov,
                        responses, rms, features)
     if rigid is True:
@@ -258,10 +264,10 @@ def fit_response(responses: Sequence[FrequencyResponse], prior: PlantModel,
                              c_gear=prior.c_gear), prior)
     # The mesh part with the shaft part held, then everything together.
     values, *_ = _least_squares(_FULL, start3, False, f, Hm, Hl, period,
-                                fixed=('J_load', 'K_shaft', 'c_shaft', 'B_load'))
+                                fixed=('J_load', 'K_shaft', 'c_shaft', 'B_load'), chain=chain)
     start3 = _model_from(_FULL, values, start3)
-    values, std, cov, rms = _least_squares(_FULL, start3, False, f, Hm, Hl, period)
-    if rigid is False or rms < 0.7 * _rms_log_error(two, True, f, Hm, Hl, period):
+    values, std, cov, rms = _least_squares(_FULL, start3, False, f, Hm, Hl, period, chain=chain)
+    if rigid is False or rms < 0.7 * _rms_log_error(two, True, f, Hm, Hl, period, chain):
         best = ResponseFit(_model_from(_FULL, values, start3), False, _FULL, values, std, cov,
                            responses, rms, features)
     return best

@@ -8,6 +8,7 @@ import numpy as np
 
 from ...errors import IdentificationError
 from ..excitation import Excitation
+from ..linear import IDEAL_CHAIN, MeasurementChain
 from ..loop import Trajectory
 from .estimates import MIN_INPUT_FRACTION
 
@@ -21,6 +22,8 @@ class FrequencyResponse:
     load: np.ndarray
     period: float
     source: str = ''
+    #: what lies between the bench's model and these signals (the run's sensors, current loop)
+    chain: MeasurementChain = IDEAL_CHAIN
 
     @property
     def band_hz(self) -> tuple[float, float]:
@@ -79,7 +82,8 @@ def _window(traj: Trajectory, excitation: Excitation, source: str) -> tuple[int,
     return first, last
 
 
-def measured_response(traj: Trajectory, excitation: Excitation, source: str = '') -> FrequencyResponse:
+def measured_response(traj: Trajectory, excitation: Excitation, source: str = '',
+                      chain: MeasurementChain = IDEAL_CHAIN) -> FrequencyResponse:
     """wm/Tm and wl/Tm from a chirp or PRBS run, over the excited band.
 
     Raises :class:`IdentificationError` naming ``source`` when the run has no usable excitation.
@@ -91,7 +95,7 @@ def measured_response(traj: Trajectory, excitation: Excitation, source: str = ''
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(ym)) and np.all(np.isfinite(yl))):
         raise IdentificationError(f'{source}: non-finite samples in the excitation window')
     f, (motor, load) = _excited_ratios(excitation, first, u, (ym, yl), source)
-    return FrequencyResponse(f, motor, load, excitation.period, source)
+    return FrequencyResponse(f, motor, load, excitation.period, source, chain)
 
 
 def contact_loss(traj: Trajectory, excitation: Excitation) -> float | None:
