@@ -30,6 +30,8 @@
   <exec_depend>python3-can</exec_depend>
   <exec_depend>canopen-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- the compiled batch path of robust studies (core/batch.py) -->
+  <exec_depend>python3-numba</exec_depend>
   <!-- The mcap library (bag repair) has no key of its own; mcap-ros2-support depends on it. -->
   <exec_depend>mcap-ros2-support</exec_depend>
   <!-- launch/testbench.launch.py, and the ros2 launch command that runs it -->
@@ -38,6 +40,8 @@
   <exec_depend>ros2launch</exec_depend>
   <!-- The live view (the foxglove option of run) needs foxglove-sdk, which has no rosdep key for Jazzy:
        pip install foxglove-sdk (README, "On a ROS 2 install"); without it only that option fails. -->
+  <!-- Dask (robust studies on a local or remote cluster) has no rosdep key either: pip install
+       "dask[distributed]"; without it only robust with workers (not workers 0) fails. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python-control-pip</test_depend>

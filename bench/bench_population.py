@@ -23,6 +23,7 @@ from backlash_control.params.population import batch_controller, bench_column
 from backlash_control.params.scenarios import case_config
 from backlash_control.params.spread import draw_benches, read_spread
 from backlash_control.params.wiring import simulate
+from backlash_control.core.robust import DEFAULT_CHUNK
 from backlash_control.tools import robust
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -87,7 +88,7 @@ def main():
           f'1 worker {t1:.1f} s, 2 workers {t2:.1f} s: {t1 / t2:.2f}x (aim: 1.7x)')
     if quick:
         return
-    t = study_time(cc, spreads, 1000, 2, robust.DEFAULT_CHUNK)
+    t = study_time(cc, spreads, 1000, 2, DEFAULT_CHUNK)
     runs = 1000 * 21
     print(f'study of 1,000 benches x 21 Kpf on 2 local workers: {t:.0f} s '
           f'({runs / t:.0f} runs/s)')

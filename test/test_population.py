@@ -135,11 +135,13 @@ def fig16_short(fig16):
 
 
 def test_a_bench_of_the_batch_equals_the_same_bench_alone(fig16):
-    """All options on, three different benches at three Kpf each: metrics to 1e-9."""
+    """All options on, three different benches at three Kpf each, and an ideal one among them:
+    metrics to 1e-9."""
     benches = [fig16.with_overrides({PLANT: {**REALISTIC, 'model.K_gear': kg,
                                              'model.J_load': jl, 'sensor.noise_seed': seed}})
                for kg, jl, seed in ((2000.0, 2.921e-3, 1), (1500.0, 3.3e-3, 2),
                                     (1800.0, 2.5e-3, 3))]
+    benches.append(fig16.with_overrides({PLANT: {'model.K_gear': 1700.0}}))   # ideal, same batch
     grid = [0.0, 0.5, 0.8]
     batch = run_population(fig16, [b.node(PLANT) for b in benches], grid)
     for i, bench in enumerate(benches):
@@ -268,9 +270,10 @@ def test_ctrl_c_keeps_the_finished_chunks_and_resume_finishes(spawn, tmp_path):
     spread = tmp_path / 'spread.yaml'
     spread.write_text(json.dumps(SPREAD))
     out = tmp_path / 'study'
-    args = [EXE, 'robust', '--spread', spread, '--samples', '6', '--values', '0,0.75',
-            '--chunk-size', '1', '--workers', '0', '--output', out,
-            *(a for k, v in SHORT.items() for a in ('--set', f'plant.{k}={v!r}'))]
+    # enough one-bench chunks (a few ms each) that the interrupt comes in the middle
+    samples = 2000
+    args = [EXE, 'robust', '--spread', spread, '--samples', str(samples), '--values', '0,0.75',
+            '--chunk-size', '1', '--workers', '0', '--output', out]
     p = spawn.popen([str(a) for a in args])
     deadline = time.monotonic() + 120
     while not list((out / robust.CHUNK_FOLDER).glob('*.json')) and time.monotonic() < deadline:
@@ -279,12 +282,12 @@ def test_ctrl_c_keeps_the_finished_chunks_and_resume_finishes(spawn, tmp_path):
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err[-2000:]
     kept = list((out / robust.CHUNK_FOLDER).glob('*.json'))
-    assert 1 <= len(kept) < 6 and not list(out.glob('**/*.part'))
+    assert 1 <= len(kept) < samples and not list(out.glob('**/*.part'))
     assert f'--resume {out}' in err
     res = spawn.run([EXE, 'robust', '--resume', str(out), '--workers', '0', '--json'])
     assert res.returncode == 0, res.stderr[-2000:]
-    assert f'{len(kept)} of 6 benches already done' in res.stderr
-    assert len(json.loads(res.stdout)['samples']) == 6
+    assert f'{len(kept)} of {samples} benches already done' in res.stderr
+    assert len(json.loads(res.stdout)['samples']) == samples
 
 
 def test_the_command_refuses_a_bad_spread_before_anything_runs(spawn, tmp_path):

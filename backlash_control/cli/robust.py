@@ -5,16 +5,17 @@ import datetime
 import sys
 from pathlib import Path
 
+from ..core.robust import DEFAULT_CHUNK
 from ..core.sweep import parse_values
 from ..errors import ConfigError
 from ..params.scenarios import CASE_NAMES
-from ..tools import robust
 from ..tools.workflows import progress
 from .common import configured, print_json, settings
 
 
 def cmd_robust(args) -> int:
     from tqdm import tqdm
+    from ..tools import robust          # numba and Dask: only for this command
     from ..params.spread import draw_benches, read_spread
     if args.resume:
         folder = Path(args.resume)
@@ -98,8 +99,8 @@ def register(sub, parents) -> None:
                    help='local Dask workers, one process each (default 2; 0: in this process)')
     p.add_argument('--scheduler', metavar='tcp://HOST:PORT',
                    help='run on this existing Dask cluster instead of a local one')
-    p.add_argument('--chunk-size', type=int, default=robust.DEFAULT_CHUNK, metavar='B',
-                   help=f'benches per task (default {robust.DEFAULT_CHUNK})')
+    p.add_argument('--chunk-size', type=int, default=DEFAULT_CHUNK, metavar='B',
+                   help=f'benches per task (default {DEFAULT_CHUNK})')
     p.add_argument('--output', metavar='DIR', help='study folder (default: '
                    'bags/<YYYYmmdd-HHMMSS>_robust_<scenario>)')
     p.add_argument('--resume', metavar='DIR', help='continue the study in DIR (its settings; '

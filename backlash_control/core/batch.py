@@ -5,8 +5,9 @@ controller, observer and scenario. The kernel is the blocks' arithmetic written 
 the same order (plant: :mod:`.plant`'s RK4 and mesh, :mod:`.imperfections`; observer, PID and
 compensator: their ``step``/``update``), compiled with numba (no fast-math: IEEE operations as
 Python does them), so a column equals the same run made alone by :func:`~.loop.run_loop` to
-rounding — a test holds them to 1e-9 with every option on. Each column runs on its own, so results
-do not depend on how runs are grouped into batches.
+rounding — a test holds them to 1e-9 with every option on. Every stage loops over the columns
+innermost, so the compiler runs several columns per instruction (SIMD); each column's arithmetic is
+its own, so results do not depend on how runs are grouped into batches.
 
 A run that diverges (its state not finite or beyond the input bounds, where a run alone raises
 :class:`~backlash_control.errors.SimulationError`) is marked at its step and stops; its columns past
@@ -171,139 +172,158 @@ def _mesh(x, v, half_gap, K, c):
     return 0.0
 
 
-@njit(cache=True, error_model='numpy', inline='always')
-def _rates(x, d, Tm, Td, p, rigid, lag, friction):
-    # ThreeInertiaPlant._rates into d
-    Jm, Jg, Jl, Ks, cs, Kg, cg, Bm, Bl, hg = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9]
-    thm, wm, thg, wg, thl, wl = x[0], x[1], x[2], x[3], x[4], x[5]
-    Ts = Ks * (thg - thl) + cs * (wg - wl)
-    Fm = 0.0
-    Fl = 0.0
-    if friction:
-        Fm = _friction(wm, p[11], p[13], p[14], p[15])
-        Fl = _friction(wl, p[12], p[13], p[14], p[15])
-    if lag:
-        d[6] = p[16] * (Tm - x[6])
-        Tm = x[6]
-    if rigid:
-        a1 = (Tm - Ts - Bm * wm - Fm) / (Jm + Jg)
-        d[0] = wm
-        d[1] = a1
-        d[2] = wm
-        d[3] = a1
-    else:
-        Tg = _mesh(thm - thg, wm - wg, hg, Kg, cg)
-        d[0] = wm
-        d[1] = (Tm - Tg - Bm * wm - Fm) / Jm
-        d[2] = wg
-        d[3] = (Tg - Ts) / Jg
-    d[4] = wl
-    d[5] = (Ts - Td - Bl * wl - Fl) / Jl
+@njit(cache=True, error_model='numpy')
+def _rates(X, D, Tm, Td, P, rigid, lag, friction):
+    # ThreeInertiaPlant._rates, column by column (the inner loop runs over columns: SIMD lanes)
+    for j in range(X.shape[1]):
+        Jm, Jg, Jl, Ks, cs, Kg, cg, Bm, Bl = P[0, j], P[1, j], P[2, j], P[3, j], P[4, j], \
+            P[5, j], P[6, j], P[7, j], P[8, j]
+        thm, wm, thg, wg, thl, wl = X[0, j], X[1, j], X[2, j], X[3, j], X[4, j], X[5, j]
+        tm = Tm[j]
+        Ts = Ks * (thg - thl) + cs * (wg - wl)
+        Fm = 0.0
+        Fl = 0.0
+        if friction:
+            Fm = _friction(wm, P[11, j], P[13, j], P[14, j], P[15, j])
+            Fl = _friction(wl, P[12, j], P[13, j], P[14, j], P[15, j])
+        if lag and P[16, j] > 0.0:
+            D[6, j] = P[16, j] * (tm - X[6, j])
+            tm = X[6, j]
+        if rigid:
+            a1 = (tm - Ts - Bm * wm - Fm) / (Jm + Jg)
+            D[0, j] = wm
+            D[1, j] = a1
+            D[2, j] = wm
+            D[3, j] = a1
+        else:
+            Tg = _mesh(thm - thg, wm - wg, P[9, j], Kg, cg)
+            D[0, j] = wm
+            D[1, j] = (tm - Tg - Bm * wm - Fm) / Jm
+            D[2, j] = wg
+            D[3, j] = (Tg - Ts) / Jg
+        D[4, j] = wl
+        D[5, j] = (Ts - Td - Bl * wl - Fl) / Jl
+
+
+@njit(cache=True, error_model='numpy')
+def _axpy(Y, X, c, K):
+    # Y = X + c K, element by element (an RK4 stage's input)
+    for i in range(X.shape[0]):
+        for j in range(X.shape[1]):
+            Y[i, j] = X[i, j] + c * K[i, j]
 
 
 @njit(cache=True, error_model='numpy')
 def _kernel(bench, noise, ref, dist, offset, Tc, substeps, rigid, speed_bound, torque_bound,
             Jmn, a, gJ, momentum, Kp, Ki, Kd, b, lim, Tf, Kb, delay, out, diverged_at):
     n, steps = bench.shape[0], ref.shape[0]
+    P = np.ascontiguousarray(bench.T)
     h = Tc / substeps
-    x = np.zeros(7)
-    k1 = np.zeros(7)
-    k2 = np.zeros(7)
-    k3 = np.zeros(7)
-    k4 = np.zeros(7)
-    y = np.zeros(7)
-    line = np.zeros(max(delay, 1))
+    X = np.zeros((7, n))
+    K1 = np.zeros((7, n))
+    K2 = np.zeros((7, n))
+    K3 = np.zeros((7, n))
+    K4 = np.zeros((7, n))
+    Y = np.zeros((7, n))
+    Tm = np.zeros(n)
+    applied = np.zeros(n)
+    prev_m = np.zeros(n)
+    prev_l = np.zeros(n)
+    z = np.zeros(n)
+    integral = np.zeros(n)
+    derivative = np.zeros(n)
+    omega_prev = np.zeros(n)
+    line = np.zeros((max(delay, 1), n))
+    head = 0
+    lag = False
+    friction = False
     for j in range(n):
-        p = bench[j]
-        lag = p[16] > 0.0
-        friction = p[11] > 0.0 or p[12] > 0.0
-        qm, ql, sigma = p[17], p[18], p[19]
-        noisy = sigma != 0.0 and noise.shape[1] > 0
-        x[:] = 0.0
-        applied = 0.0
-        prev_m = 0.0
-        prev_l = 0.0
-        z = 0.0
-        integral = 0.0
-        derivative = 0.0
-        omega_prev = 0.0
-        line[:] = 0.0
-        head = 0
-        for k in range(steps):
+        lag = lag or P[16, j] > 0.0
+        friction = friction or P[11, j] > 0.0 or P[12, j] > 0.0
+    noisy = noise.shape[1] > 0
+    for k in range(steps):
+        r = ref[k]
+        for j in range(n):
+            if diverged_at[j] >= 0:
+                Tm[j] = 0.0
+                continue
             # the sensors (SensorModel.measure) at sample k
-            thm, wm, thl, wl = x[0], x[1], x[4], x[5]
+            qm, ql = P[17, j], P[18, j]
+            thm, wm, thl, wl = X[0, j], X[1, j], X[4, j], X[5, j]
             if qm > 0.0:
                 thm = math.floor(thm / qm) * qm
+                wm = 0.0 * thm if k == 0 else (thm - prev_m[j]) / Tc
             if ql > 0.0:
                 thl = math.floor(thl / ql) * ql
-            if qm > 0.0:
-                wm = 0.0 * thm if k == 0 else (thm - prev_m) / Tc
-            if ql > 0.0:
-                wl = 0.0 * thl if k == 0 else (thl - prev_l) / Tc
-            prev_m = thm
-            prev_l = thl
-            if noisy:
-                wm = wm + noise[j, k, 0] * sigma
-                wl = wl + noise[j, k, 1] * sigma
-            tm_prev = applied
-            r = ref[k]
+                wl = 0.0 * thl if k == 0 else (thl - prev_l[j]) / Tc
+            prev_m[j] = thm
+            prev_l[j] = thl
+            if noisy and P[19, j] != 0.0:
+                wm = wm + noise[j, k, 0] * P[19, j]
+                wl = wl + noise[j, k, 1] * P[19, j]
+            tm_prev = applied[j]
             # the observer (GearTorqueObserver.step)
             if momentum:
                 if k > 0:
-                    z = a * z + (1.0 - a) * (tm_prev - Jmn * (wm - omega_prev) / Tc)
-                tg_hat = z
+                    z[j] = a * z[j] + (1.0 - a) * (tm_prev - Jmn * (wm - omega_prev[j]) / Tc)
+                tg_hat = z[j]
             else:
                 if k > 0:
-                    z = a * z + (1.0 - a) * (tm_prev + gJ * omega_prev)
+                    z[j] = a * z[j] + (1.0 - a) * (tm_prev + gJ * omega_prev[j])
                 else:
-                    z = gJ * wm
-                tg_hat = z - gJ * wm
+                    z[j] = gJ * wm
+                tg_hat = z[j] - gJ * wm
             # the PID (TwoDofPid.update)
             if k > 0:
-                derivative = (Tf * derivative + (wm - omega_prev)) / (Tf + Tc)
+                derivative[j] = (Tf * derivative[j] + (wm - omega_prev[j])) / (Tf + Tc)
             error = r - wm
-            unsat = Kp * (b * r - wm) + Ki * integral - Kd * derivative
+            unsat = Kp * (b * r - wm) + Ki * integral[j] - Kd * derivative[j]
             tm_star = min(max(unsat, -lim), lim)
             if not ((unsat > lim and error > 0.0) or (unsat < -lim and error < 0.0)):
-                integral += error * Tc
-            omega_prev = wm
+                integral[j] += error * Tc
+            omega_prev[j] = wm
             # the compensator (GearTorqueCompensator.update)
-            tm_cmd = tm_star + p[20] * (tg_hat - Kb * tm_star)
+            tm_cmd = tm_star + P[20, j] * (tg_hat - Kb * tm_star)
             out[0, j, k] = thm
             out[1, j, k] = wm
-            out[2, j, k] = x[2]
+            out[2, j, k] = X[2, j]
             out[3, j, k] = wl
             out[4, j, k] = tm_cmd
             if delay > 0:                   # CommandDelay.push
-                line[head], tm_cmd = tm_cmd, line[head]
-                head = (head + 1) % delay
-            # the plant (ThreeInertiaPlant.advance): saturate, RK4
+                line[head, j], tm_cmd = tm_cmd, line[head, j]
+            # ThreeInertiaPlant.advance: the drive saturates
             u = tm_cmd + offset[k]
-            tlim = p[10]
-            Tm = min(max(u, -tlim), tlim)
-            Td = dist[k]
-            for _ in range(substeps):
-                _rates(x, k1, Tm, Td, p, rigid, lag, friction)
+            Tm[j] = min(max(u, -P[10, j]), P[10, j])
+        if delay > 0:
+            head = (head + 1) % delay
+        Td = dist[k]
+        for _ in range(substeps):           # RK4, as ThreeInertiaPlant.advance
+            _rates(X, K1, Tm, Td, P, rigid, lag, friction)
+            _axpy(Y, X, 0.5 * h, K1)
+            _rates(Y, K2, Tm, Td, P, rigid, lag, friction)
+            _axpy(Y, X, 0.5 * h, K2)
+            _rates(Y, K3, Tm, Td, P, rigid, lag, friction)
+            _axpy(Y, X, h, K3)
+            _rates(Y, K4, Tm, Td, P, rigid, lag, friction)
+            for i in range(7):
+                for j in range(n):
+                    X[i, j] = X[i, j] + (h / 6.0) * (K1[i, j] + 2.0 * K2[i, j] + 2.0 * K3[i, j]
+                                                     + K4[i, j])
+        for j in range(n):
+            applied[j] = Tm[j]
+            if diverged_at[j] >= 0:
                 for i in range(7):
-                    y[i] = x[i] + 0.5 * h * k1[i]
-                _rates(y, k2, Tm, Td, p, rigid, lag, friction)
-                for i in range(7):
-                    y[i] = x[i] + 0.5 * h * k2[i]
-                _rates(y, k3, Tm, Td, p, rigid, lag, friction)
-                for i in range(7):
-                    y[i] = x[i] + h * k3[i]
-                _rates(y, k4, Tm, Td, p, rigid, lag, friction)
-                for i in range(7):
-                    x[i] = x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            applied = Tm
-            # diverged (ThreeInertiaPlant._diverged): stop this column
-            total = x[0] + x[1] + x[2] + x[3] + x[4] + x[5] + (x[6] if lag else 0.0)
-            speed = max(abs(x[1]), abs(x[3]), abs(x[5]))
+                    X[i, j] = 0.0           # held at rest: its columns end at its step
+                continue
+            # diverged (ThreeInertiaPlant._diverged): this run stops here
+            total = X[0, j] + X[1, j] + X[2, j] + X[3, j] + X[4, j] + X[5, j] + X[6, j]
+            speed = max(abs(X[1, j]), abs(X[3, j]), abs(X[5, j]))
             torque = 0.0
             if not rigid:
-                Ts = p[3] * (x[2] - x[4]) + p[4] * (x[3] - x[5])
-                Tg = _mesh(x[0] - x[2], x[1] - x[3], p[9], p[5], p[6])
+                Ts = P[3, j] * (X[2, j] - X[4, j]) + P[4, j] * (X[3, j] - X[5, j])
+                Tg = _mesh(X[0, j] - X[2, j], X[1, j] - X[3, j], P[9, j], P[5, j], P[6, j])
                 torque = max(abs(Tg), abs(Ts))
             if not math.isfinite(total) or speed > speed_bound or torque > torque_bound:
                 diverged_at[j] = k
-                break
+                for i in range(7):
+                    X[i, j] = 0.0

@@ -16,6 +16,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
+#: Benches per chunk (one task) unless told: the batch holds chunk x Kpf grid columns, and a
+#: finished chunk is kept on Ctrl-C.
+DEFAULT_CHUNK = 25
 #: The metrics the study summarises (the trade-off's two sides and the tracking).
 ROBUST_METRICS = ('backlash_vib_speed', 'shaft_vib', 'overshoot_pct', 'measured_index')
 #: The quantiles reported per Kpf (the worst bench is the maximum).

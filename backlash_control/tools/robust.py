@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ..core.design import optimal_Kpf
-from ..core.robust import summarise
+from ..core.robust import DEFAULT_CHUNK, summarise  # noqa: F401 (the tool's default)
 from ..errors import ConfigError
 from ..params import COMPENSATOR, PLANT, TestbenchConfig
 from ..params.files import load_config, params_yaml, write_params_file
@@ -31,9 +31,6 @@ from ..params.spread import Spread, draw_benches
 STUDY_FILE = 'study.json'
 CHUNK_FOLDER = 'chunks'
 RESULT_FILE = 'robust.json'
-#: Benches per chunk unless told: large enough that numpy's per-call cost is spread thin
-#: (the batch holds chunk x Kpf grid columns), small enough to keep finished work on Ctrl-C.
-DEFAULT_CHUNK = 25
 
 
 @dataclass(frozen=True)
