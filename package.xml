@@ -40,8 +40,8 @@
   <exec_depend>ros2launch</exec_depend>
   <!-- The live view (the foxglove option of run) needs foxglove-sdk, which has no rosdep key for Jazzy:
        pip install foxglove-sdk (README, "On a ROS 2 install"); without it only that option fails. -->
-  <!-- Dask (robust studies on a local or remote cluster) has no rosdep key either: pip install
-       "dask[distributed]"; without it only robust with workers (not workers 0) fails. -->
+  <!-- Dask (robust studies on a local or remote cluster) has no rosdep key either:
+       pip install "dask[distributed]"; without it only robust on workers (not workers 0) fails. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python-control-pip</test_depend>

@@ -16,12 +16,13 @@ from conftest import ROOT
 ROSDEP_KEY = {
     'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib', 'tqdm': 'python3-tqdm', 'can': 'python3-can',
-    'canopen': 'canopen-pip', 'rosbags': 'python3-rosbags-pip',
+    'canopen': 'canopen-pip', 'rosbags': 'python3-rosbags-pip', 'numba': 'python3-numba',
     'mcap': 'mcap-ros2-support',            # no key of its own; this package depends on it
     'pytest': 'python3-pytest', 'control': 'python-control-pip', 'websockets': 'python3-websockets',
 }
 #: Imported at run time with no rosdep key for Jazzy (package.xml says how to install them).
-NO_ROSDEP_KEY = {'foxglove'}       # foxglove-sdk, for the live view only
+NO_ROSDEP_KEY = {'foxglove',       # foxglove-sdk, for the live view only
+                 'distributed'}    # Dask, for robust studies on a cluster only
 #: Declared for a command users type, imported by nothing (``ros2 launch`` runs the launch file).
 COMMANDS = {'ros2launch'}
 #: Where run-time code lives (the launch file runs on a ROS install, as the nodes do).
@@ -61,7 +62,7 @@ def test_run_time_imports_are_exec_depends():
     assert needed | COMMANDS == _declared('exec_depend')
     assert NO_ROSDEP_KEY <= imported       # an exception nobody needs any more goes
     text = (ROOT / 'package.xml').read_text()
-    assert all(f'pip install {m}' in text for m in ('foxglove-sdk',))
+    assert all(f'pip install {m}' in text for m in ('foxglove-sdk', '"dask[distributed]"'))
 
 
 def test_test_imports_are_test_depends():
