@@ -54,11 +54,20 @@ def batch_rate(cc, benches):
 
 
 def study_time(cc, spreads, samples, workers, chunk):
-    with tempfile.TemporaryDirectory() as tmp:
-        study = robust.Study.make(cc, 'fig16', list(np.round(np.linspace(0, 1, 21), 2)),
-                                  spreads, samples, 0, chunk)
-        robust.start(study, Path(tmp))
-        return _timed(lambda: robust.run(study, Path(tmp), workers=workers))
+    """Wall time of a study on a local cluster of ``workers`` already running (its start, a few
+    seconds, is not the study's), the workers warmed up by a small study first."""
+    from distributed import LocalCluster
+
+    def one(n, address):
+        with tempfile.TemporaryDirectory() as tmp:
+            study = robust.Study.make(cc, 'fig16', list(np.round(np.linspace(0, 1, 21), 2)),
+                                      spreads, n, 0, chunk)
+            robust.start(study, Path(tmp))
+            return _timed(lambda: robust.run(study, Path(tmp), scheduler=address))
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host='127.0.0.1',
+                      dashboard_address=None) as cluster:
+        one(2 * workers, cluster.scheduler_address)
+        return one(samples, cluster.scheduler_address)
 
 
 def main():
@@ -81,17 +90,17 @@ def main():
           f'{ideal_batch / ideal_single:5.1f}x the single run (aim: 50x)')
     print(f'  batch of {n} benches, realistic:              {real_batch:>12,.0f}   '
           f'{real_batch / real_single:5.1f}x the single run')
-    samples = 40 if quick else 100
-    t1 = study_time(cc, spreads, samples, 1, 10)
-    t2 = study_time(cc, spreads, samples, 2, 10)
-    print(f'study of {samples} benches x 21 Kpf (chunks of 10, local cluster start included): '
-          f'1 worker {t1:.1f} s, 2 workers {t2:.1f} s: {t1 / t2:.2f}x (aim: 1.7x)')
+    samples = 100 if quick else 400
+    t1 = study_time(cc, spreads, samples, 1, DEFAULT_CHUNK)
+    t2 = study_time(cc, spreads, samples, 2, DEFAULT_CHUNK)
+    print(f'study of {samples} benches x 21 Kpf (chunks of {DEFAULT_CHUNK}, metrics and files '
+          f'included): 1 worker {t1:.1f} s, 2 workers {t2:.1f} s: {t1 / t2:.2f}x (aim: 1.7x)')
     if quick:
         return
     t = study_time(cc, spreads, 1000, 2, DEFAULT_CHUNK)
     runs = 1000 * 21
     print(f'study of 1,000 benches x 21 Kpf on 2 local workers: {t:.0f} s '
-          f'({runs / t:.0f} runs/s)')
+          f'({runs / t:.0f} runs/s, metrics and files included)')
     per_core = runs / t / (t1 / t2)                     # runs/s one worker delivers
     efficiency = (t1 / t2) / 2.0
     paper = 10000 * 21 / (per_core * 32 * efficiency)

@@ -50,7 +50,9 @@ METRIC_KEYS = ('overshoot_pct', 'settling_time_s', 'disturbance_dip', 'recovery_
                'shaft_vib', 'saturation_fraction')
 
 
-def _rms(x: np.ndarray) -> float:
+def _rms(x: np.ndarray):
+    if x.ndim > 1:
+        return np.sqrt(np.mean(np.square(x), axis=0))
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0
 
 
@@ -60,20 +62,37 @@ def _butter(order: int, edges: tuple[float, ...], btype: str) -> np.ndarray:
     return butter(order, edges if len(edges) > 1 else edges[0], btype=btype, output='sos')
 
 
-def highpass_rms(x: np.ndarray, period: float, edge: float) -> float:
-    """RMS of ``x`` above ``edge`` rad/s (zero-phase 4th-order Butterworth)."""
+def highpass_rms(x: np.ndarray, period: float, edge: float):
+    """RMS of ``x`` above ``edge`` rad/s (zero-phase 4th-order Butterworth); of each column for a
+    (steps, n) array."""
     nyquist = math.pi / period
     if edge >= nyquist or len(x) < 30:
-        return 0.0
-    return _rms(sosfiltfilt(_butter(4, (edge / nyquist,), 'highpass'), x - x[0]))
+        return 0.0 if x.ndim == 1 else np.zeros(x.shape[1])
+    return _rms(sosfiltfilt(_butter(4, (edge / nyquist,), 'highpass'), x - x[0], axis=0))
 
 
-def bandpass_rms(x: np.ndarray, period: float, low: float, high: float) -> float:
-    """RMS of ``x`` in [low, high] rad/s (zero-phase 2nd-order Butterworth band-pass)."""
+def bandpass_rms(x: np.ndarray, period: float, low: float, high: float):
+    """RMS of ``x`` in [low, high] rad/s (zero-phase 2nd-order Butterworth band-pass); of each
+    column for a (steps, n) array."""
     nyquist = math.pi / period
     if high >= nyquist or len(x) < 30:
-        return 0.0
-    return _rms(sosfiltfilt(_butter(2, (low / nyquist, high / nyquist), 'bandpass'), x - x[0]))
+        return 0.0 if x.ndim == 1 else np.zeros(x.shape[1])
+    return _rms(sosfiltfilt(_butter(2, (low / nyquist, high / nyquist), 'bandpass'), x - x[0],
+                            axis=0))
+
+
+#: The metrics that filter a whole run (a batch computes them for all its columns at once).
+VIBRATION_KEYS = ('backlash_vib_speed', 'backlash_vib_torque', 'shaft_vib')
+
+
+def vibration(omega_motor: np.ndarray, command: np.ndarray, omega_load: np.ndarray,
+              period: float, omega_r: float, torque_limit: float) -> dict:
+    """:data:`VIBRATION_KEYS` of one run, or of each column of (steps, n) arrays."""
+    return {'backlash_vib_speed': highpass_rms(omega_motor, period, BACKLASH_BAND_EDGE),
+            'backlash_vib_torque': highpass_rms(command.clip(-torque_limit, torque_limit), period,
+                                                BACKLASH_BAND_EDGE),
+            'shaft_vib': bandpass_rms(omega_load, period, SHAFT_BAND[0] * omega_r,
+                                      SHAFT_BAND[1] * omega_r)}
 
 
 def _settling(t: np.ndarray, y: np.ndarray, target: float, band: float) -> float | None:
@@ -88,8 +107,10 @@ def _settling(t: np.ndarray, y: np.ndarray, target: float, band: float) -> float
 
 
 def compute_metrics(traj: Trajectory, period: float, omega_r: float, torque_limit: float,
-                    half_gap: float, reference_time: float, disturbance_time: float) -> dict:
-    """The metrics of :data:`METRIC_KEYS` for one run (see the module docstring)."""
+                    half_gap: float, reference_time: float, disturbance_time: float,
+                    vibrations: dict | None = None) -> dict:
+    """The metrics of :data:`METRIC_KEYS` for one run (see the module docstring);
+    ``vibrations``: its :func:`vibration` already computed (with its batch)."""
     t = traj['time']
     ref = traj['speed_reference']
     wl = traj['omega_load']
@@ -114,9 +135,9 @@ def compute_metrics(traj: Trajectory, period: float, omega_r: float, torque_limi
         out['recovery_time_s'] = None
     command = traj['motor_torque_command']
     command = command[np.isfinite(command)]        # the last one of a wall-clock run is unknown
-    out['backlash_vib_speed'] = highpass_rms(wm, period, BACKLASH_BAND_EDGE)
-    out['backlash_vib_torque'] = highpass_rms(command.clip(-torque_limit, torque_limit), period,
-                                              BACKLASH_BAND_EDGE)
+    if vibrations is None:
+        vibrations = vibration(wm, command, wl, period, omega_r, torque_limit)
+    out.update({k: float(vibrations[k]) for k in VIBRATION_KEYS})
     deflection = traj['theta_motor'] - traj['theta_gear']
     if np.all(np.isfinite(deflection)):
         contact = np.abs(deflection) > half_gap
@@ -127,17 +148,16 @@ def compute_metrics(traj: Trajectory, period: float, omega_r: float, torque_limi
     else:          # a drive measures the motor and the load, not the gear: unknown
         out['tooth_impacts'] = None
         out['gap_time_fraction'] = None
-    out['shaft_vib'] = bandpass_rms(wl, period, SHAFT_BAND[0] * omega_r, SHAFT_BAND[1] * omega_r)
     # At the limit counts: a controller that clips its own output to the drive limit saturates too.
     out['saturation_fraction'] = (float(np.mean(np.abs(command) >= torque_limit * (1.0 - 1e-9)))
                                   if len(command) else 0.0)
     return {k: out[k] for k in METRIC_KEYS}
 
 
-def run_metrics(traj: Trajectory, plant_params: dict) -> dict:
+def run_metrics(traj: Trajectory, plant_params: dict, vibrations: dict | None = None) -> dict:
     """:func:`compute_metrics` with the settings taken from the ``plant`` node's parameters."""
     model = PlantModel.from_params(plant_params)
     return compute_metrics(traj, plant_params['control_period'], model.omega_r, model.torque_limit,
                            0.0 if plant_params['rigid_gear'] else 0.5 * model.backlash,
                            plant_params['scenario.reference_time'],
-                           plant_params['scenario.disturbance_time'])
+                           plant_params['scenario.disturbance_time'], vibrations)

@@ -17,7 +17,7 @@ from ..core.design import speed_controller_design
 from ..core.imperfections import Friction, Sensors
 from ..core.inputs import InputBounds
 from ..core.loop import ScenarioSignals
-from ..core.metrics import run_metrics
+from ..core.metrics import run_metrics, vibration
 from ..core.model import PlantModel
 from ..errors import ConfigError
 from .config import TestbenchConfig
@@ -76,6 +76,14 @@ def run_population(config: TestbenchConfig, benches: Sequence[Mapping[str, Any]]
                     InputBounds.from_params(first))
     out: list[list[dict | None]] = []
     for i, bench in enumerate(benches):
-        out.append([None if run.diverged_at[i * m + j] >= 0
-                    else run_metrics(run.trajectory(i * m + j), dict(bench)) for j in range(m)])
+        cols = slice(i * m, (i + 1) * m)
+        model = PlantModel.from_params(bench)
+        # the filters of a bench's m runs in one call each (the costly part of the metrics)
+        vib = vibration(run.columns['omega_motor'][:, cols],
+                        run.columns['motor_torque_command'][:, cols],
+                        run.columns['omega_load'][:, cols], bench['control_period'],
+                        model.omega_r, model.torque_limit)
+        out.append([None if run.diverged_at[i * m + j] >= 0 else
+                    run_metrics(run.trajectory(i * m + j), dict(bench),
+                                {k: v[j] for k, v in vib.items()}) for j in range(m)])
     return out
