@@ -59,6 +59,10 @@ docs: $(STAMP)
 	  --set gear_torque_compensator.Kpf=$$k --bag-dir out/docs-bags/fig7_kpf$$k || exit 1; done
 	$(BIN)/backlash-testbench measure-e out/docs-bags/fig7_kpf0 out/docs-bags/fig7_kpf1 \
 	  --plot docs/fig07_bench.png > docs/fig07_bench.txt
+	rm -rf out/docs-robust
+	$(BIN)/backlash-testbench robust --spread config/spread.yaml --samples 500 --workers 2 \
+	  --output out/docs-robust > docs/robust.txt
+	cp out/docs-robust/robust.png docs/robust.png
 	$(BIN)/backlash-testbench whatif bags/reference/fig16 --node gear_torque_observer \
 	  --set gear_torque_observer.bandwidth=2000 --output out/docs-bags/whatif \
 	  --plot docs/whatif_observer.png > docs/whatif_observer.txt

@@ -329,12 +329,16 @@ def plot_robust(table: dict, path, nominal_Kpf: float | None = None) -> Path:
             ax.axvline(nominal_Kpf, color='k', ls='--', lw=1)
     axs[0].legend(fontsize=8)
     if table.get('robust_Kpf') is not None:
+        right = table['robust_Kpf'] > 0.5 * (x[0] + x[-1])      # the label inside the axes
         axs[2].annotate(f'robust Kpf = {table["robust_Kpf"]:g} (best p95)',
                         (table['robust_Kpf'], 0.9), xycoords=('data', 'axes fraction'),
-                        xytext=(5, 0), textcoords='offset points', color='tab:red')
+                        xytext=(-5 if right else 5, 0), textcoords='offset points',
+                        ha='right' if right else 'left', color='tab:red')
     if nominal_Kpf is not None:
-        axs[2].annotate(f'nominal Kpf* = {nominal_Kpf:.3f} (Z)', (nominal_Kpf, 0.05),
-                        xycoords=('data', 'axes fraction'), xytext=(5, 0),
+        axs[2].annotate(f'nominal Kpf* = {nominal_Kpf:.3f} (Z)', (nominal_Kpf, 0.8),
+                        xycoords=('data', 'axes fraction'),
+                        xytext=(-5 if nominal_Kpf > 0.5 * (x[0] + x[-1]) else 5, 0),
+                        ha='right' if nominal_Kpf > 0.5 * (x[0] + x[-1]) else 'left',
                         textcoords='offset points')
     share = axs[-1]
     share.plot(x, 100 * np.array(table['unstable_fraction']), 'o-', color='tab:red', ms=3,
