@@ -36,8 +36,8 @@ from ..linear import MeasurementChain
 from ..loop import Trajectory
 from ..model import PlantModel
 from .backlash import BacklashEstimate, estimate_backlash
-from .estimates import (LOAD_RANGE, MAX_RELATIVE_STD, MIN_INPUT_FRACTION, QUANTITIES, Estimate,
-                        undetermined)
+from .estimates import (LOAD_RANGE, MAX_RELATIVE_STD, MIN_INPUT_FRACTION, PRIOR_RELATIVE_STD,
+                        QUANTITIES, Estimate, undetermined)
 from .fit import ResponseFit, fit_response, response_estimates
 from .response import (FrequencyResponse, compensated_E, contact_loss, excitation_window,
                        measured_response)
@@ -61,8 +61,6 @@ class Experiment:
         return Excitation.from_params(self.plant_params)
 
 
-#: Relative uncertainty assumed for a prior value used where the data said nothing.
-PRIOR_RELATIVE_STD = 0.3
 
 
 @dataclass

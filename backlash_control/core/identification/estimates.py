@@ -7,6 +7,9 @@ from typing import Any
 
 #: A quantity whose relative standard uncertainty exceeds this is reported as not determined.
 MAX_RELATIVE_STD = 0.10
+#: Relative uncertainty of a prior value: where the data said nothing, and the hold on the mesh
+#: where a periodic excitation's band does not reach it.
+PRIOR_RELATIVE_STD = 0.3
 #: The load response is fitted where it is within this factor (60 dB) of its peak.
 LOAD_RANGE = 1e-3
 #: Bins whose input amplitude is below this fraction of the band's median are not used.

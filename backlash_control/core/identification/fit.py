@@ -11,9 +11,14 @@ from scipy.optimize import least_squares
 
 from ..linear import IDEAL_CHAIN, MeasurementChain, mode_frequencies, model_response
 from ..model import PlantModel
-from .estimates import LOAD_RANGE, MAX_RELATIVE_STD, QUANTITIES, Estimate, undetermined
+from .estimates import (LOAD_RANGE, MAX_RELATIVE_STD, PRIOR_RELATIVE_STD, QUANTITIES, Estimate,
+                        undetermined)
 from .response import FrequencyResponse
 
+
+#: With a measured noise (periodic excitation) a bin whose response is not this many standard
+#: deviations above its noise is left out: the log of a ratio that noise dominates is biased.
+MIN_SNR = 3.0
 
 #: Fitted parameters of each model (positive ones on a log scale).
 _FULL = ('J_motor', 'J_gear', 'J_load', 'K_shaft', 'K_gear', 'c_gear', 'c_shaft', 'B_load')
@@ -128,18 +133,36 @@ def _solve(fun, x0: np.ndarray, **options) -> np.ndarray:
 
 def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.ndarray,
                    Hm: np.ndarray, Hl: np.ndarray, period: float, fixed: Sequence[str] = (),
-                   chain: MeasurementChain = IDEAL_CHAIN):
+                   chain: MeasurementChain = IDEAL_CHAIN, Sm: np.ndarray | None = None,
+                   Sl: np.ndarray | None = None, priors: dict[str, float] | None = None):
     """Fit ``names`` (less ``fixed``) of ``start`` to the responses.
 
+    ``Sm``, ``Sl``: each bin's measured standard deviation (a periodic excitation); then every
+    residual is weighted by its noise and bins below :data:`MIN_SNR` are left out, so the
+    covariance is that of the measured noise (times the residual variance where the model does
+    not explain the data to its noise). Without them, equal weight per octave and the residual
+    variance alone. ``priors``: name -> value of quantities the data may not determine, each
+    held to its value within :data:`PRIOR_RELATIVE_STD` (a residual log(v / prior) / that), so
+    that what the band does not show widens the others' uncertainty instead of biasing them.
     Returns (values, std, covariance, rms log error) of all ``names``; the uncertainties mean
     something only when nothing is fixed.
     """
-    # Equal weight per octave, not per bin (the bins are linearly spaced).
-    weight = 1.0 / np.sqrt(f)
-    weight /= np.sqrt(np.mean(weight ** 2))
-    # The load response falls as 1/w^3 past the resonance and drowns in leakage; use it where it
-    # is within 60 dB of its peak.
-    load_ok = np.abs(Hl) > LOAD_RANGE * np.max(np.abs(Hl))
+    noise_known = Sm is not None and Sl is not None
+    if noise_known:
+        # log(G/H) ~ dH/H: each of its two parts has variance sigma^2 / (2 |H|^2)
+        with np.errstate(divide='ignore'):
+            snr_m, snr_l = np.abs(Hm) / Sm, np.abs(Hl) / Sl
+        weight, weight_l = np.sqrt(2.0) * snr_m, np.sqrt(2.0) * snr_l
+        motor_ok, load_ok = snr_m >= MIN_SNR, snr_l >= MIN_SNR
+    else:
+        # Equal weight per octave, not per bin (the bins are linearly spaced).
+        weight = 1.0 / np.sqrt(f)
+        weight /= np.sqrt(np.mean(weight ** 2))
+        weight_l = weight
+        motor_ok = np.ones(len(f), dtype=bool)
+        # The load response falls as 1/w^3 past the resonance and drowns in leakage; use it
+        # where it is within 60 dB of its peak.
+        load_ok = np.abs(Hl) > LOAD_RANGE * np.max(np.abs(Hl))
     start_d = {'J_1': start.J_1, **{n: getattr(start, n) for n in _FULL}}
     linear = np.array([n in _LINEAR for n in names])
     scale = np.array([max(1e-3 * math.sqrt(start.K_shaft * start.J_load), 1e-12) if lin else
@@ -151,13 +174,18 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
     def residuals(p, phase=True):
         gm, gl = model_response(_model_from(names, values_of(p), start), f, period, rigid, chain)
         # The log of the ratio: log-magnitude error and phase error wrapped to (-pi, pi].
-        em = np.log(gm / Hm) * weight
-        el = (np.log(gl / Hl) * weight)[load_ok]
+        em = (np.log(gm / Hm) * weight)[motor_ok]
+        el = (np.log(gl / Hl) * weight_l)[load_ok]
+        held = [np.log(values_of(p)[prior_at]) - np.log(prior_values)] if priors else []
+        held = [h / PRIOR_RELATIVE_STD for h in held]
         if not phase:
-            return np.concatenate([em.real, el.real])
-        return np.concatenate([em.real, em.imag, el.real, el.imag])
+            return np.concatenate([em.real, el.real, *held])
+        return np.concatenate([em.real, em.imag, el.real, el.imag, *held])
 
     free = np.array([n not in fixed for n in names])
+    priors = {n: v for n, v in (priors or {}).items() if n in names and n not in _LINEAR}
+    prior_at = np.array([names.index(n) for n in priors], dtype=int)
+    prior_values = np.array(list(priors.values()), dtype=float)
 
     def on(mask, base, to_p, phase=True):
         def fun(x):
@@ -205,6 +233,8 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
         with np.errstate(invalid='ignore'):
             jac[:, i] = (residuals(up) - residuals(down)) / (up[i] - down[i])
     s2 = float(np.sum(fun ** 2)) / max(1, len(fun) - len(names))
+    if noise_known:      # the noise is measured: a model that explains less only inflates it
+        s2 = max(1.0, s2)
     to_si = np.where(linear, scale, values)
     try:
         if not np.all(np.isfinite(jac)):
@@ -213,7 +243,12 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
     except np.linalg.LinAlgError:       # the data say nothing here: no finite uncertainty
         cov = np.full((len(names), len(names)), np.inf)
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    return values, std, cov, float(math.sqrt(np.mean(fun ** 2)))
+    if noise_known:      # the rms of the plain log error, comparable with a model's without noise
+        rms = _rms_log_error(_model_from(names, values, start), rigid, f[motor_ok], Hm[motor_ok],
+                             Hl[motor_ok], period, chain)
+    else:
+        rms = float(math.sqrt(np.mean(fun ** 2)))
+    return values, std, cov, rms
 
 
 def _rms_log_error(model: PlantModel, rigid: bool, f, Hm, Hl, period: float,
@@ -241,6 +276,14 @@ def fit_response(responses: Sequence[FrequencyResponse], prior: PlantModel,
     f = np.concatenate([r.frequency_hz for r in responses])
     Hm = np.concatenate([r.motor for r in responses])
     Hl = np.concatenate([r.load for r in responses])
+    # the measured noise of every response, or of none (a chirp has none: per-octave weights)
+    measured = all(r.motor_std is not None for r in responses)
+    Sm = np.concatenate([r.motor_std for r in responses]) if measured else None
+    Sl = np.concatenate([r.load_std for r in responses]) if measured else None
+
+    def noise(sel):
+        return {} if not measured else {'Sm': Sm[sel], 'Sl': Sl[sel]}
+    every = np.ones(len(f), dtype=bool)
 
     # The two-inertia model cannot explain the mesh mode: fit it below the mesh anti-resonance
     # when the data show one.
@@ -248,7 +291,7 @@ def fit_response(responses: Sequence[FrequencyResponse], prior: PlantModel,
     if np.count_nonzero(low) < 16:
         low = f > 0
     values, std, cov, rms = _least_squares(_RIGID, start, True, f[low], Hm[low], Hl[low], period,
-                                           chain=chain)
+                                           chain=chain, **noise(low))
     best = ResponseFit(_model_from(_RIGID, values, start), True, _RIGID, values, std, cov,
                        responses, rms, features)
     if rigid is True:
@@ -262,12 +305,22 @@ def fit_response(responses: Sequence[FrequencyResponse], prior: PlantModel,
     start3 = _sane(two.with_(J_motor=ratio * two.J_1, J_gear=(1 - ratio) * two.J_1,
                              K_gear=start.K_gear * (1 - ratio) * two.J_1 / start.J_gear,
                              c_gear=prior.c_gear), prior)
+    # With a measured noise the mesh is held to the prior where the band does not show it (so the
+    # three-inertia model is always the one fitted: the two-inertia model's mismatch would be a
+    # bias far beyond that noise).
+    held = ({n: getattr(prior, n) for n in ('J_motor', 'J_gear', 'K_gear', 'c_gear')}
+            if measured else None)
     # The mesh part with the shaft part held, then everything together.
     values, *_ = _least_squares(_FULL, start3, False, f, Hm, Hl, period,
-                                fixed=('J_load', 'K_shaft', 'c_shaft', 'B_load'), chain=chain)
+                                fixed=('J_load', 'K_shaft', 'c_shaft', 'B_load'), chain=chain,
+                                priors=held, **noise(every))
     start3 = _model_from(_FULL, values, start3)
-    values, std, cov, rms = _least_squares(_FULL, start3, False, f, Hm, Hl, period, chain=chain)
-    if rigid is False or rms < 0.7 * _rms_log_error(two, True, f, Hm, Hl, period, chain):
+    values, std, cov, rms = _least_squares(_FULL, start3, False, f, Hm, Hl, period, chain=chain,
+                                           priors=held, **noise(every))
+    if not np.all(np.isfinite(values)):      # the mesh fit ran off: the two-inertia model stays
+        return best
+    better = measured or rms < 0.7 * _rms_log_error(two, True, f, Hm, Hl, period, chain)
+    if rigid is False or better:
         best = ResponseFit(_model_from(_FULL, values, start3), False, _FULL, values, std, cov,
                            responses, rms, features)
     return best

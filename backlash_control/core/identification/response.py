@@ -24,6 +24,10 @@ class FrequencyResponse:
     source: str = ''
     #: what lies between the bench's model and these signals (the run's sensors, current loop)
     chain: MeasurementChain = IDEAL_CHAIN
+    #: standard deviation of ``motor`` and ``load`` per bin, from the spread over the periods of a
+    #: periodic excitation (None for a chirp: one realisation, no spread to measure)
+    motor_std: np.ndarray | None = None
+    load_std: np.ndarray | None = None
 
     @property
     def band_hz(self) -> tuple[float, float]:
@@ -95,7 +99,33 @@ def measured_response(traj: Trajectory, excitation: Excitation, source: str = ''
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(ym)) and np.all(np.isfinite(yl))):
         raise IdentificationError(f'{source}: non-finite samples in the excitation window')
     f, (motor, load) = _excited_ratios(excitation, first, u, (ym, yl), source)
-    return FrequencyResponse(f, motor, load, excitation.period, source, chain)
+    spread = _period_spread(excitation, f, u, (ym, yl)) if excitation.kind == 'prbs' else None
+    return FrequencyResponse(f, motor, load, excitation.period, source, chain,
+                             *(spread or (None, None)))
+
+
+#: A periodic excitation's noise is measured from this many whole periods on.
+MIN_PERIODS = 4
+
+
+def _period_spread(excitation: Excitation, f: np.ndarray, u: np.ndarray, outputs):
+    """Standard deviation of each ratio of :func:`_excited_ratios` (at frequencies ``f``) from
+    its spread over the excitation's periods: each period alone gives the ratio at the same
+    harmonics; the whole window's ratio is their mean, its variance theirs over the number of
+    periods (the noise is measured, not assumed). None with fewer than :data:`MIN_PERIODS`."""
+    n = excitation.prbs_period_steps
+    periods = len(u) // n
+    if periods < MIN_PERIODS:
+        return None
+    k = np.rint(f * n * excitation.period).astype(int)       # the harmonics in one period
+    per = []
+    for p in range(periods):
+        part = slice(p * n, (p + 1) * n)
+        U = np.fft.rfft(u[part] - np.mean(u[part]))[k]
+        per.append([np.fft.rfft(y[part] - np.mean(y[part]))[k] / U for y in outputs])
+    per = np.array(per)                       # (period, output, bin)
+    return tuple(np.sqrt(np.sum(np.abs(per - per.mean(axis=0)) ** 2, axis=0) / (periods - 1)
+                         / periods))
 
 
 def contact_loss(traj: Trajectory, excitation: Excitation) -> float | None:
