@@ -301,3 +301,37 @@ def test_the_command_refuses_a_bad_spread_before_anything_runs(spawn, tmp_path):
 def test_the_shipped_spread_file_is_valid(fig16):
     from backlash_control.params.spread import read_spread
     assert len(draw_benches(fig16, read_spread(ROOT / 'config' / 'spread.yaml'), 10, 0)) == 10
+
+
+# ------------------------------------------------------------------ identification, honestly
+def test_identify_on_a_realistic_bench_covers_the_truth_within_two_sigma(config):
+    """Repeated seeded PRBS runs on a typical industrial bench (17-bit encoders, 0.5 kHz current
+    loop, Coulomb friction 2 % of the limit, speed noise) at 1 kHz, the bench 10 % off the file's
+    model: the true value lies within +-2 sigma of the estimate in about 95 % of the cases."""
+    from types import SimpleNamespace
+    from backlash_control.cli.identification import _excitation_overrides
+    from backlash_control.core.identification import Experiment, identify
+    from backlash_control.params.scenarios import at_rate
+    from backlash_control.tools.workflows import (INDUSTRIAL_CURRENT_LOOP, INDUSTRIAL_ENCODERS,
+                                                  industrial_friction)
+    cfg = at_rate(config, 1e-3)
+    m = cfg.model
+    bench = {'model.J_load': 1.1 * m.J_load, 'model.K_shaft': 0.9 * m.K_shaft,
+             'model.K_gear': 0.85 * m.K_gear, **INDUSTRIAL_ENCODERS, **INDUSTRIAL_CURRENT_LOOP,
+             **industrial_friction(cfg), 'sensor.speed_noise': 0.02}
+    excite = _excitation_overrides(SimpleNamespace(
+        kind='prbs', band=None, window=8.0, settle=0.5, preload=None, bias=None,
+        torque_amplitude=None), cfg)
+    z = []
+    for seed in range(16):
+        cc = case_config('fig16', cfg).with_overrides(
+            {PLANT: {**bench, **excite, 'sensor.noise_seed': seed}})
+        result = identify([Experiment(simulate(cc), cc.node(PLANT), f'prbs {seed}')], m)
+        truth = cc.plant_model
+        for name in ('J_1', 'J_load', 'K_shaft'):
+            e = result.estimates[name]
+            assert e.determined, (seed, name, e.reason)
+            z.append((e.value - getattr(truth, name)) / e.std)
+    z = np.abs(np.array(z))
+    assert np.mean(z <= 2.0) >= 0.85, np.round(z, 2)           # about 95 %
+    assert np.median(z) > 0.1, np.round(z, 2)                  # and not by inflating sigma tenfold

@@ -225,7 +225,7 @@ INDUSTRIAL_CURRENT_LOOP = {'current_loop_bandwidth': 2 * np.pi * 500.0}
 INDUSTRIAL_FRICTION = 0.02
 
 
-def _industrial_friction(config: TestbenchConfig) -> dict[str, float]:
+def industrial_friction(config: TestbenchConfig) -> dict[str, float]:
     limit = config.plant_model.torque_limit
     return {'friction.coulomb_motor': INDUSTRIAL_FRICTION * limit,
             'friction.coulomb_load': INDUSTRIAL_FRICTION * limit}
@@ -244,9 +244,9 @@ SENSITIVITY = (
     # A real bench (core/imperfections.py): each imperfection alone, then all of them together.
     ('encoders 2^17 counts/rev', lambda c: {PLANT: INDUSTRIAL_ENCODERS}),
     ('current loop 0.5 kHz', lambda c: {PLANT: INDUSTRIAL_CURRENT_LOOP}),
-    ('Coulomb friction 2 % of the limit', lambda c: {PLANT: _industrial_friction(c)}),
+    ('Coulomb friction 2 % of the limit', lambda c: {PLANT: industrial_friction(c)}),
     ('industrial bench (all three)', lambda c: {PLANT: {
-        **INDUSTRIAL_ENCODERS, **INDUSTRIAL_CURRENT_LOOP, **_industrial_friction(c)}}),
+        **INDUSTRIAL_ENCODERS, **INDUSTRIAL_CURRENT_LOOP, **industrial_friction(c)}}),
 )
 
 
