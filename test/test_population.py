@@ -298,6 +298,19 @@ def test_the_command_refuses_a_bad_spread_before_anything_runs(spawn, tmp_path):
     assert not (tmp_path / 'o').exists()
 
 
+def test_an_unreachable_scheduler_and_bad_options_are_clear_errors(spawn, tmp_path):
+    spread = tmp_path / 'spread.yaml'
+    spread.write_text(json.dumps(SPREAD))
+    res = spawn.run([EXE, 'robust', '--spread', str(spread), '--samples', '2', '--values', '0.5',
+                     '--scheduler', 'tcp://127.0.0.1:9', '--output', str(tmp_path / 'o')])
+    assert res.returncode == 2 and 'no Dask scheduler answered' in res.stderr, res.stderr[-2000:]
+    res = spawn.run([EXE, 'robust', '--resume', str(tmp_path / 'o'), '--spread', str(spread)])
+    assert res.returncode == 2 and 'not both' in res.stderr
+    res = spawn.run([EXE, 'robust', '--spread', str(spread), '--workers', '-1',
+                     '--output', str(tmp_path / 'w')])
+    assert res.returncode == 2 and '--workers' in res.stderr
+
+
 def test_the_shipped_spread_file_is_valid(fig16):
     from backlash_control.params.spread import read_spread
     assert len(draw_benches(fig16, read_spread(ROOT / 'config' / 'spread.yaml'), 10, 0)) == 10

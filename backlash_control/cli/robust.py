@@ -17,6 +17,9 @@ def cmd_robust(args) -> int:
     from tqdm import tqdm
     from ..tools import robust          # numba and Dask: only for this command
     from ..params.spread import draw_benches, read_spread
+    if args.resume and (args.spread or args.output):
+        raise ConfigError('robust: --resume DIR continues a study with its own settings; '
+                          '--spread and --output start a new one (not both)')
     if args.resume:
         folder = Path(args.resume)
         study = robust.load(folder)

@@ -29,6 +29,8 @@ from ..params.scenarios import case_config, get_case
 from ..params.spread import Spread, draw_benches
 
 STUDY_FILE = 'study.json'
+#: How long a remote Dask scheduler has to answer.
+SCHEDULER_TIMEOUT_S = 10
 CHUNK_FOLDER = 'chunks'
 RESULT_FILE = 'robust.json'
 
@@ -105,6 +107,8 @@ def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = No
         progress: Callable[[int, int], None] | None = None,
         log: Callable[[str], None] = lambda m: None) -> dict:
     """Run the chunks not yet in ``folder`` and summarise all of them; returns the report."""
+    if workers < 0:
+        raise ConfigError(f'--workers must be 0 (in this process) or more, got {workers}')
     config = case_config(study.scenario, study.config())
     benches = draw_benches(config, study.spreads(), study.samples, study.seed)  # all checked now
     todo = [c for c in study.chunks() if not chunk_path(folder, *c).exists()]
@@ -136,7 +140,12 @@ def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = No
 def _run_on_dask(config, benches, values, todo, workers, scheduler, finished, log) -> None:
     from distributed import Client, LocalCluster, as_completed
     if scheduler:
-        cluster, client = None, Client(scheduler, timeout='20s')
+        try:
+            cluster, client = None, Client(scheduler, timeout=f'{SCHEDULER_TIMEOUT_S}s')
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ConfigError(f'--scheduler {scheduler}: no Dask scheduler answered within '
+                              f'{SCHEDULER_TIMEOUT_S} s ({exc}); is the cluster running, and '
+                              'is the address tcp://HOST:PORT?') from None
         log(f'robust: on the Dask cluster at {scheduler} '
             f'({len(client.scheduler_info()["workers"])} workers)')
     else:
