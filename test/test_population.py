@@ -251,6 +251,25 @@ def test_the_study_runs_on_an_existing_cluster_through_its_scheduler(serial, fig
         assert remote[key] == serial[key], key
 
 
+def test_a_study_over_kd_margins_chooses_a_pair(serial, fig16_short, tmp_path):
+    """Margins 0.2 (the file's) and 0.5 of eq. (19): the 0.2 half is the study without margins,
+    and the robust choice is a pair, written to the parameter file."""
+    study = robust.Study.make(fig16_short, 'fig16', [0.0, 0.5, 0.75, 1.0],
+                              parse_spread(SPREAD, 's'), 6, 5, 2, margins=[0.2, 0.5])
+    both = _run(study, tmp_path / 'margins')
+    assert both['Kd_margin'] == [0.2] * 4 + [0.5] * 4 and both['values'] == [0.0, 0.5, 0.75, 1.0] * 2
+    for key in ('backlash_vib_speed', 'measured_index'):
+        for q in ('median', 'p95', 'worst'):
+            assert both['quantiles'][key][q][:4] == serial['quantiles'][key][q], (key, q)
+    from backlash_control.params import CONTROLLER, load_config
+    chosen = load_config(both['params_file'])
+    assert chosen.node(CONTROLLER)['Kd_margin'] == both['robust_Kd_margin'] in (0.2, 0.5)
+    assert chosen.node(COMPENSATOR)['Kpf'] == both['robust_Kpf']
+    with pytest.raises(ConfigError, match='Kd_margin'):
+        robust.Study.make(fig16_short, 'fig16', [0.5], parse_spread(SPREAD, 's'), 2, 0, 1,
+                          margins=[1.5])
+
+
 def test_resume_runs_only_the_missing_chunks(serial, fig16_short, tmp_path):
     study = _study(fig16_short, 2)
     folder = tmp_path / 'resumed'

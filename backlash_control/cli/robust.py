@@ -29,7 +29,8 @@ def cmd_robust(args) -> int:
         config = configured(args).with_overrides(settings(args.set))
         spreads = read_spread(args.spread)
         study = robust.Study.make(config, args.scenario, parse_values(args.values), spreads,
-                                  args.samples, args.seed, args.chunk_size)
+                                  args.samples, args.seed, args.chunk_size,
+                                  parse_values(args.margins) if args.margins else None)
         # every bench drawn and validated before a folder is made or anything runs
         from ..params.scenarios import case_config
         draw_benches(case_config(study.scenario, study.config()), spreads, study.samples,
@@ -59,19 +60,24 @@ def cmd_robust(args) -> int:
         print_json(report)
         return 0
     q = report['quantiles']
-    head = ('Kpf', 'backlash p95', 'shaft p95', 'overshoot p95', 'index med', 'index p95',
-            'unstable', 'saturated')
+    margins = report.get('Kd_margin')
+    head = (('Kd margin',) if margins else ()) + (
+        'Kpf', 'backlash p95', 'shaft p95', 'overshoot p95', 'index med', 'index p95', 'unstable',
+        'saturated')
     print(''.join(f'{h:>14}' for h in head))
 
     def cell(v, fmt='.4g'):
         return f'{"inf":>14}' if v is None else f'{v:>14{fmt}}'
 
     for j, v in enumerate(report['values']):
-        print(f'{v:>14g}' + cell(q['backlash_vib_speed']['p95'][j])
+        print((f'{margins[j]:>14g}' if margins else '') + f'{v:>14g}'
+              + cell(q['backlash_vib_speed']['p95'][j])
               + cell(q['shaft_vib']['p95'][j]) + cell(q['overshoot_pct']['p95'][j])
               + cell(q['measured_index']['median'][j]) + cell(q['measured_index']['p95'][j])
               + f'{report["unstable_fraction"][j]:>14.1%}'
               + f'{report["saturated_fraction"][j]:>14.1%}')
+    if margins:
+        print(f'robust Kd margin = {report["robust_Kd_margin"]} (eq. 19)')
     print(f'robust Kpf = {report["robust_Kpf"]} (best p95 of the measured index over '
           f'{len(report["samples"])} benches); nominal Kpf* = {report["nominal_Kpf"]:.4f} (Z); '
           f'the nominal bench alone measures best at {report["nominal_measured_Kpf"]}')
@@ -94,6 +100,9 @@ def register(sub, parents) -> None:
                    help='number of benches (default 100)')
     p.add_argument('--values', default='0:1:0.05', metavar='SPEC',
                    help='the Kpf grid, START:STOP:STEP or A,B,C (default 0:1:0.05)')
+    p.add_argument('--margins', metavar='SPEC', help='also try these Kd margins m of eq. (19), '
+                   'Kd = -(1 - m) Jmn, with every Kpf (START:STOP:STEP or A,B,C; default: the '
+                   'file\'s); the robust choice is then a pair')
     p.add_argument('--scenario', default='fig16', choices=list(CASE_NAMES),
                    help='the experiment every bench runs (default fig16; its Kpf is the grid\'s)')
     p.add_argument('--seed', type=int, default=0, help='seed of the sample and of every '

@@ -46,11 +46,20 @@ def index_matrix(metrics: Sequence[Sequence[dict | None]], nominal: Sequence[dic
 
 
 def summarise(values: Sequence[float], metrics: Sequence[Sequence[dict | None]],
-              nominal: Sequence[dict | None]) -> dict[str, Any]:
-    """Quantiles per Kpf, shares unstable and saturated, and the robust choice."""
+              nominal: Sequence[dict | None],
+              margins: Sequence[float] | None = None) -> dict[str, Any]:
+    """Quantiles per Kpf, shares unstable and saturated, and the robust choice.
+
+    With ``margins`` (eq. 19's Kd margin m) the runs of a bench are every (m, Kpf) pair, margin
+    by margin: column j is margin ``j // len(values)``, Kpf ``values[j % len(values)]``; the
+    table's ``values`` and ``Kd_margin`` give each column's pair, and the robust choice is a pair.
+    """
     values = [float(v) for v in values]
     n = len(metrics)
     table: dict[str, Any] = {'values': values, 'benches': n}
+    if margins is not None:
+        table['Kd_margin'] = [float(m) for m in margins for _ in values]
+        table['values'] = values = values * len(margins)
     index = index_matrix(metrics, nominal)
     for key in ROBUST_METRICS:
         x = index if key == 'measured_index' else np.array(
@@ -66,10 +75,15 @@ def summarise(values: Sequence[float], metrics: Sequence[Sequence[dict | None]],
     p95 = _percentile(index, QUANTILES['p95'])
     best = int(np.argmin(p95)) if np.any(np.isfinite(p95)) else None
     table['robust_Kpf'] = None if best is None else values[best]
+    if margins is not None:
+        table['robust_Kd_margin'] = None if best is None else table['Kd_margin'][best]
     nominal_index = index_matrix([nominal], nominal)[0]
     table['nominal_measured_index'] = _finite(nominal_index)
-    table['nominal_measured_Kpf'] = (values[int(np.argmin(nominal_index))]
-                                     if np.any(np.isfinite(nominal_index)) else None)
+    nominal_best = int(np.argmin(nominal_index)) if np.any(np.isfinite(nominal_index)) else None
+    table['nominal_measured_Kpf'] = None if nominal_best is None else values[nominal_best]
+    if margins is not None:
+        table['nominal_measured_Kd_margin'] = (None if nominal_best is None
+                                               else table['Kd_margin'][nominal_best])
     return table
 
 

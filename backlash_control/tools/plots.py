@@ -298,9 +298,30 @@ def plot_whatif(curves: Mapping[str, tuple], path, title: str) -> Path:
     return _save(fig, path)
 
 
+def _margin_columns(table: dict, margin: float) -> dict:
+    """The part of a study's table at one Kd margin (its columns, in Kpf order)."""
+    cols = [j for j, m in enumerate(table['Kd_margin']) if m == margin]
+
+    def pick(v):
+        if isinstance(v, dict):
+            return {k: pick(e) for k, e in v.items()}
+        return [v[j] for j in cols]
+    keys = ('values', 'backlash_vib_speed', 'shaft_vib', 'measured_index', 'unstable_fraction',
+            'saturated_fraction', 'nominal_measured_index')
+    return {**table, **{k: pick(table[k]) for k in keys}}
+
+
 def plot_robust(table: dict, path, nominal_Kpf: float | None = None) -> Path:
     """The population's fan chart: per Kpf, median, 95th percentile and worst bench of each side of
-    the trade-off and of the measured index, the robust and the nominal Kpf marked."""
+    the trade-off and of the measured index, the robust and the nominal Kpf marked. A study over
+    Kd margins draws the robust margin's fan and the others' p95 index beside it."""
+    others = {}
+    if 'Kd_margin' in table:
+        margins = list(dict.fromkeys(table['Kd_margin']))
+        chosen = table.get('robust_Kd_margin')
+        chosen = margins[0] if chosen is None else chosen
+        others = {m: _margin_columns(table, m) for m in margins if m != chosen}
+        table = {**_margin_columns(table, chosen), 'margin_label': f' at Kd margin {chosen:g}'}
     x = np.array(table['values'], dtype=float)
     keys = (('backlash_vib_speed', 'backlash vibration: wm above 600 rad/s (rad/s rms)'),
             ('shaft_vib', 'shaft vibration: wl around wr (rad/s rms)'),
@@ -319,6 +340,11 @@ def plot_robust(table: dict, path, nominal_Kpf: float | None = None) -> Path:
         ax.plot(x, med, 'o-', color='tab:blue', ms=3, label='median')
         if key == 'measured_index':
             ax.plot(x, arr(table['nominal_measured_index']), 'k.--', lw=1, label='nominal bench')
+            for m, part in others.items():
+                ax.plot(x, arr(part['measured_index']['p95']), lw=1, alpha=0.7,
+                        label=f'p95 at Kd margin {m:g}')
+            if others:
+                ax.legend(fontsize=7, loc='lower left')
         ax.set_yscale('log')
         ax.set_title(label, fontsize=9)
         ax.grid(True, which='both', alpha=0.3)
@@ -349,5 +375,6 @@ def plot_robust(table: dict, path, nominal_Kpf: float | None = None) -> Path:
     share.set_xlabel('Kpf')
     share.legend(fontsize=8)
     share.grid(True, alpha=0.3)
-    fig.suptitle(f'{table["benches"]} benches: the measured trade-off over the population')
+    fig.suptitle(f'{table["benches"]} benches: the measured trade-off over the population'
+                 + table.get('margin_label', ''))
     return _save(fig, path)

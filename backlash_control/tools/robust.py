@@ -22,7 +22,7 @@ from typing import Any, Callable, Sequence
 from ..core.design import optimal_Kpf
 from ..core.robust import DEFAULT_CHUNK, summarise  # noqa: F401 (the tool's default)
 from ..errors import ConfigError
-from ..params import COMPENSATOR, PLANT, TestbenchConfig
+from ..params import COMPENSATOR, CONTROLLER, PLANT, TestbenchConfig
 from ..params.files import load_config, params_yaml, write_params_file
 from ..params.population import run_population
 from ..params.scenarios import case_config, get_case
@@ -46,6 +46,8 @@ class Study:
     chunk_size: int
     spread: list[dict] = field(default_factory=list)
     params_text: str = ''
+    #: eq. (19)'s Kd margins to try with every Kpf (None: the file's)
+    margins: list[float] | None = None
 
     def spreads(self) -> list[Spread]:
         return [Spread(d['name'], d['kind'], tuple(d['values']), d['relative'])
@@ -60,17 +62,34 @@ class Study:
 
     @classmethod
     def make(cls, config: TestbenchConfig, scenario: str, values: Sequence[float],
-             spreads: Sequence[Spread], samples: int, seed: int, chunk_size: int) -> 'Study':
+             spreads: Sequence[Spread], samples: int, seed: int, chunk_size: int,
+             margins: Sequence[float] | None = None) -> 'Study':
         if chunk_size < 1:
             raise ConfigError(f'--chunk-size must be at least 1, got {chunk_size}')
-        return cls(get_case(scenario).name, [float(v) for v in values], int(samples), int(seed),
-                   int(chunk_size), [asdict(s) for s in spreads], params_yaml(config))
+        study = cls(get_case(scenario).name, [float(v) for v in values], int(samples), int(seed),
+                    int(chunk_size), [asdict(s) for s in spreads], params_yaml(config),
+                    None if margins is None else [float(m) for m in margins])
+        controllers(case_config(study.scenario, config), study.margins)   # checked now
+        return study
 
 
-def run_chunk(config: TestbenchConfig, benches: Sequence[dict], values: Sequence[float]) \
-        -> list[list[dict | None]]:
-    """One task: ``benches`` (validated plant parameters) at every Kpf of ``values``."""
-    return run_population(config, benches, values)
+def controllers(config: TestbenchConfig, margins: Sequence[float] | None) \
+        -> list[TestbenchConfig]:
+    """The configuration at each Kd margin of eq. (19) (one: ``config``, without margins)."""
+    if margins is None:
+        return [config]
+    return [config.with_overrides({CONTROLLER: {'Kd_margin': m}}) for m in margins]
+
+
+def run_chunk(config: TestbenchConfig, benches: Sequence[dict], values: Sequence[float],
+              margins: Sequence[float] | None = None) -> list[list[dict | None]]:
+    """One task: ``benches`` (validated plant parameters) at every Kpf of ``values`` (and every
+    Kd margin: a bench's runs margin by margin)."""
+    rows: list[list[dict | None]] = [[] for _ in benches]
+    for cfg in controllers(config, margins):
+        for row, more in zip(rows, run_population(cfg, benches, values)):
+            row.extend(more)
+    return rows
 
 
 def _write_whole(path: Path, obj: Any) -> None:
@@ -117,7 +136,7 @@ def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = No
         log(f'robust: {done} of {study.samples} benches already done in {folder}')
     if progress is not None:
         progress(done, study.samples)
-    nominal = run_chunk(config, [config.node(PLANT)], study.values)[0]
+    nominal = run_chunk(config, [config.node(PLANT)], study.values, study.margins)[0]
 
     def finished(first: int, last: int, rows) -> None:
         nonlocal done
@@ -127,17 +146,18 @@ def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = No
             progress(done, study.samples)
 
     if todo and (workers > 0 or scheduler):
-        _run_on_dask(config, benches, study.values, todo, workers, scheduler, finished, log)
+        _run_on_dask(config, benches, study, todo, workers, scheduler, finished, log)
     else:
         for first, last in todo:
-            finished(first, last, run_chunk(config, benches[first:last], study.values))
+            finished(first, last, run_chunk(config, benches[first:last], study.values,
+                                            study.margins))
     metrics: list = []
     for first, last in study.chunks():
         metrics.extend(json.loads(chunk_path(folder, first, last).read_text())['metrics'])
     return report(study, config, benches, metrics, nominal, folder)
 
 
-def _run_on_dask(config, benches, values, todo, workers, scheduler, finished, log) -> None:
+def _run_on_dask(config, benches, study, todo, workers, scheduler, finished, log) -> None:
     from distributed import Client, LocalCluster, as_completed
     if scheduler:
         try:
@@ -156,8 +176,8 @@ def _run_on_dask(config, benches, values, todo, workers, scheduler, finished, lo
         log(f'robust: a local Dask cluster of {workers} workers')
     try:
         cfg = client.scatter(config, broadcast=True)
-        futures = {client.submit(run_chunk, cfg, benches[a:b], values, pure=False): (a, b)
-                   for a, b in todo}
+        futures = {client.submit(run_chunk, cfg, benches[a:b], study.values, study.margins,
+                                 pure=False): (a, b) for a, b in todo}
         for future in as_completed(futures):
             finished(*futures[future], future.result())
     finally:
@@ -171,7 +191,7 @@ def report(study: Study, config: TestbenchConfig, benches: Sequence[dict], metri
     """The summary, the population's parameters, the failures; written with its plot and the
     robust parameter file."""
     from .plots import plot_robust
-    table = summarise(study.values, metrics, nominal)
+    table = summarise(study.values, metrics, nominal, study.margins)
     names = [s.name for s in study.spreads()] + ['sensor.noise_seed']
     out = {'scenario': study.scenario, 'samples': [
         {'bench': i, **{n: b[n] for n in dict.fromkeys(names)}} for i, b in enumerate(benches)],
@@ -184,7 +204,10 @@ def report(study: Study, config: TestbenchConfig, benches: Sequence[dict], metri
     out['plot'] = str(plot_robust({**table, 'benches': len(benches)}, folder / 'robust.png',
                                   out['nominal_Kpf']))
     if out['robust_Kpf'] is not None:
-        robust = config.with_overrides({COMPENSATOR: {'Kpf': out['robust_Kpf']}})
+        choice = {COMPENSATOR: {'Kpf': out['robust_Kpf']}}
+        if study.margins is not None:
+            choice[CONTROLLER] = {'Kd_margin': out['robust_Kd_margin']}
+        robust = config.with_overrides(choice)
         out['params_file'] = str(write_params_file(robust, folder / 'robust.yaml'))
     _write_whole(folder / RESULT_FILE, out)
     return out
