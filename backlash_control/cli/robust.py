@@ -26,15 +26,15 @@ def cmd_robust(args) -> int:
     else:
         if not args.spread:
             raise ConfigError('robust: --spread FILE is needed (or --resume DIR)')
-        config = configured(args).with_overrides(settings(args.set))
+        from ..params.scenarios import case_config
+        # the scenario's settings first, --set after them (as every command applies them)
+        config = case_config(args.scenario, configured(args)).with_overrides(settings(args.set))
         spreads = read_spread(args.spread)
         study = robust.Study.make(config, args.scenario, parse_values(args.values), spreads,
                                   args.samples, args.seed, args.chunk_size,
                                   parse_values(args.margins) if args.margins else None)
         # every bench drawn and validated before a folder is made or anything runs
-        from ..params.scenarios import case_config
-        draw_benches(case_config(study.scenario, study.config()), spreads, study.samples,
-                     study.seed)
+        draw_benches(study.config(), spreads, study.samples, study.seed)
         stamp = datetime.datetime.now().strftime('%Y%m%d-%H%M%S')
         folder = Path(args.output or Path('bags') / f'{stamp}_robust_{study.scenario}')
         robust.start(study, folder)

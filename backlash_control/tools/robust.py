@@ -25,7 +25,7 @@ from ..errors import ConfigError
 from ..params import COMPENSATOR, CONTROLLER, PLANT, TestbenchConfig
 from ..params.files import load_config, params_yaml, write_params_file
 from ..params.population import run_population
-from ..params.scenarios import case_config, get_case
+from ..params.scenarios import get_case
 from ..params.spread import Spread, draw_benches
 
 STUDY_FILE = 'study.json'
@@ -37,7 +37,9 @@ RESULT_FILE = 'robust.json'
 
 @dataclass(frozen=True)
 class Study:
-    """What a study runs; written to ``study.json`` as it is."""
+    """What a study runs; written to ``study.json`` as it is. ``params_text`` is the experiment's
+    whole configuration (the scenario's settings and ``--set`` applied); the grid's Kpf (and Kd
+    margins) replace its own."""
 
     scenario: str
     values: list[float]
@@ -69,7 +71,7 @@ class Study:
         study = cls(get_case(scenario).name, [float(v) for v in values], int(samples), int(seed),
                     int(chunk_size), [asdict(s) for s in spreads], params_yaml(config),
                     None if margins is None else [float(m) for m in margins])
-        controllers(case_config(study.scenario, config), study.margins)   # checked now
+        controllers(config, study.margins)   # checked now
         return study
 
 
@@ -128,7 +130,7 @@ def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = No
     """Run the chunks not yet in ``folder`` and summarise all of them; returns the report."""
     if workers < 0:
         raise ConfigError(f'--workers must be 0 (in this process) or more, got {workers}')
-    config = case_config(study.scenario, study.config())
+    config = study.config()
     benches = draw_benches(config, study.spreads(), study.samples, study.seed)  # all checked now
     todo = [c for c in study.chunks() if not chunk_path(folder, *c).exists()]
     done = study.samples - sum(b - a for a, b in todo)
