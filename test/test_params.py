@@ -153,3 +153,12 @@ def test_the_default_observer_is_the_momentum_form_everywhere(config):
     assert validate_node(OBSERVER, p, 'test')['discretization'] == 'momentum'
     assert GearTorqueObserver(2.5e-3, 8000.0, 1e-4).discretization == 'momentum'
     assert SampledLoop.__dataclass_fields__['observer_form'].default == 'momentum'
+
+
+def test_the_effective_parameter_file_has_no_yaml_aliases(config):
+    """Every node has list parameters with the same default: written once each, no &id/*id
+    (rcl refuses aliases), and no two nodes hold the same list object."""
+    from backlash_control.params import params_yaml
+    text = params_yaml(config)
+    assert '&id' not in text and '*id' not in text
+    assert config.nodes['plant']['cpu_affinity'] is not config.nodes['speed_controller']['cpu_affinity']

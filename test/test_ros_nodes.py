@@ -93,6 +93,25 @@ def test_sigint_to_one_node_ends_the_run_cleanly(spawn, tmp_path):
     assert alive == [], 'nodes left running'
 
 
+def test_cpu_affinity_pins_every_thread_of_a_node(spawn):
+    """Issue 13's affinity lever: ``cpu_affinity`` puts every thread of the node's process (DDS's
+    too) on the CPUs named; one this process may not use stops the node, named."""
+    allowed = sorted(os.sched_getaffinity(0))
+    cpu = allowed[-1]
+    node = spawn.popen([bin_path('gear_torque_observer'), '--ros-args', '--params-file',
+                        str(CONFIG), '-p', f'cpu_affinity:=[{cpu}]'])
+    res = spawn.run([EXE, 'param', 'get', 'gear_torque_observer', 'cpu_affinity'], timeout=60)
+    assert res.returncode == 0 and res.stdout.strip() == f'[{cpu}]', res.stdout + res.stderr
+    masks = set()
+    for task in os.listdir(f'/proc/{node.pid}/task'):
+        with open(f'/proc/{node.pid}/task/{task}/status') as f:
+            masks |= {line.split()[1] for line in f if line.startswith('Cpus_allowed_list')}
+    assert masks == {str(cpu)}, masks
+    res = spawn.run([bin_path('speed_controller'), '--ros-args', '--params-file', str(CONFIG),
+                     '-p', 'cpu_affinity:=[4000]'], timeout=60)
+    assert res.returncode == 2 and 'cpu_affinity [4000]' in res.stderr, res.stderr
+
+
 def test_bad_parameter_stops_the_node_and_names_it(spawn):
     exe = bin_path('gear_torque_observer')
     res = spawn.run([exe, '--ros-args', '--params-file', str(CONFIG),

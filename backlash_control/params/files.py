@@ -174,7 +174,14 @@ def params_yaml(config: TestbenchConfig) -> str:
     """Every node's validated parameters, explicitly, as the text of a ROS 2 parameter file."""
     doc = {name: {'ros__parameters': _nested(config.node(name))} for name in NODES}
     return ('# effective parameters of this run, written by backlash-testbench run\n'
-            + yaml.safe_dump(doc, sort_keys=False))
+            + yaml.dump(doc, Dumper=_NoAliases, sort_keys=False))
+
+
+class _NoAliases(yaml.SafeDumper):
+    """rcl's parameter-file parser refuses YAML aliases: a value used twice is written twice."""
+
+    def ignore_aliases(self, data):
+        return True
 
 
 def write_params_file(config: TestbenchConfig, path: Path) -> Path:

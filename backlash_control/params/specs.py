@@ -280,6 +280,10 @@ COMPENSATOR_SPECS = (
 NODE_STATUS_SPECS = (
     ParamSpec('diagnostics_period', 'double', 'period of the node\'s /diagnostics status', 's',
               low=0.0, low_open=True, high=60.0, default=1.0, read_only=True),
+    ParamSpec('cpu_affinity', 'integer_array', 'CPUs the node\'s process (every thread) may run '
+              'on, e.g. [1] to give the bridge a core of its own ([]: any); a node run as its own '
+              'process only (composed nodes share one)', low=0, high=4095, default=[],
+              read_only=True),
 )
 
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
@@ -347,7 +351,8 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
         if spec.name not in values:
             if spec.default is None:
                 raise ConfigError(f'{source}: {node}.{spec.name}: missing ({spec.description})')
-            out[spec.name] = spec.default
+            # a list default is copied: one node's value must never be another's object
+            out[spec.name] = list(spec.default) if isinstance(spec.default, list) else spec.default
             continue
         try:
             out[spec.name] = spec.check(values[spec.name])

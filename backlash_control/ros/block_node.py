@@ -376,6 +376,23 @@ def _watch_lifeline() -> None:
     threading.Thread(target=watch, name='lifeline', daemon=True).start()
 
 
+def pin_process(cpus) -> None:
+    """Every thread of this process (DDS's included) on ``cpus`` only (the ``cpu_affinity``
+    parameter; empty: leave it). A CPU this process may not use is a :class:`ConfigError`."""
+    if not cpus:
+        return
+    allowed = os.sched_getaffinity(0)
+    if not set(cpus) <= allowed:
+        raise ConfigError(f'cpu_affinity {list(cpus)}: this process may run on CPUs '
+                          f'{sorted(allowed)} only')
+    for task in os.listdir('/proc/self/task'):
+        try:
+            os.sched_setaffinity(int(task), set(cpus))
+        except OSError:          # a thread that ended meanwhile
+            pass
+    os.sched_setaffinity(0, set(cpus))      # and the threads started from now on
+
+
 def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
     """``main`` of an executable: init with the command line (``--ros-args``), build, spin, clean up.
 
@@ -395,6 +412,7 @@ def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
     node = None
     try:
         node = factory()
+        pin_process(getattr(node, 'params', {}).get('cpu_affinity'))
     except ConfigError as exc:
         print(f'{executable}: parameter error: {exc}', file=sys.stderr, flush=True)
         rclpy.try_shutdown()
