@@ -3,7 +3,7 @@
     make bench
 
 ``sim_realtime`` with all four nodes as processes, 30 s at 1 kHz and at the paper's 10 kHz,
-with and without a SCHED_FIFO plant loop, and ``cia402`` at 1 kHz with the emulated drive in the
+with and without a SCHED_FIFO plant loop, the plant on a core of its own, and ``cia402`` at 1 kHz with the emulated drive in the
 bridge's process and in a process of its own: achieved rate, period and jitter (lateness against the
 schedule) p50/p99/max, missed deadlines (ticks later than one period), periods without a fresh
 command, and the time one period's work takes.
@@ -27,10 +27,14 @@ BACKENDS = {
 }
 
 
-def run(rate_hz, rt_priority, seconds=30.0, backend=BACKENDS['sim_realtime']):
+#: The plant on a core of its own, the other nodes on the other one (``cpu_affinity``).
+PINNED = ('*.cpu_affinity=[0]', 'plant.cpu_affinity=[1]')
+
+
+def run(rate_hz, rt_priority, seconds=30.0, backend=BACKENDS['sim_realtime'], extra=()):
     period = 1.0 / rate_hz
     bandwidth = min(8000.0, 0.6 * 3.14159 / period)
-    sets = [a for b in backend for a in ('--set', b)]
+    sets = [a for b in (*backend, *extra) for a in ('--set', b)]
     out = subprocess.run(
         [str(EXE), 'run', '--scenario', 'fig17', '--no-record', '--json', *sets,
          '--set', f'*.control_period={period!r}',
@@ -47,12 +51,16 @@ def main():
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', '96')
     seconds = float(os.environ.get('BENCH_BRIDGE_SECONDS', '30'))
-    cases = [('sim_realtime', rate, prio) for rate in (1000, 10000) for prio in (0, 50)]
-    cases += [(name, 1000, 50) for name in BACKENDS if name != 'sim_realtime']
-    for name, rate, prio in cases:
-        r, err = run(rate, prio, seconds, BACKENDS[name])
+    cases = [('sim_realtime', rate, prio, ()) for rate in (1000, 10000) for prio in (0, 50)]
+    cases += [('sim_realtime', 1000, 50, PINNED)]
+    cases += [(name, 1000, 50, ()) for name in BACKENDS if name != 'sim_realtime']
+    if len(os.sched_getaffinity(0)) < 2:
+        cases = [c for c in cases if not c[3]]
+    for name, rate, prio, extra in cases:
+        r, err = run(rate, prio, seconds, BACKENDS[name], extra)
         label = f'{name} {rate / 1000:g} kHz, {seconds:g} s, ' + (
-            f'SCHED_FIFO {prio}' if prio else 'ordinary scheduling')
+            f'SCHED_FIFO {prio}' if prio else 'ordinary scheduling') + (
+            ', plant on CPU 1, the rest on CPU 0' if extra else '')
         if r is None:
             print(f'{label}: failed: {err}')
             continue
