@@ -20,7 +20,8 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 
 from ..errors import ConfigError
-from ..params.specs import COMPENSATOR, CONTROLLER, NODE_SPECS, OBSERVER, PLANT, validate_node
+from ..params.specs import (COMPENSATOR, CONTROLLER, NODE_SPECS, NODE_STATUS_SPECS, OBSERVER, PLANT,
+                            validate_node)
 from ..params.wiring import check_loop_change, command_delay_periods
 from .clocks import steady_timer
 from .interfaces import PARAMETER_EVENTS, message_class
@@ -62,7 +63,11 @@ class LoopView:
         self._events: dict[str, dict[str, Any]] = {p: {} for p in self._asking}
         self._asked: dict[str, float] = {}      # peer -> when (monotonic s) it was last asked
         self._warned = False
-        self._names = {p: [s.name for s in NODE_SPECS[p]] for p in self.peers}
+        # what the loop check reads: not the node's own housekeeping (diagnostics_period,
+        # cpu_affinity), whose defaults validate_node fills in
+        own_only = {s.name for s in NODE_STATUS_SPECS}
+        self._names = {p: [s.name for s in NODE_SPECS[p] if s.name not in own_only]
+                       for p in self.peers}
         self._names[PLANT] = list(PLANT_NAMES)
         node.create_subscription(message_class(PARAMETER_EVENTS.type), PARAMETER_EVENTS.topic,
                                  self._on_event, PARAMETER_EVENTS.qos.to_rclpy())
@@ -86,7 +91,7 @@ class LoopView:
         result = future.result()
         if peer in self._fetched:                # a late answer to a request asked again
             return
-        if result is None:                       # the service call failed: ask again
+        if result is None or len(result.values) != len(names):   # failed or partial: again
             self._asked.pop(peer, None)
             return
         values = {n: plain(parameter_value_to_python(v)) for n, v in zip(names, result.values)}
