@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from backlash_control.core.imperfections import Friction, SensorModel, Sensors
+from backlash_control.core.imperfections import Friction, Sensors
 from backlash_control.core.metrics import run_metrics
 from backlash_control.core.plant import ThreeInertiaPlant
 from backlash_control.errors import ConfigError

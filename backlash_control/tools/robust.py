@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ..core.design import optimal_Kpf
-from ..core.robust import DEFAULT_CHUNK, summarise  # noqa: F401 (the tool's default)
+from ..core.robust import summarise
 from ..errors import ConfigError
 from ..params import COMPENSATOR, CONTROLLER, PLANT, TestbenchConfig
 from ..params.files import load_config, params_yaml, write_params_file
