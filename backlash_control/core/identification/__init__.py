@@ -10,7 +10,9 @@ and load speeds and positions; never the gear side):
    zero-order hold the drive applies, is fitted to both responses by nonlinear least squares on the
    complex logarithm (``scipy.optimize.least_squares``), started from the features of the measured
    response (low-frequency inertia, anti-resonance, resonance, mesh mode). Standard uncertainties
-   come from the Jacobian at the solution. If the data do not reach the mesh mode, only the
+   come from the Jacobian at the solution; a periodic (PRBS) run measures each bin's noise over its
+   periods and the fit is weighted by it (:mod:`.fit`). The model includes the run's measurement
+   chain (current loop, encoder count differences: :class:`~..linear.MeasurementChain`). If the data do not reach the mesh mode, only the
    two-inertia model (J1 = Jm + Jg, Jl, Ks) is fitted.
 2. **Backlash** (reversal runs). While the gear torque has one sign the motor-side gear rests on one
    flank: the gap coordinate thm - thg = thm - thl - Ts/Ks sits on +dtheta/2 (plus the mesh

@@ -19,6 +19,8 @@ from .response import FrequencyResponse
 #: With a measured noise (periodic excitation) a bin whose response is not this many standard
 #: deviations above its noise is left out: the log of a ratio that noise dominates is biased.
 MIN_SNR = 3.0
+#: ... and none weighs more than this many (120 dB): a noise-free simulated bench repeats exactly.
+MAX_SNR = 1e6
 
 #: Fitted parameters of each model (positive ones on a log scale).
 _FULL = ('J_motor', 'J_gear', 'J_load', 'K_shaft', 'K_gear', 'c_gear', 'c_shaft', 'B_load')
@@ -151,7 +153,9 @@ def _least_squares(names: Sequence[str], start: PlantModel, rigid: bool, f: np.n
     if noise_known:
         # log(G/H) ~ dH/H: each of its two parts has variance sigma^2 / (2 |H|^2)
         with np.errstate(divide='ignore'):
-            snr_m, snr_l = np.abs(Hm) / Sm, np.abs(Hl) / Sl
+            # capped: a bin that repeats exactly (no noise at all) must not weigh infinitely
+            snr_m = np.minimum(np.abs(Hm) / Sm, MAX_SNR)
+            snr_l = np.minimum(np.abs(Hl) / Sl, MAX_SNR)
         weight, weight_l = np.sqrt(2.0) * snr_m, np.sqrt(2.0) * snr_l
         motor_ok, load_ok = snr_m >= MIN_SNR, snr_l >= MIN_SNR
     else:
@@ -266,7 +270,10 @@ def fit_response(responses: Sequence[FrequencyResponse], prior: PlantModel,
     the data reach well past the shaft resonance (``rigid=None``; ``False`` forces it), the
     three-inertia model, started from that fit and the mesh features of the data: the mesh part
     with the shaft part held first, then everything. It is kept if it explains the data clearly
-    better (rms log error below 70 % of the two-inertia model's on the same bins).
+    better (rms log error below 70 % of the two-inertia model's on the same bins). With a
+    measured noise (PRBS, every response) it is always kept, the mesh held to ``prior`` within
+    :data:`PRIOR_RELATIVE_STD` where the band does not show it: below the noise the two-inertia
+    model's mismatch is a bias many standard deviations large.
     """
     responses = list(responses)
     main = max(responses, key=lambda r: len(r.frequency_hz))
