@@ -23,12 +23,13 @@ import numpy as np
 from numba import njit
 
 from ..errors import ConfigError
-from .imperfections import NOISE_BLOCK, Friction, Sensors, check_friction_step
+from .imperfections import NOISE_BLOCK, Friction, Sensors, check_friction_step, friction_torque
 from .inputs import InputBounds
 from .loop import ScenarioSignals, Trajectory
 from .model import PlantModel
 from .observer import DISCRETIZATIONS
 from .pid import PidGains
+from .plant import mesh_torque
 
 #: What a batch run keeps per step and column (what :func:`~.metrics.compute_metrics` reads).
 BATCH_COLUMNS = ('theta_motor', 'omega_motor', 'theta_gear', 'omega_load', 'motor_torque_command')
@@ -151,25 +152,9 @@ def run_batch(columns: Sequence[BenchColumn], controller: BatchController, Kpf: 
                     {name: out[i].T for i, name in enumerate(BATCH_COLUMNS)}, diverged_at)
 
 
-@njit(cache=True, error_model='numpy', inline='always')
-def _friction(w, coulomb, ratio, stribeck, smoothing):
-    # Friction.torque
-    x = w / smoothing
-    r = w / stribeck
-    level = coulomb * (1.0 + (ratio - 1.0) / (1.0 + r * r))
-    return level * (x if -1.0 < x < 1.0 else (1.0 if x > 0.0 else -1.0))
-
-
-@njit(cache=True, error_model='numpy', inline='always')
-def _mesh(x, v, half_gap, K, c):
-    # plant.mesh_torque
-    if x > half_gap:
-        t = K * (x - half_gap) + c * v
-        return t if t > 0.0 else 0.0
-    if x < -half_gap:
-        t = K * (x + half_gap) + c * v
-        return t if t < 0.0 else 0.0
-    return 0.0
+# The plant's own scalar functions, compiled: one definition of the mesh and of friction.
+_friction = njit(cache=True, error_model='numpy', inline='always')(friction_torque)
+_mesh = njit(cache=True, error_model='numpy', inline='always')(mesh_torque)
 
 
 @njit(cache=True, error_model='numpy')

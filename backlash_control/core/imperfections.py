@@ -67,10 +67,17 @@ class Friction:
 
     def torque(self, omega, coulomb):
         """Friction torque (N*m, opposing ``omega`` in rad/s) for one side's Coulomb level."""
-        x = omega / self.smoothing_speed
-        r = omega / self.stribeck_speed
-        level = coulomb * (1.0 + (self.stribeck_ratio - 1.0) / (1.0 + r * r))
-        return level * (x if -1.0 < x < 1.0 else (1.0 if x > 0.0 else -1.0))
+        return friction_torque(omega, coulomb, self.stribeck_ratio, self.stribeck_speed,
+                               self.smoothing_speed)
+
+
+def friction_torque(omega: float, coulomb: float, stribeck_ratio: float, stribeck_speed: float,
+                    smoothing_speed: float) -> float:
+    """:meth:`Friction.torque` on plain numbers (the batch path compiles this same function)."""
+    x = omega / smoothing_speed
+    r = omega / stribeck_speed
+    level = coulomb * (1.0 + (stribeck_ratio - 1.0) / (1.0 + r * r))
+    return level * (x if -1.0 < x < 1.0 else (1.0 if x > 0.0 else -1.0))
 
 
 def check_friction_step(friction: Friction, J_motor: float, J_load: float, step: float) -> None:
