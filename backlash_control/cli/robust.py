@@ -20,6 +20,7 @@ def cmd_robust(args) -> int:
     if args.resume and (args.spread or args.output):
         raise ConfigError('robust: --resume DIR continues a study with its own settings; '
                           '--spread and --output start a new one (not both)')
+    benches = None
     if args.resume:
         folder = Path(args.resume)
         study = robust.load(folder)
@@ -34,7 +35,7 @@ def cmd_robust(args) -> int:
                                   args.samples, args.seed, args.chunk_size,
                                   parse_values(args.margins) if args.margins else None)
         # every bench drawn and validated before a folder is made or anything runs
-        draw_benches(study.config(), spreads, study.samples, study.seed)
+        benches = draw_benches(study.config(), spreads, study.samples, study.seed)
         stamp = datetime.datetime.now().strftime('%Y%m%d-%H%M%S')
         folder = Path(args.output or Path('bags') / f'{stamp}_robust_{study.scenario}')
         robust.start(study, folder)
@@ -48,7 +49,8 @@ def cmd_robust(args) -> int:
         bar.refresh()
 
     try:
-        report = robust.run(study, folder, args.workers, args.scheduler, advance, progress)
+        report = robust.run(study, folder, args.workers, args.scheduler, advance, progress,
+                            benches)
     except KeyboardInterrupt:
         bar.close()
         kept = len(list((folder / robust.CHUNK_FOLDER).glob('*.json')))

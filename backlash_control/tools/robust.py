@@ -126,12 +126,15 @@ def load(folder: Path) -> Study:
 
 def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = None,
         progress: Callable[[int, int], None] | None = None,
-        log: Callable[[str], None] = lambda m: None) -> dict:
-    """Run the chunks not yet in ``folder`` and summarise all of them; returns the report."""
+        log: Callable[[str], None] = lambda m: None,
+        benches: Sequence[dict] | None = None) -> dict:
+    """Run the chunks not yet in ``folder`` and summarise all of them; returns the report.
+    ``benches``: the study's benches if already drawn (they are drawn here otherwise)."""
     if workers < 0:
         raise ConfigError(f'--workers must be 0 (in this process) or more, got {workers}')
     config = study.config()
-    benches = draw_benches(config, study.spreads(), study.samples, study.seed)  # all checked now
+    if benches is None:      # all drawn and checked before anything runs
+        benches = draw_benches(config, study.spreads(), study.samples, study.seed)
     todo = [c for c in study.chunks() if not chunk_path(folder, *c).exists()]
     done = study.samples - sum(b - a for a, b in todo)
     if done:
