@@ -142,8 +142,10 @@ class Campaign:
                             'throughout)')
                 continue
             ok = ms is not None and ms <= LIMIT_MS and self.bag_ok(bag)
+            gap = err.split('previous check ')[1].split(' ms')[0] if 'previous check ' in err else '?'
             self.record(f'watchdog, kill -9 compensator #{i + 1}', ok,
-                        f'tripped after {ms:.3f} ms' if ms is not None else 'NO TRIP')
+                        f'tripped after {ms:.3f} ms (its previous check {gap} ms before)'
+                        if ms is not None else 'NO TRIP')
         return times
 
     def kill_each_node(self) -> None:

@@ -71,6 +71,9 @@ class SafetySupervisor:
         self._last_arrival: float | None = None    # the last finite command received
         self.first_command_timeout = first_command_timeout
         self._started: float | None = None         # when the run (re)started without a command
+        # when each caller last looked (watchdog thread, loop): a trip says how long before it the
+        # previous look was, so a watchdog that itself ran late shows as such, not as slow to bite
+        self._looked: dict[str, float] = {}
         self._lock = threading.RLock()
 
     def arrived(self, command: float, now: float) -> None:
@@ -91,7 +94,7 @@ class SafetySupervisor:
         the timeout at ``now``, or none at all in the first ``first_command_timeout`` of the run;
         True while in a fault."""
         with self._lock:
-            self._check_age(now, self._last_arrival)
+            self._check_age(now, self._last_arrival, 'watchdog')
             self._check_first(now)
             return self.fault is not None
 
@@ -103,11 +106,15 @@ class SafetySupervisor:
                       f'{self.first_command_timeout * 1e3:g} ms): is the compensator running '
                       'and matched?')
 
-    def _check_age(self, now: float, last: float | None) -> None:
+    def _check_age(self, now: float, last: float | None, caller: str) -> None:
+        previous = self._looked.get(caller)
+        self._looked[caller] = now
         if self.watchdog_timeout is not None and last is not None \
                 and now - last > self.watchdog_timeout:
+            before = '' if previous is None else \
+                f'; the {caller}\'s previous check {(now - previous) * 1e3:.3f} ms before'
             self.trip(f'watchdog: no fresh motor_torque_command for {(now - last) * 1e3:.3f} ms '
-                      f'(limit {self.watchdog_timeout * 1e3:g} ms)')
+                      f'(limit {self.watchdog_timeout * 1e3:g} ms{before})')
 
     def command(self, command: float | None, speeds=(), now: float = 0.0) -> float:
         """The torque (N*m) to apply this period for ``command`` (None: nothing fresh arrived);
@@ -125,11 +132,11 @@ class SafetySupervisor:
             command = None
         if command is None:
             c.missing += 1
-            self._check_age(now, self._last_fresh)
+            self._check_age(now, self._last_fresh, 'loop')
             self._check_first(now)
         else:
             c.commands += 1
-            self._last_fresh = now
+            self._last_fresh = self._looked['loop'] = now
         if self.fault is not None:
             return 0.0
         if command is None:
@@ -157,4 +164,5 @@ class SafetySupervisor:
             cleared, self.fault = self.fault, None
             self._held = 0.0
             self._last_fresh = self._last_arrival = self._started = None
+            self._looked.clear()
             return cleared

@@ -168,3 +168,14 @@ def assert_same_metrics(a, b, rel=1e-9):
             assert a[k] is None and b[k] is None, k
         else:
             assert a[k] == pytest.approx(b[k], rel=rel, abs=1e-12), k
+
+
+def assert_watchdog_bit_in_time(message, limit_ms=10.0):
+    """A watchdog trip's reason ("no fresh motor_torque_command for X ms (limit L ms; the
+    watchdog's previous check Y ms before)") says it tripped past the limit and at the first check
+    past it: the check before saw a silence X - Y within the limit. That holds however late the
+    checks ran on a loaded machine (how late is `make faults`' figure, not a test's)."""
+    silent_ms = float(message.split(' for ')[1].split(' ms')[0])
+    gap_ms = float(message.split('previous check ')[1].split(' ms')[0])
+    assert limit_ms < silent_ms and silent_ms - gap_ms <= limit_ms + 0.002, message  # printed to µs
+    return silent_ms

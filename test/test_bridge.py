@@ -12,7 +12,8 @@ import pytest
 
 from backlash_control.tools.bag import read_bag
 
-from conftest import CONFIG, bin_path, children_of, cmdline, wait_for_line
+from conftest import (CONFIG, assert_watchdog_bit_in_time, bin_path, children_of, cmdline,
+                      wait_for_line)
 
 EXE = bin_path('backlash-testbench')
 AT_1KHZ = ['--set', '*.control_period=0.001', '--set', 'gear_torque_observer.bandwidth=2000.0']
@@ -37,10 +38,7 @@ def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
     run = read_bag(bag, topics=['joint_states', 'diagnostics'])
     faulted = [s for d in run.topics['diagnostics'] for s in d.status if s.level == 2]
     assert faulted and faulted[0].message.startswith('watchdog')
-    # "no fresh motor_torque_command for X ms (limit 10 ms)": the bridge trips at the first period
-    # past the limit; allow one period and 5 ms of wall-clock lateness on this busy machine.
-    silent_ms = float(faulted[0].message.split(' for ')[1].split(' ms')[0])
-    assert 10.0 < silent_ms <= 10.0 + 1.0 + 5.0, faulted[0].message
+    assert_watchdog_bit_in_time(faulted[0].message)
     # the first period at zero torque (reported once the loop has applied it)
     fault_step = int(next(v.value for s in faulted for v in s.values
                           if v.key == 'fault_step' and v.value != 'None'))

@@ -15,7 +15,8 @@ from backlash_control.tools.bag import BagError, BagRecorder, read_bag, repair_b
 from plant_node.realtime import Watchdog
 from plant_node.safety import SafetySupervisor
 
-from conftest import CONFIG, bin_path, children_of, cmdline, wait_for_line
+from conftest import (CONFIG, assert_watchdog_bit_in_time, bin_path, children_of, cmdline,
+                      wait_for_line)
 
 EXE = bin_path('backlash-testbench')
 WALL_CLOCK_1KHZ = ['--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.001',
@@ -85,10 +86,9 @@ def test_a_bag_whose_writer_was_killed_is_repaired(tmp_path):
 # ------------------------------------------------------------------ over processes
 def test_kill_9_of_the_compensator_trips_the_watchdog_every_time(spawn, tmp_path):
     """The hostile user's run, three times: fig17 on the wall clock at 1 kHz, the compensator
-    killed. Every try trips and applies zero torque from the fault on, and keeps publishing; the
-    strict latency (10 ms + one period + 5 ms) must hold in two of three here, where the suite
-    shares the machine (make faults holds every try of twenty to it)."""
-    latencies = []
+    killed. Every try trips at the watchdog's first check past the limit, applies zero torque from
+    the fault on, and keeps publishing (the wall-clock latency is `make faults`' figure: twenty
+    tries held to 10 ms + one period + 5 ms)."""
     for attempt in range(3):
         bag = tmp_path / f'bag{attempt}'
         launcher = spawn.popen([EXE, 'run', '--scenario', 'fig17', *WALL_CLOCK_1KHZ,
@@ -106,12 +106,10 @@ def test_kill_9_of_the_compensator_trips_the_watchdog_every_time(spawn, tmp_path
         faulted = [s for d in run.topics['diagnostics'] for s in d.status if s.level == 2]
         steps = [v.value for s in faulted for v in s.values if v.key == 'fault_step']
         fault_step = int(next(v for v in steps if v != 'None'))  # the first zero-torque period
-        latencies.append(float(faulted[0].message.split(' for ')[1].split(' ms')[0]))
+        assert_watchdog_bit_in_time(faulted[0].message)
         applied = np.array([m.effort[0] for m in run.topics['joint_states']])
         assert np.all(applied[fault_step + 1:] == 0.0)
         assert len(applied) > fault_step + 20                   # and it kept publishing after
-    assert all(ms > 10.0 for ms in latencies), latencies
-    assert sum(ms <= 10.0 + 1.0 + 5.0 for ms in latencies) >= 2, latencies
 
 
 def test_kill_9_of_the_launcher_takes_its_nodes_and_leaves_a_repairable_bag(spawn, tmp_path):
