@@ -2,6 +2,9 @@
 
     make bench
 
+First the CiA 402 cycle alone: bridge and emulated drive in one process on python-can's virtual
+bus, in lockstep, CPU per period with canopen's PDO path and with the struct codecs.
+
 ``sim_realtime`` with all four nodes as processes, 30 s at 1 kHz and at the paper's 10 kHz,
 with and without a SCHED_FIFO plant loop, the plant on a core of its own, and ``cia402`` at 1 kHz with the emulated drive in the
 bridge's process and in a process of its own: achieved rate, period and jitter (lateness against the
@@ -47,7 +50,34 @@ def run(rate_hz, rt_priority, seconds=30.0, backend=BACKENDS['sim_realtime'], ex
     return json.loads(out.stdout), None
 
 
+def cia402_cycle(codec, periods=3000):
+    """CPU seconds per period of write + read (bridge and drive, every thread of the process)."""
+    import time
+
+    from backlash_control.core.model import PlantModel
+    from backlash_control.params import PLANT, load_config
+    from plant_node.cia402 import Cia402Backend
+    model = PlantModel.from_params(load_config().node(PLANT))
+    drive = Cia402Backend(model, 1e-3, lockstep=True, channel=f'bench_{codec}', pdo_codec=codec)
+    try:
+        drive.enable()
+        for _ in range(200):
+            drive.write(0.1, 0.0)
+            drive.read()
+        t0 = time.process_time()
+        for _ in range(periods):
+            drive.write(0.1, 0.0)
+            drive.read()
+        return (time.process_time() - t0) / periods
+    finally:
+        drive.close()
+
+
 def main():
+    for codec in ('canopen', 'struct'):
+        cpu = min(cia402_cycle(codec) for _ in range(3))
+        print(f'CiA 402 cycle in lockstep, bridge and drive in one process, PDOs by {codec}: '
+              f'{cpu * 1e6:.0f} us CPU per period (best of 3)')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', '96')
     seconds = float(os.environ.get('BENCH_BRIDGE_SECONDS', '30'))

@@ -4,11 +4,15 @@
 The object dictionary and units are :mod:`plant_node.drive_dictionary`; the emulated drive (the
 simulated bench behind that dictionary, for tests and for trying the bridge without hardware) is
 :mod:`plant_node.emulated_drive`. Each period the bridge writes RPDO1 and sends SYNC; on SYNC the
-drive applies the target torque it holds (if OPERATION ENABLED), and answers with TPDO1-3.
+drive applies the target torque it holds (if OPERATION ENABLED), and answers with TPDO1-3. Those
+per-period frames go through :mod:`plant_node.pdo_codec` (one ``struct`` call per frame, built from
+the mapping read from the drive) unless ``pdo_codec='canopen'`` or the mapping needs canopen's own
+per-variable path.
 """
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import canopen
@@ -16,9 +20,12 @@ from canopen.profiles.p402 import BaseNode402, State402
 
 from backlash_control.core.model import PlantModel
 from backlash_control.errors import BacklashControlError
+from backlash_control.params.specs import PDO_CODECS
 
 from .backends import Measurement
-from .drive_dictionary import COUNTS_PER_RAD, CST_MODE, UDP_INTERFACE, drive_object_dictionary
+from .drive_dictionary import (COUNTS_PER_RAD, CST_MODE, EMULATED_LOAD_TORQUE, UDP_INTERFACE,
+                               drive_object_dictionary)
+from .pdo_codec import PdoCodec
 
 class DriveError(BacklashControlError):
     """The drive did not reach a state, reported a fault, or cannot be reached on the bus."""
@@ -41,14 +48,30 @@ class Cia402Backend:
     emulate : bool
         Start the emulated drive on the same bus: in this process on the ``virtual`` bus, as a
         process of its own on ``backlash_udp`` (channel: this side's UDP port, 0 for any).
+    pdo_codec : {'struct', 'canopen'}
+        The per-period frames as precompiled ``struct`` codecs (falls back to canopen's path,
+        saying why in :attr:`pdo_path`, for a mapping they cannot express), or canopen's own
+        per-variable PDO path throughout. The emulated drive uses the same.
     """
 
     def __init__(self, model: PlantModel, period: float, interface: str = 'virtual',
                  channel: str = 'backlash_vcan', bitrate: int = 1_000_000, node_id: int = 1,
                  eds_file: str = '', emulate: bool = True, substeps: int = 10,
-                 rigid_gear: bool = False, lockstep: bool = False, rt_priority: int = 0):
+                 rigid_gear: bool = False, lockstep: bool = False, rt_priority: int = 0,
+                 pdo_codec: str = 'struct'):
+        if pdo_codec not in PDO_CODECS:
+            raise ValueError(f'pdo_codec: {pdo_codec!r} is not one of {", ".join(PDO_CODECS)}')
         self.period = float(period)
         self.lockstep = lockstep
+        self.pdo_codec = pdo_codec
+        #: which path carries the cyclic frames, and why (set by :meth:`enable`)
+        self.pdo_path = 'canopen (not enabled yet)'
+        self._rpdo: PdoCodec | None = None
+        self._tpdos: dict[int, PdoCodec] = {}     # cob id -> codec, while the struct path runs
+        self._subscribed: list[tuple[int, object]] = []
+        self._answered = threading.Condition()    # the drive's answer (its last TPDO) to a SYNC
+        self._answer = False
+        self._malformed: str | None = None
         self._awaiting = False
         self.rated = model.torque_limit
         self.network = canopen.Network()
@@ -62,7 +85,7 @@ class Cia402Backend:
                 self.network.connect()
                 if emulate:
                     self._start_emulator_process(model, node_id, substeps, rigid_gear,
-                                                 rt_priority)
+                                                 rt_priority, pdo_codec)
                     emulate = False
             else:
                 self.network.connect(interface=interface, channel=channel, bitrate=bitrate,
@@ -73,7 +96,7 @@ class Cia402Backend:
                                               bitrate=bitrate)
                 from .emulated_drive import EmulatedDrive
                 self.emulator = EmulatedDrive(self.emulator_network, node_id, model, period,
-                                              substeps, rigid_gear)
+                                              substeps, rigid_gear, pdo_codec)
             od = eds_file or drive_object_dictionary(node_id, model.torque_limit)
             self.drive = BaseNode402(node_id, od)
             self.network.add_node(self.drive)
@@ -84,7 +107,7 @@ class Cia402Backend:
         self._last = None
 
     def _start_emulator_process(self, model: PlantModel, node_id: int, substeps: int,
-                                rigid_gear: bool, rt_priority: int) -> None:
+                                rigid_gear: bool, rt_priority: int, pdo_codec: str) -> None:
         """The emulated drive as a process of its own on the UDP bus; wait for its hello."""
         import dataclasses
         import json
@@ -94,7 +117,8 @@ class Cia402Backend:
         args = [sys.executable, '-m', 'plant_node.emulated_drive', '--peer', str(bus.port),
                 '--node-id', str(node_id), '--period', repr(self.period),
                 '--substeps', str(substeps), '--model',
-                json.dumps(dataclasses.asdict(model)), '--rt-priority', str(rt_priority)]
+                json.dumps(dataclasses.asdict(model)), '--rt-priority', str(rt_priority),
+                '--pdo-codec', pdo_codec]
         if rigid_gear:
             args.append('--rigid-gear')
         # stdin is its lifeline: when this process goes, the pipe closes and the drive exits.
@@ -106,6 +130,7 @@ class Cia402Backend:
     def enable(self, timeout: float = 5.0) -> None:
         """NMT to operational, PDO mapping read from the drive, CST mode, OPERATION ENABLED."""
         d = self.drive
+        self._cyclic_by_canopen()         # the state machine below waits on canopen's PDO maps
         try:
             d.nmt.state = 'PRE-OPERATIONAL'
             d.setup_402_state_machine(read_pdos=True)
@@ -138,6 +163,64 @@ class Cia402Backend:
         finally:
             self.network.sync.stop()
             d.rpdo[1].stop()
+        self._cyclic_by_codecs()
+
+    def _cyclic_by_canopen(self) -> None:
+        """Back to canopen's PDO maps for every frame (bring-up, reset, or the configured path)."""
+        net = self.network
+        for cob_id, callback in self._subscribed:
+            net.unsubscribe(cob_id, callback)
+        for codec in self._tpdos.values():
+            net.subscribe(codec.cob_id, self._tpdo_maps[codec.cob_id].on_message)
+        self._subscribed, self._tpdos, self._rpdo = [], {}, None
+
+    def _cyclic_by_codecs(self) -> None:
+        """After bring-up: the drive's mapping is known; the cyclic frames skip canopen's PDO maps
+        where a codec can carry them. The drive's last TPDO answers a SYNC either way."""
+        d, net = self.drive, self.network
+        tpdos = [m for _, m in sorted(d.tpdo.map.items()) if m.enabled]
+        if not tpdos:
+            raise DriveError('CiA 402: the drive maps no TPDO (positions and statusword are '
+                             'read from TPDO1-3)')
+        self._tpdo_maps = {m.cob_id: m for m in tpdos}
+        self._last_cob = tpdos[-1].cob_id
+        self._malformed = None
+        if self.pdo_codec == 'canopen':
+            self.pdo_path = 'canopen (can.pdo_codec: canopen)'
+        else:
+            try:
+                rpdo = PdoCodec.from_map(d.rpdo[1])
+                codecs = {m.cob_id: PdoCodec.from_map(m) for m in tpdos}
+            except ValueError as exc:
+                self.pdo_path = f'canopen (no struct codec: {exc})'
+            else:
+                for cob_id, m in self._tpdo_maps.items():
+                    net.unsubscribe(cob_id, m.on_message)
+                    self._subscribe(cob_id, self._on_tpdo)
+                self._rpdo, self._tpdos = rpdo, codecs
+                self.pdo_path = 'struct codecs'
+                return
+        self._subscribe(self._last_cob, self._on_answer)
+
+    def _subscribe(self, cob_id: int, callback) -> None:
+        self.network.subscribe(cob_id, callback)
+        self._subscribed.append((cob_id, callback))
+
+    def _on_tpdo(self, can_id: int, data, timestamp) -> None:
+        """A TPDO on the struct path (python-can's notifier thread): its values where canopen
+        keeps them (``tpdo_values``, so the state machine reads the statusword as before)."""
+        codec = self._tpdos[can_id]
+        try:
+            self.drive.tpdo_values.update(zip(codec.indices, codec.unpack(data)))
+        except ValueError as exc:
+            self._malformed = str(exc)
+        if can_id == self._last_cob:
+            self._on_answer(can_id, data, timestamp)
+
+    def _on_answer(self, can_id, data, timestamp) -> None:
+        with self._answered:
+            self._answer = True
+            self._answered.notify_all()
 
     @property
     def state(self) -> str:
@@ -173,13 +256,17 @@ class Cia402Backend:
 
     # -------------------------------------------------------------- cyclic exchange
     def _send(self, controlword: int, torque: float, load: float) -> None:
+        per_mille = max(-1000, min(1000, int(round(torque * 1000.0 / self.rated))))
+        load_per_mille = max(-32768, min(32767, int(round(load * 1000.0 / self.rated))))
+        if self._rpdo is not None:
+            self.network.send_message(self._rpdo.cob_id, self._rpdo.pack(
+                {0x6040: controlword, 0x6071: per_mille, EMULATED_LOAD_TORQUE: load_per_mille}))
+            return
         rp = self.drive.rpdo[1]
         rp['Controlword'].raw = controlword
-        per_mille = max(-1000, min(1000, int(round(torque * 1000.0 / self.rated))))
         rp['Target torque'].raw = per_mille
         try:
-            rp['Emulated load torque'].raw = max(-32768, min(32767, int(round(
-                load * 1000.0 / self.rated))))
+            rp['Emulated load torque'].raw = load_per_mille
         except KeyError:
             pass
         rp.transmit()
@@ -191,9 +278,8 @@ class Cia402Backend:
         ENABLED for QUICK STOP ACTIVE and applies no torque until :meth:`reset`.
         """
         cw = State402.CW_OPERATION_ENABLED if enabled else State402.CW_QUICK_STOP
-        last = self.drive.tpdo[3]
-        with last.receive_condition:
-            last.is_received = False           # the answer to this SYNC is the next TPDO3
+        with self._answered:
+            self._answer = False               # the answer to this SYNC is the next last TPDO
         self._send(cw, motor_torque if enabled else 0.0, load_torque)
         self.network.sync.transmit()
         self._awaiting = True
@@ -206,15 +292,21 @@ class Cia402Backend:
     def read(self) -> Measurement:
         """Motor and load encoders and the torque actual; the gear side is not measured (NaN).
 
-        In lockstep, waits for the drive's answer to the last SYNC (TPDO3 comes last).
+        In lockstep, waits for the drive's answer to the last SYNC (its last TPDO).
+
+        Raises
+        ------
+        DriveError
+            No answer within 1 s in lockstep, or a TPDO that does not fit the drive's mapping.
         """
         if self.lockstep and self._awaiting:
-            last = self.drive.tpdo[3]
-            with last.receive_condition:
-                if not last.is_received and not last.receive_condition.wait_for(
-                        lambda: last.is_received, timeout=1.0):
+            with self._answered:
+                if not self._answered.wait_for(lambda: self._answer, timeout=1.0):
                     raise DriveError('CiA 402: no TPDO from the drive within 1 s of SYNC')
             self._awaiting = False
+        if self._malformed is not None:
+            raise DriveError(f'CiA 402: {self._malformed}: does the drive use the mapping it '
+                             'reported?')
         v = self.drive.tpdo_values
         tm = v.get(0x6077, 0) * self.rated / 1000.0
         pos = (v.get(0x6064, 0) / COUNTS_PER_RAD, math.nan, v.get(0x2000, 0) / COUNTS_PER_RAD)

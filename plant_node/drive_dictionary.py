@@ -23,6 +23,9 @@ from canopen.objectdictionary import (INTEGER8, INTEGER16, INTEGER32, UNSIGNED8,
 #: ``can.interface`` of the two-process bus (:mod:`plant_node.udp_can`): with ``emulate``, the
 #: emulated drive runs as a process of its own.
 UDP_INTERFACE = 'backlash_udp'
+#: The emulated drive's own object: the load torque (per mille of rated) the bench applies.
+EMULATED_LOAD_TORQUE = 0x2002
+
 COUNTS_PER_REV = 2 ** 20
 COUNTS_PER_RAD = COUNTS_PER_REV / (2.0 * math.pi)
 CST_MODE = 10      # modes of operation: cyclic synchronous torque
@@ -75,10 +78,10 @@ def drive_object_dictionary(node_id: int, rated_torque: float) -> canopen.Object
               _var(0x6502, 0, 'Supported drive modes', UNSIGNED32, 'ro', 1 << (CST_MODE - 1)),
               _var(0x2000, 0, 'Load encoder position', INTEGER32, 'ro', 0),
               _var(0x2001, 0, 'Load encoder velocity', INTEGER32, 'ro', 0),
-              _var(0x2002, 0, 'Emulated load torque', INTEGER16, 'rw', 0)):
+              _var(EMULATED_LOAD_TORQUE, 0, 'Emulated load torque', INTEGER16, 'rw', 0)):
         od.add_object(v)
     _pdo_records(od, 0x1400, 0x1600, 0x200 + node_id, [(0x6040, 16), (0x6071, 16),
-                                                        (0x2002, 16)])
+                                                        (EMULATED_LOAD_TORQUE, 16)])
     _pdo_records(od, 0x1800, 0x1A00, 0x180 + node_id, [(0x6041, 16), (0x6077, 16),
                                                         (0x6061, 8)])
     _pdo_records(od, 0x1801, 0x1A01, 0x280 + node_id, [(0x6064, 32), (0x606C, 32)])

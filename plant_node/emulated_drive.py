@@ -19,8 +19,10 @@ import canopen
 
 from backlash_control.core.model import PlantModel
 from backlash_control.core.plant import ThreeInertiaPlant
+from backlash_control.params.specs import PDO_CODECS
 
-from .drive_dictionary import CST_MODE, counts, drive_object_dictionary
+from .drive_dictionary import CST_MODE, EMULATED_LOAD_TORQUE, counts, drive_object_dictionary
+from .pdo_codec import PdoCodec
 from .udp_can import UdpLoopbackBus
 
 
@@ -29,16 +31,30 @@ class EmulatedDrive:
 
     Implements the CiA 402 state machine on controlword writes, cyclic synchronous torque on SYNC
     (one period of the simulated bench per SYNC) and a fault that only a fault reset clears.
+    Its PDO frames go through :mod:`plant_node.pdo_codec` with ``pdo_codec='struct'`` (as a drive's
+    firmware packs them), through canopen's PDO maps with ``'canopen'``.
     """
 
     def __init__(self, network: canopen.Network, node_id: int, model: PlantModel,
-                 period: float, substeps: int = 10, rigid_gear: bool = False):
+                 period: float, substeps: int = 10, rigid_gear: bool = False,
+                 pdo_codec: str = 'struct'):
         self.od = drive_object_dictionary(node_id, model.torque_limit)
         self.node = canopen.LocalNode(node_id, self.od)
+        self.network = network
         network.add_node(self.node)
         self.node.tpdo.read(from_od=True)
         self.node.rpdo.read(from_od=True)
-        self.node.rpdo[1].add_callback(self._on_rpdo)
+        #: what the drive transmits, by object index (the TPDOs carry these)
+        self.tx = {v.index: 0 for i in (1, 2, 3) for v in self.node.tpdo[i].map}
+        if pdo_codec == 'struct':
+            rpdo = self.node.rpdo[1]
+            self._rx = PdoCodec.from_map(rpdo)
+            self._tx = [PdoCodec.from_map(self.node.tpdo[i]) for i in (1, 2, 3)]
+            network.unsubscribe(rpdo.cob_id, rpdo.on_message)
+            network.subscribe(rpdo.cob_id, self._on_rpdo_frame)
+        else:
+            self._rx, self._tx = None, None
+            self.node.rpdo[1].add_callback(self._on_rpdo)
         network.subscribe(0x80, self._on_sync)
         self.plant = ThreeInertiaPlant(model, substeps=substeps, rigid_gear=rigid_gear)
         self.period = period
@@ -63,14 +79,24 @@ class EmulatedDrive:
             self._command(int.from_bytes(data, 'little'))
         elif index == 0x6060:
             self.mode = int.from_bytes(data, 'little', signed=True)
-            self.node.tpdo[1]['Modes of operation display'].raw = self.mode
+            self.tx[0x6061] = self.mode
             self.node.set_data(0x6061, 0, data)
 
     def _on_rpdo(self, pdo_map) -> None:
+        self._received(pdo_map[0x6040].raw, pdo_map[0x6071].raw, pdo_map[EMULATED_LOAD_TORQUE].raw)
+
+    def _on_rpdo_frame(self, can_id, data, timestamp) -> None:
+        try:
+            values = dict(zip(self._rx.indices, self._rx.unpack(data)))
+        except ValueError:
+            return                           # not a frame of this mapping: a drive ignores it
+        self._received(values[0x6040], values[0x6071], values[EMULATED_LOAD_TORQUE])
+
+    def _received(self, controlword: int, target: int, load: int) -> None:
         with self._lock:
-            self._command(pdo_map['Controlword'].raw)
-            self.target = pdo_map['Target torque'].raw
-            self.load = pdo_map['Emulated load torque'].raw
+            self._command(controlword)
+            self.target = target
+            self.load = load
 
     def _command(self, cw: int) -> None:
         """The CiA 402 state machine (transitions 2-12, 15, 16)."""
@@ -105,7 +131,7 @@ class EmulatedDrive:
 
     def _publish_status(self) -> None:
         sw = self.STATUS[self.state] | (0x0200 if self.state != 'FAULT' else 0)   # bit 9: remote
-        self.node.tpdo[1]['Statusword'].raw = sw
+        self.tx[0x6041] = sw
         self.node.set_data(0x6041, 0, sw.to_bytes(2, 'little'))
 
     def _on_sync(self, can_id, data, timestamp) -> None:
@@ -115,17 +141,24 @@ class EmulatedDrive:
             load = self.load * self.rated / 1000.0
             self.plant.advance(torque, load, self.period)
             s = self.plant.measurement()
-            t = self.node.tpdo
-            t[1]['Torque actual value'].raw = int(round(self.plant.applied_torque * 1000.0
-                                                        / self.rated))
-            t[1]['Modes of operation display'].raw = self.mode
-            t[2]['Position actual value'].raw = counts(s.theta_motor)
-            t[2]['Velocity actual value'].raw = counts(s.omega_motor)
-            t[3]['Load encoder position'].raw = counts(s.theta_load)
-            t[3]['Load encoder velocity'].raw = counts(s.omega_load)
+            tx = self.tx
+            tx[0x6077] = int(round(self.plant.applied_torque * 1000.0 / self.rated))
+            tx[0x6061] = self.mode
+            tx[0x6064], tx[0x606C] = counts(s.theta_motor), counts(s.omega_motor)
+            tx[0x2000], tx[0x2001] = counts(s.theta_load), counts(s.omega_load)
             self.syncs += 1
-        for i in (1, 2, 3):
-            t[i].transmit()
+            if self._tx is not None:
+                frames = [(c.cob_id, c.pack(tx)) for c in self._tx]
+            else:
+                for i in (1, 2, 3):
+                    for var in self.node.tpdo[i].map:
+                        var.raw = tx[var.index]
+        if self._tx is not None:
+            for cob_id, data in frames:
+                self.network.send_message(cob_id, data)
+        else:
+            for i in (1, 2, 3):
+                self.node.tpdo[i].transmit()
 
 
 def main(argv=None) -> int:
@@ -137,6 +170,7 @@ def main(argv=None) -> int:
     ap.add_argument('--rigid-gear', action='store_true')
     ap.add_argument('--model', required=True, help='PlantModel fields as JSON (SI)')
     ap.add_argument('--rt-priority', type=int, default=0)
+    ap.add_argument('--pdo-codec', choices=PDO_CODECS, default='struct')
     args = ap.parse_args(argv)
     if args.rt_priority:
         try:
@@ -147,7 +181,8 @@ def main(argv=None) -> int:
     bus = UdpLoopbackBus(f'0:{args.peer}')
     network = canopen.Network(bus)
     network.connect()
-    EmulatedDrive(network, args.node_id, model, args.period, args.substeps, args.rigid_gear)
+    EmulatedDrive(network, args.node_id, model, args.period, args.substeps, args.rigid_gear,
+                  args.pdo_codec)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()

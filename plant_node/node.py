@@ -71,7 +71,7 @@ def make_backend(p) -> PlantBackend:
                             bitrate=p['can.bitrate'], node_id=p['can.node_id'],
                             eds_file=p['can.eds_file'], emulate=p['can.emulate_drive'],
                             substeps=p['substeps'], rigid_gear=p['rigid_gear'],
-                            rt_priority=p['rt_priority'])
+                            rt_priority=p['rt_priority'], pdo_codec=p['can.pdo_codec'])
     try:
         backend.enable()
     except Exception:
@@ -171,7 +171,7 @@ class PlantNode(Node):
         p = self.params
         if p['backend'] == 'cia402':
             return (f'CiA 402 drive: {p["can.interface"]} {p["can.channel"]}, node '
-                    f'{p["can.node_id"]}')
+                    f'{p["can.node_id"]}, PDOs by {self.backend.pdo_path}')
         return f'simulated bench ({p["backend"]}) on {diagnostics.HOST}'
 
     def publish_diagnostics(self) -> None:

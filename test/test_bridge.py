@@ -176,7 +176,7 @@ def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus
     command, in the bridge's process (python-can's virtual bus) or in a process of its own
     (UDP on the loopback). Only CiA 402 quantization differs (torque in 0.01 N*m, 2^20 counts per
     revolution), so the metrics agree within 5 %; the gear side is not measured, its metrics are
-    None."""
+    None. The PDO frames' two paths (struct codecs, canopen's own) give the same run."""
     from backlash_control.core.metrics import run_metrics
     from backlash_control.params import PLANT
     from backlash_control.params.scenarios import case_config
@@ -190,6 +190,11 @@ def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus
                 'backlash_vib_speed', 'backlash_vib_torque', 'shaft_vib'):
         assert m[key] == pytest.approx(offline[key], rel=0.05), key
     assert m['tooth_impacts'] is None and m['gap_time_fraction'] is None
+    if bus == ('plant.can.interface=virtual',):
+        # canopen's own PDO path carries the same integers: the same run, exactly
+        slow = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true', *bus,
+                    'plant.can.pdo_codec=canopen')
+        assert slow['metrics'] == m
     # the drive process went with the bridge
     assert not [p for p in os.listdir('/proc') if p.isdigit()
                 and 'plant_node.emulated_drive' in cmdline(int(p))]

@@ -112,4 +112,4 @@ def test_the_drive_is_named_in_the_hardware_id(spawn, tmp_path):
     run = read_bag(bag, topics=['diagnostics'])
     ids = {s.hardware_id for d in run.topics['diagnostics'] for s in d.status
            if s.name == 'plant: safety'}
-    assert ids == {'CiA 402 drive: virtual backlash_vcan, node 1'}, ids
+    assert ids == {'CiA 402 drive: virtual backlash_vcan, node 1, PDOs by struct codecs'}, ids

@@ -77,10 +77,12 @@ def test_bad_settings_are_refused():
 
 
 # ------------------------------------------------------------------ CiA 402
-@pytest.fixture
+@pytest.fixture(params=['struct', 'canopen'])
 def drive(model, request):
+    """The bridge and the emulated drive on a virtual bus, with either PDO path."""
     from plant_node.cia402 import Cia402Backend
-    backend = Cia402Backend(model, 1e-3, channel=f'test_{request.node.name[:40]}')
+    backend = Cia402Backend(model, 1e-3, channel=f'test_{request.node.name[:40]}',
+                            pdo_codec=request.param)
     yield backend
     backend.close()
 
@@ -91,7 +93,8 @@ def test_cia402_state_machine_reaches_operation_enabled(drive):
                                  'OPERATION ENABLED']
     assert drive.state == 'OPERATION ENABLED'
     assert drive.emulator.state == 'OPERATION ENABLED' and drive.emulator.mode == 10
-
+    assert drive.pdo_path == ('struct codecs' if drive.pdo_codec == 'struct'
+                              else 'canopen (can.pdo_codec: canopen)')
 
 
 def test_cia402_closes_the_loop_in_cyclic_synchronous_torque(drive, model):
@@ -134,6 +137,52 @@ def test_cia402_fault_quick_stop_and_reset(drive):
     assert drive.emulator.plant.applied_torque == 0.0
     drive.reset()
     assert drive.state == 'OPERATION ENABLED'
+
+
+def test_cia402_a_tpdo_that_does_not_fit_the_mapping_is_named(model):
+    """On the struct path a frame of the wrong length is not decoded but named at the next read
+    (canopen's own path only logs the error in its receive thread)."""
+    import time
+
+    from plant_node.cia402 import Cia402Backend, DriveError
+    drive = Cia402Backend(model, 1e-3, channel='test_short_tpdo')
+    try:
+        drive.enable()
+        drive.emulator_network.send_message(0x181, b'\x27\x02')     # TPDO1 is 5 bytes
+        time.sleep(0.02)
+        with pytest.raises(DriveError, match='PDO 0x181: 2 bytes, the mapping has 5'):
+            drive.read()
+    finally:
+        drive.close()
+
+
+def test_pdo_codecs_agree_with_canopen_and_refuse_what_they_cannot_carry(model):
+    """A frame packed by the codec is the one canopen builds from the same values, and canopen's
+    frames unpack to its values; a bit-packed object has no codec, and the reason names it."""
+    import canopen
+
+    from plant_node.drive_dictionary import drive_object_dictionary
+    from plant_node.pdo_codec import PdoCodec
+    node = canopen.LocalNode(1, drive_object_dictionary(1, model.torque_limit))
+    canopen.Network().add_node(node)                 # not connected: nothing is sent
+    node.tpdo.read(from_od=True)
+    node.rpdo.read(from_od=True)
+    rpdo, tpdo2 = node.rpdo[1], node.tpdo[2]
+    rx, t2 = PdoCodec.from_map(rpdo), PdoCodec.from_map(tpdo2)
+    assert rx.indices == (0x6040, 0x6071, 0x2002) and rx.struct.format == '<Hhh'
+    rpdo[0x6040].raw, rpdo[0x6071].raw, rpdo[0x2002].raw = 0x000F, -1000, 321
+    assert rx.pack({0x6040: 0x000F, 0x6071: -1000, 0x2002: 321}) == bytes(rpdo.data)
+    tpdo2[0x6064].raw, tpdo2[0x606C].raw = -2 ** 31, 2 ** 31 - 1
+    assert t2.unpack(bytes(tpdo2.data)) == (-2 ** 31, 2 ** 31 - 1)
+    with pytest.raises(ValueError, match='PDO 0x281: 7 bytes, the mapping has 8'):
+        t2.unpack(bytes(7))
+    tpdo1 = node.tpdo[1]
+    tpdo1.clear()
+    tpdo1.add_variable(0x6041, 0, 16)
+    tpdo1.add_variable(0x6061, 0, 4)                  # a nibble: canopen's bit-level path
+    with pytest.raises(ValueError, match=r'0x6061:0 \(Modes of operation display\): 4 bits at bit '
+                       '16 is not a whole 8-bit field'):
+        PdoCodec.from_map(tpdo1)
 
 
 def test_cia402_unreachable_drive_is_a_clear_error(model):

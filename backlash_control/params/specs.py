@@ -104,6 +104,8 @@ class ParamSpec:
 #: Physical bounds of a bench's model (a servo testbench, from a few grams of gear to a heavy
 #: flywheel): values beyond them are typing errors, not benches, and are refused by name.
 INERTIA_RANGE = (1e-9, 1e3)         # kg*m^2
+#: How a CiA 402 bridge packs its per-period PDO frames (``can.pdo_codec``).
+PDO_CODECS = ('struct', 'canopen')
 STIFFNESS_MAX = 1e9                 # N*m/rad
 DAMPING_MAX = 1e4                   # N*m*s/rad
 TORQUE_MAX = 1e5                    # N*m
@@ -177,6 +179,10 @@ PLANT_SPECS = (
               'for comparing the CAN path with the simulation', default=False, read_only=True),
     ParamSpec('can.emulate_drive', 'bool', 'start the emulated drive (the simulated bench behind '
               'a CiA 402 object dictionary) on the same bus', default=True, read_only=True),
+    ParamSpec('can.pdo_codec', 'string', 'how the per-period PDO frames are packed: struct '
+              "(precompiled codecs from the drive's mapping; canopen's path where they cannot "
+              "express it) or canopen (its per-variable path throughout)", choices=PDO_CODECS,
+              default='struct', read_only=True),
     ParamSpec('substeps', 'integer', 'RK4 substeps per control period', low=1, high=10000,
               default=10, read_only=True),
     ParamSpec('rigid_gear', 'bool', 'simulate a rigid gear (two-inertia plant, no backlash)',
