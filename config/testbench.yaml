@@ -37,6 +37,7 @@ plant:
       eds_file: ''                  # the drive's EDS; '' = the built-in emulated drive
       emulate_drive: true           # run the emulated drive on the same bus (no hardware)
       lockstep: false               # true: one SYNC per command, no wall clock (deterministic)
+      pdo_codec: struct             # per-period PDO frames by struct codecs (canopen: its own path)
     substeps: 10                    # RK4 substeps per control period (the mesh is stiff)
     rigid_gear: false               # true: two-inertia plant without backlash (Fig. 13)
     command_delay_periods: 0        # lockstep: 1 = apply the command of sample k from k + 1, as a
