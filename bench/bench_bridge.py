@@ -5,11 +5,11 @@
 First the CiA 402 cycle alone: bridge and emulated drive in one process on python-can's virtual
 bus, in lockstep, CPU per period with canopen's PDO path and with the struct codecs.
 
-``sim_realtime`` with all four nodes as processes, 30 s at 1 kHz and at the paper's 10 kHz,
-with and without a SCHED_FIFO plant loop, the plant on a core of its own, and ``cia402`` at 1 kHz with the emulated drive in the
-bridge's process and in a process of its own: achieved rate, period and jitter (lateness against the
-schedule) p50/p99/max, missed deadlines (ticks later than one period), periods without a fresh
-command, and the time one period's work takes.
+Then {processes, composed} x {``sim_realtime``, ``cia402`` with the emulated drive as a process of
+its own} x {1, 2, 5 kHz}, 30 s each (``BENCH_BRIDGE_SECONDS``): achieved rate, jitter (lateness
+against the schedule) p99/max, missed deadlines (ticks later than one period), the fraction of
+periods with a fresh command, and the time one period's work takes. Last, five runs of fig17 over
+wall-clock ``cia402`` at 1 kHz, each against its lockstep twin (``run --twin``).
 """
 import json
 import os
@@ -34,12 +34,14 @@ BACKENDS = {
 PINNED = ('*.cpu_affinity=[0]', 'plant.cpu_affinity=[1]')
 
 
-def run(rate_hz, rt_priority, seconds=30.0, backend=BACKENDS['sim_realtime'], extra=()):
+def run(rate_hz, rt_priority, seconds=30.0, backend=BACKENDS['sim_realtime'], extra=(),
+        composed=False):
     period = 1.0 / rate_hz
     bandwidth = min(8000.0, 0.6 * 3.14159 / period)
     sets = [a for b in (*backend, *extra) for a in ('--set', b)]
     out = subprocess.run(
         [str(EXE), 'run', '--scenario', 'fig17', '--no-record', '--json', *sets,
+         *(['--composed'] if composed else []),
          '--set', f'*.control_period={period!r}',
          '--set', f'gear_torque_observer.bandwidth={bandwidth!r}',
          '--set', f'plant.scenario.duration={seconds!r}', '--set', 'plant.watchdog_periods=1000000',
@@ -73,6 +75,36 @@ def cia402_cycle(codec, periods=3000):
         drive.close()
 
 
+def twin_runs(tries=5, seconds=None):
+    """Issue 13, point 4: fig17 over wall-clock CiA 402 at 1 kHz (the drive as a process, the
+    four nodes as processes, the bridge under SCHED_FIFO on a core of its own), each run against
+    its lockstep twin (``run --twin``)."""
+    sets = [*BACKENDS['cia402, drive process'], *PINNED, 'plant.rt_priority=50',
+            '*.control_period=0.001', 'gear_torque_observer.bandwidth=1885.0',
+            'plant.watchdog_periods=1000000']
+    if seconds:
+        sets.append(f'plant.scenario.duration={seconds!r}')
+    within = 0
+    for i in range(tries):
+        out = subprocess.run([str(EXE), 'run', '--scenario', 'fig17', '--no-record', '--json',
+                              '--twin', *[a for kv in sets for a in ('--set', kv)]],
+                             capture_output=True, text=True, timeout=600)
+        if out.returncode != 0:
+            print(f'twin run {i + 1}: failed: {out.stderr.strip().splitlines()[-1]}')
+            continue
+        r = json.loads(out.stdout)
+        twin, b = r['twin'], r['bridge']
+        within += twin['within']
+        cells = ', '.join(
+            f'{c["metric"]} {c["run"]:.3g} vs {c["reference"]:.3g} ('
+            + (f'{c["difference"] * 100:+.0f} %' if c['kind'] == 'relative'
+               else f'{c["difference"]:+.1f}') + ')' for c in twin['comparison'])
+        print(f'twin run {i + 1}: {cells}; {b["missing_commands"]} of {r["steps"]} periods '
+              f'without a fresh command; {"within" if twin["within"] else "OUTSIDE"}')
+    print(f'fig17 over wall-clock cia402 at 1 kHz: {within} of {tries} runs within the twin\'s '
+          'tolerances (backlash_vib_speed and shaft_vib 10 %, overshoot 3 points)')
+
+
 def main():
     for codec in ('canopen', 'struct'):
         cpu = min(cia402_cycle(codec) for _ in range(3))
@@ -81,26 +113,32 @@ def main():
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', '96')
     seconds = float(os.environ.get('BENCH_BRIDGE_SECONDS', '30'))
-    cases = [('sim_realtime', rate, prio, ()) for rate in (1000, 10000) for prio in (0, 50)]
-    cases += [('sim_realtime', 1000, 50, PINNED)]
-    cases += [(name, 1000, 50, ()) for name in BACKENDS if name != 'sim_realtime']
-    if len(os.sched_getaffinity(0)) < 2:
-        cases = [c for c in cases if not c[3]]
-    for name, rate, prio, extra in cases:
-        r, err = run(rate, prio, seconds, BACKENDS[name], extra)
-        label = f'{name} {rate / 1000:g} kHz, {seconds:g} s, ' + (
+    pinned = PINNED if len(os.sched_getaffinity(0)) >= 2 else ()
+    # The issue's matrix, each in the configuration measured best for it: processes with the
+    # bridge under SCHED_FIFO 50 on a core of its own; composed at ordinary scheduling (FIFO on
+    # the loop thread starved the executor sharing its process). One ordinary processes run for
+    # reference.
+    cases = [('processes', 'sim_realtime', 1000, 0, ())]
+    cases += [(mode, name, rate, 50 if mode == 'processes' else 0,
+               pinned if mode == 'processes' else ())
+              for mode in ('processes', 'composed')
+              for name in ('sim_realtime', 'cia402, drive process')
+              for rate in (1000, 2000, 5000)]
+    for mode, name, rate, prio, extra in cases:
+        r, err = run(rate, prio, seconds, BACKENDS[name], extra, composed=mode == 'composed')
+        label = f'{mode}, {name}, {rate / 1000:g} kHz, {seconds:g} s, ' + (
             f'SCHED_FIFO {prio}' if prio else 'ordinary scheduling') + (
             ', plant on CPU 1, the rest on CPU 0' if extra else '')
         if r is None:
             print(f'{label}: failed: {err}')
             continue
         t, b = r['bridge']['timing'], r['bridge']
-        print(f'{label}: achieved {t["achieved_rate_hz"]:,.0f} Hz, period p50 '
-              f'{t["period_p50_s"] * 1e6:.0f} us p99 {t["period_p99_s"] * 1e6:.0f} us, jitter '
-              f'p99 {t["jitter_p99_s"] * 1e6:.0f} us max {t["jitter_max_s"] * 1e6:.0f} us, '
-              f'missed deadlines {t["missed_deadlines"]} of {r["steps"]}, periods without a '
-              f'fresh command {b["missing_commands"]}, work p50 {t["work_p50_s"] * 1e6:.0f} us')
-
+        fresh = 1.0 - b['missing_commands'] / max(1, r['steps'])
+        print(f'{label}: achieved {t["achieved_rate_hz"]:,.0f} Hz, jitter p99 '
+              f'{t["jitter_p99_s"] * 1e6:.0f} us max {t["jitter_max_s"] * 1e6:.0f} us, '
+              f'missed deadlines {t["missed_deadlines"]} of {r["steps"]}, fresh commands '
+              f'{fresh * 100:.1f} %, work p50 {t["work_p50_s"] * 1e6:.0f} us')
+    twin_runs()
 
 if __name__ == '__main__':
     main()

@@ -10,6 +10,7 @@ from scipy.signal import cont2discrete
 from backlash_control.core.compensator import GearTorqueCompensator, ideal_gear_torque_ratio
 from backlash_control.core.design import closed_loop_polynomial
 from backlash_control.core.linear import contact_state_space
+from backlash_control.core.metrics import run_metrics
 from backlash_control.core.observer import GearTorqueObserver
 from backlash_control.core.pid import PidGains, TwoDofPid
 from backlash_control.core.sampled import (SampledLoop, check_sampled_stable, sampled_stability,
@@ -112,6 +113,27 @@ def test_command_delay_applies_the_command_of_sample_k_from_k_plus_d(config):
     t = simulate(cc)
     assert np.array_equal(t['applied_torque_prev'][2:], np.clip(
         t['motor_torque_command'][:-2], -10.0, 10.0))
+
+
+def test_the_twin_of_a_wall_clock_run_is_lockstep_with_one_period_of_delay(config):
+    """run --twin: a wall-clock bridge's twin is the simulated bench in lockstep with the one
+    period a bridge adds; a lockstep run is its own twin; the comparison says what is outside."""
+    from backlash_control.core.metrics import compare_metrics
+    from backlash_control.params.wiring import twin_config
+    from backlash_control.tools.workflows import TWIN_TOLERANCES, twin_report
+    wall = case_config('fig17', config).with_overrides({PLANT: {'backend': 'cia402'}})
+    twin = twin_config(wall).node(PLANT)
+    assert (twin['backend'], twin['command_delay_periods']) == ('sim', 1)
+    lockstep = case_config('fig17', config).with_overrides({PLANT: {'command_delay_periods': 2}})
+    assert twin_config(lockstep) == lockstep
+    report = twin_report(lockstep, run_metrics(simulate(lockstep), lockstep.node(PLANT)))
+    assert report['within'] and all(r['difference'] == 0.0 for r in report['comparison'])
+    rows = compare_metrics({'backlash_vib_speed': 1.2, 'shaft_vib': None, 'overshoot_pct': 9.0},
+                           {'backlash_vib_speed': 1.0, 'shaft_vib': 0.5, 'overshoot_pct': 5.0},
+                           TWIN_TOLERANCES)
+    assert [(r['metric'], r['within']) for r in rows] == [
+        ('backlash_vib_speed', False), ('shaft_vib', None), ('overshoot_pct', False)]
+    assert rows[0]['difference'] == pytest.approx(0.2) and rows[2]['difference'] == 4.0
 
 
 def test_margins_agree_with_the_frequency_response(config):

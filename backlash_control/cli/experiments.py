@@ -8,8 +8,9 @@ from typing import Sequence
 from ..core.metrics import METRIC_KEYS
 from ..params import TestbenchConfig, load_config
 from ..params.scenarios import CASE_NAMES, get_case
-from ..tools.workflows import (MODES, design_report, progress, rate_table, reproduce, run_case,
-                               sensitivity, write_figures)
+from ..tools.workflows import (MODES, case_with_overrides, design_report, progress, rate_table,
+                               reproduce, run_case, run_config, sensitivity, twin_report,
+                               write_figures)
 from .common import configured, live_view, names, print_json, settings
 
 
@@ -169,17 +170,38 @@ def cmd_run(args) -> int:
     config = load_config(args.params)
     name = get_case(args.scenario).name
     mode = 'composed' if args.composed else 'processes'
+    cc = case_with_overrides(name, config, settings(args.set))
     bag_dir = None if args.no_record else Path(args.bag_dir or default_bag_dir(name))
     progress(f'running {name} over DDS ({mode})'
              + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
     with live_view(args) as live:
-        _, entry = run_case(name, config, mode, bag_dir, args.compress, retunes,
-                            overrides=settings(args.set), live=live)
+        _, entry = run_config(name, cc, mode, bag_dir, args.compress, retunes, live=live)
+    if args.twin:
+        entry['twin'] = twin_report(cc, entry['metrics'])
     if args.json:
         print_json(entry)
     else:
         print_metrics_table([entry])
+        if args.twin:
+            print_twin(entry['twin'])
     return 0
+
+
+def print_twin(twin: dict) -> None:
+    """The run against its lockstep twin, one line per compared metric."""
+    print(f'\nagainst the lockstep twin (simulated, command_delay_periods '
+          f'{twin["command_delay_periods"]}):')
+    print(f'{"metric":<22}{"run":>12}{"twin":>12}{"difference":>14}{"tolerance":>12}')
+    for r in twin['comparison']:
+        rel = r['kind'] == 'relative'
+        if r['within'] is None:
+            print(f'{r["metric"]:<22}{"not measured":>24}')
+            continue
+        diff = f'{r["difference"] * 100:+.1f} %' if rel else f'{r["difference"]:+.3g}'
+        tol = f'{r["tolerance"] * 100:g} %' if rel else f'{r["tolerance"]:g}'
+        print(f'{r["metric"]:<22}{r["run"]:>12.4g}{r["reference"]:>12.4g}{diff:>14}{tol:>12}'
+              f'  {"within" if r["within"] else "OUTSIDE"}')
+    print('the run is ' + ('within' if twin['within'] else 'NOT within') + ' its twin\'s tolerances')
 
 
 def register(sub, parents) -> None:
@@ -222,6 +244,10 @@ def register(sub, parents) -> None:
     p.add_argument('--scenario', required=True, choices=list(CASE_NAMES))
     p.add_argument('--bag-dir', metavar='DIR',
                    help='record into DIR (default: bags/<YYYYmmdd-HHMMSS>_<scenario>)')
+    p.add_argument('--twin', action='store_true',
+                   help='also simulate the run\'s lockstep twin (one period of delay on a '
+                   'wall-clock bridge) and compare backlash_vib_speed, shaft_vib and overshoot '
+                   'with it')
     p.add_argument('--compress', action='store_true', help='zstd-compress the bag\'s chunks')
     p.add_argument('--retune', action='append', default=[], metavar='TIME:NODE.NAME=VALUE',
                    help='change a parameter through its node\'s parameter service at that '

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -161,3 +162,30 @@ def run_metrics(traj: Trajectory, plant_params: dict, vibrations: dict | None = 
                            0.0 if plant_params['rigid_gear'] else 0.5 * model.backlash,
                            plant_params['scenario.reference_time'],
                            plant_params['scenario.disturbance_time'], vibrations)
+
+
+def compare_metrics(run: Mapping[str, Any], reference: Mapping[str, Any],
+                    tolerances: Mapping[str, tuple[str, float]]) -> list[dict]:
+    """``run``'s metrics against ``reference``'s (a twin's prediction), one row per tolerance.
+
+    ``tolerances`` maps a metric to ``('relative', fraction)`` or ``('absolute', amount)`` (in
+    the metric's unit: points for ``overshoot_pct``). Each row has ``metric``, ``run``,
+    ``reference``, ``difference`` (relative: as a fraction of the reference), ``kind``,
+    ``tolerance`` and ``within`` (None when either side did not measure the metric).
+    """
+    rows = []
+    for key, (kind, tol) in tolerances.items():
+        a, b = run.get(key), reference.get(key)
+        if a is None or b is None:
+            diff = within = None
+        else:
+            diff = a - b
+            if kind == 'relative':
+                diff = diff / abs(b) if b != 0 else (0.0 if a == 0 else math.inf)
+            elif kind != 'absolute':
+                raise ValueError(f'{key}: tolerance kind {kind!r} is not relative or absolute')
+            within = bool(abs(diff) <= tol)
+        rows.append({'metric': key, 'run': a, 'reference': b, 'difference': diff, 'kind': kind,
+                     'tolerance': tol, 'within': within})
+    return rows
+

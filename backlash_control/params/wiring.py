@@ -74,6 +74,16 @@ def command_delay_periods(plant: Mapping[str, Any]) -> int:
     return plant['command_delay_periods'] if is_lockstep(plant) else 1
 
 
+def twin_config(config: TestbenchConfig) -> TestbenchConfig:
+    """The lockstep twin of ``config``'s run: the simulated bench (``sim``) with the run's delay
+    from a sample to the period its command is applied in (:func:`command_delay_periods`: one
+    period for a wall-clock bridge). A lockstep ``sim`` run is its own twin; a CiA 402 run's twin
+    does not quantize torque and angles as the drive does."""
+    plant = config.node(PLANT)
+    return config.with_overrides({PLANT: {'backend': 'sim',
+                                          'command_delay_periods': command_delay_periods(plant)}})
+
+
 def sampled_loop(observer: Mapping[str, Any], controller: Mapping[str, Any],
                  compensator: Mapping[str, Any], command_delay_periods: int = 0) -> SampledLoop:
     """The sampled loop of three nodes' validated parameters (the controller's model and period)."""

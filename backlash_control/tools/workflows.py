@@ -16,18 +16,23 @@ import numpy as np
 from ..core.claims import bench_tradeoff_claim, design_claims, experiment_claims
 from ..core.design import design_summary, optimal_Kpf, speed_controller_design
 from ..core.loop import Trajectory
-from ..core.metrics import run_metrics
+from ..core.metrics import compare_metrics, run_metrics
 from ..core.observer import DISCRETIZATIONS
 from ..core.sweep import measured_index, parse_values, sweep_table
 from ..core.sampled import margins, sampled_stability, sampled_tradeoff
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
 from ..params.scenarios import CASE_NAMES, CASES, at_rate, case_config, get_case
-from ..params.wiring import command_delay_periods, sampled_loop, simulate
+from ..params.wiring import command_delay_periods, sampled_loop, simulate, twin_config
 from .recorded import trajectory_from_topics
 
 #: How a scenario runs: offline (the core loop alone) or the nodes over DDS.
 MODES = ('offline', 'processes', 'composed')
+
+#: How close a run must come to its lockstep twin's prediction (issue 13's aim for fig17 on a
+#: 1 kHz drive): relative to the twin's value, or absolute in the metric's unit (overshoot points).
+TWIN_TOLERANCES = {'backlash_vib_speed': ('relative', 0.10), 'shaft_vib': ('relative', 0.10),
+                   'overshoot_pct': ('absolute', 3.0)}
 
 
 def progress(msg: str) -> None:
@@ -82,10 +87,28 @@ def run_case(name: str, config: TestbenchConfig, mode: str = 'offline',
     ``overrides`` (``{node: {name: value}}``) apply after the case's own settings. Returns the
     trajectory and its report entry (see :func:`run_config`).
     """
+    return run_config(name, case_with_overrides(name, config, overrides), mode, bag_dir,
+                      compress, retunes, live=live)
+
+
+def case_with_overrides(name: str, config: TestbenchConfig,
+                        overrides: dict | None = None) -> TestbenchConfig:
+    """Case ``name`` of ``config``, then ``overrides`` (``{node: {name: value}}``)."""
     cc = case_config(name, config)
-    if overrides:
-        cc = cc.with_overrides(overrides)
-    return run_config(name, cc, mode, bag_dir, compress, retunes, live=live)
+    return cc.with_overrides(overrides) if overrides else cc
+
+
+def twin_report(cc: TestbenchConfig, metrics: dict,
+                tolerances: dict = TWIN_TOLERANCES) -> dict:
+    """What the lockstep twin of ``cc``'s run predicts (:func:`twin_config`, simulated
+    offline) and how the run's ``metrics`` compare, one row per tolerance; ``within`` is False
+    when any compared metric is outside its tolerance."""
+    twin = twin_config(cc)
+    predicted = run_metrics(simulate(twin), twin.node(PLANT))
+    rows = compare_metrics(metrics, predicted, tolerances)
+    return {'command_delay_periods': twin.node(PLANT)['command_delay_periods'],
+            'metrics': predicted, 'comparison': rows,
+            'within': all(r['within'] is not False for r in rows)}
 
 
 def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
