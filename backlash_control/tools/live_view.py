@@ -7,6 +7,11 @@ The server listens on the loopback interface unless the user names another host
 (``--foxglove-host``): a live view of a bench is not for the whole network by default. Messages
 are logged with the wall-clock time they reached the launcher, so the app's timeline is the run's
 real time (the bag keeps the sample time).
+
+Every topic a run records has its channel before the server accepts a client, so a client sees
+them all in its first advertisement: once in CI, with channels added while the client was
+subscribing (foxglove-sdk 0.30), one channel (``/joint_states``) delivered nothing for a whole
+run while the others did.
 """
 from __future__ import annotations
 
@@ -28,9 +33,12 @@ class LiveView:
         TCP port (0: any free one; :attr:`port` says which).
     host : str
         Interface to listen on (default loopback).
+    topics : iterable of (str, str)
+        ``(topic, message type)`` of the channels to open before serving (default: every
+        recorded topic, :data:`~backlash_control.ros.interfaces.RECORDED`).
     """
 
-    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST):
+    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, topics=None):
         try:
             import foxglove
         except ImportError:
@@ -42,6 +50,12 @@ class LiveView:
         self._foxglove = foxglove
         self._typestore = TYPESTORE
         self._context = foxglove.Context()
+        self._channels: dict[str, object] = {}
+        if topics is None:
+            from ..ros.interfaces import RECORDED
+            topics = [(i.topic, i.type) for i in RECORDED]
+        for topic, msgtype in topics:
+            self.add_topic(topic, msgtype)
         try:
             self._server = foxglove.start_server(name='backlash_control', host=host, port=port,
                                                  context=self._context)
@@ -50,7 +64,6 @@ class LiveView:
                                        f'{exc}') from None
         self.host = host
         self.port = int(self._server.port)
-        self._channels: dict[str, object] = {}
 
     @property
     def url(self) -> str:
