@@ -8,7 +8,8 @@ bus, in lockstep, CPU per period with canopen's PDO path and with the struct cod
 Then {processes, composed} x {``sim_realtime``, ``cia402`` with the emulated drive as a process of
 its own} x {1, 2, 5 kHz}, 30 s each (``BENCH_BRIDGE_SECONDS``): achieved rate, jitter (lateness
 against the schedule) p99/max, missed deadlines (ticks later than one period), the fraction of
-periods with a fresh command, and the time one period's work takes. Last, five runs of fig17 over
+periods with a fresh command, the command age (periods from a sample to the torque applied for it:
+1 on a drive and in the twin) and the time one period's work takes. Last, five runs of fig17 over
 wall-clock ``cia402`` at 1 kHz, each against its lockstep twin (``run --twin``).
 """
 import json
@@ -99,8 +100,10 @@ def twin_runs(tries=5, seconds=None):
             f'{c["metric"]} {c["run"]:.3g} vs {c["reference"]:.3g} ('
             + (f'{c["difference"] * 100:+.0f} %' if c['kind'] == 'relative'
                else f'{c["difference"]:+.1f}') + ')' for c in twin['comparison'])
+        t = b['timing']
         print(f'twin run {i + 1}: {cells}; {b["missing_commands"]} of {r["steps"]} periods '
-              f'without a fresh command; {"within" if twin["within"] else "OUTSIDE"}')
+              f'without a fresh command, command age p50 {t.get("command_age_p50_periods")} '
+              f'periods (the twin: 1); {"within" if twin["within"] else "OUTSIDE"}')
     print(f'fig17 over wall-clock cia402 at 1 kHz: {within} of {tries} runs within the twin\'s '
           'tolerances (backlash_vib_speed and shaft_vib 10 %, overshoot 3 points)')
 
@@ -137,7 +140,10 @@ def main():
         print(f'{label}: achieved {t["achieved_rate_hz"]:,.0f} Hz, jitter p99 '
               f'{t["jitter_p99_s"] * 1e6:.0f} us max {t["jitter_max_s"] * 1e6:.0f} us, '
               f'missed deadlines {t["missed_deadlines"]} of {r["steps"]}, fresh commands '
-              f'{fresh * 100:.1f} %, work p50 {t["work_p50_s"] * 1e6:.0f} us')
+              f'{fresh * 100:.1f} %, command age p50 {t.get("command_age_p50_periods")} p99 '
+              f'{t.get("command_age_p99_periods")} periods, at 1 in '
+              f'{t.get("command_age_one_fraction", 0) * 100:.1f} %, work p50 '
+              f'{t["work_p50_s"] * 1e6:.0f} us')
     twin_runs()
 
 if __name__ == '__main__':

@@ -50,7 +50,7 @@ from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JO
                                              NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE,
                                              scalar_message, scalar_value, stamp_ns)
 from .backends import PlantBackend, SimBackend
-from .realtime import PeriodClock, Watchdog, set_fifo_priority
+from .realtime import CommandAge, PeriodClock, Watchdog, set_fifo_priority
 from .safety import SafetySupervisor
 
 
@@ -107,7 +107,9 @@ class PlantNode(Node):
             None if self.lockstep else p['watchdog_periods'] * self.period,
             None if self.lockstep else p['first_command_timeout'])
         self.timing: dict = {}
-        self._latest: float | None = None        # wall-clock backends: the newest command
+        # wall-clock backends: the newest command and the stamp of the sample it was computed from
+        self._latest: tuple[float, int] | None = None
+        self._sample_steps = CommandAge()
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -305,6 +307,8 @@ class PlantNode(Node):
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=t))
         self._speeds = m.velocities
+        if not self.lockstep:
+            self._sample_steps.sampled(stamp_ns(js), k)
 
     def _apply(self, command: float | None) -> None:
         """One period: the supervisor's torque (or none, in a fault) to the backend."""
@@ -328,7 +332,7 @@ class PlantNode(Node):
         if not self.lockstep:
             self.safety.arrived(value, time.perf_counter())
             with self._lock:
-                self._latest = value
+                self._latest = (value, stamp_ns(msg))
             return
         if self.state != 'running':
             self.get_logger().warning(f'motor_torque_command while {self.state}: ignored')
@@ -368,15 +372,16 @@ class PlantNode(Node):
                 began = clock.wait(self.step)
                 self.publish_sample()
                 with self._lock:
-                    command, self._latest = self._latest, None
-                self._apply(command)
+                    latest, self._latest = self._latest, None
+                self._sample_steps.applied(self.step, None if latest is None else latest[1])
+                self._apply(None if latest is None else latest[0])
                 clock.done(began)
                 self.step += 1
         except Exception as exc:  # noqa: BLE001 - the bridge must report, not die silently
             if not self.context.ok():
                 return            # shutting down (SIGINT/SIGTERM): nothing left to publish to
             self.safety.trip(f'bridge error: {type(exc).__name__}: {exc}')
-        self.timing = clock.summary()
+        self.timing = {**clock.summary(), **self._sample_steps.summary()}
         if self._watchdog is not None:
             self._watchdog.stop()
         self._loop_ended = True   # the executor reports the end (_report_from_loop)

@@ -3,7 +3,8 @@
 Plain Python (no ROS): :class:`PeriodClock` sleeps to each deadline k*Tc after the start and
 records when each period began and how long its work took; :func:`timing_summary` turns that into
 the figures ``testbench_status`` and the bench report (achieved rate, jitter, missed deadlines);
-:class:`Watchdog` checks the command age on a thread of its own.
+:class:`CommandAge` counts how many periods old the torque applied each period is (what the
+lockstep twin assumes: one); :class:`Watchdog` checks the command age on a thread of its own.
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import os
 import statistics
 import threading
 import time
+from collections import deque
 
 
 def set_fifo_priority(priority: int) -> str | None:
@@ -73,6 +75,57 @@ def timing_summary(ticks: list[float], lateness: list[float], period: float,
             'missed_deadlines': sum(1 for x in lateness if x > period),
             'mean_period_s': statistics.fmean(periods),
             'work_p50_s': q(busy, 0.5), 'work_p99_s': q(busy, 0.99)}
+
+
+class CommandAge:
+    """How old, in periods, the torque applied each period is: the step it is applied in minus
+    the step of the sample the controllers computed it from (each command carries that sample's
+    stamp). A drive's loop, and the lockstep twin with ``command_delay_periods: 1``, apply each
+    command one period after its sample: age 1 in every period. A period without a fresh command
+    holds the last one, one period older; a chain that falls behind applies fresh but old
+    commands. Fresh-command counts alone do not show the latter.
+
+    ``remember`` samples are kept to look a command's stamp up (older ones count as unknown).
+    """
+
+    def __init__(self, remember: int = 10_000):
+        self._steps: dict[int, int] = {}
+        self._order: deque[int] = deque()
+        self._remember = remember
+        self._source: int | None = None        # the sample the applied torque was computed from
+        self.ages: list[int] = []
+        self.unknown = 0                       # fresh commands for no sample of this run
+
+    def sampled(self, stamp_ns: int, step: int) -> None:
+        """Sample ``step`` went out stamped ``stamp_ns``."""
+        self._steps[stamp_ns] = step
+        self._order.append(stamp_ns)
+        if len(self._order) > self._remember:
+            self._steps.pop(self._order.popleft(), None)
+
+    def applied(self, step: int, stamp_ns: int | None) -> None:
+        """In period ``step`` the torque applied is the command stamped ``stamp_ns`` (None:
+        nothing fresh, the last one is held)."""
+        if stamp_ns is not None:
+            source = self._steps.get(stamp_ns)
+            if source is None:
+                self.unknown += 1
+            self._source = source
+        if self._source is not None:
+            self.ages.append(step - self._source)
+
+    def summary(self) -> dict:
+        """Age p50/p99/max (periods) and the fraction of periods at age 1, as the twin has it."""
+        if not self.ages:
+            return {}
+        ages = sorted(self.ages)
+
+        def q(f):
+            return ages[min(len(ages) - 1, int(f * len(ages)))]
+        return {'command_age_p50_periods': q(0.5), 'command_age_p99_periods': q(0.99),
+                'command_age_max_periods': ages[-1],
+                'command_age_one_fraction': sum(1 for a in ages if a == 1) / len(ages),
+                'commands_for_unknown_samples': self.unknown}
 
 
 class Watchdog:

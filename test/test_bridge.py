@@ -204,9 +204,25 @@ def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
     """The drive as hardware runs it, 1 kHz, SCHED_FIFO loop: it comes up, runs and reports its
     timing. On this 2-core machine late commands make such runs differ widely from one to the
     next (README), so only what holds every time is checked."""
-    out = _run(spawn, 'plant.backend=cia402', 'plant.rt_priority=50', '*.control_period=0.001',
-               'gear_torque_observer.bandwidth=2000.0', 'plant.watchdog_periods=1000')
+    res = spawn.run([EXE, 'run', '--scenario', 'fig17', '--no-record', '--json', '--twin',
+                     *[a for kv in ('plant.backend=cia402', 'plant.rt_priority=50',
+                                    '*.control_period=0.001', 'gear_torque_observer.bandwidth=2000.0',
+                                    'plant.watchdog_periods=1000') for a in ('--set', kv)]],
+                    timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout)
     t = out['bridge']['timing']
+    # a bridge applies a command from the period after its sample at the earliest: age >= 1
+    # (how close to 1 it stays is make bench's figure: on this machine, tens of periods)
+    assert 1 <= t['command_age_p50_periods'] <= t['command_age_max_periods']
+    assert t['commands_for_unknown_samples'] == 0
+    assert 'command age (periods from a sample' in res.stderr
+    # the twin: lockstep, one period of delay, compared metric by metric (within is make bench's)
+    twin = out['twin']
+    assert twin['command_delay_periods'] == 1
+    assert [r['metric'] for r in twin['comparison']] == ['backlash_vib_speed', 'shaft_vib',
+                                                         'overshoot_pct']
+    assert all(r['reference'] is not None and r['run'] is not None for r in twin['comparison'])
     assert out['bridge']['backend'] == 'cia402' and out['steps'] == 300
     # paced by the wall clock: never ahead of the schedule (a late tick is followed by quick
     # ones that catch up, so single periods can be short). How close to 1 kHz a 0.3 s run gets

@@ -193,3 +193,21 @@ def test_cia402_unreachable_drive_is_a_clear_error(model):
             backend.enable(timeout=1.0)
     finally:
         backend.close()
+
+
+def test_command_age_counts_periods_from_sample_to_applied_torque():
+    """Age 1 when each command comes from the previous period's sample, as a drive and the twin
+    have it; a held command ages; a fresh but old one shows its age; a stranger's is unknown."""
+    from plant_node.realtime import CommandAge
+    age = CommandAge(remember=3)
+    fresh = {1: 1000, 3: 1002, 5: 1003, 6: 999}   # period -> the stamp of the command it applies
+    for k in range(7):                   # as the bridge's loop does: sample k out, then apply
+        age.sampled(1000 + k, k)
+        age.applied(k, fresh.get(k))
+    # period 0: nothing yet (not counted); 1: from sample 0; 2: held, 2; 3: from 2; 4: held, 2;
+    # 5: fresh but from sample 3; 6: a stamp of no sample kept (remember=3): unknown
+    s = age.summary()
+    assert age.ages == [1, 2, 1, 2, 2]
+    assert s['command_age_p50_periods'] == 2 and s['command_age_max_periods'] == 2
+    assert s['command_age_one_fraction'] == 0.4 and s['commands_for_unknown_samples'] == 1
+    assert CommandAge().summary() == {}

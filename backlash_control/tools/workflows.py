@@ -151,6 +151,12 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                   f'{timing["period_p50_s"] * 1e6:.0f} us, jitter p99 '
                   f'{timing["jitter_p99_s"] * 1e6:.0f} us, max {timing["jitter_max_s"] * 1e6:.0f} '
                   f'us, missed deadlines {timing["missed_deadlines"]}')
+        if 'command_age_p50_periods' in timing:
+            progress(f'  command age (periods from a sample to the torque applied for it; a drive '
+                     f'and the twin: 1): p50 {timing["command_age_p50_periods"]}, p99 '
+                     f'{timing["command_age_p99_periods"]}, max '
+                     f'{timing["command_age_max_periods"]}; at 1 in '
+                     f'{timing["command_age_one_fraction"] * 100:.1f} % of the periods')
     return traj, {**case_entry(name, cc, mode, traj.steps, metrics),
                   'wall_s': wall, 'loop_wall_s': loop_wall,
                   'steps_per_s': traj.steps / loop_wall, **extra}
