@@ -101,8 +101,9 @@ def twin_runs(tries=5, seconds=None):
             + (f'{c["difference"] * 100:+.0f} %' if c['kind'] == 'relative'
                else f'{c["difference"]:+.1f}') + ')' for c in twin['comparison'])
         t = b['timing']
-        print(f'twin run {i + 1}: {cells}; {b["missing_commands"]} of {r["steps"]} periods '
-              f'without a fresh command, command age p50 {t.get("command_age_p50_periods")} '
+        print(f'twin run {i + 1}: {cells}; {b["missing_commands"]} of '
+              f'{t.get("periods", r["steps"])} periods without a fresh command, command age p50 '
+              f'{t.get("command_age_p50_periods")} '
               f'periods (the twin: 1); {"within" if twin["within"] else "OUTSIDE"}')
     print(f'fig17 over wall-clock cia402 at 1 kHz: {within} of {tries} runs within the twin\'s '
           'tolerances (backlash_vib_speed and shaft_vib 10 %, overshoot 3 points)')
@@ -136,10 +137,10 @@ def main():
             print(f'{label}: failed: {err}')
             continue
         t, b = r['bridge']['timing'], r['bridge']
-        fresh = 1.0 - b['missing_commands'] / max(1, r['steps'])
+        fresh = 1.0 - b['missing_commands'] / max(1, t.get('periods', r['steps']))
         print(f'{label}: achieved {t["achieved_rate_hz"]:,.0f} Hz, jitter p99 '
               f'{t["jitter_p99_s"] * 1e6:.0f} us max {t["jitter_max_s"] * 1e6:.0f} us, '
-              f'missed deadlines {t["missed_deadlines"]} of {r["steps"]}, fresh commands '
+              f'missed deadlines {t["missed_deadlines"]} of {t.get("periods")}, fresh commands '
               f'{fresh * 100:.1f} %, command age p50 {t.get("command_age_p50_periods")} p99 '
               f'{t.get("command_age_p99_periods")} periods, at 1 in '
               f'{t.get("command_age_one_fraction", 0) * 100:.1f} %, work p50 '

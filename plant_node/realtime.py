@@ -71,7 +71,7 @@ def timing_summary(ticks: list[float], lateness: list[float], period: float,
     return {'period_target_s': period, 'period_p50_s': q(periods, 0.5),
             'period_p99_s': q(periods, 0.99), 'period_max_s': periods[-1],
             'jitter_p50_s': q(late, 0.5), 'jitter_p99_s': q(late, 0.99), 'jitter_max_s': late[-1],
-            'achieved_rate_hz': (len(ticks) - 1) / (ticks[-1] - ticks[0]),
+            'achieved_rate_hz': (len(ticks) - 1) / (ticks[-1] - ticks[0]), 'periods': len(ticks),
             'missed_deadlines': sum(1 for x in lateness if x > period),
             'mean_period_s': statistics.fmean(periods),
             'work_p50_s': q(busy, 0.5), 'work_p99_s': q(busy, 0.99)}
