@@ -36,18 +36,20 @@ PINNED = ('*.cpu_affinity=[0]', 'plant.cpu_affinity=[1]')
 
 
 def run(rate_hz, rt_priority, seconds=30.0, backend=BACKENDS['sim_realtime'], extra=(),
-        composed=False):
+        composed=False, args=()):
+    """fig17 on the wall clock (``seconds`` None: the scenario's own duration); the run's JSON,
+    or None and the error's last line."""
     period = 1.0 / rate_hz
     bandwidth = min(8000.0, 0.6 * 3.14159 / period)
-    sets = [a for b in (*backend, *extra) for a in ('--set', b)]
+    sets = [*backend, *extra, f'*.control_period={period!r}',
+            f'gear_torque_observer.bandwidth={bandwidth!r}', 'plant.watchdog_periods=1000000',
+            f'plant.rt_priority={rt_priority}']
+    if seconds is not None:
+        sets.append(f'plant.scenario.duration={seconds!r}')
     out = subprocess.run(
-        [str(EXE), 'run', '--scenario', 'fig17', '--no-record', '--json', *sets,
-         *(['--composed'] if composed else []),
-         '--set', f'*.control_period={period!r}',
-         '--set', f'gear_torque_observer.bandwidth={bandwidth!r}',
-         '--set', f'plant.scenario.duration={seconds!r}', '--set', 'plant.watchdog_periods=1000000',
-         '--set', f'plant.rt_priority={rt_priority}'],
-        capture_output=True, text=True, timeout=seconds * 4 + 120)
+        [str(EXE), 'run', '--scenario', 'fig17', '--no-record', '--json', *args,
+         *(['--composed'] if composed else []), *[a for kv in sets for a in ('--set', kv)]],
+        capture_output=True, text=True, timeout=(seconds or 10.0) * 4 + 120)
     if out.returncode != 0:
         return None, out.stderr.strip().splitlines()[-1]
     return json.loads(out.stdout), None
@@ -76,24 +78,16 @@ def cia402_cycle(codec, periods=3000):
         drive.close()
 
 
-def twin_runs(tries=5, seconds=None):
+def twin_runs(tries=5):
     """Issue 13, point 4: fig17 over wall-clock CiA 402 at 1 kHz (the drive as a process, the
     four nodes as processes, the bridge under SCHED_FIFO on a core of its own), each run against
     its lockstep twin (``run --twin``)."""
-    sets = [*BACKENDS['cia402, drive process'], *PINNED, 'plant.rt_priority=50',
-            '*.control_period=0.001', 'gear_torque_observer.bandwidth=1885.0',
-            'plant.watchdog_periods=1000000']
-    if seconds:
-        sets.append(f'plant.scenario.duration={seconds!r}')
     within = 0
     for i in range(tries):
-        out = subprocess.run([str(EXE), 'run', '--scenario', 'fig17', '--no-record', '--json',
-                              '--twin', *[a for kv in sets for a in ('--set', kv)]],
-                             capture_output=True, text=True, timeout=600)
-        if out.returncode != 0:
-            print(f'twin run {i + 1}: failed: {out.stderr.strip().splitlines()[-1]}')
+        r, err = run(1000, 50, None, BACKENDS['cia402, drive process'], PINNED, args=('--twin',))
+        if r is None:
+            print(f'twin run {i + 1}: failed: {err}')
             continue
-        r = json.loads(out.stdout)
         twin, b = r['twin'], r['bridge']
         within += twin['within']
         cells = ', '.join(

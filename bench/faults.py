@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from plant_node.safety import SafetySupervisor
+
 EXE = str(Path(sys.executable).parent / 'backlash-testbench')
 WALL = ['--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.001',
         '--set', 'gear_torque_observer.bandwidth=1800.0', '--set', 'plant.scenario.duration=5.0']
@@ -130,9 +132,10 @@ class Campaign:
                 os.kill(v, signal.SIGKILL)
             rc, err = self.finish(p)
             err = seen + err
-            ms = None
-            if 'no fresh motor_torque_command for ' in err:
-                ms = float(err.split('no fresh motor_torque_command for ')[1].split(' ms')[0])
+            ms = gap = None
+            tripped = SafetySupervisor.watchdog_trip_times(err)
+            if tripped is not None:
+                ms, gap = tripped
                 times.append(ms)
             if ms is None and 'at step 0 of' in err:
                 # killed before it had sent a single command: the watchdog is armed by the first
@@ -142,7 +145,6 @@ class Campaign:
                             'throughout)')
                 continue
             ok = ms is not None and ms <= LIMIT_MS and self.bag_ok(bag)
-            gap = err.split('previous check ')[1].split(' ms')[0] if 'previous check ' in err else '?'
             self.record(f'watchdog, kill -9 compensator #{i + 1}', ok,
                         f'tripped after {ms:.3f} ms (its previous check {gap} ms before)'
                         if ms is not None else 'NO TRIP')

@@ -68,6 +68,8 @@ class Cia402Backend:
         self.pdo_path = 'canopen (not enabled yet)'
         self._rpdo: PdoCodec | None = None
         self._tpdos: dict[int, PdoCodec] = {}     # cob id -> codec, while the struct path runs
+        self._tpdo_maps: dict[int, object] = {}   # cob id -> canopen's map of each enabled TPDO
+        self._last_cob: int | None = None         # the TPDO that answers a SYNC last
         self._subscribed: list[tuple[int, object]] = []
         self._answered = threading.Condition()    # the drive's answer (its last TPDO) to a SYNC
         self._answer = False
@@ -104,7 +106,6 @@ class Cia402Backend:
             self.close()
             raise DriveError(f'CiA 402: cannot open {interface} channel {channel!r}: {exc}') from None
         self.transitions: list[str] = []
-        self._last = None
 
     def _start_emulator_process(self, model: PlantModel, node_id: int, substeps: int,
                                 rigid_gear: bool, rt_priority: int, pdo_codec: str) -> None:

@@ -109,7 +109,7 @@ class PlantNode(Node):
         self.timing: dict = {}
         # wall-clock backends: the newest command and the stamp of the sample it was computed from
         self._latest: tuple[float, int] | None = None
-        self._sample_steps = CommandAge()
+        self._command_age = CommandAge()
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -308,7 +308,7 @@ class PlantNode(Node):
             self.pub_clock.publish(Clock(clock=t))
         self._speeds = m.velocities
         if not self.lockstep:
-            self._sample_steps.sampled(stamp_ns(js), k)
+            self._command_age.sampled(stamp_ns(js), k)
 
     def _apply(self, command: float | None) -> None:
         """One period: the supervisor's torque (or none, in a fault) to the backend."""
@@ -373,7 +373,7 @@ class PlantNode(Node):
                 self.publish_sample()
                 with self._lock:
                     latest, self._latest = self._latest, None
-                self._sample_steps.applied(self.step, None if latest is None else latest[1])
+                self._command_age.applied(self.step, None if latest is None else latest[1])
                 self._apply(None if latest is None else latest[0])
                 clock.done(began)
                 self.step += 1
@@ -381,7 +381,7 @@ class PlantNode(Node):
             if not self.context.ok():
                 return            # shutting down (SIGINT/SIGTERM): nothing left to publish to
             self.safety.trip(f'bridge error: {type(exc).__name__}: {exc}')
-        self.timing = {**clock.summary(), **self._sample_steps.summary()}
+        self.timing = {**clock.summary(), **self._command_age.summary()}
         if self._watchdog is not None:
             self._watchdog.stop()
         self._loop_ended = True   # the executor reports the end (_report_from_loop)

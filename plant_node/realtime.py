@@ -13,7 +13,6 @@ import os
 import statistics
 import threading
 import time
-from collections import deque
 
 
 def set_fifo_priority(priority: int) -> str | None:
@@ -56,6 +55,11 @@ class PeriodClock:
         return timing_summary(self.ticks, self.lateness, self.period, self.work)
 
 
+def _quantile(xs: list, f: float):
+    """The ``f`` quantile of the sorted ``xs`` (the sample at or just below it)."""
+    return xs[min(len(xs) - 1, int(f * len(xs)))]
+
+
 def timing_summary(ticks: list[float], lateness: list[float], period: float,
                    work: list[float] = ()) -> dict:
     """Achieved period and jitter (p50/p99/max, s), missed deadlines, and the time one period's
@@ -65,9 +69,7 @@ def timing_summary(ticks: list[float], lateness: list[float], period: float,
     periods = sorted(b - a for a, b in zip(ticks, ticks[1:]))
     late = sorted(lateness)
     busy = sorted(work) or [math.nan]
-
-    def q(xs, f):
-        return xs[min(len(xs) - 1, int(f * len(xs)))]
+    q = _quantile
     return {'period_target_s': period, 'period_p50_s': q(periods, 0.5),
             'period_p99_s': q(periods, 0.99), 'period_max_s': periods[-1],
             'jitter_p50_s': q(late, 0.5), 'jitter_p99_s': q(late, 0.99), 'jitter_max_s': late[-1],
@@ -89,8 +91,7 @@ class CommandAge:
     """
 
     def __init__(self, remember: int = 10_000):
-        self._steps: dict[int, int] = {}
-        self._order: deque[int] = deque()
+        self._steps: dict[int, int] = {}       # stamp -> step, oldest first (insertion order)
         self._remember = remember
         self._source: int | None = None        # the sample the applied torque was computed from
         self.ages: list[int] = []
@@ -99,9 +100,8 @@ class CommandAge:
     def sampled(self, stamp_ns: int, step: int) -> None:
         """Sample ``step`` went out stamped ``stamp_ns``."""
         self._steps[stamp_ns] = step
-        self._order.append(stamp_ns)
-        if len(self._order) > self._remember:
-            self._steps.pop(self._order.popleft(), None)
+        if len(self._steps) > self._remember:
+            del self._steps[next(iter(self._steps))]
 
     def applied(self, step: int, stamp_ns: int | None) -> None:
         """In period ``step`` the torque applied is the command stamped ``stamp_ns`` (None:
@@ -119,10 +119,8 @@ class CommandAge:
         if not self.ages:
             return {}
         ages = sorted(self.ages)
-
-        def q(f):
-            return ages[min(len(ages) - 1, int(f * len(ages)))]
-        return {'command_age_p50_periods': q(0.5), 'command_age_p99_periods': q(0.99),
+        return {'command_age_p50_periods': _quantile(ages, 0.5),
+                'command_age_p99_periods': _quantile(ages, 0.99),
                 'command_age_max_periods': ages[-1],
                 'command_age_one_fraction': sum(1 for a in ages if a == 1) / len(ages),
                 'commands_for_unknown_samples': self.unknown}

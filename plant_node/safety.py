@@ -116,6 +116,21 @@ class SafetySupervisor:
             self.trip(f'watchdog: no fresh motor_torque_command for {(now - last) * 1e3:.3f} ms '
                       f'(limit {self.watchdog_timeout * 1e3:g} ms{before})')
 
+    @staticmethod
+    def watchdog_trip_times(text: str) -> tuple[float, float | None] | None:
+        """From a watchdog trip's reason (or any text holding it, a launcher's stderr): the
+        silence it tripped on and how long before the trip its previous check ran (ms; None if
+        it was the first check); None without such a reason."""
+        head = 'no fresh motor_torque_command for '
+        if head not in text:
+            return None
+        rest = text.split(head, 1)[1]
+        silence = float(rest.split(' ms', 1)[0])
+        reason = rest.split(')', 1)[0]
+        if 'previous check ' not in reason:
+            return silence, None
+        return silence, float(reason.split('previous check ', 1)[1].split(' ms', 1)[0])
+
     def command(self, command: float | None, speeds=(), now: float = 0.0) -> float:
         """The torque (N*m) to apply this period for ``command`` (None: nothing fresh arrived);
         ``now`` is the wall time (s) of this period."""

@@ -175,7 +175,7 @@ def assert_watchdog_bit_in_time(message, limit_ms=10.0):
     watchdog's previous check Y ms before)") says it tripped past the limit and at the first check
     past it: the check before saw a silence X - Y within the limit. That holds however late the
     checks ran on a loaded machine (how late is `make faults`' figure, not a test's)."""
-    silent_ms = float(message.split(' for ')[1].split(' ms')[0])
-    gap_ms = float(message.split('previous check ')[1].split(' ms')[0])
+    from plant_node.safety import SafetySupervisor
+    silent_ms, gap_ms = SafetySupervisor.watchdog_trip_times(message)
     assert limit_ms < silent_ms and silent_ms - gap_ms <= limit_ms + 0.002, message  # printed to µs
     return silent_ms

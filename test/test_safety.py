@@ -49,6 +49,7 @@ def test_no_first_command_within_the_timeout_trips_the_watchdog():
     s.arrived(1.0, 300.1)                                 # in time: the ordinary watchdog rules
     assert not s.check(300.105) and s.check(300.2) and 'no fresh' in s.fault
     assert "the watchdog's previous check 95.000 ms before" in s.fault   # it ran late, not slow
+    assert SafetySupervisor.watchdog_trip_times(s.fault) == (100.0, 95.0)
     late = SafetySupervisor(10.0, 100.0, watchdog_timeout=0.010, first_command_timeout=0.5)
     late.start(0.0)
     assert late.command(None, now=0.51) == 0.0 and 'in the first' in late.fault  # the loop's check

@@ -188,4 +188,3 @@ def compare_metrics(run: Mapping[str, Any], reference: Mapping[str, Any],
         rows.append({'metric': key, 'run': a, 'reference': b, 'difference': diff, 'kind': kind,
                      'tolerance': tol, 'within': within})
     return rows
-

@@ -104,11 +104,12 @@ class ParamSpec:
 #: Physical bounds of a bench's model (a servo testbench, from a few grams of gear to a heavy
 #: flywheel): values beyond them are typing errors, not benches, and are refused by name.
 INERTIA_RANGE = (1e-9, 1e3)         # kg*m^2
-#: How a CiA 402 bridge packs its per-period PDO frames (``can.pdo_codec``).
-PDO_CODECS = ('struct', 'canopen')
 STIFFNESS_MAX = 1e9                 # N*m/rad
 DAMPING_MAX = 1e4                   # N*m*s/rad
 TORQUE_MAX = 1e5                    # N*m
+
+#: How a CiA 402 bridge packs its per-period PDO frames (``can.pdo_codec``).
+PDO_CODECS = ('struct', 'canopen')
 
 
 def _inertia(name: str, what: str) -> ParamSpec:

@@ -73,15 +73,12 @@ class BagTap:
     def declare(self, node) -> None:
         """The bag's connections, with the QoS each topic's publishers offer; then the buffer.
         From here on, loop messages belong to the run."""
-        for iface in RECORDED if self.relaying else ():
+        for iface in RECORDED if self.recorder is not None else ():
             if iface is CLOCK and not self.lockstep:
                 continue                     # nobody publishes /clock on the wall clock
-            if self.live is not None:
-                self.live.add_topic(iface.topic, iface.type)
-            if self.recorder is not None:
-                offered = [QosSpec.from_profile(i.qos_profile).to_rosbags()
-                           for i in node.get_publishers_info_by_topic(iface.topic)]
-                self.recorder.add_topic(iface.topic, iface.type, offered)
+            offered = [QosSpec.from_profile(i.qos_profile).to_rosbags()
+                       for i in node.get_publishers_info_by_topic(iface.topic)]
+            self.recorder.add_topic(iface.topic, iface.type, offered)
         early, self._early = self._early or [], None
         for topic, t_ns, data in early:
             self._write(topic, t_ns, data)

@@ -33,12 +33,12 @@ class LiveView:
         TCP port (0: any free one; :attr:`port` says which).
     host : str
         Interface to listen on (default loopback).
-    topics : iterable of (str, str)
-        ``(topic, message type)`` of the channels to open before serving (default: every
-        recorded topic, :data:`~backlash_control.ros.interfaces.RECORDED`).
+
+    Its channels are the recorded topics (:data:`~backlash_control.ros.interfaces.RECORDED`), all
+    open before it serves; a sweep's runs share the server and its channels.
     """
 
-    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, topics=None):
+    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST):
         try:
             import foxglove
         except ImportError:
@@ -50,12 +50,9 @@ class LiveView:
         self._foxglove = foxglove
         self._typestore = TYPESTORE
         self._context = foxglove.Context()
-        self._channels: dict[str, object] = {}
-        if topics is None:
-            from ..ros.interfaces import RECORDED
-            topics = [(i.topic, i.type) for i in RECORDED]
-        for topic, msgtype in topics:
-            self.add_topic(topic, msgtype)
+        from ..ros.interfaces import RECORDED
+        self._channels = {_channel_name(i.topic): self._open_channel(i.topic, i.type)
+                          for i in RECORDED}
         try:
             self._server = foxglove.start_server(name='backlash_control', host=host, port=port,
                                                  context=self._context)
@@ -69,21 +66,17 @@ class LiveView:
     def url(self) -> str:
         return f'ws://{self.host}:{self.port}'
 
-    def add_topic(self, topic: str, msgtype: str) -> None:
-        """A channel for ``topic`` (once; a sweep's runs share the server and its channels)."""
-        name = topic if topic.startswith('/') else '/' + topic
-        if name in self._channels:
-            return
+    def _open_channel(self, topic: str, msgtype: str):
+        """The channel of ``topic``, with its ``ros2msg`` schema."""
         definition, _ = self._typestore.generate_msgdef(msgtype, ros_version=2)
         schema = self._foxglove.Schema(name=msgtype, encoding='ros2msg',
                                        data=definition.encode())
-        self._channels[name] = self._foxglove.Channel(name, schema=schema,
-                                                      message_encoding='cdr',
-                                                      context=self._context)
+        return self._foxglove.Channel(_channel_name(topic), schema=schema,
+                                      message_encoding='cdr', context=self._context)
 
     def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
         """Relay one serialized message (the bag's log time is the sample's; the view's is now)."""
-        channel = self._channels.get(topic if topic.startswith('/') else '/' + topic)
+        channel = self._channels.get(_channel_name(topic))
         if channel is not None:
             channel.log(bytes(data), log_time=time.time_ns())
 
@@ -95,3 +88,8 @@ class LiveView:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _channel_name(topic: str) -> str:
+    """A topic's channel name: absolute, as the Foxglove app lists topics."""
+    return topic if topic.startswith('/') else '/' + topic
