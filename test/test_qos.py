@@ -87,12 +87,20 @@ DEFAULT_PUBLISHER = textwrap.dedent('''
             (pub,) = pubs.values()
             cmd = scalar_message(next(iter(node_inputs(target))), 0.0, msg.header.stamp)
             pub.publish(cmd)
-    node.create_subscription(message_class(answer.type), answer.topic, on_answer,
-                             LOOP_RECORDER_QOS.to_rclpy())
+    answers = node.create_subscription(message_class(answer.type), answer.topic, on_answer,
+                                       LOOP_RECORDER_QOS.to_rclpy())
     end = time.monotonic() + wait_s
     while time.monotonic() < end and min(p.get_subscription_count() for p in pubs.values()) < 1:
         ex.spin_once(timeout_sec=0.05)
     matched = min(p.get_subscription_count() for p in pubs.values())
+    # Our side has matched the node's input; give the node's side time to match ours too (a
+    # volatile sample sent before it has is lost to it: CI once got 19 answers of 20): wait until
+    # we also see its output, then a little longer.
+    while matched and time.monotonic() < end and answers.get_publisher_count() < 1:
+        ex.spin_once(timeout_sec=0.05)
+    settle = time.monotonic() + 0.5
+    while matched and time.monotonic() < settle:
+        ex.spin_once(timeout_sec=0.05)
     if matched and target == 'plant':
         start = node.create_client(Trigger, '/plant/start')
         while not start.service_is_ready():
