@@ -9,7 +9,6 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
-from scipy.optimize import brentq, minimize_scalar
 
 from .compensator import ideal_gear_torque_ratio
 from ..errors import DesignError
@@ -294,6 +293,7 @@ def EF_response_observer(model: PlantModel, Kpf: float, omega, bandwidth: float)
 
 def _peak_on_grid(func, lo: float = 1.0, hi: float = 1.0e6, n: int = 4000) -> float:
     """max |func(w)| over [lo, hi]: a log grid, then Brent's method around the best point."""
+    from scipy.optimize import minimize_scalar   # lazily: the nodes import this module
     lw = np.linspace(math.log(lo), math.log(hi), n)
     mag = np.abs(func(np.exp(lw)))
     i = int(np.argmax(mag))
@@ -340,6 +340,7 @@ def optimal_Kpf(model: PlantModel, bandwidth: float | None = None, tolerance: fl
 
     ``index(Kpf_array) -> (Ep, Fr, Z)`` replaces :func:`tradeoff` (the sampled loop's, say).
     """
+    from scipy.optimize import brentq, minimize_scalar
     index = index or (lambda ks: tradeoff(model, ks, bandwidth))
 
     def Z(k):

@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
-from scipy.signal import max_len_seq
 
 from ..errors import ConfigError
 from .timebase import step_count, step_index
@@ -74,6 +73,7 @@ class Excitation:
             bit = max(1, round(1.0 / (2.5 * self.frequency_high * self.period)))
             needed = 1.0 / (self.frequency_low * self.period * bit)
             order = max(3, min(20, math.ceil(math.log2(needed + 1.0))))
+            from scipy.signal import max_len_seq   # lazily: every node imports this module
             seq = max_len_seq(order)[0].astype(float) * 2.0 - 1.0
             object.__setattr__(self, '_prbs', seq)
             object.__setattr__(self, '_prbs_bit', bit)

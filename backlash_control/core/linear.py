@@ -13,9 +13,22 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
-from scipy.signal import cont2discrete
 
 from .model import PlantModel
+
+
+def zero_order_hold(A: np.ndarray, B: np.ndarray,
+                    period: float) -> tuple[np.ndarray, np.ndarray]:
+    """``x' = A x + B u`` sampled with ``u`` held over ``period`` (s): ``(Ad, Bd)`` from the
+    matrix exponential of the augmented system, as ``scipy.signal.cont2discrete(..., 'zoh')``
+    computes them (``scipy.linalg`` alone: every node process imports this module, and
+    ``scipy.signal`` costs about a second of start-up)."""
+    from scipy.linalg import expm
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = expm(M * period)
+    return E[:n, :n], E[:n, n:]
 
 
 @dataclass(frozen=True)
@@ -87,7 +100,7 @@ def model_response(model: PlantModel, frequency_hz, period: float, rigid: bool =
         C = np.hstack([C, np.zeros((2, 1))])
         angles = np.hstack([angles, np.zeros((2, 1))])
     n = A.shape[0]
-    Ad, Bd, *_ = cont2discrete((A, B, C, np.zeros((2, 1))), period, method='zoh')
+    Ad, Bd = zero_order_hold(A, B, period)
     z = np.exp(2j * np.pi * np.asarray(frequency_hz, dtype=float) * period)
     X = np.linalg.solve(z[:, None, None] * np.eye(n)[None] - Ad[None],
                         np.broadcast_to(Bd, (len(z), n, 1)))[:, :, 0]

@@ -37,7 +37,6 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
 
 from .loop import Trajectory
 from .model import PlantModel
@@ -60,6 +59,7 @@ def _rms(x: np.ndarray):
 @functools.lru_cache(maxsize=256)
 def _butter(order: int, edges: tuple[float, ...], btype: str) -> np.ndarray:
     # designed once per band: a population computes the same filters thousands of times
+    from scipy.signal import butter     # lazily: a node process never filters a whole run
     return butter(order, edges if len(edges) > 1 else edges[0], btype=btype, output='sos')
 
 
@@ -69,7 +69,7 @@ def highpass_rms(x: np.ndarray, period: float, edge: float):
     nyquist = math.pi / period
     if edge >= nyquist or len(x) < 30:
         return 0.0 if x.ndim == 1 else np.zeros(x.shape[1])
-    return _rms(sosfiltfilt(_butter(4, (edge / nyquist,), 'highpass'), x - x[0], axis=0))
+    return _zero_phase_rms(_butter(4, (edge / nyquist,), 'highpass'), x)
 
 
 def bandpass_rms(x: np.ndarray, period: float, low: float, high: float):
@@ -78,8 +78,13 @@ def bandpass_rms(x: np.ndarray, period: float, low: float, high: float):
     nyquist = math.pi / period
     if high >= nyquist or len(x) < 30:
         return 0.0 if x.ndim == 1 else np.zeros(x.shape[1])
-    return _rms(sosfiltfilt(_butter(2, (low / nyquist, high / nyquist), 'bandpass'), x - x[0],
-                            axis=0))
+    return _zero_phase_rms(_butter(2, (low / nyquist, high / nyquist), 'bandpass'), x)
+
+
+def _zero_phase_rms(sos: np.ndarray, x: np.ndarray):
+    """RMS of ``x`` (from its first value) filtered forwards and backwards by ``sos``."""
+    from scipy.signal import sosfiltfilt
+    return _rms(sosfiltfilt(sos, x - x[0], axis=0))
 
 
 #: The metrics that filter a whole run (a batch computes them for all its columns at once).

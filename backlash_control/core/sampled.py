@@ -17,11 +17,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import cont2discrete
 
 from ..errors import DesignError
 from .compensator import ideal_gear_torque_ratio
-from .linear import contact_state_space
+from .linear import contact_state_space, zero_order_hold
 from .model import PlantModel
 from .observer import DEFAULT_DISCRETIZATION, DISCRETIZATIONS
 from .pid import PidGains
@@ -64,7 +63,7 @@ class SampledLoop:
 
 def _blocks(loop: SampledLoop):
     A, B, C = contact_state_space(loop.model, loop.rigid)
-    Ad, Bd, *_ = cont2discrete((A, B, C, np.zeros((2, 1))), loop.period, method='zoh')
+    Ad, Bd = zero_order_hold(A, B, loop.period)
     n = A.shape[0]
     return Ad, Bd[:, 0], C[0], n, n + 4 + loop.command_delay_periods + 1
 
@@ -274,7 +273,7 @@ def _motor_gear_system(model: PlantModel, Kpf: float, period: float, observer_ba
                   [cg / Jg, -cg / Jg, Kg / Jg],
                   [1.0, -1.0, 0.0]])
     B = np.array([[1.0 / Jm, 0.0], [0.0, -1.0 / Jg], [0.0, 0.0]])
-    Ad, Bd, *_ = cont2discrete((A, B, np.eye(3), np.zeros((3, 2))), Tc, method='zoh')
+    Ad, Bd = zero_order_hold(A, B, Tc)
     Kb = ideal_gear_torque_ratio(Jm, Jg)
 
     def step(X, r, Ts):
