@@ -30,6 +30,7 @@ from ..errors import BacklashControlError, ConfigError
 from ..params.specs import (NODE_SPECS, QOS_OVERRIDE_PREFIX, ParamSpec, did_you_mean,
                             validate_node)
 from . import diagnostics
+from .dds import apply_dds_environment
 from .clocks import steady_timer
 from .interfaces import DIAGNOSTICS, Interface, QosSpec, message_class, scalar_value, stamp_ns
 from .loop_view import LoopView, plain
@@ -401,6 +402,7 @@ def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
     launcher also stops when the launcher dies (:data:`LIFELINE_ENV`), and one whose shutdown hangs
     exits after :data:`SHUTDOWN_GRACE_S`.
     """
+    apply_dds_environment()
     try:
         rclpy.init(args=sys.argv if args is None else args)
     except _rclpy.RCLError as exc:   # a parameter file rcl cannot open or parse, bad --ros-args

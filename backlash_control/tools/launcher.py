@@ -35,6 +35,7 @@ START_TIMEOUT_S = 60.0      # processes up and matched
 START_ANSWER_S = 10.0       # the plant's answer to ~/start
 STALL_TIMEOUT_S = 20.0      # no new sample in the run
 GRAPH_CHECK_S = 1.0         # how often the run looks for publishers that are not its own
+HOUSEKEEPING_S = 0.01       # how often the run checks its processes, the bag and the plant
 
 
 @dataclass
@@ -300,13 +301,9 @@ class TestbenchRun:
         raw = self.tap.raw
         last_count, last_change = 0, time.monotonic()
         next_graph_check = time.monotonic() + GRAPH_CHECK_S
+        next_housekeeping = 0.0
         while True:
             self.executor.spin_once(timeout_sec=0.05)
-            if self.recorder is not None:
-                self.recorder.checkpoint()
-            if time.monotonic() > next_graph_check:
-                self._check_graph()
-                next_graph_check = time.monotonic() + GRAPH_CHECK_S
             if self.status.get('state') == 'done':
                 if self.lockstep and all(len(v) >= steps for v in raw.values()):
                     return
@@ -320,19 +317,29 @@ class TestbenchRun:
                                       f'{self.status.get("step")} samples of this wall-clock '
                                       'run; its metrics come from a record with gaps')
                     return
+            now = time.monotonic()
+            # one event per spin: what follows runs every HOUSEKEEPING_S, not per message
+            if now < next_housekeeping:
+                continue
+            next_housekeeping = now + HOUSEKEEPING_S
+            if self.recorder is not None:
+                self.recorder.checkpoint()
+            if now > next_graph_check:
+                self._check_graph()
+                next_graph_check = now + GRAPH_CHECK_S
             count = len(raw[MOTOR_TORQUE_COMMAND.topic])
             if count and not last_count and not self.lockstep:
                 self.progress('the loop is closed: the first motor_torque_command came '
-                              f'{(time.monotonic() - self._t_run) * 1e3:.0f} ms after the start')
+                              f'{(now - self._t_run) * 1e3:.0f} ms after the start')
             if self.status.get('state') == 'held' and self.scheduler.due(self.status['step']):
                 self._apply_retunes(self.status['step'])
                 self.status['state'] = 'resuming'
                 self._start_plant()
-            now = time.monotonic()
             if count != last_count:
                 last_count, last_change = count, now
-            self._check_processes(f'during the run, at step {count} of {steps} (received: '
-                                  f'{self._received()})')
+            if self.processes.first_exit() is not None:
+                self._check_processes(f'during the run, at step {count} of {steps} (received: '
+                                      f'{self._received()})')
             if now - last_change > STALL_TIMEOUT_S:
                 raise LaunchError(f'the run stalled at step {count} of {steps}: no message for '
                                   f'{STALL_TIMEOUT_S:g} s (received: {self._received()})')

@@ -11,18 +11,14 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import BacklashControlError
+from ..ros.dds import dds_environment
 
 
 def isolate_environment(env: dict[str, str] | None = None) -> dict[str, str]:
     """The environment for a run: the user's ROS_DOMAIN_ID kept, discovery limited to this host
-    unless the user chose otherwise (a demo must not talk to the rest of a LAN)."""
-    env = dict(os.environ if env is None else env)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    # Fast DDS's shared-memory transport: a participant killed with SIGKILL can leave the others
-    # blocked in publish until its lease expires, which would freeze the bridge exactly when its
-    # watchdog must act. UDP loopback costs no measurable speed here (see README).
-    env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
-    return env
+    unless the user chose otherwise (a demo must not talk to the rest of a LAN); see
+    :func:`backlash_control.ros.dds.dds_environment`."""
+    return dds_environment(env)
 
 
 @contextmanager
