@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-fast bench faults docs reference-bags clean
+.PHONY: install demo test test-fast test-loaded bench faults docs reference-bags clean
 
 $(STAMP): requirements.txt requirements-test.txt setup.py setup.cfg package.xml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else \
@@ -21,12 +21,24 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/backlash-testbench reproduce --mode processes --figures out/figures
 
+# The suite on parallel workers (pytest-xdist; each worker on ROS domains of its own, the tests
+# that share a recorded run in one worker), every test under a time limit (pytest-timeout), the
+# ten slowest printed at the end. TEST_WORKERS=1 runs it in one process.
+TEST_WORKERS ?= 3
+PYTEST := $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations 10
+
 test: $(STAMP)
-	$(PY) -m pytest -q test
+	$(PYTEST) test
 
 # The inner loop: everything but the tests that start nodes over DDS (marker `ros`).
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not ros" test
+	$(PYTEST) -m "not ros" test
+
+# The suite beside a CPU hog on one core (a busy loop pinned to the last CPU): what a loaded CI
+# machine does to timing. Run it before you stop.
+test-loaded: $(STAMP)
+	@cpu=$$(($$(nproc) - 1)); taskset -c $$cpu $(PY) -c 'while True: pass' & hog=$$!; \
+	  trap "kill $$hog" EXIT; echo "CPU hog (pid $$hog) on CPU $$cpu"; $(PYTEST) test
 
 # The fault campaign: kill -9 of each node and of the launcher, signals, concurrent runs, and the
 # watchdog tried 20 times on the wall clock; prints a table, exit 1 if anything failed.

@@ -13,11 +13,28 @@ CONFIG = ROOT / 'config' / 'testbench.yaml'
 ROS_FIXTURES = {'spawn', 'ros_env', 'recorded', 'retuned', 'identified'}
 
 
+def _shared_run(item):
+    """The expensive module-scoped fixture ``item`` uses (one its module names in
+    ``SHARED_FIXTURES``: a run recorded once for the module's tests), or None."""
+    shared = getattr(item.module, 'SHARED_FIXTURES', ())
+    return next((name for name in shared if name in getattr(item, 'fixturenames', ())), None)
+
+
 def pytest_collection_modifyitems(items):
-    """Every test that starts processes on a ROS domain of its own is a ``ros`` test."""
+    """Every test that starts processes on a ROS domain of its own is a ``ros`` test.
+
+    Under pytest-xdist (``--dist loadgroup``) the tests that share an expensive module-scoped
+    fixture (:func:`_shared_run`) run in one worker, so that it is made once; and the ``ros``
+    tests are handed out first, those groups before the rest, since they take longest."""
     for item in items:
         if ROS_FIXTURES & set(getattr(item, 'fixturenames', ())):
             item.add_marker(pytest.mark.ros)
+        shared = _shared_run(item)
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(f'{item.module.__name__}.{shared}'))
+    order = {id(item): i for i, item in enumerate(items)}
+    items.sort(key=lambda item: (item.get_closest_marker('ros') is None,
+                                 item.get_closest_marker('xdist_group') is None, order[id(item)]))
 
 
 @pytest.fixture(scope='session')
@@ -40,7 +57,37 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 
-_domains = itertools.count(random.Random(os.getpid()).randrange(1, 60))
+#: Domains a run that chooses its own takes first (DomainClaim: the lowest free one); the tests'
+#: own domains lie above them.
+FREE_DOMAINS = 10
+#: ROS domains 0-101 use Fast DDS's default ports below the ephemeral range.
+LAST_DOMAIN = 101
+
+
+def _worker_domains():
+    """The domains of this test process: its share of FREE_DOMAINS..LAST_DOMAIN among the
+    pytest-xdist workers (none: all of them), in turn, so two workers never share a domain."""
+    worker = os.environ.get('PYTEST_XDIST_WORKER', '')
+    count = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+    index = int(worker[2:]) if worker.startswith('gw') else 0
+    span = (LAST_DOMAIN + 1 - FREE_DOMAINS) // count
+    first = FREE_DOMAINS + index * span
+    start = random.Random(os.getpid()).randrange(span)   # another run of the suite starts elsewhere
+    return itertools.cycle([first + (start + i) % span for i in range(span)])
+
+
+_domains = _worker_domains()
+
+
+def ros_domain() -> str:
+    """The next ROS domain of this test process (for ROS_DOMAIN_ID)."""
+    return str(next(_domains))
+
+
+def isolated_env(**extra) -> dict:
+    """This environment on a ROS domain of its own, discovery limited to this host."""
+    return dict(os.environ, ROS_DOMAIN_ID=ros_domain(), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                MPLBACKEND='Agg', **extra)
 
 
 def bin_path(name):
@@ -100,9 +147,7 @@ class Spawned:
 @pytest.fixture
 def ros_env():
     """An environment on a ROS domain of its own, discovery limited to this host."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(next(_domains) % 100 + 1),
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', MPLBACKEND='Agg')
-    return env
+    return isolated_env()
 
 
 @pytest.fixture

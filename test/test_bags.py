@@ -18,7 +18,7 @@ from backlash_control.params.scenarios import CASE_NAMES, case_config
 from backlash_control.params.wiring import simulate
 
 from conftest import (CONFIG, ROOT, assert_same_metrics, bin_path, children_of, cmdline,
-                      wait_for_line)
+                      isolated_env, wait_for_line)
 
 EXE = bin_path('backlash-testbench')
 REFERENCE = ROOT / 'bags' / 'reference'
@@ -26,11 +26,14 @@ LOOP_TOPICS = ('joint_states', 'speed_reference', 'load_torque', 'gear_torque_es
                'torque_reference', 'motor_torque_command')
 
 
+#: Made once and read by several tests: they run in one pytest-xdist worker (conftest).
+SHARED_FIXTURES = ('recorded',)
+
+
 @pytest.fixture(scope='module')
 def recorded(tmp_path_factory):
     """One fig17 run in processes, recorded (shared by the round-trip tests)."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(60 + os.getpid() % 30),
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = isolated_env()
     bag = tmp_path_factory.mktemp('rec') / 'fig17'
     res = subprocess.run([EXE, 'run', '--scenario', 'fig17', '--bag-dir', str(bag), '--json'],
                          capture_output=True, text=True, env=env, timeout=240,

@@ -140,15 +140,20 @@ def test_kill_9_of_the_launcher_takes_its_nodes_and_leaves_a_repairable_bag(spaw
 
 
 def test_two_runs_on_one_domain_never_mix(spawn):
+    """A second run on a domain a run holds is refused; the first goes on (it is still running
+    when it is interrupted afterwards, and ends as an interrupted run does)."""
     first = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--composed', '--no-record',
-                         '--set', 'plant.scenario.duration=3.0'])    # long enough to overlap
+                         '--set', 'plant.scenario.duration=30.0'])   # runs until interrupted
     wait_for_line(first.stderr, 'ROS_DOMAIN_ID=', timeout=60)
     res = spawn.run([EXE, 'run', '--scenario', 'fig16', '--composed', '--no-record'], timeout=120)
     assert res.returncode == 2
     assert 'is taken by another backlash-testbench run' in res.stderr
     assert 'Traceback' not in res.stderr
-    first.communicate(timeout=120)
-    assert first.returncode == 0
+    assert first.poll() is None, first.stderr.read()[-2000:]
+    first.send_signal(signal.SIGINT)
+    _, err = first.communicate(timeout=120)
+    assert first.returncode == 128 + signal.SIGINT, err[-2000:]
+    assert 'Traceback' not in err
 
 
 def test_without_a_domain_concurrent_runs_take_different_ones(spawn):

@@ -17,7 +17,7 @@ from backlash_control.params.scenarios import case_config
 from backlash_control.core.sweep import measured_index, parse_values
 from backlash_control.params.wiring import simulate
 
-from conftest import CONFIG, bin_path
+from conftest import CONFIG, bin_path, isolated_env
 
 EXE = bin_path('backlash-testbench')
 DRAWN = ('J_motor', 'J_gear', 'J_load', 'K_shaft', 'K_gear', 'c_gear', 'backlash')
@@ -175,10 +175,14 @@ def test_identified_file_replaces_the_design_model_only(config):
 
 
 # ------------------------------------------------------------------ over the nodes, recorded
+#: Made once and read by several tests: they run in one pytest-xdist worker (conftest).
+SHARED_FIXTURES = ('identified',)
+
+
 @pytest.fixture(scope='module')
 def identified(tmp_path_factory):
-    """A bench with drawn parameters, excited as processes over DDS, identified from its bags."""
-    import os
+    """A bench with drawn parameters, excited over DDS (the nodes composed in one process: the
+    layouts agree bit for bit, test_ros_nodes), identified from its bags."""
     import subprocess
     config = load_config(CONFIG)
     truth = _true_config(config, seed=2027)
@@ -188,17 +192,18 @@ def identified(tmp_path_factory):
     model.update({k.split('.', 1)[1]: v for k, v in truth.items()})
     true_file = folder / 'true.yaml'
     true_file.write_text(yaml.safe_dump(doc))
-    env = dict(os.environ, ROS_DOMAIN_ID=str(60 + os.getpid() % 30),
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', MPLBACKEND='Agg')
+    env = isolated_env()
 
     def run(*args, timeout=400):
         return subprocess.run([EXE, *args], capture_output=True, text=True, env=env,
                               timeout=timeout, start_new_session=True, cwd=folder)
 
-    chirp = run('excite', '--kind', 'chirp', '--params', str(true_file), '--window', '2.5',
+    chirp = run('excite', '--kind', 'chirp', '--composed', '--params', str(true_file),
+                '--window', '2.5',
                 '--bag-dir', str(folder / 'chirp'), '--json')
     assert chirp.returncode == 0, chirp.stderr[-3000:]
-    rev = run('excite', '--kind', 'reversal', '--params', str(true_file), '--periods', '1',
+    rev = run('excite', '--kind', 'reversal', '--composed', '--params', str(true_file),
+              '--periods', '1',
               '--bag-dir', str(folder / 'reversal'), '--json')
     assert rev.returncode == 0, rev.stderr[-3000:]
     ident = run('identify', str(folder / 'chirp'), str(folder / 'reversal'), '--params',
@@ -275,7 +280,8 @@ def test_identify_names_a_bag_that_is_no_experiment(identified):
 
 def test_sweep_records_one_run_per_value_and_draws_the_tradeoff(spawn):
     res = spawn.run([EXE, 'sweep', '--param', 'gear_torque_compensator.Kpf', '--values',
-                     '0:1:0.25', '--scenario', 'fig16', '--bag-root', 'sweeps', '--json'],
+                     '0:1:0.25', '--scenario', 'fig16', '--composed', '--bag-root', 'sweeps',
+                     '--json'],
                     timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout)

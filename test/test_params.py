@@ -11,7 +11,7 @@ from backlash_control.errors import ConfigError
 from backlash_control.params import (CONTROLLER, NODES, OBSERVER, PLANT, load_config, node_values,
                                      read_params_file)
 
-from conftest import CONFIG
+from conftest import CONFIG, isolated_env
 
 
 def _write(tmp_path, text, name='bad.yaml'):
@@ -112,7 +112,7 @@ def test_offline_reading_equals_rclpy_reading(tmp_path):
         rclpy.shutdown()
         print(json.dumps(out))
     """)
-    env = dict(os.environ, ROS_DOMAIN_ID='201', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = isolated_env()
     res = subprocess.run([sys.executable, '-c', script, ','.join(NODES), '--ros-args',
                           '--params-file', str(path)], capture_output=True, text=True, env=env,
                          timeout=60)

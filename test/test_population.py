@@ -214,6 +214,10 @@ STUDY_KEYS = ('quantiles', 'samples', 'robust_Kpf', 'failed', 'unstable_fraction
               'saturated_fraction', 'nominal_Kpf', 'nominal_measured_Kpf')
 
 
+#: Made once and read by several tests: they run in one pytest-xdist worker (conftest).
+SHARED_FIXTURES = ('serial',)
+
+
 @pytest.fixture(scope='module')
 def serial(fig16_short, tmp_path_factory):
     return _run(_study(fig16_short, 2), tmp_path_factory.mktemp('serial'))

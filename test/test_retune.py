@@ -11,7 +11,8 @@ from backlash_control.core.pid import PidGains
 from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER
 from backlash_control.params.wiring import build_controller, check_loop_change, retune_controller
 
-from conftest import CONFIG, ROOT, assert_same_metrics, bin_path, topic_values
+from conftest import (CONFIG, ROOT, assert_same_metrics, bin_path, isolated_env,
+                      topic_values)
 
 EXE = bin_path('backlash-testbench')
 REFERENCE = ROOT / 'bags' / 'reference' / 'fig16'
@@ -34,17 +35,19 @@ def _first_difference(a, b):
     return None
 
 
+#: Made once and read by several tests: they run in one pytest-xdist worker (conftest).
+SHARED_FIXTURES = ('retuned',)
+
+
 @pytest.fixture(scope='module')
 def retuned(tmp_path_factory):
-    import os
     import subprocess
     bag = tmp_path_factory.mktemp('retune') / 'bag'
     args = [EXE, 'run', '--scenario', 'fig16', '--bag-dir', str(bag), '--json',
             '--retune', '0.2:gear_torque_compensator.Kpf=0.5']
     for i, (change, _) in enumerate(BAD):
         args += ['--retune', f'{0.25 + 0.001 * i:.3f}:{change}']
-    env = dict(os.environ, ROS_DOMAIN_ID=str(30 + os.getpid() % 30),
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = isolated_env()
     res = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300,
                          start_new_session=True)
     assert res.returncode == 0, res.stderr[-3000:]

@@ -50,11 +50,13 @@ def test_processes_and_composed_equal_offline(spawn, offline, scenario):
 
 @pytest.mark.parametrize('scenario', CASE_NAMES)
 def test_a_delayed_command_in_lockstep_equals_simulate(spawn, config, offline, scenario):
-    """The twin of a drive (issue 13): command_delay_periods = 1 in lockstep processes is
-    simulate with the same setting, to 1e-9, and differs from the undelayed run."""
+    """The twin of a drive: command_delay_periods = 1 in lockstep over DDS is simulate with the
+    same setting, to 1e-9, and differs from the undelayed run (composed: the layouts agree bit
+    for bit, test_processes_and_composed_equal_offline)."""
     cc = case_config(scenario, config).with_overrides({PLANT: {'command_delay_periods': 1}})
     twin = run_metrics(simulate(cc), cc.node(PLANT))
-    procs = _run(spawn, '--scenario', scenario, '--set', 'plant.command_delay_periods=1')
+    procs = _run(spawn, '--scenario', scenario, '--composed',
+                 '--set', 'plant.command_delay_periods=1')
     assert_same_metrics(procs['metrics'], twin)
     assert procs['metrics'] != offline[scenario]
 
