@@ -98,16 +98,31 @@ def test_cia402_state_machine_reaches_operation_enabled(drive):
                               else 'canopen (can.pdo_codec: canopen)')
 
 
+def _bus_settled(drive, quiet_s=0.05, limit_s=5.0):
+    """The emulated drive's SYNC count once it stops changing: the bring-up's periodic SYNCs may
+    still be queued on the bus when enable() returns (a loaded machine delays the drive's
+    receive thread), and each would count as one of the test's."""
+    import time
+    end = time.monotonic() + limit_s
+    last, since = drive.emulator.syncs, time.monotonic()
+    while time.monotonic() < end:
+        time.sleep(0.005)
+        if drive.emulator.syncs != last:
+            last, since = drive.emulator.syncs, time.monotonic()
+        elif time.monotonic() - since >= quiet_s:
+            break
+    return last
+
+
 def test_cia402_closes_the_loop_in_cyclic_synchronous_torque(drive, model):
     import time
     drive.enable()
-    syncs0 = drive.emulator.syncs
+    syncs0 = _bus_settled(drive)
     for _ in range(100):
         drive.write(1.0, 0.0)
         time.sleep(0.002)
-    time.sleep(0.02)
+    n = _bus_settled(drive) - syncs0
     m = drive.read()
-    n = drive.emulator.syncs - syncs0
     assert n == 100
     assert m.efforts[0] == pytest.approx(1.0, abs=0.01)           # torque actual, per mille
     assert math.isnan(m.positions[1]) and math.isnan(m.efforts[1])   # gear side not measured
