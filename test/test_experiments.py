@@ -95,6 +95,25 @@ def test_fig9_on_the_bench_needs_the_unbiased_observer(config):
     assert verdicts == {'momentum': (True, 0.7), 'zoh': (False, 0.9)}
 
 
+def test_the_bench_tradeoff_batch_equals_its_runs_made_alone(config):
+    """The measured Fig. 9's Kpf sweep runs as one compiled batch: at each Kpf its metrics are
+    those of the fig16 run made alone (simulate), here with the other observer form."""
+    from backlash_control.core.sweep import TRADEOFF_METRICS
+    from backlash_control.params import OBSERVER
+    from backlash_control.tools.workflows import bench_tradeoff
+    cfg = config.with_overrides({OBSERVER: {'discretization': 'zoh'}})
+    sweep = bench_tradeoff(cfg, step=0.5)
+    assert sweep['values'] == [0.0, 0.5, 1.0]
+    for i, Kpf in enumerate(sweep['values']):
+        cc = case_config('fig16', cfg).with_overrides({COMPENSATOR: {'Kpf': Kpf}})
+        alone = run_metrics(simulate(cc), cc.node(PLANT))
+        for key in TRADEOFF_METRICS:
+            if alone[key] is None:
+                assert sweep[key][i] is None, (Kpf, key)
+            else:
+                assert sweep[key][i] == pytest.approx(alone[key], rel=1e-9, abs=1e-12), (Kpf, key)
+
+
 def _chirp_run(config, Kpf):
     """A chirp of 0.05 N*m (2-500 Hz, 2 s) on the nominal bench at ``Kpf``, offline, held by a PID
     without the eq. (19) Kd (with it, Kpf = 0 is unstable when sampled: no linear response)."""

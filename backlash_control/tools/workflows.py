@@ -202,11 +202,16 @@ BENCH_TRADEOFF_STEP = 0.05
 
 def bench_tradeoff(config: TestbenchConfig, step: float = BENCH_TRADEOFF_STEP) -> dict:
     """A Kpf sweep of Fig. 16 (offline: the lockstep bench to rounding), its metrics and the
-    measured index, for the measured Fig. 9."""
+    measured index, for the measured Fig. 9.
+
+    The runs are one batch (:func:`~backlash_control.params.population.run_population`: each
+    Kpf a column of the compiled loop, equal to the run made alone to rounding); a run that
+    diverges has no metrics (None in the table)."""
+    from ..params.population import run_population     # numba: only where a batch runs
     values = parse_values(f'0:1:{step!r}')
-    entries = [run_config('fig16', case_config('fig16', config).with_overrides(
-        {COMPENSATOR: {'Kpf': v}}), quiet=True)[1] for v in values]
-    table = sweep_table(values, entries)
+    cc = case_config('fig16', config)
+    rows = run_population(cc, [cc.node(PLANT)], values)[0]
+    table = sweep_table(values, [{'metrics': row or {}} for row in rows])
     table['measured_index'] = measured_index(table)
     return table
 
