@@ -361,7 +361,10 @@ class PlantNode(Node):
             self._finish()
 
     def _wall_clock_loop(self) -> None:
-        """Wall-clock backends: sample, then the latest fresh command (or none), every period."""
+        """Wall-clock backends, every period: latch the newest fresh command (or none), sample,
+        then apply the latched command. Latched before the sample goes out, as a drive latches
+        its RPDO at SYNC: the command applied in period k was computed from a sample before k
+        (age >= 1), even when the loop thread is held up between publishing and applying."""
         refused = set_fifo_priority(self.params['rt_priority'])
         if refused:
             self.get_logger().warning(f'rt_priority {self.params["rt_priority"]}: SCHED_FIFO '
@@ -370,9 +373,9 @@ class PlantNode(Node):
         try:
             while self.step < self.signals.steps and not self._stop.is_set():
                 began = clock.wait(self.step)
-                self.publish_sample()
                 with self._lock:
                     latest, self._latest = self._latest, None
+                self.publish_sample()
                 self._command_age.applied(self.step, None if latest is None else latest[1])
                 self._apply(None if latest is None else latest[0])
                 clock.done(began)

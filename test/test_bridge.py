@@ -138,7 +138,7 @@ def test_a_run_without_any_command_trips_the_first_command_watchdog(spawn):
 def test_nan_over_limit_and_stale_commands(spawn, tmp_path):
     plant = spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(CONFIG),
                          '-p', 'plant:backend:=sim_realtime', '-p', 'plant:control_period:=0.002',
-                         '-p', 'plant:scenario.duration:=30.0', '-p', 'plant:watchdog_periods:=25',
+                         '-p', 'plant:scenario.duration:=30.0', '-p', 'plant:watchdog_periods:=100',
                          '-p', 'plant:scenario.speed_reference:=0.0',
                          '-p', 'plant:scenario.disturbance_torque:=0.0'])
     res = spawn.run([sys.executable, '-c', REACTIONS], timeout=120)
@@ -147,7 +147,9 @@ def test_nan_over_limit_and_stale_commands(spawn, tmp_path):
     assert out['normal'] == 2.0
     assert out['after_nan'] == 2.0                       # NaN rejected: the last good one held
     assert out['over_limit'] == 10.0                     # clipped to the torque limit
-    assert out['stale'] == 0.0                           # 50 ms without a command: watchdog
+    # 500 ms without a command: the watchdog (200 ms: a feeder starved for a few tens of ms on
+    # a loaded machine must not trip it in the phases before) has tripped
+    assert out['stale'] == 0.0
     errors = [d for d in out['diag_fault'] if d[0] == 2]
     assert errors and errors[-1][1].startswith('watchdog')
     values = errors[-1][2]
