@@ -75,6 +75,32 @@ def test_bag_is_rosbag2_v9_mcap_with_types_qos_and_configuration(recorded):
     assert json.loads(custom['backlash_control.run'])['scenario'] == 'fig17'
 
 
+def test_every_node_s_status_is_in_the_bag(recorded):
+    bag, _, _ = recorded
+    run = read_bag(bag, topics=['diagnostics'])
+    names = {s.name: s for d in run.topics['diagnostics'] for s in d.status}
+    assert {'plant: safety', 'gear_torque_observer: gear torque estimate',
+            'speed_controller: speed control',
+            'gear_torque_compensator: gear torque compensation'} <= set(names), set(names)
+    plant = names['plant: safety']
+    assert plant.hardware_id.startswith('simulated bench (sim)')
+    assert {v.key for v in plant.values} >= {'step', 'steps', 'missing_commands'}
+    # what the run waited for before it started: each loop publisher matched to its table's
+    # subscribers and the recorder
+    from backlash_control.ros.interfaces import LOOP
+    from backlash_control.ros.readiness import reported_matches
+    reported = {}                # the most each reported (at the end the plant has gone)
+    for st in (s for d in run.topics['diagnostics'] for s in d.status):
+        for topic, n in reported_matches(st.values).items():
+            reported[topic] = max(n, reported.get(topic, 0))
+    assert reported == {i.topic: len(i.subscribers) + 1 for i in LOOP if i.subscribers}, reported
+    # lockstep: the nodes run on /clock (use_sim_time), so they stamp in simulation time
+    observer = [d for d in run.topics['diagnostics']
+                if d.status[0].name.startswith('gear_torque_observer')]
+    assert observer and all(d.header.stamp.sec < 1000 for d in observer)   # not since 1970
+    assert any(d.header.stamp.sec + d.header.stamp.nanosec > 0 for d in observer)
+
+
 def test_log_time_is_simulation_time(recorded):
     run = read_bag(recorded[0])
     for topic in LOOP_TOPICS + ('clock',):

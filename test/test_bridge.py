@@ -17,12 +17,17 @@ from conftest import (CONFIG, assert_watchdog_bit_in_time, bin_path, children_of
 
 EXE = bin_path('backlash-testbench')
 AT_1KHZ = ['--set', '*.control_period=0.001', '--set', 'gear_torque_observer.bandwidth=2000.0']
+#: The kill tests' watchdog (periods at 1 kHz): long enough that a chain starved by a loaded
+#: machine never trips it before the kill (10 ms did, at step 4 of a run beside two test workers),
+#: so the trip the test sees is the kill's.
+KILL_WATCHDOG_PERIODS = 200
 
 
 def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
     bag = tmp_path / 'bag'
     launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--set', 'plant.backend=sim_realtime',
                             '--set', 'plant.scenario.duration=20.0', *AT_1KHZ,
+                            '--set', f'plant.watchdog_periods={KILL_WATCHDOG_PERIODS}',
                             '--bag-dir', str(bag)])
     wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
     time.sleep(1.5)
@@ -38,7 +43,7 @@ def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
     run = read_bag(bag, topics=['joint_states', 'diagnostics'])
     faulted = [s for d in run.topics['diagnostics'] for s in d.status if s.level == 2]
     assert faulted and faulted[0].message.startswith('watchdog')
-    assert_watchdog_bit_in_time(faulted[0].message)
+    assert_watchdog_bit_in_time(faulted[0].message, limit_ms=KILL_WATCHDOG_PERIODS * 1.0)
     # the first period at zero torque (reported once the loop has applied it)
     fault_step = int(next(v.value for s in faulted for v in s.values
                           if v.key == 'fault_step' and v.value != 'None'))
@@ -161,10 +166,10 @@ def test_nan_over_limit_and_stale_commands(spawn, tmp_path):
     assert plant.poll() is None
 
 
-def _run(spawn, *settings):
+def _run(spawn, *settings, bag=None):
     args = [a for kv in settings for a in ('--set', kv)]
-    res = spawn.run([EXE, 'run', '--scenario', 'fig17', *args, '--no-record', '--json'],
-                    timeout=300)
+    record = ['--no-record'] if bag is None else ['--bag-dir', str(bag)]
+    res = spawn.run([EXE, 'run', '--scenario', 'fig17', *args, *record, '--json'], timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     return json.loads(res.stdout)
 
@@ -173,20 +178,27 @@ def _run(spawn, *settings):
     ('plant.can.interface=virtual',),                          # the drive in the bridge's process
     ('plant.can.interface=backlash_udp', 'plant.can.channel=0'),   # the drive as a process
 ], ids=['in-process', 'drive-process'])
-def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus):
+def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus, tmp_path):
     """The CAN path alone, without wall-clock noise: the emulated drive stepped by one SYNC per
     command, in the bridge's process (python-can's virtual bus) or in a process of its own
     (UDP on the loopback). Only CiA 402 quantization differs (torque in 0.01 N*m, 2^20 counts per
     revolution), so the metrics agree within 5 %; the gear side is not measured, its metrics are
-    None. The PDO frames' two paths (struct codecs, canopen's own) give the same run."""
+    None. The PDO frames' two paths (struct codecs, canopen's own) give the same run, and the
+    drive is named in the bridge's /diagnostics hardware id, as recorded."""
     from backlash_control.core.metrics import run_metrics
     from backlash_control.params import PLANT
     from backlash_control.params.scenarios import case_config
     from backlash_control.params.wiring import simulate
     cc = case_config('fig17', config)
     offline = run_metrics(simulate(cc), cc.node(PLANT))
-    can = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true', *bus)
+    can = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true', *bus,
+               bag=tmp_path / 'cia402')
     assert can['steps'] == 3000 and can['bridge']['fault'] is None
+    diagnostics = read_bag(tmp_path / 'cia402', topics=['diagnostics']).topics['diagnostics']
+    ids = {s.hardware_id for d in diagnostics for s in d.status if s.name == 'plant: safety'}
+    where = ('virtual backlash_vcan' if bus == ('plant.can.interface=virtual',)
+             else 'backlash_udp 0')
+    assert ids == {f'CiA 402 drive: {where}, node 1, PDOs by struct codecs'}, ids
     m = can['metrics']
     for key in ('overshoot_pct', 'settling_time_s', 'disturbance_dip', 'recovery_time_s',
                 'backlash_vib_speed', 'backlash_vib_torque', 'shaft_vib'):

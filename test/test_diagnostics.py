@@ -1,14 +1,11 @@
 """Every node's /diagnostics, as diagnostic_updater publishes it: periodic, ``node: task``, a
-hardware id, a level and key-values; over DDS from the real nodes, and in a run's bag."""
+hardware id, a level and key-values; over DDS from the real nodes (in a run's bag: test_bags, and
+the drive's hardware id: test_bridge's CiA 402 run)."""
 import json
 import sys
 import textwrap
 
-from backlash_control.tools.bag import read_bag
-
 from conftest import CONFIG, bin_path
-
-EXE = bin_path('backlash-testbench')
 
 #: Feeds a live observer good and malformed joint states and a bad parameter change, and prints
 #: the diagnostics statuses it hears (JSON lines).
@@ -72,44 +69,3 @@ def test_a_node_reports_what_it_did_dropped_and_refused(spawn, tmp_path):
     warned = [s for s in ours if s['level'] == 1]
     assert warned and 'malformed_dropped' in warned[0]['message']
     assert ours[-1]['level'] == 0            # back to OK once nothing more went wrong
-
-
-def test_every_node_s_status_is_in_the_bag(spawn, tmp_path):
-    bag = tmp_path / 'fig13'
-    res = spawn.run([EXE, 'run', '--scenario', 'fig13', '--bag-dir', str(bag), '--json'],
-                    timeout=240)
-    assert res.returncode == 0, res.stderr[-3000:]
-    run = read_bag(bag, topics=['diagnostics'])
-    names = {s.name: s for d in run.topics['diagnostics'] for s in d.status}
-    assert {'plant: safety', 'gear_torque_observer: gear torque estimate',
-            'speed_controller: speed control',
-            'gear_torque_compensator: gear torque compensation'} <= set(names), set(names)
-    plant = names['plant: safety']
-    assert plant.hardware_id.startswith('simulated bench (sim)')
-    assert {v.key for v in plant.values} >= {'step', 'steps', 'missing_commands'}
-    # what the run waited for before it started: each loop publisher matched to its table's
-    # subscribers and the recorder
-    from backlash_control.ros.interfaces import LOOP
-    from backlash_control.ros.readiness import reported_matches
-    reported = {}                # the most each reported (at the end the plant has gone)
-    for st in (s for d in run.topics['diagnostics'] for s in d.status):
-        for topic, n in reported_matches(st.values).items():
-            reported[topic] = max(n, reported.get(topic, 0))
-    assert reported == {i.topic: len(i.subscribers) + 1 for i in LOOP if i.subscribers}, reported
-    # lockstep: the nodes run on /clock (use_sim_time), so they stamp in simulation time
-    observer = [d for d in run.topics['diagnostics']
-                if d.status[0].name.startswith('gear_torque_observer')]
-    assert observer and all(d.header.stamp.sec < 1000 for d in observer)   # not since 1970
-    assert any(d.header.stamp.sec + d.header.stamp.nanosec > 0 for d in observer)
-
-
-def test_the_drive_is_named_in_the_hardware_id(spawn, tmp_path):
-    bag = tmp_path / 'cia402'
-    res = spawn.run([EXE, 'run', '--scenario', 'fig17', '--set', 'plant.backend=cia402',
-                     '--set', 'plant.can.lockstep=true', '--set', 'plant.can.interface=virtual',
-                     '--bag-dir', str(bag), '--json'], timeout=240)
-    assert res.returncode == 0, res.stderr[-3000:]
-    run = read_bag(bag, topics=['diagnostics'])
-    ids = {s.hardware_id for d in run.topics['diagnostics'] for s in d.status
-           if s.name == 'plant: safety'}
-    assert ids == {'CiA 402 drive: virtual backlash_vcan, node 1, PDOs by struct codecs'}, ids

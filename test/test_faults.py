@@ -19,6 +19,8 @@ from conftest import (CONFIG, assert_watchdog_bit_in_time, bin_path, children_of
                       wait_for_line)
 
 EXE = bin_path('backlash-testbench')
+#: As test_bridge's kill test: a watchdog (periods at 1 kHz) that only the kill trips.
+KILL_WATCHDOG_PERIODS = 200
 WALL_CLOCK_1KHZ = ['--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.001',
                    '--set', 'gear_torque_observer.bandwidth=1800.0',
                    '--set', 'plant.rt_priority=50']      # a bridge runs real time (we are root)
@@ -92,7 +94,9 @@ def test_kill_9_of_the_compensator_trips_the_watchdog_every_time(spawn, tmp_path
     for attempt in range(3):
         bag = tmp_path / f'bag{attempt}'
         launcher = spawn.popen([EXE, 'run', '--scenario', 'fig17', *WALL_CLOCK_1KHZ,
-                                '--set', 'plant.scenario.duration=5.0', '--bag-dir', str(bag)])
+                                '--set', 'plant.scenario.duration=5.0',
+                                '--set', f'plant.watchdog_periods={KILL_WATCHDOG_PERIODS}',
+                                '--bag-dir', str(bag)])
         # killed while it commands the drive (one killed before its first command is the
         # first-command timeout's case: test_safety)
         wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
@@ -106,8 +110,9 @@ def test_kill_9_of_the_compensator_trips_the_watchdog_every_time(spawn, tmp_path
         faulted = [s for d in run.topics['diagnostics'] for s in d.status if s.level == 2]
         steps = [v.value for s in faulted for v in s.values if v.key == 'fault_step']
         fault_step = int(next(v for v in steps if v != 'None'))  # the first zero-torque period
-        assert_watchdog_bit_in_time(faulted[0].message)
+        assert_watchdog_bit_in_time(faulted[0].message, limit_ms=KILL_WATCHDOG_PERIODS * 1.0)
         applied = np.array([m.effort[0] for m in run.topics['joint_states']])
+        assert np.any(applied[:fault_step] != 0.0)              # it tripped after commanding
         assert np.all(applied[fault_step + 1:] == 0.0)
         assert len(applied) > fault_step + 20                   # and it kept publishing after
 
@@ -135,7 +140,7 @@ def test_kill_9_of_the_launcher_takes_its_nodes_and_leaves_a_repairable_bag(spaw
     assert res.returncode == 0, res.stderr
     assert 'incomplete run' in res.stderr
     # the next run on the same domain is not disturbed by anything the killed one left
-    res = spawn.run(args[:4] + ['--no-record'], timeout=240)
+    res = spawn.run(args[:4] + ['--composed', '--no-record'], timeout=240)
     assert res.returncode == 0, res.stderr[-3000:]
 
 

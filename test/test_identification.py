@@ -198,12 +198,13 @@ def identified(tmp_path_factory):
         return subprocess.run([EXE, *args], capture_output=True, text=True, env=env,
                               timeout=timeout, start_new_session=True, cwd=folder)
 
+    # a 1 s chirp and one 0.5 s reversal triangle: on this noise-free bench the fit recovers
+    # every value to 0.05 % (the tolerances below are 5 % and 20 %)
     chirp = run('excite', '--kind', 'chirp', '--composed', '--params', str(true_file),
-                '--window', '2.5',
-                '--bag-dir', str(folder / 'chirp'), '--json')
+                '--window', '1.0', '--bag-dir', str(folder / 'chirp'), '--json')
     assert chirp.returncode == 0, chirp.stderr[-3000:]
     rev = run('excite', '--kind', 'reversal', '--composed', '--params', str(true_file),
-              '--periods', '1',
+              '--periods', '1', '--reversal-period', '0.5',
               '--bag-dir', str(folder / 'reversal'), '--json')
     assert rev.returncode == 0, rev.stderr[-3000:]
     ident = run('identify', str(folder / 'chirp'), str(folder / 'reversal'), '--params',
@@ -217,7 +218,7 @@ def identified(tmp_path_factory):
 
 def test_excite_records_an_experiment_that_kept_the_gear_in_contact(identified):
     chirp, rev = identified['chirp'], identified['reversal']
-    assert chirp['steps'] == 30000 and rev['steps'] == 15000
+    assert chirp['steps'] == 15000 and rev['steps'] == 10000
     assert chirp['contact_loss_fraction'] == 0.0
     assert chirp['excitation']['excitation.kind'] == 'chirp'
     assert rev['excitation']['excitation.kind'] == 'reversal'
@@ -302,10 +303,11 @@ def test_sweep_records_one_run_per_value_and_draws_the_tradeoff(spawn):
 
 
 def test_measure_e_on_a_recorded_chirp(spawn, tmp_path):
-    """Fig. 7 from a bag: a recorded chirp at Kpf = 1 (composed, 1.5 s) gives E within 2 dB of the
-    design on 95 % of its bins above 2 wr, flat at 0 dB, and the plot."""
+    """Fig. 7 from a bag: a recorded chirp at Kpf = 1 (composed, 1 s) gives E within 2 dB of the
+    design on 95 % of its bins above 2 wr (1.62 dB: the run is deterministic), flat at 0 dB, and
+    the plot."""
     bag = tmp_path / 'kpf1'
-    res = spawn.run([EXE, 'excite', '--kind', 'chirp', '--composed', '--window', '1.5',
+    res = spawn.run([EXE, 'excite', '--kind', 'chirp', '--composed', '--window', '1.0',
                      '--torque-amplitude', '0.05', '--bag-dir', str(bag),
                      '--set', 'gear_torque_compensator.Kpf=1.0',
                      '--set', 'speed_controller.gains_from_design=false',

@@ -293,8 +293,9 @@ def test_ctrl_c_keeps_the_finished_chunks_and_resume_finishes(spawn, tmp_path):
     spread = tmp_path / 'spread.yaml'
     spread.write_text(json.dumps(SPREAD))
     out = tmp_path / 'study'
-    # enough one-bench chunks (a few ms each) that the interrupt comes in the middle
-    samples = 2000
+    # enough one-bench chunks (about 20 ms each) that the interrupt, sent within 0.1 s of the
+    # first chunk on disk, comes in the middle
+    samples = 400
     args = [EXE, 'robust', '--spread', spread, '--samples', str(samples), '--values', '0,0.75',
             '--chunk-size', '1', '--workers', '0', '--output', out]
     p = spawn.popen([str(a) for a in args])

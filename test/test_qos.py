@@ -44,7 +44,9 @@ DEFAULT_LISTENER = textwrap.dedent('''
 def test_a_default_qos_subscriber_hears_every_loop_topic(spawn, tmp_path):
     listener = spawn.popen([sys.executable, '-c', DEFAULT_LISTENER, '25'])
     wait_for_line(listener.stdout, 'ready', timeout=60)
-    res = spawn.run([EXE, 'run', '--scenario', 'fig13', '--no-record', '--json'], timeout=240)
+    # composed: the publishers and their QoS are the nodes' own in either layout
+    res = spawn.run([EXE, 'run', '--scenario', 'fig13', '--composed', '--no-record', '--json'],
+                    timeout=240)
     assert res.returncode == 0, res.stderr[-3000:]
     out, _ = listener.communicate(timeout=60)
     counts = json.loads(out.strip().splitlines()[-1])

@@ -88,12 +88,12 @@ def test_bad_values_are_rejected_with_reasons_and_no_step_is_lost(retuned):
 def test_rejected_changes_leave_the_run_untouched(retuned, spawn, tmp_path):
     # The same run with only the accepted Kpf change: every loop message must be identical, so
     # no rejected value reached a block (and the accepted manual Kd, unused while the gains come
-    # from the design, changed nothing either).
+    # from the design, changed nothing either). Composed: the layouts agree bit for bit.
     bag, out, _ = retuned
     kd = [r for r in out['retunes'] if r['name'] == 'Kd'][0]
     assert kd['successful'] and kd['new'] == -0.01
     only = tmp_path / 'only'
-    res = spawn.run([EXE, 'run', '--scenario', 'fig16', '--bag-dir', str(only),
+    res = spawn.run([EXE, 'run', '--scenario', 'fig16', '--composed', '--bag-dir', str(only),
                      '--retune', '0.2:gear_torque_compensator.Kpf=0.5'], timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     a, b = read_bag(bag), read_bag(only)

@@ -287,13 +287,19 @@ SENSITIVITY = (
 def sensitivity(config: TestbenchConfig) -> list[dict]:
     """The paper's claims under variations of sampling, observer and mesh (offline)."""
     rows = []
+    designs: dict[str, dict] = {}     # a variation of the bench alone keeps the design
     for label, overrides in SENSITIVITY:
         try:
             cfg = config.with_overrides(overrides(config))
         except BacklashControlError as exc:
             rows.append({'variation': label, 'error': str(exc)})
             continue
-        d = design_report(cfg)
+        # what design_report reads: the three controller nodes and the plant's command delay
+        key = repr([sorted(cfg.node(n).items()) for n in (OBSERVER, CONTROLLER, COMPENSATOR)]
+                   + [command_delay_periods(cfg.node(PLANT))])
+        if key not in designs:
+            designs[key] = design_report(cfg)
+        d = designs[key]
         metrics = {c.name: run_config(c.name, case_config(c.name, cfg), quiet=True)[1]['metrics']
                    for c in CASES}
         claims = (design_claims(d) + experiment_claims(metrics)
