@@ -18,9 +18,10 @@ from conftest import (CONFIG, assert_watchdog_bit_in_time, bin_path, children_of
 EXE = bin_path('backlash-testbench')
 AT_1KHZ = ['--set', '*.control_period=0.001', '--set', 'gear_torque_observer.bandwidth=2000.0']
 #: The kill tests' watchdog (periods at 1 kHz): long enough that a chain starved by a loaded
-#: machine never trips it before the kill (10 ms did, at step 4 of a run beside two test workers),
-#: so the trip the test sees is the kill's.
-KILL_WATCHDOG_PERIODS = 200
+#: machine does not trip it before the kill (10 ms did, at step 4 of a run beside two test
+#: workers), short enough that the torque held after the kill cannot overspeed the bench first
+#: (200 ms did).
+KILL_WATCHDOG_PERIODS = 50
 
 
 def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
@@ -29,8 +30,8 @@ def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
                             '--set', 'plant.scenario.duration=20.0', *AT_1KHZ,
                             '--set', f'plant.watchdog_periods={KILL_WATCHDOG_PERIODS}',
                             '--bag-dir', str(bag)])
-    wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
-    time.sleep(1.5)
+    wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)    # commands arrive
+    time.sleep(0.5)
     (victim,) = [p for p in children_of(launcher.pid) if 'gear_torque_compensator' in cmdline(p)]
     os.kill(victim, signal.SIGKILL)
     try:
@@ -221,11 +222,15 @@ def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
     res = spawn.run([EXE, 'run', '--scenario', 'fig17', '--no-record', '--json', '--twin',
                      *[a for kv in ('plant.backend=cia402', 'plant.rt_priority=50',
                                     '*.control_period=0.001', 'gear_torque_observer.bandwidth=2000.0',
-                                    'plant.watchdog_periods=1000') for a in ('--set', kv)]],
+                                    'plant.watchdog_periods=1000',
+                                    # 2 s: on a loaded machine the chain's first command can
+                                    # take longer than fig17's 0.3 s
+                                    'plant.scenario.duration=2.0') for a in ('--set', kv)]],
                     timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout)
     t = out['bridge']['timing']
+    assert 'command_age_p50_periods' in t, f'no command reached the bridge: {t}'
     # a bridge applies a command from the period after its sample at the earliest: age >= 1
     # (how close to 1 it stays is make bench's figure: on this machine, tens of periods)
     assert 1 <= t['command_age_p50_periods'] <= t['command_age_max_periods']
@@ -237,7 +242,7 @@ def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
     assert [r['metric'] for r in twin['comparison']] == ['backlash_vib_speed', 'shaft_vib',
                                                          'overshoot_pct']
     assert all(r['reference'] is not None and r['run'] is not None for r in twin['comparison'])
-    assert out['bridge']['backend'] == 'cia402' and out['steps'] == 300
+    assert out['bridge']['backend'] == 'cia402' and out['steps'] == 2000
     # paced by the wall clock: never ahead of the schedule (a late tick is followed by quick
     # ones that catch up, so single periods can be short). How close to 1 kHz a 0.3 s run gets
     # is speed, for make bench: in a loaded CI run one stall left this one at 532 Hz.

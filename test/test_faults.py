@@ -20,7 +20,7 @@ from conftest import (CONFIG, assert_watchdog_bit_in_time, bin_path, children_of
 
 EXE = bin_path('backlash-testbench')
 #: As test_bridge's kill test: a watchdog (periods at 1 kHz) that only the kill trips.
-KILL_WATCHDOG_PERIODS = 200
+KILL_WATCHDOG_PERIODS = 50
 WALL_CLOCK_1KHZ = ['--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.001',
                    '--set', 'gear_torque_observer.bandwidth=1800.0',
                    '--set', 'plant.rt_priority=50']      # a bridge runs real time (we are root)

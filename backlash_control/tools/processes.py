@@ -64,7 +64,6 @@ class NodeProcess:
     command: list[str]
     log_path: Path
     proc: subprocess.Popen | None = None
-    interrupted: bool = False
 
     def start(self, env: dict[str, str]) -> None:
         log = open(self.log_path, 'wb')
@@ -86,23 +85,17 @@ class NodeProcess:
                and ' error: ' in t]
         return own[-1] if own else '\n'.join(text[-lines:])
 
-    def interrupt(self) -> None:
-        """SIGINT, once, if it still runs (:meth:`stop` then waits for it): a second SIGINT
-        during a node's shutdown kills it by the signal's default action."""
-        if self.proc is not None and not self.interrupted and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            self.interrupted = True
-
     def stop(self) -> int | None:
         """SIGINT, wait, then SIGKILL; returns the exit code."""
         if self.proc is None:
             return None
-        self.interrupt()
-        try:
-            self.proc.wait(STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
         return self.proc.returncode
 
 
@@ -132,8 +125,5 @@ class ProcessSet:
         return None
 
     def stop(self) -> dict[str, int | None]:
-        """Stop every process (all interrupted at once, each given :data:`STOP_TIMEOUT_S`);
-        their exit codes."""
-        for p in self.processes.values():
-            p.interrupt()
+        """Stop every process; their exit codes."""
         return {name: p.stop() for name, p in self.processes.items()}
