@@ -121,8 +121,15 @@ def test_kill_9_of_the_launcher_takes_its_nodes_and_leaves_a_repairable_bag(spaw
     bag = tmp_path / 'bag'
     args = [EXE, 'run', '--scenario', 'fig16', '--set', 'plant.scenario.duration=30.0']
     launcher = spawn.popen(args + ['--bag-dir', str(bag)])
-    wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
-    time.sleep(2.0)
+    wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
+    # steps on disk: the recorder has closed two chunks since (one checkpoint every 0.5 s)
+    (mcap,) = bag.glob('*.mcap')
+    sizes = {mcap.stat().st_size}
+    deadline = time.monotonic() + 60
+    while len(sizes) < 3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+        sizes.add(mcap.stat().st_size)
+    assert len(sizes) == 3, 'the recorder wrote nothing for 60 s'
     nodes = children_of(launcher.pid)
     assert len(nodes) == 4
     os.kill(launcher.pid, signal.SIGKILL)

@@ -328,7 +328,7 @@ class TestbenchRun:
                 self._check_graph()
                 next_graph_check = now + GRAPH_CHECK_S
             count = len(raw[MOTOR_TORQUE_COMMAND.topic])
-            if count and not last_count and not self.lockstep:
+            if count and not last_count:
                 self.progress('the loop is closed: the first motor_torque_command came '
                               f'{(now - self._t_run) * 1e3:.0f} ms after the start')
             if self.status.get('state') == 'held' and self.scheduler.due(self.status['step']):
