@@ -23,11 +23,12 @@ from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..params.specs import is_lockstep
 from ..ros.interfaces import (JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE, message_class)
 from ..ros.block_node import LIFELINE_ENV
+from ..ros.dds import dds_environment
 from ..ros.readiness import reported_matches, unready_loop_topics
 from .bag_tap import BagTap
 from .processes import LaunchError, ProcessSet, describe_exit
 from .retune import Retune, RetuneScheduler
-from .session import DomainClaim, isolate_environment
+from .session import DomainClaim
 
 __all__ = ['LaunchError', 'Retune', 'RunResult', 'TestbenchRun', 'run_nodes', 'run_recorded']
 
@@ -105,7 +106,7 @@ class TestbenchRun:
         self.progress(f'ROS_DOMAIN_ID={self.domain.domain}' + (
             '' if self.domain.chosen_by_user else
             ' (the first one no other run on this host holds; export it to reach these nodes)'))
-        env = isolate_environment()
+        env = dds_environment()
         env[LIFELINE_ENV] = str(os.getpid())
         os.environ.update(env)
         os.environ.pop(LIFELINE_ENV)

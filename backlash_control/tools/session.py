@@ -1,6 +1,6 @@
-"""A tool's place on the ROS graph: the environment every run and tool uses, the domain a run
-holds, and a tool's own context (one node and its executor) for the command-line tools (param,
-replay, identify --apply).
+"""A tool's place on the ROS graph: the domain a run holds, and a tool's own context (one node and
+its executor, in the DDS environment of :mod:`backlash_control.ros.dds`) for the command-line
+tools (param, replay, identify --apply).
 """
 from __future__ import annotations
 
@@ -11,14 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import BacklashControlError
-from ..ros.dds import dds_environment
-
-
-def isolate_environment(env: dict[str, str] | None = None) -> dict[str, str]:
-    """The environment for a run: the user's ROS_DOMAIN_ID kept, discovery limited to this host
-    unless the user chose otherwise (a demo must not talk to the rest of a LAN); see
-    :func:`backlash_control.ros.dds.dds_environment`."""
-    return dds_environment(env)
+from ..ros.dds import apply_dds_environment
 
 
 @contextmanager
@@ -30,7 +23,7 @@ def tool_session(node_name: str):
     from rclpy.signals import SignalHandlerOptions
 
     from ..ros.block_node import make_executor
-    os.environ.update(isolate_environment())
+    apply_dds_environment()
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(node_name, context=context)

@@ -118,7 +118,8 @@ def whatif(bag: str | Path, node: str, overrides: dict | None = None, params: st
     ``bags/``), and compare them with the recorded outputs."""
     from .launcher import LIFELINE_ENV
     from .processes import LaunchError, ProcessSet, describe_exit
-    from .session import DomainClaim, isolate_environment
+    from ..ros.dds import dds_environment
+    from .session import DomainClaim
 
     progress = progress or (lambda msg: None)
     if node not in LOCKSTEP_NODES:
@@ -153,7 +154,7 @@ def whatif(bag: str | Path, node: str, overrides: dict | None = None, params: st
                                           for k, v in changes.items()) or 'no change')
              + f' on the recorded inputs of {bag} (lockstep)')
     with DomainClaim():
-        env = isolate_environment()
+        env = dds_environment()
         env[LIFELINE_ENV] = str(os.getpid())
         procs = ProcessSet(work)
         procs.start((entry,), ['--ros-args', '--params-file', str(params_file)], env)
