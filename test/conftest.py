@@ -85,9 +85,13 @@ def ros_domain() -> str:
 
 
 def isolated_env(**extra) -> dict:
-    """This environment on a ROS domain of its own, discovery limited to this host."""
-    return dict(os.environ, ROS_DOMAIN_ID=ros_domain(), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                MPLBACKEND='Agg', **extra)
+    """This environment on a ROS domain of its own, discovery limited to this host, in the DDS
+    environment the package's own processes take (backlash_control.ros.dds), so that a test's
+    helper scripts discover and are discovered as the nodes are."""
+    from backlash_control.ros.dds import dds_environment
+    return dds_environment(dict(os.environ, ROS_DOMAIN_ID=ros_domain(),
+                                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', MPLBACKEND='Agg',
+                                **extra))
 
 
 def bin_path(name):

@@ -1,22 +1,25 @@
-"""The DDS environment every process of the bench runs with: discovery on this host by default,
-the package's Fast DDS profile there, and the user's own choices kept."""
+"""The DDS environment every process of the bench runs with: on this host by default (the
+package's Fast DDS profile: UDP on loopback, no shared memory), the user's own choices kept."""
 import os
 import socket
 import struct
 
-from backlash_control.ros.dds import PROFILE, PROFILE_VAR, RANGE_VAR, dds_environment
+from backlash_control.ros.dds import (PROFILE, PROFILE_DECIDES, PROFILE_VAR, RANGE_VAR,
+                                      dds_environment)
 
 from conftest import CONFIG, bin_path
 
-#: Fast DDS's well-known ports of domain d: 7400 + 250 d, and the 250 above (RTPS port mapping).
-PORT_BASE, DOMAIN_GAIN = 7400, 250
 
-
-def test_localhost_by_default_with_the_package_profile():
-    env = dds_environment({})
-    assert env[RANGE_VAR] == 'LOCALHOST' and env[PROFILE_VAR] == str(PROFILE)
-    assert env['FASTDDS_BUILTIN_TRANSPORTS'] == 'UDPv4'
-    assert PROFILE.is_file() and b'127.0.0.1' in PROFILE.read_bytes()
+def test_this_host_by_default_through_the_package_profile():
+    for asked in ({}, {RANGE_VAR: 'LOCALHOST'}):
+        env = dds_environment(asked)
+        # rmw_fastrtps' own LOCALHOST mode would put shared memory and every interface back
+        assert env[RANGE_VAR] == PROFILE_DECIDES and env[PROFILE_VAR] == str(PROFILE)
+        assert env['FASTDDS_BUILTIN_TRANSPORTS'] == 'UDPv4'
+        assert dds_environment(env) == env                       # a second call: the same
+    text = PROFILE.read_text()
+    assert '<address>127.0.0.1</address>' in text
+    assert '<useBuiltinTransports>false</useBuiltinTransports>' in text
 
 
 def test_the_users_range_and_profile_are_kept():
@@ -46,15 +49,17 @@ def _udp_sockets(pid):
     return out
 
 
-def test_a_node_listens_for_dds_on_loopback_only(spawn):
-    """Every socket a node holds on its domain's DDS ports (discovery and data) is bound to
-    127.0.0.1, not to every interface."""
+def test_a_node_holds_no_socket_beyond_loopback_and_no_shared_memory(spawn):
+    """Every UDP socket of a running node is bound to the loopback address (or is its receiver
+    of multicast discovery, which the profile sends on loopback only), and it maps no Fast DDS
+    shared-memory segment."""
     node = spawn.popen([bin_path('gear_torque_observer'), '--ros-args', '--params-file',
                         str(CONFIG)])
     res = spawn.run([bin_path('backlash-testbench'), 'param', 'get', 'gear_torque_observer',
                      'bandwidth'], timeout=60)                # up and answering over DDS
     assert res.returncode == 0, res.stderr
-    domain = int(spawn.env['ROS_DOMAIN_ID'])
-    low = PORT_BASE + DOMAIN_GAIN * domain
-    dds = [(a, p) for a, p in _udp_sockets(node.pid) if low <= p < low + DOMAIN_GAIN]
-    assert dds and all(a == '127.0.0.1' for a, _ in dds), dds
+    sockets = _udp_sockets(node.pid)
+    assert sockets and all(a.startswith('127.') or a.startswith('239.255.') for a, _ in sockets), \
+        sockets
+    with open(f'/proc/{node.pid}/maps') as f:
+        assert not [line for line in f if '/dev/shm/fastrtps' in line]

@@ -1,12 +1,15 @@
 """The DDS environment of every process of the testbench: discovery kept to this host unless the
 user asks for more, and the package's Fast DDS profile for it.
 
-``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to ``LOCALHOST`` (a bench run must not talk to the rest
-of a LAN); ``SUBNET`` (or any other range) set by the user is kept, and then Fast DDS runs with
-its own defaults. With ``LOCALHOST`` and no ``FASTRTPS_DEFAULT_PROFILES_FILE`` of the user's,
-:data:`PROFILE` applies: UDP on the loopback interface only, and discovery announcements quick
-enough that processes started together match in about a second rather than at the next
-three-second announcement.
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` unset or ``LOCALHOST``, and no ``FASTRTPS_DEFAULT_PROFILES_FILE``
+of the user's: :data:`PROFILE` applies — UDP on the loopback interface only, no shared memory, and
+discovery announcements quick enough that processes started together match in about a second
+rather than at the next three-second announcement — and the range becomes ``SYSTEM_DEFAULT``, so
+that rmw_fastrtps leaves the profile as it is: its own ``LOCALHOST`` mode turns Fast DDS's builtin
+transports back on (shared memory, and UDP sockets on every interface) whatever the profile or
+``FASTDDS_BUILTIN_TRANSPORTS`` say. Any other range the user set (``SUBNET``), or a profile of the
+user's, is kept, and Fast DDS then runs as they configure it (shared memory off unless they chose
+``FASTDDS_BUILTIN_TRANSPORTS``).
 """
 from __future__ import annotations
 
@@ -18,19 +21,25 @@ from typing import Mapping
 PROFILE = Path(__file__).with_name('fastdds_localhost.xml')
 RANGE_VAR = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
 PROFILE_VAR = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+LOCALHOST = 'LOCALHOST'
+#: The range under which rmw leaves discovery and transports to the middleware's profile.
+PROFILE_DECIDES = 'SYSTEM_DEFAULT'
 
 
 def dds_environment(env: Mapping[str, str] | None = None) -> dict[str, str]:
     """``env`` (default: this process's) with the testbench's DDS settings filled in where the
-    user set none."""
+    user set none (a second call changes nothing)."""
     env = dict(os.environ if env is None else env)
-    env.setdefault(RANGE_VAR, 'LOCALHOST')
-    # Shared memory off also where the user's range or profile leaves the transports to Fast
-    # DDS: a participant killed by SIGKILL can leave the others blocked in publish until its
-    # lease expires, which would freeze the bridge exactly when its watchdog must act.
+    # Shared memory off where Fast DDS honours it: a participant killed by SIGKILL can leave the
+    # others blocked in publish until its lease expires (eProsima/Fast-DDS#5469), which would
+    # freeze the bridge exactly when its watchdog must act.
     env.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
-    if env[RANGE_VAR] == 'LOCALHOST' and not env.get(PROFILE_VAR) and PROFILE.is_file():
+    requested = env.get(RANGE_VAR) or LOCALHOST
+    if requested == LOCALHOST and not env.get(PROFILE_VAR) and PROFILE.is_file():
         env[PROFILE_VAR] = str(PROFILE)
+        env[RANGE_VAR] = PROFILE_DECIDES
+    else:
+        env[RANGE_VAR] = requested
     return env
 
 
