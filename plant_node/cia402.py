@@ -31,6 +31,10 @@ class DriveError(BacklashControlError):
     """The drive did not reach a state, reported a fault, or cannot be reached on the bus."""
 
 
+#: How long the bridge waits for the drive's answer to an SDO request (s).
+SDO_TIMEOUT_S = 2.0
+
+
 class Cia402Backend:
     """The bench through a CiA 402 drive: enable, then torque out and positions in, per SYNC.
 
@@ -101,6 +105,9 @@ class Cia402Backend:
                                               substeps, rigid_gear, pdo_codec)
             od = eds_file or drive_object_dictionary(node_id, model.torque_limit)
             self.drive = BaseNode402(node_id, od)
+            # canopen waits 0.3 s for an SDO answer: a real drive answers in milliseconds, the
+            # emulated one on a loaded host sometimes later (a bring-up failed so in a test run)
+            self.drive.sdo.RESPONSE_TIMEOUT = SDO_TIMEOUT_S
             self.network.add_node(self.drive)
         except Exception as exc:  # noqa: BLE001 - python-can raises per interface
             self.close()
