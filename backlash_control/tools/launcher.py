@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .. import interrupts
 from ..core.timebase import period_ns, run_steps
 from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..params.specs import is_lockstep
@@ -164,6 +165,14 @@ class TestbenchRun:
         return result
 
     # ------------------------------------------------------------------ steps
+    def _spin(self, timeout_sec: float) -> None:
+        """One event of the executor, with Ctrl-C and SIGTERM held until it has returned: raised
+        inside a callback the executor runs (a message being converted), the signal's exception
+        came out as pybind11's "Unable to convert call argument" RuntimeError, a traceback instead
+        of an interrupted run."""
+        with interrupts.atomic():
+            self.executor.spin_once(timeout_sec=timeout_sec)
+
     def _create_launcher_node(self) -> None:
         import rclpy
         from std_srvs.srv import Trigger
@@ -224,11 +233,11 @@ class TestbenchRun:
         has reacted (or the grace time is over), and say what it did."""
         end = time.monotonic() + self.grace_s
         while time.monotonic() < end and not self.status.get('fault'):
-            self.executor.spin_once(timeout_sec=0.02)
+            self._spin(0.02)
         fault = self.status.get('fault')
         end = time.monotonic() + 0.25          # and a little of what follows, for the record
         while fault and time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.02)
+            self._spin(0.02)
         if fault:
             step = self.status.get('fault_step')
             step = self.status.get('step') if step is None else step
@@ -262,7 +271,7 @@ class TestbenchRun:
         node = self.launcher
         deadline = time.monotonic() + START_TIMEOUT_S
         while True:
-            self.executor.spin_once(timeout_sec=0.05)
+            self._spin(0.05)
             self._check_processes('while starting')
             self._check_graph()
             missing = unready_loop_topics(node, self.matches, extra_subscribers=1)
@@ -280,7 +289,7 @@ class TestbenchRun:
         deadline = time.monotonic() + START_ANSWER_S
         future = self.start_client.call_async(Trigger.Request())
         while not future.done():
-            self.executor.spin_once(timeout_sec=0.05)
+            self._spin(0.05)
             self._check_processes('while starting the run')
             if time.monotonic() > deadline:
                 # Fast DDS drops a reply whose reader it has not matched yet: the plant may be
@@ -304,7 +313,7 @@ class TestbenchRun:
         next_graph_check = time.monotonic() + GRAPH_CHECK_S
         next_housekeeping = 0.0
         while True:
-            self.executor.spin_once(timeout_sec=0.05)
+            self._spin(0.05)
             if self.status.get('state') == 'done':
                 if self.lockstep and all(len(v) >= steps for v in raw.values()):
                     return
@@ -358,7 +367,7 @@ class TestbenchRun:
         quiet_until = time.monotonic() + quiet_s
         while time.monotonic() < min(end, quiet_until):
             try:
-                self.executor.spin_once(timeout_sec=0.02)
+                self._spin(0.02)
             except Exception:  # noqa: BLE001 - a context already shut down has nothing left
                 return
             now_count = self.tap.received()
