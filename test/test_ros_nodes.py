@@ -87,7 +87,7 @@ def test_sigint_to_one_node_ends_the_run_cleanly(spawn, tmp_path):
     except subprocess.TimeoutExpired:
         pytest.fail('the launcher hung after a node was stopped')
     assert launcher.returncode != 0
-    assert 'node gear_torque_compensator exited with code 0 during the run, at step' in err
+    assert "node gear_torque_compensator exited with code 0 during the run, at step" in err, err
     assert 'Traceback' not in err
     time.sleep(0.5)
     alive = [p for p in nodes if os.path.exists(f'/proc/{p}') and

@@ -25,6 +25,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSPolicyKind
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.signals import SignalHandlerOptions
 
 from ..errors import BacklashControlError, ConfigError
 from ..params.specs import (NODE_SPECS, QOS_OVERRIDE_PREFIX, ParamSpec, did_you_mean,
@@ -404,12 +405,17 @@ def node_main(factory: Callable[[], Node], executable: str, args=None) -> int:
     """
     apply_dds_environment()
     try:
-        rclpy.init(args=sys.argv if args is None else args)
+        # no rclpy signal handlers: theirs shuts the context down from another thread and then
+        # raises KeyboardInterrupt wherever the main thread is, inside a callback too (pybind11's
+        # "Unable to convert call argument" traceback, exit code 1). Ours shuts down, raises nothing.
+        rclpy.init(args=sys.argv if args is None else args,
+                   signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as exc:   # a parameter file rcl cannot open or parse, bad --ros-args
         reason = ' '.join(str(exc).split(', at ')[0].split())
         print(f'{executable}: error: {reason}', file=sys.stderr, flush=True)
         return 2
-    signal.signal(signal.SIGTERM, lambda *_: _shut_down('SIGTERM'))
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _: _shut_down(signal.Signals(signum).name))
     _watch_lifeline()
     node = None
     try:
