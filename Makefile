@@ -46,6 +46,7 @@ faults: $(STAMP)
 	$(PY) bench/faults.py --tries 20
 
 bench: $(STAMP)
+	$(PY) bench/bench_chain.py
 	$(PY) bench/bench_core.py
 	$(PY) bench/bench_ros.py
 	$(PY) bench/bench_bridge.py

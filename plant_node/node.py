@@ -47,7 +47,7 @@ from backlash_control.ros.readiness import (MatchWatch, matched_values, output_m
                                             reported_matches, unready_loop_topics)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
                                              LOAD_TORQUE, MOTOR_TORQUE_COMMAND,
-                                             NEWEST_COMMAND_QOS, RUN_STATUS, SPEED_REFERENCE,
+                                             NEWEST_INPUT_QOS, RUN_STATUS, SPEED_REFERENCE,
                                              scalar_message, scalar_value, stamp_ns)
 from .backends import PlantBackend, SimBackend
 from .realtime import CommandAge, PeriodClock, Watchdog, set_fifo_priority
@@ -109,6 +109,8 @@ class PlantNode(Node):
         self.timing: dict = {}
         # wall-clock backends: the newest command and the stamp of the sample it was computed from
         self._latest: tuple[float, int] | None = None
+        self._newest_stamp = -1      # of the newest command taken
+        self._t0_ns = 0              # wall clock: the system time the loop's schedule began
         self._command_age = CommandAge()
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -128,7 +130,7 @@ class PlantNode(Node):
         self.pub_diag = publisher(self, DIAGNOSTICS)
         self.backend: PlantBackend = make_backend(p)
         subscription(self, MOTOR_TORQUE_COMMAND, self.on_command,
-                     qos=None if self.lockstep else NEWEST_COMMAND_QOS, overridable=True)
+                     qos=None if self.lockstep else NEWEST_INPUT_QOS, overridable=True)
         self.add_on_set_parameters_callback(validating_callback(PLANT, self.params,
                                                                 self._accept_change))
         self.create_service(Trigger, '~/start', self.on_start)
@@ -282,15 +284,25 @@ class PlantNode(Node):
     # ------------------------------------------------------------------ the loop
     def _stamp(self):
         """Now: in lockstep the simulation's time of this step (exact in ns, what /clock says);
-        on the wall clock the system clock, as a driver stamps what it measured (not the node's
-        clock: with use_sim_time and no /clock, which a wall-clock bench has not, it reads 0)."""
+        on the wall clock the system clock (not the node's clock: with use_sim_time and no
+        /clock, which a wall-clock bench has not, it reads 0)."""
         if self.lockstep:
             return ros_time(self.step * self.period_ns)
         return self._system_clock.now().to_msg()
 
+    def _sample_stamp(self):
+        """The time sample ``step`` belongs to: in lockstep the simulation's; on the wall clock
+        its period's place on the schedule, k Tc after the loop started (system time), as a
+        drive samples at each SYNC. Stamps are then whole periods apart however late a period
+        ran (its lateness is in the timing figures), and a block that skipped samples integrates
+        whole periods."""
+        if self.lockstep:
+            return self._stamp()
+        return ros_time(self._t0_ns + self.step * self.period_ns)
+
     def publish_sample(self) -> None:
         k = self.step
-        t = self._stamp()
+        t = self._sample_stamp()
         ref, dist = self.signals.at(k)
         m = self.backend.read()
         js = JointState()
@@ -330,9 +342,13 @@ class PlantNode(Node):
             self.get_logger().error(f'malformed command dropped: {exc}')
             return
         if not self.lockstep:
-            self.safety.arrived(value, time.perf_counter())
+            stamp = stamp_ns(msg)
             with self._lock:
-                self._latest = (value, stamp_ns(msg))
+                if stamp < self._newest_stamp:
+                    return         # never one older than a command already taken
+                self._newest_stamp = stamp
+                self._latest = (value, stamp)
+            self.safety.arrived(value, time.perf_counter())
             return
         if self.state != 'running':
             self.get_logger().warning(f'motor_torque_command while {self.state}: ignored')
@@ -370,6 +386,7 @@ class PlantNode(Node):
             self.get_logger().warning(f'rt_priority {self.params["rt_priority"]}: SCHED_FIFO '
                                       f'refused ({refused}); running with ordinary scheduling')
         clock = PeriodClock(self.period)
+        self._t0_ns = self._system_clock.now().nanoseconds     # the schedule's start, k = 0
         try:
             while self.step < self.signals.steps and not self._stop.is_set():
                 began = clock.wait(self.step)

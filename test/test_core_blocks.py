@@ -234,3 +234,29 @@ def test_pid_rejects_bad_input_and_period():
             TwoDofPid(PidGains(1.0, 1.0, 0.0), bad)
     with pytest.raises(ValueError, match='Kp'):
         PidGains(math.nan, 1.0, 0.0)
+
+
+# ------------------------------------------------------------------ skipped samples (wall clock)
+@pytest.mark.parametrize('discretization', ['momentum', 'zoh'])
+def test_an_update_over_skipped_samples_integrates_their_interval(discretization):
+    """Issue 24: a wall-clock block that skipped two samples updates over 3 Tc, exactly as a
+    block of period 3 Tc would; one period given explicitly changes nothing."""
+    samples = [(0.0, 0.0), (1.5, 0.2), (2.5, 0.3), (4.0, 0.1)]
+    skipping = GearTorqueObserver(2e-4, 900.0, Tc, discretization)
+    slow = GearTorqueObserver(2e-4, 900.0, 3 * Tc, discretization)
+    every = GearTorqueObserver(2e-4, 900.0, Tc, discretization)
+    explicit = GearTorqueObserver(2e-4, 900.0, Tc, discretization)
+    for k, (w, tm) in enumerate(samples):
+        assert skipping.step(w, tm, None if k == 0 else 3 * Tc) == pytest.approx(
+            slow.step(w, tm), rel=1e-12, abs=1e-15)
+        assert every.step(w, tm) == explicit.step(w, tm, Tc)
+    with pytest.raises(InputError, match='interval'):
+        skipping.step(1.0, 0.0, 0.0)
+
+    pid, slow_pid = TwoDofPid(PidGains(0.4, 14.0, -2e-3, 0.3), Tc, derivative_filter=Tc), \
+        TwoDofPid(PidGains(0.4, 14.0, -2e-3, 0.3), 3 * Tc, derivative_filter=Tc)
+    for k, (w, _) in enumerate(samples):
+        assert pid.update(20.0, w, None if k == 0 else 3 * Tc) == pytest.approx(
+            slow_pid.update(20.0, w), rel=1e-12)
+    with pytest.raises(InputError, match='interval'):
+        pid.update(20.0, 0.0, math.nan)

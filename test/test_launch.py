@@ -28,6 +28,9 @@ def test_the_plan_is_the_node_table_with_the_parameter_file():
     assert plan[0].parameters[1]['autostart'] is True
     wall = launch_plan(CONFIG, backend='sim_realtime')
     assert not any(n.parameters[1]['use_sim_time'] for n in wall)   # no /clock there
+    # the blocks' newest-sample inputs follow the backend as use_sim_time does (issue 24)
+    assert [n.parameters[1].get('wall_clock') for n in plan] == [None, False, False, False]
+    assert [n.parameters[1].get('wall_clock') for n in wall] == [None, True, True, True]
 
 
 def test_a_scenario_and_a_backend_become_overrides():

@@ -162,3 +162,21 @@ def test_the_effective_parameter_file_has_no_yaml_aliases(config):
     text = params_yaml(config)
     assert '&id' not in text and '*id' not in text
     assert config.nodes['plant']['cpu_affinity'] is not config.nodes['speed_controller']['cpu_affinity']
+
+
+def test_the_blocks_wall_clock_follows_the_plant(tmp_path, config):
+    """Issue 24: newest-sample inputs wherever the plant runs on the wall clock, said once (by the
+    backend); a file that states the contrary is refused, naming both."""
+    blocks = [n for n in NODES if n != PLANT]
+    assert [config.node(n)['wall_clock'] for n in blocks] == [False] * 3
+    wall = config.with_overrides({PLANT: {'backend': 'sim_realtime'}})
+    assert [wall.node(n)['wall_clock'] for n in blocks] == [True] * 3
+    back = wall.with_overrides({PLANT: {'backend': 'sim'}})
+    assert [back.node(n)['wall_clock'] for n in blocks] == [False] * 3
+    assert 'wall_clock' not in config.node(PLANT)
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(CONFIG.read_text().replace('    bandwidth: 8000.0',
+                                              '    wall_clock: true\n    bandwidth: 8000.0'))
+    with pytest.raises(ConfigError, match=r"gear_torque_observer.wall_clock: True, but the "
+                                          r"plant's backend 'sim' runs in lockstep"):
+        load_config(bad)

@@ -248,7 +248,8 @@ def test_replay_errors(tmp_path):
 def test_whatif_on_a_wall_clock_cia402_run(spawn, tmp_path):
     """A bag from the bridge on the wall clock (CiA 402, emulated drive, 1 kHz): what-if with no
     change reproduces every recorded output of the compensator (stateless) and the observer (fed
-    every recorded joint state, as the live one was) on the samples both hold."""
+    the joint states the live one answered: it skipped the others and integrated the intervals,
+    issue 24) on the samples both hold."""
     bag = tmp_path / 'cia402'
     res = spawn.run([EXE, 'run', '--scenario', 'fig17', '--set', 'plant.backend=cia402',
                      '--set', '*.control_period=0.001', '--set',
@@ -261,5 +262,5 @@ def test_whatif_on_a_wall_clock_cia402_run(spawn, tmp_path):
                          str(tmp_path / node), '--json'], timeout=180)
         assert res.returncode == 0, (node, res.stderr)
         cmp = json.loads(res.stdout)['outputs'][output]
-        assert cmp['samples'] > 250, cmp            # 300 periods, a few may lack a partner
+        assert cmp['samples'] > 30 and cmp['not_recorded'] == 0, cmp   # of 300 periods
         assert cmp['peak_difference'] == 0.0, (node, cmp)

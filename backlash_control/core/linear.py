@@ -31,6 +31,12 @@ def zero_order_hold(A: np.ndarray, B: np.ndarray,
     return E[:n, :n], E[:n, n:]
 
 
+def prepare_zero_order_hold() -> None:
+    """Import what :func:`zero_order_hold` needs now (``scipy.linalg``, about 0.5 s), not at its
+    first call: a wall-clock node whose first stability check came mid-run stalled its loop."""
+    import scipy.linalg  # noqa: F401
+
+
 @dataclass(frozen=True)
 class MeasurementChain:
     """What lies between the model and the recorded signals of a bench

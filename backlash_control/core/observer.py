@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from .inputs import InputBounds, checked
 
 #: 'zoh': method.md's form (wm held over the period, biased while accelerating). 'momentum': filter
@@ -75,34 +75,47 @@ class GearTorqueObserver:
         self.bandwidth = float(bandwidth)
         self._a = math.exp(-self.bandwidth * self.period)
 
+    @staticmethod
+    def _interval(interval: float) -> float:
+        if not (math.isfinite(interval) and interval > 0.0):
+            raise InputError(f'gear torque observer: interval must be positive and finite, '
+                             f'got {interval!r}')
+        return float(interval)
+
     def reset(self) -> None:
         """At rest: no torque, no estimate, no sample seen yet."""
         self._z = 0.0
         self._omega_prev: float | None = None
         self.estimate = 0.0
 
-    def step(self, omega_motor: float, applied_torque_prev: float) -> float:
+    def step(self, omega_motor: float, applied_torque_prev: float,
+             interval: float | None = None) -> float:
         """Take sample k and return T_hat_g[k].
 
         ``omega_motor`` is wm[k] (rad/s); ``applied_torque_prev`` is Tm[k-1] (N*m), the torque the
         drive applied over the period that ended at sample k (ignored at the first sample).
+        ``interval`` (s) is the time since the sample taken before, when that was not one period
+        (a wall-clock block that skipped samples); the torque is taken as held over it.
         A non-finite input raises :class:`InputError` and leaves the observer as it was.
         """
         wm = checked('gear torque observer', 'omega_motor', omega_motor, self.bounds.speed)
         tm_prev = checked('gear torque observer', 'applied_torque_prev', applied_torque_prev,
                           self.bounds.torque)
         gJ = self.bandwidth * self.J_motor_nominal
+        dt, a = self.period, self._a
+        if interval is not None and interval != self.period:
+            dt, a = self._interval(interval), math.exp(-self.bandwidth * interval)
         if self.discretization == 'momentum':
             if self._omega_prev is not None:
                 # Average gear torque over the last period, exact for a held Tm (momentum balance).
-                measured = tm_prev - self.J_motor_nominal * (wm - self._omega_prev) / self.period
-                self._z = self._a * self._z + (1.0 - self._a) * measured
+                measured = tm_prev - self.J_motor_nominal * (wm - self._omega_prev) / dt
+                self._z = a * self._z + (1.0 - a) * measured
             self._omega_prev = wm
             self.estimate = self._z
             return self.estimate
         z = self._z
         if self._omega_prev is not None:
-            z = self._a * z + (1.0 - self._a) * (tm_prev + gJ * self._omega_prev)
+            z = a * z + (1.0 - a) * (tm_prev + gJ * self._omega_prev)
         else:
             # Start in steady state for the first sample, so the estimate begins at zero.
             z = gJ * wm

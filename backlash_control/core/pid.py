@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from .inputs import InputBounds, checked
 
 
@@ -70,6 +70,7 @@ class TwoDofPid:
         self.integral = 0.0          # rad, integral of the speed error
         self._omega_prev: float | None = None
         self._derivative = 0.0       # rad/s^2, filtered dwm/dt
+        self._integrated_error = 0.0  # rad/s, the error the last update integrated
         self.saturated = False
         self.output = 0.0
 
@@ -77,15 +78,25 @@ class TwoDofPid:
         """New gains, used from the next :meth:`update` on."""
         self.gains = gains
 
-    def update(self, speed_reference: float, omega_motor: float) -> float:
+    def update(self, speed_reference: float, omega_motor: float,
+               interval: float | None = None) -> float:
         """Tm* (N*m) for w* and wm (rad/s) at this sample; then advance the integral.
 
+        ``interval`` (s): the time since the sample before, when that was not one period (a
+        wall-clock block that skipped samples); the derivative uses it, and the integral, which
+        took the last error over one period, takes it over the rest of the interval.
         A non-finite input raises :class:`InputError` and leaves the controller as it was.
         """
         r = checked('speed controller', 'speed_reference', speed_reference, self.bounds.speed)
         y = checked('speed controller', 'omega_motor', omega_motor, self.bounds.speed)
         g = self.gains
         Tc = self.period
+        if interval is not None and interval != Tc:
+            if not (math.isfinite(interval) and interval > 0.0):
+                raise InputError(f'speed controller: interval must be positive and finite, '
+                                 f'got {interval!r}')
+            self.integral += self._integrated_error * (interval - Tc)
+            Tc = float(interval)
         if self._omega_prev is None:
             derivative = 0.0
         else:
@@ -97,8 +108,10 @@ class TwoDofPid:
         out = min(max(unsat, -lim), lim)
         self.saturated = out != unsat
         # Conditional integration: do not integrate an error that pushes deeper into saturation.
+        self._integrated_error = 0.0
         if not ((unsat > lim and error > 0.0) or (unsat < -lim and error < 0.0)):
-            self.integral += error * Tc
+            self.integral += error * self.period      # until the next sample, one period on
+            self._integrated_error = error
         self._derivative = derivative
         self._omega_prev = y
         self.output = out

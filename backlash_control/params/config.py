@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from ..core.model import PlantModel
-from .specs import CONTROLLER, PLANT, validate_node
+from .specs import CONTROLLER, PLANT, follow_the_plant, validate_node
 
 
 @dataclass(frozen=True)
@@ -36,8 +36,16 @@ class TestbenchConfig:
 
     def with_overrides(self, overrides: Mapping[str, Mapping[str, Any]]) -> 'TestbenchConfig':
         """A copy with ``{node: {name: value}}`` applied and validated again."""
+        source = f'{self.source} (with overrides)'
+        plant = validate_node(PLANT, {**self.nodes[PLANT], **overrides.get(PLANT, {})}, source)
         nodes = {}
         for name, params in self.nodes.items():
-            merged = {**params, **overrides.get(name, {})}
-            nodes[name] = validate_node(name, merged, f'{self.source} (with overrides)')
+            if name == PLANT:
+                nodes[name] = plant
+                continue
+            # what followed the plant follows it again, unless the overrides say otherwise
+            merged = {k: v for k, v in params.items() if k != 'wall_clock'}
+            merged.update(overrides.get(name, {}))
+            nodes[name] = validate_node(name, follow_the_plant(name, merged, plant, source),
+                                        source)
         return TestbenchConfig(self.source, nodes)

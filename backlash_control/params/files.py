@@ -16,7 +16,7 @@ import yaml
 
 from ..errors import ConfigError
 from .config import TestbenchConfig
-from .specs import NODE_SPECS, NODES, validate_node
+from .specs import NODE_SPECS, NODES, PLANT, follow_the_plant, validate_node
 
 class ParamsLoader(yaml.SafeLoader):
     """YAML as rcl reads parameter files: floats in the YAML 1.2 sense too (``5e-1``, ``8e3``,
@@ -155,7 +155,10 @@ def load_config(path: str | Path | None = None, text: str | None = None) -> Test
     for pattern in file_nodes:
         if pattern not in known and pattern.lstrip('/') not in NODES:
             raise ConfigError(f'{path}: {pattern}: no such node (nodes: {", ".join(NODES)})')
-    nodes = {n: validate_node(n, node_values(file_nodes, n), str(path)) for n in NODES}
+    plant = validate_node(PLANT, node_values(file_nodes, PLANT), str(path))
+    nodes = {n: plant if n == PLANT else validate_node(
+        n, follow_the_plant(n, node_values(file_nodes, n), plant, str(path)), str(path))
+        for n in NODES}
     return TestbenchConfig(str(path), nodes)
 
 

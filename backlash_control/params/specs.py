@@ -283,6 +283,16 @@ COMPENSATOR_SPECS = (
               high=1.0),
 )
 
+#: What every block of the loop (observer, controller, compensator) has. ``wall_clock`` follows
+#: the plant's backend (:func:`follow_the_plant`): a parameter file need not say it.
+BLOCK_SPECS = (
+    ParamSpec('wall_clock', 'bool', 'the plant runs on the wall clock (sim_realtime, cia402 '
+              'without can.lockstep): each loop input keeps only the newest sample and the block '
+              'answers the newest one it has, skipping (and counting) older ones; false '
+              '(lockstep, replay): every sample is queued and answered. Follows the plant\'s '
+              'backend unless stated', default=False, read_only=True),
+)
+
 #: What every node has, each its own value.
 NODE_STATUS_SPECS = (
     ParamSpec('diagnostics_period', 'double', 'period of the node\'s /diagnostics status', 's',
@@ -295,9 +305,9 @@ NODE_STATUS_SPECS = (
 
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
     PLANT: SHARED_SPECS + PLANT_SPECS + NODE_STATUS_SPECS,
-    OBSERVER: SHARED_SPECS + OBSERVER_SPECS + NODE_STATUS_SPECS,
-    CONTROLLER: SHARED_SPECS + CONTROLLER_SPECS + NODE_STATUS_SPECS,
-    COMPENSATOR: SHARED_SPECS + COMPENSATOR_SPECS + NODE_STATUS_SPECS,
+    OBSERVER: SHARED_SPECS + OBSERVER_SPECS + BLOCK_SPECS + NODE_STATUS_SPECS,
+    CONTROLLER: SHARED_SPECS + CONTROLLER_SPECS + BLOCK_SPECS + NODE_STATUS_SPECS,
+    COMPENSATOR: SHARED_SPECS + COMPENSATOR_SPECS + BLOCK_SPECS + NODE_STATUS_SPECS,
 }
 
 
@@ -373,6 +383,22 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
 def is_lockstep(plant: Mapping[str, Any]) -> bool:
     """Whether the plant waits for each command (``sim``, or CiA 402 with one SYNC per command)."""
     return plant['backend'] == 'sim' or (plant['backend'] == 'cia402' and plant['can.lockstep'])
+
+
+def follow_the_plant(node: str, values: Mapping[str, Any], plant: Mapping[str, Any],
+                     source: str) -> dict[str, Any]:
+    """A block's raw ``values`` with ``wall_clock`` from the plant's (validated) backend when they
+    do not state it; a stated one that contradicts the backend raises, naming both."""
+    if not any(s.name == 'wall_clock' for s in NODE_SPECS[node]):
+        return dict(values)
+    wall_clock = not is_lockstep(plant)
+    stated = values.get('wall_clock', wall_clock)
+    if stated != wall_clock:
+        runs = 'on the wall clock' if wall_clock else 'in lockstep'
+        raise ConfigError(f'{source}: {node}.wall_clock: {stated!r}, but the plant\'s backend '
+                          f'{plant["backend"]!r} runs {runs} (leave wall_clock out: it follows '
+                          'the plant)')
+    return {**values, 'wall_clock': wall_clock}
 
 
 def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:

@@ -27,13 +27,16 @@ from rclpy.qos import QoSPolicyKind
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
 
+from ..core.linear import prepare_zero_order_hold
+from ..core.timebase import period_ns
 from ..errors import BacklashControlError, ConfigError
 from ..params.specs import (NODE_SPECS, QOS_OVERRIDE_PREFIX, ParamSpec, did_you_mean,
                             validate_node)
 from . import diagnostics
 from .dds import apply_dds_environment
 from .clocks import steady_timer
-from .interfaces import DIAGNOSTICS, Interface, QosSpec, message_class, scalar_value, stamp_ns
+from .interfaces import (DIAGNOSTICS, NEWEST_INPUT_QOS, Interface, QosSpec, message_class,
+                         scalar_value, stamp_ns)
 from .loop_view import LoopView, plain
 from .readiness import MatchWatch, matched_values
 
@@ -156,6 +159,12 @@ class BlockNode(Node):
     def __init__(self, kind: str, retune: Callable[[Any, dict], None], **kwargs):
         super().__init__(kind, **kwargs)
         self.params = declare_and_validate(self, kind)
+        #: newest-sample inputs, older samples skipped (the plant runs on the wall clock)
+        self.wall_clock = self.params['wall_clock']
+        self._period_ns = period_ns(self.params['control_period'])
+        self._answered_ns: int | None = None       # the stamp of the sample answered last
+        if self.wall_clock:
+            prepare_zero_order_hold()     # the loop check's first use must not stall a running loop
         self._retune = retune
         self._pending: dict[str, Any] | None = None
         self.loop = LoopView(self, kind, self.params)
@@ -181,9 +190,32 @@ class BlockNode(Node):
         self._pending = params
 
     def count_output(self, stamp: int) -> None:
-        """One output published for the sample stamped ``stamp`` (ns)."""
+        """One output published for the sample stamped ``stamp`` (ns): the block answered it, and
+        skipped the samples between it and the one answered before (wall clock)."""
         self.counts['outputs'] += 1
-        self.last_sample_ns = stamp
+        if self.wall_clock:
+            self.counts['skipped_samples'] += self._periods_since(stamp) - 1
+        self.last_sample_ns = self._answered_ns = stamp
+
+    def _periods_since(self, stamp: int) -> int:
+        if self._answered_ns is None:
+            return 1
+        return max(1, round((stamp - self._answered_ns) / self._period_ns))
+
+    def interval(self, stamp: int) -> float | None:
+        """The time (s) the block's update for the sample stamped ``stamp`` (ns) integrates: None
+        (one period) in lockstep and after the sample just before; on the wall clock after
+        skipped samples, the periods since the sample answered last, from the stamps (a bridge
+        stamps each sample with its period's place on the schedule, k Tc after the start, so
+        their difference is whole periods)."""
+        periods = self._periods_since(stamp) if self.wall_clock else 1
+        return None if periods == 1 else periods * self.params['control_period']
+
+    def loop_input(self, iface: Interface, callback: Callable) -> None:
+        """Subscribe to a loop input: every sample queued in lockstep, only the newest on the
+        wall clock (:data:`~.interfaces.NEWEST_INPUT_QOS`)."""
+        subscription(self, iface, callback, qos=NEWEST_INPUT_QOS if self.wall_clock else None,
+                     overridable=True)
 
     def dropped_malformed(self, text: str) -> None:
         """A malformed input, reported and dropped."""
@@ -197,7 +229,9 @@ class BlockNode(Node):
                     'rejected_parameter_changes': self.counts['rejected_parameter_changes']}
         grew = [k for k, v in troubles.items() if v > self._reported.get(k, 0)]
         self._reported = troubles
+        # skipped: samples a wall-clock block did not answer (newer ones came first)
         values = [('outputs', self.counts['outputs']),
+                  ('skipped_samples', self.counts['skipped_samples']),
                   ('last_sample_s', None if self.last_sample_ns is None
                    else f'{self.last_sample_ns * 1e-9:.9f}'),
                   ('pending_inputs', pairing.pending() if pairing else {}), *troubles.items(),
@@ -218,7 +252,7 @@ class BlockNode(Node):
                 self.dropped_malformed(f'malformed message dropped: {exc}')
                 return
             self.pairing.put(name, stamp_ns(msg), value)
-        subscription(self, iface, callback, overridable=True)
+        self.loop_input(iface, callback)
 
     def report_mismatch(self, text: str) -> None:
         """A message that could not be paired with its sample (at most one line a second)."""
@@ -266,16 +300,19 @@ class Pairing:
     complete in stamp order. Nothing can shift the pairing: a message for a stamp at or before the
     last completed step (a duplicate, a stranger), a second message for a pending stamp, and
     messages whose partner never came when a later step completes, are reported to
-    ``on_mismatch`` and dropped.
+    ``on_mismatch`` and dropped. With ``newest`` (wall-clock inputs that keep only the newest
+    sample) a partner that never came belongs to a sample the block skipped: dropped silently
+    (the block counts its skipped samples from the stamps).
     """
 
     def __init__(self, names: Iterable[str], on_complete: Callable[..., None],
-                 on_mismatch: Callable[[str], None]):
+                 on_mismatch: Callable[[str], None], newest: bool = False):
         self._names = tuple(names)
         self._pending: dict[int, dict[str, Any]] = {}
         self._last: int | None = None
         self._on_complete = on_complete
         self._on_mismatch = on_mismatch
+        self._newest = newest
         self.mismatches = 0
 
     def _drop(self, text: str) -> None:
@@ -299,6 +336,8 @@ class Pairing:
         del self._pending[stamp]
         for old in sorted(k for k in self._pending if k < stamp):
             left = self._pending.pop(old)
+            if self._newest:
+                continue
             self._drop(f'{", ".join(left)} for the sample at {old * 1e-9:.9f} s never got '
                        f'{", ".join(n for n in self._names if n not in left)}: dropped')
         self._last = stamp

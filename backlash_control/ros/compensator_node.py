@@ -23,7 +23,8 @@ class GearTorqueCompensatorNode(BlockNode):
     def __init__(self, **kwargs):
         super().__init__(COMPENSATOR, retune_compensator, **kwargs)
         self.compensator = build_compensator(self.params)
-        self.pairing = Pairing(('reference', 'estimate'), self.on_step, self.report_mismatch)
+        self.pairing = Pairing(('reference', 'estimate'), self.on_step, self.report_mismatch,
+                               newest=self.wall_clock)
         self.pub = publisher(self, MOTOR_TORQUE_COMMAND)
         self.pair_scalar(TORQUE_REFERENCE, 'reference')
         self.pair_scalar(GEAR_TORQUE_ESTIMATE, 'estimate')

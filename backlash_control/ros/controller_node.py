@@ -13,7 +13,7 @@ import sys
 from ..errors import InputError
 from ..params.specs import CONTROLLER
 from ..params.wiring import build_controller, retune_controller
-from .block_node import BlockNode, Pairing, node_main, publisher, ros_time, subscription
+from .block_node import BlockNode, Pairing, node_main, publisher, ros_time
 from .interfaces import (JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE, scalar_message,
                          stamp_ns)
 
@@ -28,17 +28,17 @@ class SpeedControllerNode(BlockNode):
         self.get_logger().info(
             f'gains ({design.source}): Kp={g.Kp:.6g} Ki={g.Ki:.6g} Kd={g.Kd:.6g} '
             f'b={g.setpoint_weight:g}' + ('; Kd adjusted by eq. (19)' if design.Kd_adjusted else ''))
-        self.pairing = Pairing(('state', 'reference'), self.on_step, self.report_mismatch)
+        self.pairing = Pairing(('state', 'reference'), self.on_step, self.report_mismatch,
+                               newest=self.wall_clock)
         self.pub = publisher(self, TORQUE_REFERENCE)
-        subscription(self, JOINT_STATES, lambda m: self.pairing.put('state', stamp_ns(m), m),
-                     overridable=True)
+        self.loop_input(JOINT_STATES, lambda m: self.pairing.put('state', stamp_ns(m), m))
         self.pair_scalar(SPEED_REFERENCE, 'reference')
 
     def on_step(self, stamp: int, state, reference: float) -> None:
         self.apply_pending(self.pid)
         try:
             i = list(state.name).index('motor')
-            out = self.pid.update(reference, state.velocity[i])
+            out = self.pid.update(reference, state.velocity[i], self.interval(stamp))
         except (ValueError, IndexError, InputError) as exc:
             self.dropped_malformed(f'malformed input, step skipped: {exc}')
             return

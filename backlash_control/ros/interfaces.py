@@ -85,10 +85,12 @@ LOOP_INPUT_QOS = QosSpec(reliable=True, transient_local=False, depth=10_000, kee
 #: What the tools' readers of the loop ask for (the recorder, a lockstep replay's answers):
 #: transient-local as well, so nothing published before their match is lost to them.
 LOOP_RECORDER_QOS = QosSpec(reliable=True, transient_local=True, depth=10_000, keep_all=True)
-#: The bridge's command on the wall clock: only the newest counts. With the loop's depth a reader
-#: that fell behind kept a backlog of up to a second of old commands and applied them after the
-#: controller had died (the watchdog, fed by them, tripped a second late).
-NEWEST_COMMAND_QOS = QosSpec(reliable=True, transient_local=False, depth=1)
+#: Every loop input on the wall clock (the bridge's command, the blocks' inputs): only the newest
+#: sample counts, as a drive latches the newest command at SYNC. With KEEP_ALL a chain slower than
+#: the bridge fell behind without bound (command ages of thousands of periods), and a bridge that
+#: kept a backlog of old commands applied them after the controller had died (the watchdog, fed
+#: by them, tripped a second late). Lockstep and replays keep :data:`LOOP_INPUT_QOS`.
+NEWEST_INPUT_QOS = QosSpec(reliable=True, transient_local=False, depth=1)
 #: Status and diagnostics: a late subscriber still gets the latest few.
 STATUS_QOS = QosSpec(reliable=True, transient_local=True, depth=10)
 #: rclpy's ``qos_profile_parameter_events``.

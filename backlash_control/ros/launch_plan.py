@@ -74,7 +74,11 @@ def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str =
     merged = config.with_overrides(overrides)   # refuses a bad combination before anything runs
     sim_time = (is_lockstep(merged.node(PLANT)) if use_sim_time in ('', None)
                 else _flag('use_sim_time', use_sim_time))
+    # the blocks' wall_clock follows the backend as use_sim_time does: said to each node, since
+    # the file alone does not say it
+    follows = {n: {'wall_clock': p['wall_clock']} for n, p in merged.nodes.items()
+               if 'wall_clock' in p}
     return [NodeLaunch(entry.name, entry.executable, namespace.strip('/'),
-                       [str(path), {**overrides.get(entry.name, {}),
+                       [str(path), {**overrides.get(entry.name, {}), **follows.get(entry.name, {}),
                                     'use_sim_time': sim_time}])
             for entry in NODE_TABLE]

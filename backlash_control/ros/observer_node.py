@@ -12,7 +12,7 @@ import sys
 from ..errors import InputError
 from ..params.specs import OBSERVER
 from ..params.wiring import build_observer, retune_observer
-from .block_node import BlockNode, node_main, publisher, subscription
+from .block_node import BlockNode, node_main, publisher
 from .interfaces import GEAR_TORQUE_ESTIMATE, JOINT_STATES, scalar_message, stamp_ns
 
 
@@ -23,13 +23,14 @@ class GearTorqueObserverNode(BlockNode):
         super().__init__(OBSERVER, retune_observer, **kwargs)
         self.observer = build_observer(self.params)
         self.pub = publisher(self, GEAR_TORQUE_ESTIMATE)
-        subscription(self, JOINT_STATES, self.on_joint_states, overridable=True)
+        self.loop_input(JOINT_STATES, self.on_joint_states)
 
     def on_joint_states(self, msg) -> None:
         self.apply_pending(self.observer)
         try:
             i = list(msg.name).index('motor')
-            estimate = self.observer.step(msg.velocity[i], msg.effort[i])
+            estimate = self.observer.step(msg.velocity[i], msg.effort[i],
+                                          self.interval(stamp_ns(msg)))
         except (ValueError, IndexError, InputError) as exc:
             self.dropped_malformed(f'malformed joint_states, step skipped: {exc}')
             return

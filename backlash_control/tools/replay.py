@@ -398,9 +398,12 @@ def recorded_samples(bag, node: str) -> tuple[list[tuple[int, int, dict[str, byt
 
 def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 10.0,
                     progress: Callable[[str], None] | None = None,
-                    before_sample: Callable[[int, int], None] | None = None) -> LockstepRun:
+                    before_sample: Callable[[int, int], None] | None = None,
+                    stamps: set[int] | None = None) -> LockstepRun:
     """Feed ``node`` (running on this domain) its recorded inputs, one sample at a time, each when
-    it has answered the previous one on every output; return what it answered.
+    it has answered the previous one on every output; return what it answered. With ``stamps``,
+    only the samples so stamped (those a wall-clock block answered: fed the same samples, it
+    integrates the same intervals).
 
     ``before_sample(index, log_ns)`` is called before each sample is sent. Raises
     :class:`BacklashControlError` naming the node when it does not appear within ``wait`` s or
@@ -415,6 +418,8 @@ def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 
     if node not in LOCKSTEP_NODES:
         raise BacklashControlError(f'--lockstep {node!r}: one of {", ".join(LOCKSTEP_NODES)}')
     samples, incomplete = recorded_samples(bag, node)
+    if stamps is not None:
+        samples = [s for s in samples if s[0] in stamps]
     if not samples:
         raise BagError(f'{bag}: no sample holds every input of {node} '
                        f'({", ".join(i.key for i in node_inputs(node))})')

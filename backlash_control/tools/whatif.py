@@ -153,6 +153,12 @@ def whatif(bag: str | Path, node: str, overrides: dict | None = None, params: st
     progress(f'{node} with ' + (', '.join(f'{k} {v["recorded"]} -> {v["whatif"]}'
                                           for k, v in changes.items()) or 'no change')
              + f' on the recorded inputs of {bag} (lockstep)')
+    answered = None
+    if config.node(node).get('wall_clock'):
+        answered = set(_series(outputs[0], recorded.topics.get(outputs[0].key, [])))
+        progress(f'the recorded run is on the wall clock: {node} answered {len(answered)} '
+                 'samples (it skipped the others, newer ones having come); the what-if feeds it '
+                 'those')
     with DomainClaim():
         env = dds_environment()
         env[LIFELINE_ENV] = str(os.getpid())
@@ -165,7 +171,8 @@ def whatif(bag: str | Path, node: str, overrides: dict | None = None, params: st
                 raise LaunchError(f'{node} {describe_exit(exited[1])} during the what-if: '
                                   f'{exited[2]}')
         try:
-            run = replay_lockstep(bag, node, progress=progress, before_sample=alive)
+            run = replay_lockstep(bag, node, progress=progress, before_sample=alive,
+                                  stamps=answered)
         except BacklashControlError as exc:
             exited = procs.first_exit()
             if exited is not None and not isinstance(exc, LaunchError):

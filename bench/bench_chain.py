@@ -1,0 +1,92 @@
+"""The wall-clock loop against the physical limit (``make bench``; prints figures, asserts nothing).
+
+For each layout and rate: the bare chain (``bare_chain.py``: the same topology with pass-through
+callbacks), the product (``run --scenario fig17`` on ``sim_realtime``, recorded), the bare chain
+again (A/B/A: the machine's hour moves figures by tens of percent, so the product is judged
+against the mean of the two bare runs beside it). Age = periods from a sample to the command
+applied for it (1 is what a drive gives). Prints the age-1 fractions, their ratio and both age
+maxima.
+
+    BENCH_CHAIN_SECONDS=10 python bench/bench_chain.py
+"""
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+EXE = Path(sys.executable).parent / 'backlash-testbench'
+#: (layout, rate): four processes at 500 Hz and one process at 1 kHz (the issue's must-show),
+#: and 2 kHz, where neither layout holds the rate.
+CASES = (('processes', 500), ('composed', 1000), ('processes', 2000), ('composed', 2000))
+
+
+def bare(layout: str, rate: float, seconds: float) -> dict | None:
+    """One bare-chain run; its age figures."""
+    cmd = [sys.executable, str(HERE / 'bare_chain.py')]
+    others = []
+    if layout == 'processes':
+        others = [subprocess.Popen(cmd + [r, str(rate), str(seconds)], start_new_session=True)
+                  for r in ('observer', 'controller', 'compensator')]
+    try:
+        out = subprocess.run(cmd + ['plant' if others else 'composed', str(rate), str(seconds)],
+                             capture_output=True, text=True, timeout=seconds * 3 + 90)
+    finally:
+        for p in others:
+            os.killpg(p.pid, signal.SIGINT)
+            p.wait(10)
+    lines = out.stdout.strip().splitlines()
+    return json.loads(lines[-1]) if out.returncode == 0 and lines else None
+
+
+def product(layout: str, rate: float, seconds: float, bags: Path) -> tuple[dict | None, str]:
+    """One recorded fig17 run of the product on the wall clock; its age figures, or the error."""
+    period = 1.0 / rate
+    sets = ['plant.backend=sim_realtime', f'*.control_period={period!r}',
+            f'gear_torque_observer.bandwidth={min(8000.0, 0.6 * 3.14159 / period)!r}',
+            'plant.watchdog_periods=1000000', f'plant.scenario.duration={seconds!r}']
+    out = subprocess.run(
+        [str(EXE), 'run', '--scenario', 'fig17', '--json', '--bag-dir',
+         str(bags / f'{layout}_{rate:g}_{len(list(bags.iterdir()))}'),
+         *(['--composed'] if layout == 'composed' else []),
+         *[a for kv in sets for a in ('--set', kv)]],
+        capture_output=True, text=True, timeout=seconds * 4 + 120)
+    if out.returncode != 0:
+        return None, (out.stderr.strip().splitlines() or ['?'])[-1]
+    t = json.loads(out.stdout)['bridge']['timing']
+    return {'age_one_fraction': t.get('command_age_one_fraction', 0.0),
+            'age_p50': t.get('command_age_p50_periods'),
+            'age_p99': t.get('command_age_p99_periods'),
+            'age_max': t.get('command_age_max_periods'),
+            'achieved_rate_hz': t.get('achieved_rate_hz')}, ''
+
+
+def main() -> None:
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', '97')
+    seconds = float(os.environ.get('BENCH_CHAIN_SECONDS', '10'))
+    with tempfile.TemporaryDirectory() as tmp:
+        for layout, rate in CASES:
+            a1 = bare(layout, rate, seconds)
+            b, err = product(layout, rate, seconds, Path(tmp))
+            a2 = bare(layout, rate, seconds)
+            label = f'{layout}, {rate:g} Hz, {seconds:g} s'
+            runs = [a for a in (a1, a2) if a]
+            if not runs or b is None:
+                print(f'{label}: failed ({"bare chain" if not runs else err})')
+                continue
+            limit = sum(a['age_one_fraction'] for a in runs) / len(runs)
+            print(f'{label}: age 1 in {b["age_one_fraction"] * 100:.1f} % (product, recorded) '
+                  f'against {limit * 100:.1f} % (bare chain, A/B/A: '
+                  + ' / '.join(f'{a["age_one_fraction"] * 100:.1f}' for a in runs)
+                  + f'), ratio {b["age_one_fraction"] / limit if limit else float("nan"):.2f}; '
+                  f'age p50/p99/max {b["age_p50"]}/{b["age_p99"]}/{b["age_max"]} against '
+                  + ' / '.join(f'{a["age_p50"]}/{a["age_p99"]}/{a["age_max"]}' for a in runs)
+                  + f'; product achieved {b["achieved_rate_hz"]:,.0f} Hz', flush=True)
+
+
+if __name__ == '__main__':
+    main()
