@@ -95,6 +95,7 @@ class CommandAge:
         self._remember = remember
         self._source: int | None = None        # the sample the applied torque was computed from
         self.ages: list[int] = []
+        self._first: int | None = None         # the period of the first age
         self.unknown = 0                       # fresh commands for no sample of this run
 
     def sampled(self, stamp_ns: int, step: int) -> None:
@@ -112,18 +113,31 @@ class CommandAge:
                 self.unknown += 1
             self._source = source
         if self._source is not None:
+            if not self.ages:
+                self._first = step
             self.ages.append(step - self._source)
 
     def summary(self) -> dict:
-        """Age p50/p99/max (periods) and the fraction of periods at age 1, as the twin has it."""
+        """Age p50/p99/max (periods) and the fraction of periods at age 1, as the twin has it;
+        and the age of every period, run-length encoded (``[[age, periods], ...]`` from the
+        first period a command was applied in, ``command_age_first_period``): what delay the
+        experiment ran with, kept in the bag with the run's final status."""
         if not self.ages:
             return {}
         ages = sorted(self.ages)
+        runs: list[list[int]] = []
+        for a in self.ages:
+            if runs and runs[-1][0] == a:
+                runs[-1][1] += 1
+            else:
+                runs.append([a, 1])
         return {'command_age_p50_periods': _quantile(ages, 0.5),
                 'command_age_p99_periods': _quantile(ages, 0.99),
                 'command_age_max_periods': ages[-1],
                 'command_age_one_fraction': sum(1 for a in ages if a == 1) / len(ages),
-                'commands_for_unknown_samples': self.unknown}
+                'commands_for_unknown_samples': self.unknown,
+                'command_age_first_period': self._first,
+                'command_age_runs': runs}
 
 
 class Watchdog:

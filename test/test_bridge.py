@@ -235,10 +235,16 @@ def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
     # (how close to 1 it stays is make bench's figure: on this machine, tens of periods)
     assert 1 <= t['command_age_p50_periods'] <= t['command_age_max_periods']
     assert t['commands_for_unknown_samples'] == 0
+    # every period's age is in the run's record (issue 24), and the report says if the rate held
+    assert sum(n for _, n in t['command_age_runs']) + t['command_age_first_period'] \
+        == t['periods']
     assert 'command age (periods from a sample' in res.stderr
-    # the twin: lockstep, one period of delay, compared metric by metric (within is make bench's)
+    assert out['rate_held'] == ('the loop did not hold' not in res.stderr)
+    # the twin: the run that happened (each period's recorded age, each block's skipped samples)
+    # in lockstep, compared metric by metric (within is make bench's)
     twin = out['twin']
-    assert twin['command_delay_periods'] == 1
+    assert twin['command_delay_periods']['recorded'] is True
+    assert twin['command_delay_periods']['p50'] == t['command_age_p50_periods']
     assert [r['metric'] for r in twin['comparison']] == ['backlash_vib_speed', 'shaft_vib',
                                                          'overshoot_pct']
     assert all(r['reference'] is not None and r['run'] is not None for r in twin['comparison'])

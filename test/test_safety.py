@@ -226,4 +226,7 @@ def test_command_age_counts_periods_from_sample_to_applied_torque():
     assert age.ages == [1, 2, 1, 2, 2]
     assert s['command_age_p50_periods'] == 2 and s['command_age_max_periods'] == 2
     assert s['command_age_one_fraction'] == 0.4 and s['commands_for_unknown_samples'] == 1
+    # every period's age, for the bag: from period 1 on, run-length encoded
+    assert s['command_age_first_period'] == 1
+    assert s['command_age_runs'] == [[1, 1], [2, 1], [1, 1], [2, 2]]
     assert CommandAge().summary() == {}

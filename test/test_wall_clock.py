@@ -9,7 +9,7 @@ from pathlib import Path
 from backlash_control.params import load_config
 from backlash_control.params.files import write_params_file
 from backlash_control.params.specs import NODES, OBSERVER, PLANT
-from conftest import CONFIG
+from conftest import CONFIG, bin_path
 
 HERE = Path(__file__).resolve().parent
 #: 500 Hz; the compensator sleeps 4 periods in each update.
@@ -47,3 +47,58 @@ def test_a_slow_block_skips_samples_and_the_command_age_stays_bounded(spawn, tmp
     # the machine stalled the chain for most of the last 0.75 s).
     late = statistics.median(ages[3 * len(ages) // 4:])
     assert late < steps / 4, (late, max(ages))
+
+
+def test_the_twin_of_a_wall_clock_run_is_the_run_that_happened(spawn, tmp_path):
+    """Issue 24: replayed offline with each period's recorded command age and each block's
+    recorded skipped samples, the simulated bench moves exactly as the bridge's did (1e-9),
+    whatever the machine made of the run's timing; and ``run --twin`` compares with that twin."""
+    from backlash_control.params.wiring import simulate_trace, twin_config
+    from backlash_control.tools.bag import read_bag
+    from backlash_control.tools.recorded import recorded_trace
+    bag = tmp_path / 'bag'
+    sets = ['plant.backend=sim_realtime', f'*.control_period={PERIOD!r}',
+            'gear_torque_observer.bandwidth=900.0', 'plant.watchdog_periods=1000000',
+            'plant.scenario.duration=1.0', 'plant.scenario.reference_time=0.1',
+            'plant.scenario.disturbance_time=0.5']
+    res = spawn.run([bin_path('backlash-testbench'), 'run', '--scenario', 'fig17',
+                     '--twin', '--json', '--bag-dir', str(bag),
+                     *[a for kv in sets for a in ('--set', kv)]], timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout)
+    assert out['twin']['command_delay_periods']['recorded'] is True
+    run = read_bag(bag)
+    cc = load_config(bag / 'params', text=run.params_yaml)
+    trace = recorded_trace(run, cc.control_period)
+    assert (trace.ages[trace.ages >= 0] >= 1).all()
+    twin = simulate_trace(twin_config(cc), trace)
+    js = run.topics['joint_states']
+    n = min(len(js), twin.steps)
+    assert n == int(1.0 / PERIOD)
+    for i, joint in enumerate(('motor', 'gear', 'load')):
+        recorded = [m.velocity[i] for m in js[:n]]
+        assert max(abs(a - b) for a, b in zip(recorded, twin[f'omega_{joint}'][:n])) < 1e-9
+
+
+def test_a_trace_of_a_drive_is_the_one_period_twin(config):
+    """A trace where every block answered every sample and every period applied the previous
+    sample's command (a drive) replays exactly as the lockstep twin with one period of delay, bit
+    for bit; skipping samples changes the run."""
+    import numpy as np
+    from backlash_control.core.loop import LoopTrace
+    from backlash_control.core.timebase import run_steps
+    from backlash_control.params.scenarios import case_config
+    from backlash_control.params.wiring import simulate, simulate_trace, twin_config
+    cc = twin_config(case_config('fig17', config).with_overrides(
+        {PLANT: {'backend': 'sim_realtime'}}))
+    steps = run_steps(cc.node(PLANT))
+    every = {b: np.ones(steps, bool) for b in ('observer', 'controller', 'compensator')}
+    drive = LoopTrace.from_ages(steps, 1, [[1, steps - 1]], every)
+    assert list(drive.sources[:3]) == [-1, 0, 1] and list(drive.ages[:3]) == [-1, 1, 1]
+    one_period, traced = simulate(cc), simulate_trace(cc, drive)
+    for c in ('omega_motor', 'omega_load', 'motor_torque_command', 'gear_torque_estimate'):
+        assert np.array_equal(one_period[c], traced[c]), c
+    skipping = dict(every, controller=np.arange(steps) % 2 == 0)
+    skipped = simulate_trace(cc, LoopTrace.from_ages(steps, 1, [[1, steps - 1]], skipping))
+    assert np.isnan(skipped['torque_reference'][1]) and not np.array_equal(
+        skipped['omega_motor'], traced['omega_motor'])

@@ -175,9 +175,9 @@ def cmd_run(args) -> int:
     progress(f'running {name} over DDS ({mode})'
              + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
     with live_view(args) as live:
-        _, entry = run_config(name, cc, mode, bag_dir, args.compress, retunes, live=live)
+        traj, entry = run_config(name, cc, mode, bag_dir, args.compress, retunes, live=live)
     if args.twin:
-        entry['twin'] = twin_report(cc, entry['metrics'])
+        entry['twin'] = twin_report(cc, entry['metrics'], trace=traj.info.get('trace'))
     if args.json:
         print_json(entry)
     else:
@@ -189,8 +189,10 @@ def cmd_run(args) -> int:
 
 def print_twin(twin: dict) -> None:
     """The run against its lockstep twin, one line per compared metric."""
-    print(f'\nagainst the lockstep twin (simulated, command_delay_periods '
-          f'{twin["command_delay_periods"]}):')
+    delay = twin['command_delay_periods']
+    print('\nagainst the lockstep twin (simulated, ' + (
+        f'the run\'s recorded command ages, p50 {delay["p50"]} max {delay["max"]} periods, and '
+        'skipped samples' if isinstance(delay, dict) else f'command_delay_periods {delay}') + '):')
     print(f'{"metric":<22}{"run":>12}{"twin":>12}{"difference":>14}{"tolerance":>12}')
     for r in twin['comparison']:
         rel = r['kind'] == 'relative'
@@ -245,9 +247,9 @@ def register(sub, parents) -> None:
     p.add_argument('--bag-dir', metavar='DIR',
                    help='record into DIR (default: bags/<YYYYmmdd-HHMMSS>_<scenario>)')
     p.add_argument('--twin', action='store_true',
-                   help='also simulate the run\'s lockstep twin (one period of delay on a '
-                   'wall-clock bridge) and compare backlash_vib_speed, shaft_vib and overshoot '
-                   'with it')
+                   help='also simulate the run\'s lockstep twin and compare backlash_vib_speed, '
+                   'shaft_vib and overshoot with it: on a wall-clock bridge the run that happened '
+                   '(each period\'s recorded command age, each block\'s skipped samples)')
     p.add_argument('--compress', action='store_true', help='zstd-compress the bag\'s chunks')
     p.add_argument('--retune', action='append', default=[], metavar='TIME:NODE.NAME=VALUE',
                    help='change a parameter through its node\'s parameter service at that '

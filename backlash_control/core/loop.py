@@ -83,6 +83,35 @@ class CommandDelay:
         return self._line.popleft()
 
 
+@dataclass(frozen=True)
+class LoopTrace:
+    """What a wall-clock run did, period by period, as recorded: ``sources[k]`` is the sample
+    whose command the bridge applied in period k (-1: none yet; the age is k - sources[k]), and
+    ``answered[block][k]`` whether that block (``observer``, ``controller``, ``compensator``)
+    answered sample k (it skipped the others, newer ones having come)."""
+
+    sources: np.ndarray
+    answered: Mapping[str, np.ndarray]
+
+    @classmethod
+    def from_ages(cls, steps: int, first_period: int | None, age_runs,
+                  answered: Mapping[str, np.ndarray]) -> 'LoopTrace':
+        """From the bridge's run-length encoded ages (``[[age, periods], ...]`` from
+        ``first_period`` on) and the samples each block answered."""
+        ages = np.repeat([a for a, _ in age_runs], [n for _, n in age_runs]).astype(np.int64)
+        sources = np.full(steps, -1, dtype=np.int64)
+        if first_period is not None:
+            k = np.arange(first_period, min(steps, first_period + len(ages)))
+            sources[k] = k - ages[:len(k)]
+        return cls(sources, {b: np.asarray(a, dtype=bool)[:steps] for b, a in answered.items()})
+
+    @property
+    def ages(self) -> np.ndarray:
+        """Periods from the sample to the period its command was applied in (-1: none yet)."""
+        k = np.arange(len(self.sources))
+        return np.where(self.sources >= 0, k - self.sources, -1)
+
+
 #: Columns of a recorded run, one value per step, SI units.
 COLUMNS = ('time', 'speed_reference', 'load_torque', 'theta_motor', 'omega_motor', 'theta_gear',
            'omega_gear', 'theta_load', 'omega_load', 'gear_torque', 'shaft_torque',
@@ -139,4 +168,48 @@ def run_loop(plant: ThreeInertiaPlant, observer: GearTorqueObserver, pid: TwoDof
         plant.advance(delay.push(tm_cmd) + signals.torque_offset(k), dist, Tc)
         if progress is not None:
             progress(k + 1, signals.steps)
+    return rec.finish()
+
+
+def run_trace(plant: ThreeInertiaPlant, observer: GearTorqueObserver, pid: TwoDofPid,
+              compensator: GearTorqueCompensator, signals: ScenarioSignals, trace: LoopTrace,
+              torque_limit: float) -> Trajectory:
+    """The run that happened on the wall clock, replayed in lockstep: each block answers the
+    samples ``trace`` says it answered (integrating the interval since the one before, as the
+    nodes do), and in period k the plant gets the command of sample ``trace.sources[k]``, with
+    that period's excitation and clipped at ``torque_limit`` (N*m) as the bridge applies it; a
+    period without a fresh command holds the torque of the one before. Columns of samples a
+    block skipped hold NaN."""
+    Tc = signals.period
+    rec = TrajectoryRecorder()
+    steps = min(signals.steps, len(trace.sources))
+    answered = [trace.answered[b] for b in ('observer', 'controller', 'compensator')]
+    last: list[int | None] = [None, None]           # the sample observer and PID answered last
+    commands: dict[int, float] = {}
+    applied, source = 0.0, -1
+
+    def interval(block: int, k: int) -> float | None:
+        previous, last[block] = last[block], k
+        return None if previous is None or k - previous == 1 else (k - previous) * Tc
+    nan = float('nan')
+    tg_hat = tm_star = nan
+    for k in range(steps):
+        s = plant.measurement()
+        tm_prev = plant.applied_torque
+        ref, dist = signals.at(k)
+        tg_k = tm_star_k = tm_k = nan
+        if answered[0][k]:
+            tg_hat = tg_k = observer.step(s.omega_motor, tm_prev, interval(0, k))
+        if answered[1][k]:
+            tm_star = tm_star_k = pid.update(ref, s.omega_motor, interval(1, k))
+        if answered[2][k]:
+            tm_k = commands[k] = compensator.update(tm_star, tg_hat)
+        rec.add(k * Tc, ref, dist, s.theta_motor, s.omega_motor, s.theta_gear, s.omega_gear,
+                s.theta_load, s.omega_load, s.gear_torque, s.shaft_torque, tm_prev, tg_k,
+                tm_star_k, tm_k)
+        if trace.sources[k] != source and trace.sources[k] >= 0:
+            source = int(trace.sources[k])
+            command = commands[source] + signals.torque_offset(k)
+            applied = min(max(command, -torque_limit), torque_limit)
+        plant.advance(applied, dist, Tc)
     return rec.finish()

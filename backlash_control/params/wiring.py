@@ -12,7 +12,7 @@ from ..core.compensator import GearTorqueCompensator, ideal_gear_torque_ratio
 from ..core.design import ControllerDesign, check_stable, speed_controller_design
 from ..core.imperfections import Friction, Sensors
 from ..core.inputs import InputBounds
-from ..core.loop import ScenarioSignals, Trajectory, run_loop
+from ..core.loop import LoopTrace, ScenarioSignals, Trajectory, run_loop, run_trace
 from ..core.model import PlantModel
 from ..core.observer import GearTorqueObserver
 from ..core.pid import TwoDofPid
@@ -106,6 +106,17 @@ def check_loop_change(node: str, p: Mapping[str, Any], loop: Mapping[str, Mappin
         check_stable(model, speed_controller_design(model, p).gains)
     return check_sampled_stable(sampled_loop(current[OBSERVER], current[CONTROLLER],
                                              current[COMPENSATOR], command_delay_periods))
+
+
+def simulate_trace(config: TestbenchConfig, trace: LoopTrace) -> Trajectory:
+    """The wall-clock run ``trace`` recorded, replayed offline in lockstep with the configuration's
+    four nodes' parameters (:func:`~backlash_control.core.loop.run_trace`): the twin of the run
+    that happened, each period's delay and each block's skipped samples as they were."""
+    plant = config.node(PLANT)
+    pid, _ = build_controller(config.node(CONTROLLER))
+    return run_trace(build_plant(plant), build_observer(config.node(OBSERVER)), pid,
+                     build_compensator(config.node(COMPENSATOR)),
+                     ScenarioSignals.from_params(plant), trace, plant['model.torque_limit'])
 
 
 def simulate(config: TestbenchConfig, progress=None) -> Trajectory:

@@ -7,10 +7,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..core.loop import COLUMNS, Trajectory
+from ..core.loop import COLUMNS, LoopTrace, Trajectory
+from ..core.timebase import period_ns
 from ..params import PLANT, load_config
-from ..ros.interfaces import (JOINT_NAMES, JOINT_STATES, LOAD_TORQUE, LOOP, SPEED_REFERENCE,
-                              scalar_value)
+from ..ros.interfaces import (GEAR_TORQUE_ESTIMATE, JOINT_NAMES, JOINT_STATES, LOAD_TORQUE, LOOP,
+                              MOTOR_TORQUE_COMMAND, RUN_STATUS, SPEED_REFERENCE,
+                              TORQUE_REFERENCE, scalar_value, stamp_ns)
 from .bag import REQUIRED_TOPICS, BagError, check_run_topics, read_bag
 
 
@@ -53,12 +55,61 @@ def trajectory_from_topics(topics: Mapping[str, list], period: float,
             'shaft_torque': eff[:, il]}
     for c, msgs in floats.items():
         cols[c] = np.array([scalar_value(by_key[c], m) for m in msgs[:n]], dtype=float)
-    if not lockstep:
-        applied = np.append(eff[1:, im], np.nan)
-        cols['motor_torque_command'] = applied
-        cols['gear_torque_estimate'] = np.full(n, np.nan)
-        cols['torque_reference'] = np.full(n, np.nan)
-    return Trajectory({c: cols[c] for c in COLUMNS}, info or {})
+    traj = Trajectory({c: cols.get(c) for c in COLUMNS}, info or {})
+    return traj if lockstep else as_on_the_wall_clock(traj)
+
+
+def as_on_the_wall_clock(traj: Trajectory) -> Trajectory:
+    """``traj`` as a wall-clock recording has it: the command column is the torque the bridge
+    applied over each period (the next sample's motor effort); the controllers' messages do not
+    belong to a step, so the estimate and the torque reference are NaN."""
+    n = traj.steps
+    cols = dict(traj.columns)
+    cols['motor_torque_command'] = np.append(cols['applied_torque_prev'][1:], np.nan)
+    cols['gear_torque_estimate'] = np.full(n, np.nan)
+    cols['torque_reference'] = np.full(n, np.nan)
+    return Trajectory(cols, dict(traj.info))
+
+
+#: The block that answers a sample on each loop output (:class:`~..core.loop.LoopTrace`).
+TRACE_OUTPUTS = {'observer': GEAR_TORQUE_ESTIMATE, 'controller': TORQUE_REFERENCE,
+                 'compensator': MOTOR_TORQUE_COMMAND}
+
+
+def loop_trace(topics: Mapping[str, list], timing: Mapping[str, Any], period: float) -> LoopTrace:
+    """What a wall-clock run did (:class:`~..core.loop.LoopTrace`), from its loop messages (the
+    samples each block answered, by stamp: the bridge stamps sample k at k Tc on its schedule)
+    and the bridge's timing (every period's command age). Raises ValueError for a run that does
+    not hold them (a lockstep run, a bag from before the ages were recorded)."""
+    js = topics[JOINT_STATES.key]
+    if not js or 'command_age_runs' not in timing:
+        raise ValueError('the run holds no per-period command ages (a lockstep run, or recorded '
+                         'before they were)')
+    step_ns = period_ns(period)
+    t0 = stamp_ns(js[0])
+    steps = len(js)
+    answered = {}
+    for block, iface in TRACE_OUTPUTS.items():
+        mask = np.zeros(steps, dtype=bool)
+        for m in topics[iface.key]:
+            k, rest = divmod(stamp_ns(m) - t0, step_ns)
+            if rest or not 0 <= k < steps:
+                raise ValueError(f'{iface.key}: a stamp {stamp_ns(m)} ns is not a sample of the '
+                                 'run (stamps from before samples were stamped on the schedule)')
+            mask[k] = True
+        answered[block] = mask
+    return LoopTrace.from_ages(steps, timing['command_age_first_period'],
+                               timing['command_age_runs'], answered)
+
+
+def recorded_trace(run, period: float) -> LoopTrace:
+    """:func:`loop_trace` of a bag read back (:class:`~.bag.RecordedRun`, with
+    ``testbench_status``): the timing is the bridge's last status, which it publishes when the
+    run is done."""
+    import json
+    statuses = run.topics.get(RUN_STATUS.key, [])
+    timing = json.loads(statuses[-1].data).get('timing', {}) if statuses else {}
+    return loop_trace(run.topics, timing, period)
 
 
 def load_recorded_run(bag: str, params: str | None = None):

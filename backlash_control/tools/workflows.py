@@ -15,7 +15,7 @@ import numpy as np
 
 from ..core.claims import bench_tradeoff_claim, design_claims, experiment_claims
 from ..core.design import design_summary, optimal_Kpf, speed_controller_design
-from ..core.loop import Trajectory
+from ..core.loop import LoopTrace, Trajectory
 from ..core.metrics import compare_metrics, run_metrics
 from ..core.observer import DISCRETIZATIONS
 from ..core.sweep import measured_index, parse_values, sweep_table
@@ -23,8 +23,9 @@ from ..core.sampled import margins, sampled_stability, sampled_tradeoff
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
 from ..params.scenarios import CASE_NAMES, CASES, at_rate, case_config, get_case
-from ..params.wiring import command_delay_periods, sampled_loop, simulate, twin_config
-from .recorded import trajectory_from_topics
+from ..params.wiring import (command_delay_periods, sampled_loop, simulate, simulate_trace,
+                             twin_config)
+from .recorded import as_on_the_wall_clock, loop_trace, trajectory_from_topics
 
 #: How a scenario runs: offline (the core loop alone) or the nodes over DDS.
 MODES = ('offline', 'processes', 'composed')
@@ -99,15 +100,24 @@ def case_with_overrides(name: str, config: TestbenchConfig,
 
 
 def twin_report(cc: TestbenchConfig, metrics: dict,
-                tolerances: dict = TWIN_TOLERANCES) -> dict:
-    """What the lockstep twin of ``cc``'s run predicts (:func:`twin_config`, simulated
-    offline) and how the run's ``metrics`` compare, one row per tolerance; ``within`` is False
-    when any compared metric is outside its tolerance."""
+                tolerances: dict = TWIN_TOLERANCES, trace: LoopTrace | None = None) -> dict:
+    """What the lockstep twin of ``cc``'s run predicts, simulated offline, and how the run's
+    ``metrics`` compare, one row per tolerance; ``within`` is False when any compared metric is
+    outside its tolerance. The twin of a wall-clock run whose ``trace`` was recorded is the run
+    that happened (:func:`simulate_trace`: each period's command age, each block's skipped
+    samples); otherwise :func:`twin_config`'s constant delay."""
     twin = twin_config(cc)
-    predicted = run_metrics(simulate(twin), twin.node(PLANT))
+    if trace is not None:
+        traj = as_on_the_wall_clock(simulate_trace(twin, trace))
+        ages = np.sort(trace.ages[trace.ages >= 0])      # the bridge's quantiles: k-th sorted
+        delay: Any = {'recorded': True, 'p50': int(ages[len(ages) // 2]) if len(ages) else None,
+                      'max': int(ages[-1]) if len(ages) else None}
+    else:
+        traj = simulate(twin)
+        delay = twin.node(PLANT)['command_delay_periods']
+    predicted = run_metrics(traj, twin.node(PLANT))
     rows = compare_metrics(metrics, predicted, tolerances)
-    return {'command_delay_periods': twin.node(PLANT)['command_delay_periods'],
-            'metrics': predicted, 'comparison': rows,
+    return {'command_delay_periods': delay, 'metrics': predicted, 'comparison': rows,
             'within': all(r['within'] is not False for r in rows)}
 
 
@@ -139,6 +149,9 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                                        for r in result.retunes if r['successful']]}
         if result.bag:
             extra.update(bag=result.bag, recording=result.recording)
+        timing = (result.bridge or {}).get('timing') or {}
+        if 'command_age_runs' in timing:      # what the wall-clock run did, for its twin
+            traj.info['trace'] = loop_trace(result.topics, timing, cc.control_period)
     wall = time.perf_counter() - t0
     metrics = run_metrics(traj, cc.node(PLANT))
     if not quiet:
@@ -157,9 +170,39 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                      f'{timing["command_age_p99_periods"]}, max '
                      f'{timing["command_age_max_periods"]}; at 1 in '
                      f'{timing["command_age_one_fraction"] * 100:.1f} % of the periods')
+    if timing:
+        verdict = rate_not_held(timing)
+        extra['rate_held'] = not verdict
+        if verdict:
+            progress(f'warning: {verdict}')
     return traj, {**case_entry(name, cc, mode, traj.steps, metrics),
                   'wall_s': wall, 'loop_wall_s': loop_wall,
                   'steps_per_s': traj.steps / loop_wall, **extra}
+
+
+#: A wall-clock loop holds its rate when it achieves this share of the target rate and applies
+#: the previous sample's command (age 1, what a drive and the twin do) in this share of periods.
+RATE_HELD_FRACTION = 0.99
+
+
+def rate_not_held(timing: dict) -> str:
+    """'' when the wall-clock run held its rate (:data:`RATE_HELD_FRACTION`), else what it
+    missed, in one sentence."""
+    target = 1.0 / timing['period_target_s']
+    achieved = timing['achieved_rate_hz']
+    age_one = timing.get('command_age_one_fraction')
+    missed = []
+    if achieved < RATE_HELD_FRACTION * target:
+        missed.append(f'achieved {achieved:,.0f} Hz')
+    if age_one is not None and age_one < RATE_HELD_FRACTION:
+        missed.append(f'age 1 in {age_one * 100:.1f} % of the periods (p50 '
+                      f'{timing["command_age_p50_periods"]}, max '
+                      f'{timing["command_age_max_periods"]})')
+    if not missed:
+        return ''
+    return (f'the loop did not hold {target:,.0f} Hz: {"; ".join(missed)}. This experiment ran '
+            'with a longer delay than a drive\'s one period; a lower rate, or the bridge on a '
+            'core of its own, may hold it')
 
 
 def case_entry(name: str, cc: TestbenchConfig, mode: str, steps: int, metrics: dict) -> dict:
