@@ -10,8 +10,9 @@ was computed from), then publishes sample k.
     python bare_chain.py ROLE RATE_HZ SECONDS     ROLE: plant, observer, controller, compensator,
                                                   or composed (all four in this process)
 
-The plant (or ``composed``) prints its age figures as one JSON line and exits; the others spin
-until SIGINT.
+RATE_HZ 0: lockstep instead (sample k + 1 goes out when the command for k is back), SECONDS
+then the number of steps. The plant (or ``composed``) prints its figures as one JSON line and
+exits; the others spin until SIGINT.
 """
 import json
 import os
@@ -20,6 +21,7 @@ import threading
 import time
 
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
@@ -77,7 +79,7 @@ def compensator(node):
 class Plant:
     def __init__(self, node, rate_hz: float, seconds: float):
         self.node = node
-        self.period_ns = round(1e9 / rate_hz)
+        self.period_ns = round(1e9 / rate_hz) if rate_hz else 0
         self.steps = int(seconds * rate_hz)
         self.js = node.create_publisher(JointState, 'joint_states', QOS)
         self.ref = node.create_publisher(JointState, 'speed_reference', QOS)
@@ -114,6 +116,17 @@ class Plant:
             self.ref.publish(joint_state(stamp))
             self.js.publish(joint_state(stamp))
 
+    def lockstep(self, executor, steps: int) -> dict:
+        """Sample k + 1 out once the command for sample k is back; steps per second."""
+        t0 = time.perf_counter()
+        for k in range(steps):
+            stamp = k * 1_000_000
+            self.ref.publish(joint_state(stamp))
+            self.js.publish(joint_state(stamp))
+            while self.latest != stamp:
+                executor.spin_once(timeout_sec=1.0)
+        return {'steps': steps, 'steps_per_s': steps / (time.perf_counter() - t0)}
+
     def summary(self) -> dict:
         ages = sorted(self.ages) or [0]
         return {'periods': self.steps, 'age_one_fraction': ages.count(1) / len(ages),
@@ -143,6 +156,9 @@ def main(role: str, rate_hz: float, seconds: float) -> None:
         while not plant.matched() and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
         time.sleep(0.5)                 # the matches of the other readers complete too
+        if rate_hz == 0:
+            print(json.dumps(plant.lockstep(executor, int(seconds))), flush=True)
+            return
         sys.setswitchinterval(2e-4)     # as the product's bridge does: the GIL every 0.2 ms
         thread = threading.Thread(target=plant.loop, name='bare_plant_loop')
         thread.start()
@@ -150,7 +166,7 @@ def main(role: str, rate_hz: float, seconds: float) -> None:
         while thread.is_alive():
             executor.spin_once(timeout_sec=wait)
         print(json.dumps(plant.summary()), flush=True)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         executor.shutdown()

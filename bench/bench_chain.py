@@ -1,6 +1,7 @@
-"""The wall-clock loop against the physical limit (``make bench``; prints figures, asserts nothing).
+"""The loop against the physical limit (``make bench``; prints figures, asserts nothing).
 
-For each layout and rate: the bare chain (``bare_chain.py``: the same topology with pass-through
+First the lockstep step of both layouts against the bare lockstep chain. Then, for each layout
+and rate on the wall clock: the bare chain (``bare_chain.py``: the same topology with pass-through
 callbacks), the product (``run --scenario fig17`` on ``sim_realtime``, recorded), the bare chain
 again (A/B/A: the machine's hour moves figures by tens of percent, so the product is judged
 against the mean of the two bare runs beside it). Age = periods from a sample to the command
@@ -25,7 +26,8 @@ CASES = (('processes', 500), ('composed', 1000), ('processes', 2000), ('composed
 
 
 def bare(layout: str, rate: float, seconds: float) -> dict | None:
-    """One bare-chain run; its age figures."""
+    """One bare-chain run; its age figures (``rate`` 0: lockstep, ``seconds`` steps; its
+    steps per second)."""
     cmd = [sys.executable, str(HERE / 'bare_chain.py')]
     others = []
     if layout == 'processes':
@@ -64,10 +66,33 @@ def product(layout: str, rate: float, seconds: float, bags: Path) -> tuple[dict 
             'achieved_rate_hz': t.get('achieved_rate_hz')}, ''
 
 
+def lockstep_product(layout: str) -> float | None:
+    """Steps per second of fig16 (3,000 steps, unrecorded) in lockstep."""
+    out = subprocess.run([str(EXE), 'run', '--scenario', 'fig16', '--no-record', '--json',
+                          *(['--composed'] if layout == 'composed' else [])],
+                         capture_output=True, text=True, timeout=600)
+    return json.loads(out.stdout)['steps_per_s'] if out.returncode == 0 else None
+
+
+def lockstep(layout: str) -> None:
+    """The lockstep step, A/B/A: the bare chain, the product, the bare chain."""
+    a1, b, a2 = bare(layout, 0, 3000), lockstep_product(layout), bare(layout, 0, 3000)
+    runs = [a['steps_per_s'] for a in (a1, a2) if a]
+    if not runs or b is None:
+        print(f'lockstep, {layout}: failed')
+        return
+    limit = sum(runs) / len(runs)
+    print(f'lockstep, {layout}, 3,000 steps: {b:,.0f} steps/s (product, fig16) against '
+          f'{limit:,.0f} (bare chain, A/B/A: {" / ".join(f"{r:,.0f}" for r in runs)}), ratio '
+          f'{b / limit:.2f}', flush=True)
+
+
 def main() -> None:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', '97')
     seconds = float(os.environ.get('BENCH_CHAIN_SECONDS', '10'))
+    for layout in ('processes', 'composed'):
+        lockstep(layout)
     with tempfile.TemporaryDirectory() as tmp:
         for layout, rate in CASES:
             a1 = bare(layout, rate, seconds)

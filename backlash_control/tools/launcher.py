@@ -24,6 +24,7 @@ from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..params.specs import is_lockstep
 from ..ros.interfaces import (JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE, message_class)
 from ..ros.block_node import LIFELINE_ENV
+from ..ros.clocks import steady_timer
 from ..ros.dds import dds_environment
 from ..ros.readiness import reported_matches, unready_loop_topics
 from .bag_tap import BagTap
@@ -173,6 +174,20 @@ class TestbenchRun:
         with interrupts.atomic():
             self.executor.spin_once(timeout_sec=timeout_sec)
 
+    def _spin_housekeeping(self) -> None:
+        """Every event until the next housekeeping tick (signals held, as :meth:`_spin`), in the
+        executor's C++ loop: one Python round trip per event cost a lockstep run about a fifth
+        of its speed. The tick is a timer's (HOUSEKEEPING_S): the executor's own timeout is not
+        looked at while events keep coming, and a long lockstep run never returned."""
+        from rclpy.task import Future
+        self._tick = Future()
+        with interrupts.atomic():
+            self.executor.spin_until_future_complete(self._tick, timeout_sec=1.0)
+
+    def _on_tick(self) -> None:
+        if self._tick is not None and not self._tick.done():
+            self._tick.set_result(True)
+
     def _create_launcher_node(self) -> None:
         import rclpy
         from std_srvs.srv import Trigger
@@ -184,6 +199,8 @@ class TestbenchRun:
         self.start_client = node.create_client(Trigger, '/plant/start')
         self.executor = make_executor(self.context)
         self.executor.add_node(node)
+        self._tick = None
+        steady_timer(node, HOUSEKEEPING_S, self._on_tick)
 
     def _on_status(self, data: bytes) -> None:
         from rclpy.serialization import deserialize_message
@@ -311,9 +328,8 @@ class TestbenchRun:
         raw = self.tap.raw
         last_count, last_change = 0, time.monotonic()
         next_graph_check = time.monotonic() + GRAPH_CHECK_S
-        next_housekeeping = 0.0
         while True:
-            self._spin(0.05)
+            self._spin_housekeeping()
             if self.status.get('state') == 'done':
                 if self.lockstep and all(len(v) >= steps for v in raw.values()):
                     return
@@ -328,10 +344,6 @@ class TestbenchRun:
                                       'run; its metrics come from a record with gaps')
                     return
             now = time.monotonic()
-            # one event per spin: what follows runs every HOUSEKEEPING_S, not per message
-            if now < next_housekeeping:
-                continue
-            next_housekeeping = now + HOUSEKEEPING_S
             if self.recorder is not None:
                 self.recorder.checkpoint()
             if now > next_graph_check:

@@ -98,8 +98,16 @@ def loop_trace(topics: Mapping[str, list], timing: Mapping[str, Any], period: fl
                                  'run (stamps from before samples were stamped on the schedule)')
             mask[k] = True
         answered[block] = mask
-    return LoopTrace.from_ages(steps, timing['command_age_first_period'],
-                               timing['command_age_runs'], answered)
+    trace = LoopTrace.from_ages(steps, timing['command_age_first_period'],
+                                timing['command_age_runs'], answered)
+    # On the wall clock the launcher may miss the last moments of a run (it says so): the twin
+    # replays the periods whose commands it holds.
+    src = trace.sources
+    missing = np.flatnonzero((src >= 0) & ~answered['compensator'][np.maximum(src, 0)])
+    if len(missing):
+        end = int(missing[0])
+        trace = LoopTrace(src[:end], {b: a[:end] for b, a in trace.answered.items()})
+    return trace
 
 
 def recorded_trace(run, period: float) -> LoopTrace:
