@@ -98,7 +98,8 @@ def twin_runs(tries=5):
         print(f'twin run {i + 1}: {cells}; {b["missing_commands"]} of '
               f'{t.get("periods", r["steps"])} periods without a fresh command, command age p50 '
               f'{t.get("command_age_p50_periods")} '
-              f'periods (the twin: 1); {"within" if twin["within"] else "OUTSIDE"}')
+              f'periods (the twin replays each period\'s recorded age); '
+              f'{"within" if twin["within"] else "OUTSIDE"}')
     print(f'fig17 over wall-clock cia402 at 1 kHz: {within} of {tries} runs within the twin\'s '
           'tolerances (backlash_vib_speed and shaft_vib 10 %, overshoot 3 points)')
 
