@@ -25,7 +25,7 @@ from .excitation import Excitation
 from .observer import GearTorqueObserver
 from .pid import TwoDofPid
 from .plant import ThreeInertiaPlant
-from .timebase import step_count, step_index
+from .timebase import step_count, step_index, update_interval
 
 
 @dataclass(frozen=True)
@@ -190,7 +190,7 @@ def run_trace(plant: ThreeInertiaPlant, observer: GearTorqueObserver, pid: TwoDo
 
     def interval(block: int, k: int) -> float | None:
         previous, last[block] = last[block], k
-        return None if previous is None or k - previous == 1 else (k - previous) * Tc
+        return None if previous is None else update_interval(k - previous, Tc)
     nan = float('nan')
     tg_hat = tm_star = nan
     for k in range(steps):

@@ -26,3 +26,11 @@ def run_steps(plant_params: Mapping[str, Any]) -> int:
 def period_ns(period_s: float) -> int:
     """The control period in integer nanoseconds (stamps and log times are k * period_ns)."""
     return round(period_s * 1e9)
+
+
+def update_interval(periods: int, period_s: float) -> float | None:
+    """What a block's update integrates when it answers a sample ``periods`` after the one it
+    answered before (a wall-clock block skips samples): None for the next sample (one period,
+    the blocks' own), else ``periods`` x Tc. The nodes and the twin of a wall-clock run
+    (:func:`~.loop.run_trace`) take it from here."""
+    return None if periods == 1 else periods * period_s

@@ -28,7 +28,7 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
 
 from ..core.linear import prepare_zero_order_hold
-from ..core.timebase import period_ns
+from ..core.timebase import period_ns, update_interval
 from ..errors import BacklashControlError, ConfigError
 from ..params.specs import (NODE_SPECS, QOS_OVERRIDE_PREFIX, ParamSpec, did_you_mean,
                             validate_node)
@@ -208,8 +208,8 @@ class BlockNode(Node):
         skipped samples, the periods since the sample answered last, from the stamps (a bridge
         stamps each sample with its period's place on the schedule, k Tc after the start, so
         their difference is whole periods)."""
-        periods = self._periods_since(stamp) if self.wall_clock else 1
-        return None if periods == 1 else periods * self.params['control_period']
+        return update_interval(self._periods_since(stamp) if self.wall_clock else 1,
+                               self.params['control_period'])
 
     def loop_input(self, iface: Interface, callback: Callable) -> None:
         """Subscribe to a loop input: every sample queued in lockstep, only the newest on the
