@@ -210,9 +210,22 @@ def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus
         slow = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true', *bus,
                     'plant.can.pdo_codec=canopen')
         assert slow['metrics'] == m
-    # the drive process went with the bridge
+    # the drive process went with the bridge (this run's: on its ROS domain; another worker's
+    # drive-process run may be up meanwhile)
     assert not [p for p in os.listdir('/proc') if p.isdigit()
-                and 'plant_node.emulated_drive' in cmdline(int(p))]
+                and 'plant_node.emulated_drive' in cmdline(int(p))
+                and _domain_of(int(p)) == spawn.env['ROS_DOMAIN_ID']]
+
+
+def _domain_of(pid: int) -> str | None:
+    """ROS_DOMAIN_ID in the environment of process ``pid`` (None: gone or unset)."""
+    try:
+        with open(f'/proc/{pid}/environ', 'rb') as f:
+            env = dict(v.split(b'=', 1) for v in f.read().split(b'\0') if b'=' in v)
+    except OSError:
+        return None
+    value = env.get(b'ROS_DOMAIN_ID')
+    return None if value is None else value.decode()
 
 
 def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
