@@ -261,7 +261,8 @@ def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
     assert [r['metric'] for r in twin['comparison']] == ['backlash_vib_speed', 'shaft_vib',
                                                          'overshoot_pct']
     assert all(r['reference'] is not None and r['run'] is not None for r in twin['comparison'])
-    assert out['bridge']['backend'] == 'cia402' and out['steps'] == 2000
+    assert out['bridge']['backend'] == 'cia402'
+    assert out['steps'] == t['periods'] == 2000, res.stderr[-3000:]
     # paced by the wall clock: never ahead of the schedule (a late tick is followed by quick
     # ones that catch up, so single periods can be short). How close to 1 kHz a 0.3 s run gets
     # is speed, for make bench: in a loaded CI run one stall left this one at 532 Hz.

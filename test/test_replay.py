@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from backlash_control.ros.block_node import SHUTDOWN_GRACE_S
 from backlash_control.tools.bag import read_bag
 from backlash_control.tools.replay import SubscriberSeen, TopicAccount
 
@@ -129,12 +130,15 @@ def test_a_subscriber_that_stops_taking_is_named_and_the_replay_fails(spawn, tmp
 
 
 def test_a_subscriber_that_leaves_is_named_with_what_it_missed(spawn, tmp_path, recorded):
-    """The observer stopped (SIGINT) a second into a 3 s replay: named, with at least how many
-    messages it missed, exit 1."""
+    """The observer stopped (SIGINT) a second into the replay: named, with at least how many
+    messages it missed, exit 1. Its reader acknowledges until the process is gone, which a node
+    promises within SHUTDOWN_GRACE_S: the replay lasts longer than that (a 3 s one ended first
+    under a loaded CI run)."""
     run, n = recorded
     observer, collector, out = _observer_and_collector(spawn, tmp_path, recorded)
+    rate = 0.3 / (1.0 + SHUTDOWN_GRACE_S + 2.0)      # fig16 lasts 0.3 s
     replay = spawn.popen([EXE, 'replay', str(BAG), '--topics', 'joint_states', '--wait', '30',
-                          '--rate', '0.1'])
+                          '--rate', f'{rate:.4f}'])
     wait_for_line(replay.stderr, 'replaying 3000 messages', timeout=60)
     time.sleep(1.0)          # about a third of the replay
     observer.send_signal(signal.SIGINT)

@@ -29,4 +29,12 @@
       </builtin>
     </rtps>
   </participant>
+  <!-- A reliable writer repairs a sample its reader dropped (a starved process's socket
+       overflows) when its heartbeat asks the reader what it lacks: every 3 s by default, longer
+       than a wall-clock run's recorder waits and than a test's window; 0.1 s here -->
+  <data_writer profile_name="backlash_control_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>

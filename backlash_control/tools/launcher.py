@@ -38,6 +38,9 @@ START_TIMEOUT_S = 60.0      # processes up and matched
 START_ANSWER_S = 10.0       # the plant's answer to ~/start
 STALL_TIMEOUT_S = 20.0      # no new sample in the run
 GRAPH_CHECK_S = 1.0         # how often the run looks for publishers that are not its own
+#: How long the launcher waits, after a wall-clock run, for plant samples it has not received:
+#: a few of the writers' heartbeat periods (fastdds_localhost.xml), which is when they come again.
+WALL_CLOCK_DRAIN_S = 5.0
 HOUSEKEEPING_S = 0.01       # how often the run checks its processes, the bag and the plant
 
 
@@ -334,9 +337,11 @@ class TestbenchRun:
                 if self.lockstep and all(len(v) >= steps for v in raw.values()):
                     return
                 if not self.lockstep:
-                    # On the wall clock nothing waits for the launcher: take what is still in
-                    # flight, then report what did not arrive (the recording check fails then).
-                    self._drain(quiet_s=0.3, limit_s=5.0, always=True)
+                    # On the wall clock nothing waits for the launcher: a sample it dropped
+                    # (its socket overflowed while it was starved) comes again only when the
+                    # writer's heartbeat asks, so wait for the plant's count, not for quiet;
+                    # then report what did not arrive (the recording check fails then).
+                    self._await_plant_samples(self.status.get('step', 0))
                     lost = self.status.get('step', 0) - len(raw[JOINT_STATES.topic])
                     if lost > 0:
                         self.progress(f'warning: the launcher missed {lost} of '
@@ -369,6 +374,16 @@ class TestbenchRun:
     def _received(self) -> str:
         """How many messages of each loop topic the launcher has, for an error message."""
         return ', '.join(f'{t}={len(v)}' for t, v in self.tap.raw.items())
+
+    def _await_plant_samples(self, steps_done: int) -> None:
+        """Spin until every topic the plant publishes holds ``steps_done`` messages, for at most
+        :data:`WALL_CLOCK_DRAIN_S`."""
+        expected = BagTap.published_counts(steps_done, lockstep=False)
+        end = time.monotonic() + WALL_CLOCK_DRAIN_S
+        while time.monotonic() < end and any(len(self.tap.raw[t]) < n
+                                             for t, n in expected.items()):
+            self._spin(0.02)
+        self._drain(quiet_s=0.1, limit_s=1.0, always=True)    # the controllers' last answers
 
     def _drain(self, quiet_s: float = 0.1, limit_s: float = 1.0, always: bool = False) -> None:
         """Take in what is still in flight (a run cut short by a signal), until quiet."""
