@@ -16,6 +16,10 @@ every loop topic has its publisher and subscribers (``ros2 launch``). Before eac
 ``hold_steps`` a lockstep plant holds (status ``held``) until ``~/start`` is called again: the
 launcher changes parameters there, so a scheduled retune takes effect exactly at that step.
 
+Only the run's compensator commands the motor: a command without the run's ``command_token`` is
+refused (counted, recorded on ``plant/refused_commands``; on the wall clock the bridge trips on it,
+and on a second publisher matching the topic).
+
 Safety (``plant_node.safety``): torque limit, speed limit, command watchdog, NaN rejection; a fault
 is published on ``/diagnostics`` and in ``testbench_status``, and only ``~/reset_fault`` clears it.
 """
@@ -27,6 +31,7 @@ import threading
 import time
 
 from rclpy.clock import Clock as SystemClock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -47,8 +52,9 @@ from backlash_control.ros.readiness import (MatchWatch, matched_values, output_m
                                             reported_matches, unready_loop_topics)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
                                              LOAD_TORQUE, MOTOR_TORQUE_COMMAND,
-                                             NEWEST_INPUT_QOS, RUN_STATUS, SPEED_REFERENCE,
-                                             scalar_message, scalar_value, stamp_ns)
+                                             NEWEST_INPUT_QOS, REFUSED_COMMANDS, RUN_STATUS,
+                                             SPEED_REFERENCE, command_token, scalar_message,
+                                             scalar_value, stamp_ns)
 from .backends import PlantBackend, SimBackend
 from .realtime import CommandAge, PeriodClock, Watchdog, set_fifo_priority
 from .safety import SafetySupervisor
@@ -129,8 +135,10 @@ class PlantNode(Node):
         self.pub_status = publisher(self, RUN_STATUS)
         self.pub_diag = publisher(self, DIAGNOSTICS)
         self.backend: PlantBackend = make_backend(p)
+        self.pub_refused = publisher(self, REFUSED_COMMANDS)
         subscription(self, MOTOR_TORQUE_COMMAND, self.on_command,
-                     qos=None if self.lockstep else NEWEST_INPUT_QOS, overridable=True)
+                     qos=None if self.lockstep else NEWEST_INPUT_QOS, overridable=True,
+                     event_callbacks=SubscriptionEventCallbacks(matched=self._on_command_matched))
         self.add_on_set_parameters_callback(validating_callback(PLANT, self.params,
                                                                 self._accept_change))
         self.create_service(Trigger, '~/start', self.on_start)
@@ -167,7 +175,8 @@ class PlantNode(Node):
             'state': self.state, 'step': self.step, 'steps': self.signals.steps,
             'backend': self.params['backend'], 'fault': self.safety.fault,
             'rejected_commands': c.rejected_nonfinite, 'missing_commands': c.missing,
-            'limited_commands': c.limited, 'fault_step': self.fault_step,
+            'limited_commands': c.limited, 'foreign_commands': c.foreign,
+            'fault_step': self.fault_step,
             'timing': self.timing})))
 
     def hardware_id(self) -> str:
@@ -191,6 +200,7 @@ class PlantNode(Node):
              ('fault_step', self.fault_step),
              ('rejected_nonfinite_commands', c.rejected_nonfinite),
              ('missing_commands', c.missing), ('limited_commands', c.limited),
+             ('foreign_commands', c.foreign),
              ('faults', '; '.join(c.faults)), *timing, *matched_values(self)))
         self.pub_diag.publish(diagnostics.message([status], self._stamp()))
 
@@ -335,7 +345,35 @@ class PlantNode(Node):
         with self._backend_lock:
             self.backend.write(torque, dist, enabled=self.safety.fault is None)
 
+    def _on_command_matched(self, info) -> None:
+        """Publishers on motor_torque_command came or went: more than one is somebody else's
+        (the run has one compensator). On the wall clock the bridge trips on it, before the
+        stranger's first command can arrive; in lockstep its commands are dropped by the token."""
+        if info.current_count <= 1:
+            return
+        names = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in
+                        self.get_publishers_info_by_topic(MOTOR_TORQUE_COMMAND.topic)})
+        what = (f'{info.current_count} publishers on {MOTOR_TORQUE_COMMAND.topic} '
+                f'({", ".join(names) or "not yet discovered"}); the run has one')
+        if self.lockstep:
+            self.get_logger().warning(f'{what}: commands without the run\'s token are dropped')
+        else:
+            self.safety.trip(f'foreign publisher: {what}')
+
+    def _refuse(self, msg) -> None:
+        """A command without the run's token: recorded as it came, counted, never applied."""
+        what = (f'a {MOTOR_TORQUE_COMMAND.topic} without this run\'s command token (header.'
+                f'frame_id {command_token(msg)!r}): from another publisher')
+        self.safety.foreign_command(what, trip=not self.lockstep)
+        self.pub_refused.publish(msg)
+        self.get_logger().error(f'{what}: refused ({self.safety.counters.foreign} so far)',
+                                throttle_duration_sec=1.0)
+
     def on_command(self, msg) -> None:
+        token = self.params['command_token']
+        if token and command_token(msg) != token:
+            self._refuse(msg)
+            return
         try:
             value = scalar_value(MOTOR_TORQUE_COMMAND, msg)
         except ValueError as exc:

@@ -11,6 +11,8 @@ measured; the supervisor returns the torque to apply:
   (a controller that died, or never connected, before it commanded anything);
 - a command beyond the torque limit is clipped to it (counted);
 - a measured speed beyond the speed limit trips the ``overspeed`` fault;
+- a command from another publisher than the run's compensator is never applied; counted, and on
+  the wall clock it trips the ``foreign command`` fault (:meth:`foreign_command`);
 - in a fault the torque is zero, and it stays so until :meth:`reset` — never by itself.
 
 Thread-safe: the bridge's loop calls :meth:`command` every period; the command's receiver calls
@@ -35,6 +37,8 @@ class SafetyCounters:
     rejected_nonfinite: int = 0
     missing: int = 0
     limited: int = 0
+    #: commands from another publisher than the run's compensator (never applied)
+    foreign: int = 0
     faults: list[str] = field(default_factory=list)
 
 
@@ -161,6 +165,15 @@ class SafetySupervisor:
             command = math.copysign(self.torque_limit, command)
         self._held = command
         return command
+
+    def foreign_command(self, what: str, trip: bool) -> None:
+        """A command that is not the run's compensator's arrived; the caller never passes it to
+        :meth:`command`. Counted; with ``trip`` (a bridge on the wall clock, where nothing else
+        tells the two apart) the bridge trips on it."""
+        with self._lock:
+            self.counters.foreign += 1
+        if trip:
+            self.trip(f'foreign command: {what}')
 
     def trip(self, reason: str) -> None:
         """Enter the fault state (latched) for ``reason``; a fault already there is kept."""

@@ -1,11 +1,12 @@
 """A validated configuration: the parameters of all four nodes, from one parameter file."""
 from __future__ import annotations
 
+import secrets
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from ..core.model import PlantModel
-from .specs import CONTROLLER, PLANT, follow_the_plant, validate_node
+from .specs import CONTROLLER, FOLLOWS_THE_PLANT, PLANT, follow_the_plant, validate_node
 
 
 @dataclass(frozen=True)
@@ -44,8 +45,14 @@ class TestbenchConfig:
                 nodes[name] = plant
                 continue
             # what followed the plant follows it again, unless the overrides say otherwise
-            merged = {k: v for k, v in params.items() if k != 'wall_clock'}
+            merged = {k: v for k, v in params.items() if k not in FOLLOWS_THE_PLANT}
             merged.update(overrides.get(name, {}))
             nodes[name] = validate_node(name, follow_the_plant(name, merged, plant, source),
                                         source)
         return TestbenchConfig(self.source, nodes)
+
+    def with_command_token(self) -> 'TestbenchConfig':
+        """This configuration with a fresh ``command_token`` (a run's own), unless it states one."""
+        if self.nodes[PLANT]['command_token']:
+            return self
+        return self.with_overrides({PLANT: {'command_token': secrets.token_hex(8)}})

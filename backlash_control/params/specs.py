@@ -9,7 +9,7 @@ from __future__ import annotations
 import difflib
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from ..core.excitation import EXCITATION_KINDS
 from ..core.observer import DEFAULT_DISCRETIZATION, DISCRETIZATIONS
@@ -293,6 +293,19 @@ BLOCK_SPECS = (
               'backend unless stated', default=False, read_only=True),
 )
 
+#: Who may command the motor: the plant and the compensator share it (the compensator's follows
+#: the plant's, :func:`follow_the_plant`).
+COMMAND_TOKEN_SPECS = (
+    ParamSpec('command_token', 'string', 'the run\'s command token: the compensator writes it '
+              'into the header.frame_id of every motor_torque_command and the plant applies only '
+              'commands that carry it; any other is dropped, counted, recorded on '
+              'plant/refused_commands and, on the wall clock, trips the bridge. The launcher and '
+              'the launch file draw a fresh one for every run (a replayed bag, a left-over or a '
+              'second testbench\'s compensator carries another); \'\' (nodes started by hand): '
+              'no check. It keeps an unintended publisher off the motor, not an attacker who '
+              'reads the topic (that takes SROS2 access control)', default='', read_only=True),
+)
+
 #: What every node has, each its own value.
 NODE_STATUS_SPECS = (
     ParamSpec('diagnostics_period', 'double', 'period of the node\'s /diagnostics status', 's',
@@ -304,10 +317,11 @@ NODE_STATUS_SPECS = (
 )
 
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
-    PLANT: SHARED_SPECS + PLANT_SPECS + NODE_STATUS_SPECS,
+    PLANT: SHARED_SPECS + PLANT_SPECS + COMMAND_TOKEN_SPECS + NODE_STATUS_SPECS,
     OBSERVER: SHARED_SPECS + OBSERVER_SPECS + BLOCK_SPECS + NODE_STATUS_SPECS,
     CONTROLLER: SHARED_SPECS + CONTROLLER_SPECS + BLOCK_SPECS + NODE_STATUS_SPECS,
-    COMPENSATOR: SHARED_SPECS + COMPENSATOR_SPECS + BLOCK_SPECS + NODE_STATUS_SPECS,
+    COMPENSATOR: (SHARED_SPECS + COMPENSATOR_SPECS + BLOCK_SPECS + COMMAND_TOKEN_SPECS
+                  + NODE_STATUS_SPECS),
 }
 
 
@@ -385,20 +399,37 @@ def is_lockstep(plant: Mapping[str, Any]) -> bool:
     return plant['backend'] == 'sim' or (plant['backend'] == 'cia402' and plant['can.lockstep'])
 
 
+#: What a block takes from the plant rather than from its own file: name -> the value, from the
+#: plant's validated parameters (and how the plant's side is called in an error message).
+FOLLOWS_THE_PLANT: dict[str, tuple[Callable[[Mapping[str, Any]], Any], str]] = {
+    'wall_clock': (lambda plant: not is_lockstep(plant), 'backend'),
+    'command_token': (lambda plant: plant['command_token'], 'command_token'),
+}
+
+
 def follow_the_plant(node: str, values: Mapping[str, Any], plant: Mapping[str, Any],
                      source: str) -> dict[str, Any]:
-    """A block's raw ``values`` with ``wall_clock`` from the plant's (validated) backend when they
-    do not state it; a stated one that contradicts the backend raises, naming both."""
-    if not any(s.name == 'wall_clock' for s in NODE_SPECS[node]):
-        return dict(values)
-    wall_clock = not is_lockstep(plant)
-    stated = values.get('wall_clock', wall_clock)
-    if stated != wall_clock:
-        runs = 'on the wall clock' if wall_clock else 'in lockstep'
-        raise ConfigError(f'{source}: {node}.wall_clock: {stated!r}, but the plant\'s backend '
-                          f'{plant["backend"]!r} runs {runs} (leave wall_clock out: it follows '
-                          'the plant)')
-    return {**values, 'wall_clock': wall_clock}
+    """A block's raw ``values`` with what :data:`FOLLOWS_THE_PLANT` (``wall_clock`` from the
+    plant's backend, ``command_token`` from the plant's) when they do not state it; a stated value
+    that contradicts the plant's raises, naming both."""
+    out = dict(values)
+    if node == PLANT:
+        return out
+    for name, (derive, plant_side) in FOLLOWS_THE_PLANT.items():
+        if not any(s.name == name for s in NODE_SPECS[node]):
+            continue
+        value = derive(plant)
+        stated = values.get(name, value)
+        if stated != value:
+            if name == 'wall_clock':
+                runs = 'on the wall clock' if value else 'in lockstep'
+                said = f'the plant\'s backend {plant["backend"]!r} runs {runs}'
+            else:
+                said = f'the plant\'s {plant_side} is {plant[plant_side]!r}'
+            raise ConfigError(f'{source}: {node}.{name}: {stated!r}, but {said} (leave {name} '
+                              'out: it follows the plant)')
+        out[name] = value
+    return out
 
 
 def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:

@@ -284,13 +284,14 @@ def publisher(node: Node, iface: Interface, overridable: bool = True):
 
 
 def subscription(node: Node, iface: Interface, callback: Callable, raw: bool = False,
-                 qos: QosSpec | None = None, overridable: bool = False):
+                 qos: QosSpec | None = None, overridable: bool = False, event_callbacks=None):
     """A subscription to ``iface`` (its subscribers' QoS unless ``qos``); ``raw``: the callback
     gets the serialized bytes; ``overridable``: the node's QoS override parameters apply (the
-    nodes' own inputs; not the tools')."""
+    nodes' own inputs; not the tools'); ``event_callbacks``: rclpy's SubscriptionEventCallbacks."""
     return node.create_subscription(message_class(iface.type), iface.topic, callback,
                                     (qos or iface.input_qos).to_rclpy(), raw=raw,
-                                    qos_overriding_options=_overriding(overridable))
+                                    qos_overriding_options=_overriding(overridable),
+                                    event_callbacks=event_callbacks)
 
 
 class Pairing:

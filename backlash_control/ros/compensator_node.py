@@ -2,8 +2,8 @@
 ``motor_torque_command``, Tm = Tm* + Kpf (T_hat_g - Kb Tm*).
 
 The two inputs are paired by the sample they were computed from (their header stamps), and the
-command carries that stamp on. ``Kpf`` may be changed while running; the change takes effect at
-the next step.
+command carries that stamp on, and the run's ``command_token`` (the plant applies no command
+without it). ``Kpf`` may be changed while running; the change takes effect at the next step.
 """
 from __future__ import annotations
 
@@ -36,7 +36,8 @@ class GearTorqueCompensatorNode(BlockNode):
         except InputError as exc:
             self.dropped_malformed(f'non-finite input, step skipped: {exc}')
             return
-        self.pub.publish(scalar_message(MOTOR_TORQUE_COMMAND, out, ros_time(stamp)))
+        self.pub.publish(scalar_message(MOTOR_TORQUE_COMMAND, out, ros_time(stamp),
+                                        self.params['command_token']))
         self.count_output(stamp)
 
 

@@ -161,6 +161,10 @@ TORQUE_REFERENCE = Interface('torque_reference', JOINT_STATE, LOOP_QOS, CONTROLL
 MOTOR_TORQUE_COMMAND = Interface('motor_torque_command', JOINT_STATE, LOOP_QOS, COMPENSATOR,
                                  (PLANT,), Scalar('motor', 'effort'), (FLOAT64,),
                                  LOOP_INPUT_QOS)
+#: Every motor_torque_command the plant did not apply because it did not carry the run's
+#: ``command_token`` (another publisher's), as it arrived: the bag holds what the bridge refused
+#: whatever QoS its sender used (the recorder's own reader matches this run's publishers only).
+REFUSED_COMMANDS = Interface('plant/refused_commands', JOINT_STATE, LOOP_QOS, PLANT)
 #: The loop: in lockstep, exactly one message per topic and step, the i-th belonging to step i.
 LOOP = (JOINT_STATES, SPEED_REFERENCE, LOAD_TORQUE, GEAR_TORQUE_ESTIMATE, TORQUE_REFERENCE,
         MOTOR_TORQUE_COMMAND)
@@ -173,7 +177,7 @@ PARAMETER_EVENTS = Interface('/parameter_events', 'rcl_interfaces/msg/ParameterE
                              PARAMETER_EVENTS_QOS, None)
 ROSOUT = Interface('/rosout', 'rcl_interfaces/msg/Log', ROSOUT_QOS, None)
 #: Recorded besides the loop.
-EXTRA = (CLOCK, RUN_STATUS, PARAMETER_EVENTS, ROSOUT, DIAGNOSTICS)
+EXTRA = (CLOCK, RUN_STATUS, PARAMETER_EVENTS, ROSOUT, DIAGNOSTICS, REFUSED_COMMANDS)
 #: Every topic a run records, in the bag's order.
 RECORDED = LOOP + EXTRA
 
@@ -224,6 +228,12 @@ def stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
+def command_token(msg: Any) -> str:
+    """The ``command_token`` a motor_torque_command carries (its header's frame_id, which a
+    JointState of one scalar does not otherwise use)."""
+    return str(msg.header.frame_id)
+
+
 def scalar_value(iface: Interface, msg: Any) -> float:
     """The number ``msg`` of topic ``iface`` carries (rclpy's and rosbags' messages alike).
 
@@ -241,14 +251,15 @@ def scalar_value(iface: Interface, msg: Any) -> float:
     return float(values[0])
 
 
-def scalar_message(iface: Interface, value: float, stamp: Any) -> Any:
+def scalar_message(iface: Interface, value: float, stamp: Any, token: str = '') -> Any:
     """The message carrying ``value`` on ``iface``, stamped ``stamp`` (a builtin_interfaces Time
-    of rclpy)."""
+    of rclpy); ``token`` in its header's frame_id (:func:`command_token`)."""
     msg = message_class(iface.type)()
     if iface.scalar is None:
         msg.data = float(value)
         return msg
     msg.header.stamp = stamp
+    msg.header.frame_id = token
     msg.name = [iface.scalar.joint]
     setattr(msg, iface.scalar.field, [float(value)])
     return msg

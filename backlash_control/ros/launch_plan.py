@@ -16,7 +16,7 @@ from ..errors import ConfigError
 from ..params import load_config
 from ..params.files import default_params_file
 from ..params.scenarios import CASE_NAMES, case_overrides, get_case
-from ..params.specs import PLANT, is_lockstep
+from ..params.specs import FOLLOWS_THE_PLANT, PLANT, is_lockstep
 from .interfaces import NODE_TABLE
 
 #: The launch arguments: name, default ('' = the parameter file's own), description.
@@ -71,13 +71,15 @@ def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str =
     if backend:
         overrides.setdefault(PLANT, {})['backend'] = backend
     overrides.setdefault(PLANT, {})['autostart'] = _flag('autostart', autostart)
-    merged = config.with_overrides(overrides)   # refuses a bad combination before anything runs
+    # refuses a bad combination before anything runs; each launch its own command token
+    merged = config.with_overrides(overrides).with_command_token()
+    overrides[PLANT]['command_token'] = merged.node(PLANT)['command_token']
     sim_time = (is_lockstep(merged.node(PLANT)) if use_sim_time in ('', None)
                 else _flag('use_sim_time', use_sim_time))
-    # the blocks' wall_clock follows the backend as use_sim_time does: said to each node, since
-    # the file alone does not say it
-    follows = {n: {'wall_clock': p['wall_clock']} for n, p in merged.nodes.items()
-               if 'wall_clock' in p}
+    # what the blocks take from the plant (wall_clock, as use_sim_time, and the token): said to
+    # each node, since the file alone does not say it
+    follows = {n: {k: p[k] for k in FOLLOWS_THE_PLANT if k in p}
+               for n, p in merged.nodes.items() if n != PLANT}
     return [NodeLaunch(entry.name, entry.executable, namespace.strip('/'),
                        [str(path), {**overrides.get(entry.name, {}), **follows.get(entry.name, {}),
                                     'use_sim_time': sim_time}])

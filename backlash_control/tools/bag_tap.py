@@ -18,7 +18,7 @@ from typing import Any, Callable
 from ..params.specs import PLANT
 from ..ros.block_node import subscription
 from ..ros.interfaces import (CLOCK, DIAGNOSTICS, LOOP, LOOP_RECORDER_QOS, PARAMETER_EVENTS,
-                              RECORDED, ROSOUT, RUN_STATUS, QosSpec)
+                              RECORDED, REFUSED_COMMANDS, ROSOUT, RUN_STATUS, QosSpec)
 
 
 class BagTap:
@@ -43,6 +43,8 @@ class BagTap:
         self.raw: dict[str, list[bytes]] = {i.topic: [] for i in LOOP}
         self.clock_count = 0
         self.parameter_events = 0
+        #: commands the bridge refused (another publisher's), received on REFUSED_COMMANDS
+        self.refused = 0
         self.hold_step: int | None = None
         self._early: list | None = []
         #: Loop messages that cannot be this run's: they came before the run's topics were
@@ -69,6 +71,7 @@ class BagTap:
         if self.relaying:
             subscription(node, PARAMETER_EVENTS, self._on_parameter_event, raw=True)
             subscription(node, ROSOUT, lambda d: self.record_now(ROSOUT.topic, d), raw=True)
+            subscription(node, REFUSED_COMMANDS, self._on_refused, raw=True)
 
     def declare(self, node) -> None:
         """The bag's connections, with the QoS each topic's publishers offer; then the buffer.
@@ -111,6 +114,10 @@ class BagTap:
     def _on_parameter_event(self, data: bytes) -> None:
         self.parameter_events += 1
         self.record_now(PARAMETER_EVENTS.topic, data)
+
+    def _on_refused(self, data: bytes) -> None:
+        self.refused += 1
+        self.record_now(REFUSED_COMMANDS.topic, data)
 
     def _on_clock(self, data: bytes) -> None:
         self._write(CLOCK.topic, self.clock_count * self.period_ns, data)

@@ -22,7 +22,8 @@ from .. import interrupts
 from ..core.timebase import period_ns, run_steps
 from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..params.specs import is_lockstep
-from ..ros.interfaces import (JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE, message_class)
+from ..ros.interfaces import (JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE,
+                              REFUSED_COMMANDS, message_class)
 from ..ros.block_node import LIFELINE_ENV
 from ..ros.clocks import steady_timer
 from ..ros.dds import dds_environment
@@ -71,6 +72,7 @@ class TestbenchRun:
         self.scheduler = RetuneScheduler(retunes, plant['control_period'], self.progress,
                                          run_steps(plant))
         holds = self.scheduler.hold_steps()
+        config = config.with_command_token()      # only this run's compensator commands the motor
         self.config = config.with_overrides({PLANT: {'hold_steps': holds}}) if holds else config
         self.composed = composed
         self.work_dir = Path(work_dir or tempfile.mkdtemp(prefix='backlash_run_'))
@@ -145,12 +147,20 @@ class TestbenchRun:
             rclpy.try_shutdown(context=self.context)
             if self._owns_domain:
                 self.domain.release()
+        if self.invalid is not None:
+            raise LaunchError(f'{self.invalid} (ROS_DOMAIN_ID={self.domain.domain}). The run is '
+                              'not valid: its topics carry messages that are not its own'
+                              + self._refused_text() + '.')
         foreign = self.tap.foreign_messages()
         if foreign:
             self.invalid = 'messages from another publisher: ' + json.dumps(foreign)
             raise LaunchError('messages that are not this run\'s arrived on ' + ', '.join(
                 f'{t} ({n})' for t, n in sorted(foreign.items())) + ': another publisher on '
                 f'ROS_DOMAIN_ID={self.domain.domain}; the run is not valid')
+        if self.status.get('foreign_commands'):
+            self.invalid = 'the bridge refused commands of another publisher'
+            raise LaunchError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}'
+                              + self._refused_text() + '. The run is not valid.')
         failed = {n: c for n, c in codes.items() if c not in (0, None)}
         if failed:
             raise LaunchError('the run completed but ' + ', '.join(
@@ -162,7 +172,7 @@ class TestbenchRun:
                            retunes=self.scheduler.results,
                            bridge={k: self.status.get(k) for k in (
                                'backend', 'fault', 'rejected_commands', 'missing_commands',
-                               'limited_commands', 'timing')})
+                               'limited_commands', 'foreign_commands', 'timing')})
         if self.recorder is not None:
             result.bag = str(self.recorder.path)
             result.recording = self.tap.recording_check(self.status.get('step', 0), self.lockstep)
@@ -277,10 +287,13 @@ class TestbenchRun:
                         for infos in extra.values() for p in infos})
         where = f'{", ".join(extra)} (publishers: {", ".join(nodes)})'
         if self._started:
+            # The bridge keeps the stranger off the motor (command_token); the run goes on to its
+            # end, so that the bag holds all that happened, and fails then (run()).
+            if self.invalid is None:
+                self.progress(f'warning: another publisher on ROS_DOMAIN_ID='
+                              f'{self.domain.domain}: {where}; this run will not be valid')
             self.invalid = f'another publisher on the loop topics: {where}'
-            raise LaunchError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}: {where}.'
-                              ' The run is not valid: its topics carry messages that are not its '
-                              'own.')
+            return
         raise LaunchError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}: {where}. Is '
                           'another testbench running there (with ROS_DOMAIN_ID unset a run takes '
                           'a free domain)? The plant was not started.')
@@ -335,6 +348,7 @@ class TestbenchRun:
             self._spin_housekeeping()
             if self.status.get('state') == 'done':
                 if self.lockstep and all(len(v) >= steps for v in raw.values()):
+                    self._await_refused()
                     return
                 if not self.lockstep:
                     # On the wall clock nothing waits for the launcher: a sample it dropped
@@ -375,6 +389,15 @@ class TestbenchRun:
         """How many messages of each loop topic the launcher has, for an error message."""
         return ', '.join(f'{t}={len(v)}' for t, v in self.tap.raw.items())
 
+    def _refused_text(self) -> str:
+        """What the bridge did about commands that were not this run's, for an error."""
+        refused = self.status.get('foreign_commands') or 0
+        text = (f'; the bridge refused {refused} {MOTOR_TORQUE_COMMAND.topic} message(s) without '
+                f'this run\'s command token and applied none (the bag holds them on '
+                f'{REFUSED_COMMANDS.topic})' if refused else '')
+        fault = self.status.get('fault')
+        return text + (f'; the bridge tripped: {fault}' if fault else '')
+
     def _await_plant_samples(self, steps_done: int) -> None:
         """Spin until every topic the plant publishes holds ``steps_done`` messages, for at most
         :data:`WALL_CLOCK_DRAIN_S`."""
@@ -383,7 +406,15 @@ class TestbenchRun:
         while time.monotonic() < end and any(len(self.tap.raw[t]) < n
                                              for t, n in expected.items()):
             self._spin(0.02)
+        self._await_refused()
         self._drain(quiet_s=0.1, limit_s=1.0, always=True)    # the controllers' last answers
+
+    def _await_refused(self) -> None:
+        """Into the bag: every command the bridge says it refused (its status's count)."""
+        end = time.monotonic() + WALL_CLOCK_DRAIN_S
+        while (self.tap.relaying and time.monotonic() < end
+               and self.tap.refused < (self.status.get('foreign_commands') or 0)):
+            self._spin(0.02)
 
     def _drain(self, quiet_s: float = 0.1, limit_s: float = 1.0, always: bool = False) -> None:
         """Take in what is still in flight (a run cut short by a signal), until quiet."""

@@ -1,0 +1,117 @@
+"""Only the run's own compensator commands the motor (issue 25, item 1): a foreign node that joins a
+run and publishes motor_torque_command (joint ``motor``, 5 N*m, the current sample's stamp, default
+QoS) never has its torque applied; the bridge refuses and records every such message, trips on the
+wall clock, and the run fails naming the intruder."""
+import json
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from backlash_control.errors import ConfigError
+from backlash_control.params import COMPENSATOR, PLANT, load_config
+from backlash_control.params.scenarios import case_config
+from backlash_control.params.wiring import simulate
+from backlash_control.ros.interfaces import (JOINT_STATES, MOTOR_TORQUE_COMMAND, REFUSED_COMMANDS,
+                                             RUN_STATUS)
+from backlash_control.ros.launch_plan import launch_plan
+from backlash_control.tools.bag import read_bag
+from backlash_control.tools.recorded import trajectory_from_topics
+
+from conftest import CONFIG, bin_path, wait_for_line
+
+EXE = bin_path('backlash-testbench')
+ROGUE_TORQUE = 5.0
+
+#: Answers every sample with 5 N*m stamped like it, as a stray teleop or test node would.
+ROGUE = textwrap.dedent(f'''
+    import rclpy
+    from sensor_msgs.msg import JointState
+    rclpy.init()
+    node = rclpy.create_node('rogue')
+    pub = node.create_publisher(JointState, {MOTOR_TORQUE_COMMAND.topic!r}, 10)
+    def on_sample(m):
+        c = JointState()
+        c.header.stamp = m.header.stamp
+        c.name = ['motor']
+        c.effort = [{ROGUE_TORQUE!r}]
+        pub.publish(c)
+    node.create_subscription(JointState, {JOINT_STATES.topic!r}, on_sample, 10)
+    rclpy.spin(node)
+''')
+
+
+def _run_with_a_rogue(spawn, tmp_path, *sets):
+    """A recorded run that a rogue joins once the loop is closed; (stderr, exit code, bag)."""
+    bag = tmp_path / 'bag'
+    run = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--composed', '--bag-dir', str(bag),
+                       *[a for kv in sets for a in ('--set', kv)]])
+    seen = wait_for_line(run.stderr, 'the loop is closed', timeout=120)
+    spawn.popen([sys.executable, '-c', ROGUE])
+    _, err = run.communicate(timeout=240)
+    return seen + err, run.returncode, read_bag(bag)
+
+
+def _refused_and_status(rec):
+    refused = rec.topics[REFUSED_COMMANDS.key]
+    status = json.loads(rec.topics[RUN_STATUS.key][-1].data)
+    return refused, status
+
+
+def _check_the_record(err, code, rec):
+    assert code == 2, err[-3000:]
+    assert 'another publisher on ROS_DOMAIN_ID=' in err and '/rogue' in err, err[-3000:]
+    assert 'Traceback' not in err
+    refused, status = _refused_and_status(rec)
+    # every command the bridge refused is in the bag, as it came
+    assert 0 < status['foreign_commands'] <= len(refused), (status, len(refused))
+    assert all(list(m.name) == ['motor'] and list(m.effort) == [ROGUE_TORQUE] and
+               m.header.frame_id == '' for m in refused)
+    return status
+
+
+def test_a_rogue_on_the_wall_clock_trips_the_bridge_and_moves_nothing(spawn, tmp_path):
+    err, code, rec = _run_with_a_rogue(
+        spawn, tmp_path, 'plant.backend=sim_realtime', '*.control_period=0.001',
+        'gear_torque_observer.bandwidth=2000.0', 'plant.watchdog_periods=1000',
+        'plant.scenario.duration=4.0')
+    status = _check_the_record(err, code, rec)
+    assert status['fault'].startswith('foreign '), status      # publisher matched, or command
+    assert 'the bridge tripped: foreign ' in err
+    # the applied torque (each sample's motor effort: the torque over the period before it) is
+    # never the rogue's; after the trip it is zero
+    applied = np.array([m.effort[0] for m in rec.topics[JOINT_STATES.key]])
+    assert not np.any(applied == ROGUE_TORQUE)
+    tail = applied[status['fault_step'] + 1:]
+    assert len(tail) and np.all(tail == 0.0), status
+
+
+def test_a_rogue_in_lockstep_is_dropped_and_the_run_is_the_simulation(spawn, tmp_path, config):
+    err, code, rec = _run_with_a_rogue(spawn, tmp_path)
+    status = _check_the_record(err, code, rec)
+    assert status['fault'] is None and status['state'] == 'done'
+    # zero foreign torque: the recorded run is the offline simulation of the scenario
+    cc = case_config('fig16', config)
+    run = trajectory_from_topics(rec.topics, cc.control_period)
+    ref = simulate(cc)
+    assert run.steps == ref.steps
+    for column in ('omega_motor', 'omega_load', 'motor_torque_command'):
+        np.testing.assert_allclose(run[column], ref[column], rtol=1e-9, atol=1e-12)
+
+
+def test_each_launch_draws_its_token_and_the_compensator_follows_the_plant(tmp_path):
+    plans = [{n.name: n.parameters[1] for n in launch_plan(CONFIG)} for _ in range(2)]
+    tokens = [p[PLANT]['command_token'] for p in plans]
+    assert all(len(t) == 16 for t in tokens) and tokens[0] != tokens[1]
+    assert all(p[COMPENSATOR]['command_token'] == p[PLANT]['command_token'] for p in plans)
+    config = load_config(CONFIG).with_command_token()
+    assert config.node(COMPENSATOR)['command_token'] == config.node(PLANT)['command_token'] != ''
+    assert config.with_command_token() is config           # a stated token is kept
+    bad = tmp_path / 'bad.yaml'
+    head = 'gear_torque_compensator:\n  ros__parameters:\n'
+    assert head in CONFIG.read_text()
+    bad.write_text(CONFIG.read_text().replace(head, head + '    command_token: abc\n'))
+    with pytest.raises(ConfigError, match="gear_torque_compensator.command_token: 'abc', but the "
+                                          "plant's command_token is ''"):
+        load_config(bad)
