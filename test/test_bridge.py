@@ -24,6 +24,26 @@ AT_1KHZ = ['--set', '*.control_period=0.001', '--set', 'gear_torque_observer.ban
 KILL_WATCHDOG_PERIODS = 50
 
 
+def test_a_run_whose_bridge_tripped_says_so_first_and_exits_3(spawn):
+    """The observer frozen (SIGSTOP) for 1 s of a wall-clock run: the watchdog trips, the run
+    goes on to its end at zero torque, and its summary's first line, stderr and the exit status
+    (3) say so (issue 25: such a run used to exit 0, the trip only in --json)."""
+    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--no-record',
+                            '--set', 'plant.backend=sim_realtime', *AT_1KHZ,
+                            '--set', 'plant.scenario.duration=4.0',
+                            '--set', f'plant.watchdog_periods={KILL_WATCHDOG_PERIODS}'])
+    wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
+    (victim,) = [p for p in children_of(launcher.pid) if 'gear_torque_observer' in cmdline(p)]
+    os.kill(victim, signal.SIGSTOP)
+    time.sleep(1.0)
+    os.kill(victim, signal.SIGCONT)
+    out, err = launcher.communicate(timeout=120)
+    assert launcher.returncode == 3, err[-3000:]
+    first = out.splitlines()[0]
+    assert first.startswith('FAULT in fig16: the bridge tripped at step ') and 'watchdog' in first
+    assert f'backlash-testbench: {first}' in err and 'Traceback' not in err
+
+
 def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
     bag = tmp_path / 'bag'
     launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--set', 'plant.backend=sim_realtime',

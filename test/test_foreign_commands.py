@@ -60,7 +60,7 @@ def _refused_and_status(rec):
 
 
 def _check_the_record(err, code, rec):
-    assert code == 2, err[-3000:]
+    assert code == 4, err[-3000:]              # the run is not valid
     assert 'another publisher on ROS_DOMAIN_ID=' in err and '/rogue' in err, err[-3000:]
     assert 'Traceback' not in err
     refused, status = _refused_and_status(rec)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from contextlib import contextmanager
 from typing import Any, Sequence
 
@@ -60,6 +61,47 @@ def live_view(args):
         progress(f'live view: {view.url} (Foxglove app: Open connection, Foxglove WebSocket; '
                  'layout docs/foxglove_layout.json)')
         yield view
+
+
+#: What the command line's exit status means (every subcommand; ``--help`` lists them).
+EXIT_CODES = (
+    (0, 'done'),
+    (1, 'a check failed: a replay lost messages, a node rejected a parameter'),
+    (2, 'bad input (a parameter, a file, a bag) or a run that failed; one line says which'),
+    (3, 'the bench tripped: the bridge latched a fault during the run (zero torque from then on)'),
+    (4, 'the run is not valid: another publisher\'s messages reached its topics'),
+    (130, 'interrupted (Ctrl-C, SIGTERM); what was recorded is kept'),
+)
+EXIT_TRIPPED = 3
+
+
+def exit_codes_text() -> str:
+    """The epilog of ``--help``: :data:`EXIT_CODES`, one per line."""
+    return 'exit status:\n' + '\n'.join(f'  {code:<4} {what}' for code, what in EXIT_CODES)
+
+
+def bridge_faults(entries) -> list[str]:
+    """One sentence per run whose bridge tripped (``entries``: run reports with ``bridge``)."""
+    out = []
+    for e in entries:
+        bridge = e.get('bridge') or {}
+        if bridge.get('fault'):
+            step = bridge.get('fault_step')
+            at = f' at step {step}' if step is not None else ''
+            out.append(f'FAULT in {e["scenario"]}: the bridge tripped{at}: {bridge["fault"]}. '
+                       'Zero torque from then on: the metrics describe a stopped bench')
+    return out
+
+
+def report_faults(entries, text: bool) -> int:
+    """Say every trip of ``entries`` (on stdout ahead of a text summary, and on stderr); the
+    exit status: :data:`EXIT_TRIPPED` if a bridge tripped, else 0."""
+    faults = bridge_faults(entries)
+    for line in faults:
+        if text:
+            print(line)
+        print(f'backlash-testbench: {line}', file=sys.stderr)
+    return EXIT_TRIPPED if faults else 0
 
 
 def names(scenario: str) -> list[str]:

@@ -11,7 +11,7 @@ from ..params.scenarios import CASE_NAMES, get_case
 from ..tools.workflows import (MODES, case_with_overrides, design_report, progress, rate_table,
                                reproduce, run_case, run_config, sensitivity, twin_report,
                                write_figures)
-from .common import configured, live_view, names, print_json, settings
+from .common import configured, live_view, names, print_json, report_faults, settings
 
 
 def print_design(d: dict) -> None:
@@ -142,9 +142,10 @@ def cmd_reproduce(args) -> int:
         _plot_runs(runs, config, args.plot)
     if args.figures:
         write_figures(config, report, runs, args.figures)
+    status = report_faults(report['scenarios'].values(), text=not args.json)
     if args.json:
         print_json(report)
-        return 0
+        return status
     print_design(report['design'])
     print()
     print_metrics_table(list(report['scenarios'].values()))
@@ -160,7 +161,7 @@ def cmd_reproduce(args) -> int:
         else:
             print(f'  {row["variation"]:<34} Kpf* {row["Kpf_opt"]:.3f}  {row["reproduced"]:>2} of '
                   f'{row["total"]} reproduced; not: {", ".join(row["not_reproduced"]) or "-"}')
-    return 0
+    return status
 
 
 def cmd_run(args) -> int:
@@ -178,13 +179,14 @@ def cmd_run(args) -> int:
         traj, entry = run_config(name, cc, mode, bag_dir, args.compress, retunes, live=live)
     if args.twin:
         entry['twin'] = twin_report(cc, entry['metrics'], trace=traj.info.get('trace'))
+    status = report_faults([entry], text=not args.json)
     if args.json:
         print_json(entry)
     else:
         print_metrics_table([entry])
         if args.twin:
             print_twin(entry['twin'])
-    return 0
+    return status
 
 
 def print_twin(twin: dict) -> None:

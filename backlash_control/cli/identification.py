@@ -16,7 +16,7 @@ from ..params import default_params_file
 from ..params.scenarios import CASE_NAMES, case_config, get_case
 from ..tools.recorded import load_recorded_run
 from ..tools.workflows import design_report, progress, run_config
-from .common import jsonable, live_view, print_json, settings
+from .common import jsonable, live_view, print_json, report_faults, settings
 from .experiments import print_design
 
 
@@ -80,9 +80,10 @@ def cmd_excite(args) -> int:
                else None,
                'peak_torque': float(abs(traj['applied_torque_prev']).max()) if traj.steps else 0.0,
                'saturation_fraction': entry['metrics']['saturation_fraction']}
+    status = report_faults([entry], text=not args.json)
     if args.json:
         print_json(summary)
-        return 0
+        return status
     print(f'{args.kind}: {traj.steps} steps recorded' + (f' in {summary["bag"]}'
                                                           if summary['bag'] else ''))
     for k, v in summary['excitation'].items():
@@ -93,7 +94,7 @@ def cmd_excite(args) -> int:
               '--preload or lower --torque-amplitude for a linear response')
     if summary['saturation_fraction'] > 0:
         print(f'warning: the torque saturated in {summary["saturation_fraction"]:.1%} of the steps')
-    return 0
+    return status
 
 
 def _print_identification(result, design: dict | None) -> None:
@@ -281,9 +282,10 @@ def cmd_sweep(args) -> int:
     if plot:
         report['plot'] = str(plot_sweep(table, args.param, plot, model, kpf))
         progress(f'wrote {report["plot"]}')
+    status = report_faults(entries, text=not args.json)
     if args.json:
         print_json(report)
-        return 0
+        return status
     keys = ('backlash_vib_speed', 'backlash_vib_torque', 'shaft_vib', 'measured_index')
     print(f'{args.param:>28}' + ''.join(f'{k:>20}' for k in keys))
     for i, v in enumerate(values):
@@ -295,7 +297,7 @@ def cmd_sweep(args) -> int:
         print(f'design Kpf* = {kpf:.4f}')
     if not args.no_record:
         print(f'recorded in {folder}')
-    return 0
+    return status
 
 
 def register(sub, parents) -> None:

@@ -29,7 +29,7 @@ from ..ros.clocks import steady_timer
 from ..ros.dds import dds_environment
 from ..ros.readiness import reported_matches, unready_loop_topics
 from .bag_tap import BagTap
-from .processes import LaunchError, ProcessSet, describe_exit
+from .processes import InvalidRunError, LaunchError, ProcessSet, describe_exit
 from .retune import Retune, RetuneScheduler
 from .session import DomainClaim
 
@@ -148,19 +148,19 @@ class TestbenchRun:
             if self._owns_domain:
                 self.domain.release()
         if self.invalid is not None:
-            raise LaunchError(f'{self.invalid} (ROS_DOMAIN_ID={self.domain.domain}). The run is '
-                              'not valid: its topics carry messages that are not its own'
-                              + self._refused_text() + '.')
+            raise InvalidRunError(f'{self.invalid} (ROS_DOMAIN_ID={self.domain.domain}). The run '
+                                  'is not valid: its topics carry messages that are not its own'
+                                  + self._refused_text() + '.')
         foreign = self.tap.foreign_messages()
         if foreign:
             self.invalid = 'messages from another publisher: ' + json.dumps(foreign)
-            raise LaunchError('messages that are not this run\'s arrived on ' + ', '.join(
+            raise InvalidRunError('messages that are not this run\'s arrived on ' + ', '.join(
                 f'{t} ({n})' for t, n in sorted(foreign.items())) + ': another publisher on '
                 f'ROS_DOMAIN_ID={self.domain.domain}; the run is not valid')
         if self.status.get('foreign_commands'):
             self.invalid = 'the bridge refused commands of another publisher'
-            raise LaunchError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}'
-                              + self._refused_text() + '. The run is not valid.')
+            raise InvalidRunError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}'
+                                  + self._refused_text() + '. The run is not valid.')
         failed = {n: c for n, c in codes.items() if c not in (0, None)}
         if failed:
             raise LaunchError('the run completed but ' + ', '.join(
@@ -171,8 +171,9 @@ class TestbenchRun:
                            exit_codes=codes, executables=self.executables,
                            retunes=self.scheduler.results,
                            bridge={k: self.status.get(k) for k in (
-                               'backend', 'fault', 'rejected_commands', 'missing_commands',
-                               'limited_commands', 'foreign_commands', 'timing')})
+                               'backend', 'fault', 'fault_step', 'rejected_commands',
+                               'missing_commands', 'limited_commands', 'foreign_commands',
+                               'timing')})
         if self.recorder is not None:
             result.bag = str(self.recorder.path)
             result.recording = self.tap.recording_check(self.status.get('step', 0), self.lockstep)

@@ -21,6 +21,13 @@ class LaunchError(BacklashControlError):
     """A node failed, the graph never matched, or the run stalled; the message says which."""
 
 
+class InvalidRunError(LaunchError):
+    """The run went to its end but is not this run alone: another publisher's messages reached
+    its topics (the bridge refused any torque of theirs). The command line exits with 4."""
+
+    exit_code = 4
+
+
 def find_executable(name: str) -> Path:
     """Where ``ros2 run backlash_control NAME`` would find NAME, else the pip-installed script."""
     try:
