@@ -384,3 +384,33 @@ def test_bad_input_to_the_tools_is_one_line_and_exit_2(tmp_path):
                          text=True, timeout=120)
     assert res.returncode == 0 and f'wrote {tmp_path / "good.png"}' in res.stderr
     assert (tmp_path / 'good.png').is_file()
+
+
+def test_a_run_leaves_no_folder_behind_unless_asked_or_failed(ros_env, tmp_path):
+    """Issue 25 item 6: every unrecorded run left /tmp/backlash_run_* (78 had piled up)."""
+    tmp = tmp_path / 'tmp'
+    tmp.mkdir()
+    env = {**ros_env, 'TMPDIR': str(tmp)}
+    short = ['run', '--scenario', 'fig16', '--no-record', '--set', 'plant.scenario.duration=0.02']
+
+    def run(*args):
+        return subprocess.run([EXE, *short, *args], env=env, cwd=tmp_path, capture_output=True,
+                              text=True, timeout=180, start_new_session=True)
+
+    def folders():
+        return sorted(tmp.glob('backlash_run_*'))
+
+    res = run('--composed')
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert folders() == []
+    res = run('--composed', '--keep-logs')
+    assert res.returncode == 0, res.stderr[-2000:]
+    (kept,) = folders()
+    assert f"the nodes' logs: {kept}" in res.stderr and (kept / 'params.yaml').is_file()
+    # a node that cannot start (a CAN channel that is not there): its log is kept and named
+    res = run('--set', 'plant.backend=cia402', '--set', 'plant.can.emulate_drive=false',
+              '--set', 'plant.can.interface=socketcan', '--set', 'plant.can.channel=nosuchcan0')
+    assert res.returncode == 2 and 'nosuchcan0' in res.stderr, res.stderr[-2000:]
+    failed = [f for f in folders() if f != kept]
+    assert len(failed) == 1 and f"the nodes' logs are kept in {failed[0]}" in res.stderr
+    assert 'nosuchcan0' in (failed[0] / 'plant.log').read_text()

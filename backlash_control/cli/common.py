@@ -125,6 +125,9 @@ def parents() -> dict[str, argparse.ArgumentParser]:
     nodes.add_argument('--composed', action='store_true',
                        help='the four nodes in this process and one executor (default: processes)')
     nodes.add_argument('--no-record', action='store_true', help='do not record bags')
+    nodes.add_argument('--keep-logs', action='store_true',
+                       help='keep the nodes\' logs of a run that is not recorded (a recorded run '
+                       'keeps them in its bag, a failed one always; default: removed)')
     nodes.add_argument('--foxglove', nargs='?', type=int, const=DEFAULT_PORT, metavar='PORT',
                        help='serve the run\'s topics live to the Foxglove app (WebSocket, '
                        f'default port {DEFAULT_PORT}; 0: any free port)')

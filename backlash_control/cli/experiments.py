@@ -176,7 +176,8 @@ def cmd_run(args) -> int:
     progress(f'running {name} over DDS ({mode})'
              + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
     with live_view(args) as live:
-        traj, entry = run_config(name, cc, mode, bag_dir, args.compress, retunes, live=live)
+        traj, entry = run_config(name, cc, mode, bag_dir, args.compress, retunes, live=live,
+                                 keep_logs=args.keep_logs)
     if args.twin:
         entry['twin'] = twin_report(cc, entry['metrics'], trace=traj.info.get('trace'))
     status = report_faults([entry], text=not args.json)

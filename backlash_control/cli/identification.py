@@ -70,7 +70,7 @@ def cmd_excite(args) -> int:
               f'DDS ({mode})' + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
     cc = case_config(args.scenario, config).with_overrides(overrides)
     with live_view(args) as live:
-        traj, entry = run_config(label, cc, mode, bag_dir, live=live)
+        traj, entry = run_config(label, cc, mode, bag_dir, live=live, keep_logs=args.keep_logs)
     p = cc.node(PLANT)
     exc = Excitation.from_params(p)
     summary = {'kind': args.kind, 'bag': entry.get('bag'), 'steps': traj.steps,
@@ -257,7 +257,7 @@ def cmd_sweep(args) -> int:
                 bar.set_postfix_str(f'{pname}={v:g}')
                 bag = None if args.no_record else folder / f'{i:02d}_{pname}_{v:g}'
                 _, entry = run_config(f'{name}_{pname}_{v:g}', cc, mode, bag, quiet=True,
-                                      live=live)
+                                      live=live, keep_logs=args.keep_logs)
                 entry['value'] = v
                 entries.append(entry)
                 bar.update(1)

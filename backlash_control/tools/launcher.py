@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -66,7 +67,8 @@ class TestbenchRun:
 
     def __init__(self, config: TestbenchConfig, composed: bool = False,
                  work_dir: Path | None = None, recorder=None, progress=None,
-                 retunes: list[Retune] = (), domain: DomainClaim | None = None, live=None):
+                 retunes: list[Retune] = (), domain: DomainClaim | None = None, live=None,
+                 keep_logs: bool = False):
         plant = config.node(PLANT)
         self.progress = progress or (lambda msg: None)
         self.scheduler = RetuneScheduler(retunes, plant['control_period'], self.progress,
@@ -76,6 +78,9 @@ class TestbenchRun:
         self.config = config.with_overrides({PLANT: {'hold_steps': holds}}) if holds else config
         self.composed = composed
         self.work_dir = Path(work_dir or tempfile.mkdtemp(prefix='backlash_run_'))
+        #: a folder of its own (not a bag's logs/): removed after a good run unless ``keep_logs``
+        self._own_work_dir = work_dir is None
+        self.keep_logs = keep_logs
         self.recorder = recorder
         self.steps = run_steps(plant)
         self.lockstep = plant['backend'] == 'sim'
@@ -101,6 +106,22 @@ class TestbenchRun:
 
     # ------------------------------------------------------------------ public
     def run(self) -> RunResult:
+        """The run; its folder of node logs (when not a bag's) is removed after a good one unless
+        ``keep_logs``, and kept and named after one that failed."""
+        try:
+            result = self._run()
+        except BaseException:
+            if self._own_work_dir:
+                self.progress(f'the nodes\' logs are kept in {self.work_dir}')
+            raise
+        if self._own_work_dir:
+            if self.keep_logs:
+                self.progress(f'the nodes\' logs: {self.work_dir}')
+            else:
+                shutil.rmtree(self.work_dir, ignore_errors=True)
+        return result
+
+    def _run(self) -> RunResult:
         import rclpy
         from rclpy.serialization import deserialize_message
         from rclpy.signals import SignalHandlerOptions
@@ -442,7 +463,7 @@ def run_nodes(config: TestbenchConfig, composed: bool = False, work_dir: Path | 
 
 def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
                  bag_dir: Path | None = None, compress: bool = False, retunes=(),
-                 progress=None, live=None) -> RunResult:
+                 progress=None, live=None, keep_logs: bool = False) -> RunResult:
     """:func:`run_nodes`, recorded into ``bag_dir`` (None: not recorded), relayed to ``live``
     (a :class:`~.live_view.LiveView`) if given.
 
@@ -454,11 +475,11 @@ def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
     RetuneScheduler(retunes, config.control_period, progress, run_steps(config.node(PLANT)))
     with DomainClaim() as domain:
         return _run_recorded(name, config, composed, bag_dir, compress, retunes, progress, domain,
-                             live)
+                             live, keep_logs)
 
 
 def _run_recorded(name, config, composed, bag_dir, compress, retunes, progress,
-                  domain, live) -> RunResult:
+                  domain, live, keep_logs) -> RunResult:
     from .. import __version__
     from .bag import META_FOREIGN, META_PARAMS, META_RUN, BagError, BagRecorder
     recorder = None
@@ -473,7 +494,7 @@ def _run_recorded(name, config, composed, bag_dir, compress, retunes, progress,
     run = None
     try:
         run = TestbenchRun(config, composed, None if recorder is None else recorder.path / 'logs',
-                           recorder, progress, retunes, domain, live)
+                           recorder, progress, retunes, domain, live, keep_logs)
         result = run.run()
     except BaseException:
         if recorder is not None:

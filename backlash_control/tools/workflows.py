@@ -124,11 +124,12 @@ def twin_report(cc: TestbenchConfig, metrics: dict,
 def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                bag_dir: Path | None = None, compress: bool = False,
                retunes: Sequence = (), quiet: bool = False,
-               live=None) -> tuple[Trajectory, dict]:
+               live=None, keep_logs: bool = False) -> tuple[Trajectory, dict]:
     """Run one complete configuration ``cc`` offline or over DDS; ``name`` names it in the bag
     and the report. Both paths use the same core objects, so the metrics agree to rounding.
 
-    ``quiet``: report only what went wrong (a run inside a longer job).
+    ``quiet``: report only what went wrong (a run inside a longer job); ``keep_logs``: keep the
+    nodes' logs of an unrecorded run (a recorded one keeps them in its bag).
     """
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
@@ -139,7 +140,8 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
         from .launcher import run_recorded
         result = run_recorded(name, cc, composed=(mode == 'composed'), bag_dir=bag_dir,
                               compress=compress, retunes=retunes,
-                              progress=warnings_only if quiet else progress, live=live)
+                              progress=warnings_only if quiet else progress, live=live,
+                              keep_logs=keep_logs)
         traj = trajectory_from_topics(result.topics, cc.control_period,
                                       lockstep=cc.node(PLANT)['backend'] == 'sim')
         loop_wall = result.loop_wall_s
