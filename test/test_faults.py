@@ -414,3 +414,33 @@ def test_a_run_leaves_no_folder_behind_unless_asked_or_failed(ros_env, tmp_path)
     failed = [f for f in folders() if f != kept]
     assert len(failed) == 1 and f"the nodes' logs are kept in {failed[0]}" in res.stderr
     assert 'nosuchcan0' in (failed[0] / 'plant.log').read_text()
+
+
+WAIT_FOR_NODES = textwrap.dedent('''
+    import sys, time
+    import rclpy
+    rclpy.init()
+    node = rclpy.create_node('wait_for_nodes')
+    wanted = set(sys.argv[1:])
+    deadline = time.monotonic() + 60
+    while not wanted <= set(node.get_node_names()) and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print('up' if wanted <= set(node.get_node_names()) else 'missing', flush=True)
+''')
+
+
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+def test_a_lone_node_stops_on_a_signal_without_a_fatal_or_a_stack(spawn, sig):
+    """Issue 25 item 8: a plain SIGTERM of a node started by hand, alone, printed FATAL and a
+    stack (the signal handler shut the context down inside the timer callback that polls for its
+    peers, which went on against it)."""
+    from backlash_control.ros.interfaces import NODE_TABLE
+    for e in NODE_TABLE:
+        p = spawn.popen([bin_path(e.executable), '--ros-args', '--params-file', str(CONFIG)])
+        res = spawn.run([sys.executable, '-c', WAIT_FOR_NODES, e.name], timeout=90)
+        assert res.stdout.strip() == 'up', res.stderr[-2000:]
+        p.send_signal(sig)
+        out, err = p.communicate(timeout=30)
+        assert p.returncode == 0, (e.name, err[-2000:])
+        for bad in ('FATAL', 'Traceback', 'Exception', 'interrupted'):
+            assert bad not in out + err, (e.name, out[-2000:] + err[-2000:])

@@ -366,7 +366,7 @@ def spin_nodes(nodes: list[Node]) -> None:
     for n in nodes:
         executor.add_node(n)
     try:
-        while rclpy.ok():
+        while rclpy.ok() and not _STOP.is_set():
             executor.spin_once(timeout_sec=0.1)   # EventsExecutor.spin() busy-waits here
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -390,8 +390,21 @@ LIFELINE_ENV = 'BACKLASH_CONTROL_LIFELINE'
 SHUTDOWN_GRACE_S = 8.0
 
 
+#: Set by a signal or the lifeline: :func:`spin_nodes` stops after the callback under way.
+_STOP = threading.Event()
+
+
 def _shut_down(reason: str) -> None:
-    """Stop spinning; and if the clean shutdown does not finish in time, exit anyway."""
+    """Stop spinning once the callback under way has returned (the node is then destroyed and the
+    context shut down, in :func:`node_main`); if that does not finish in time, exit anyway.
+
+    Not the context's shutdown here: a signal handler runs inside whatever callback the main
+    thread is in, which then went on against an invalid context (a FATAL and a stack on every
+    plain SIGTERM)."""
+    if _STOP.is_set():
+        return
+    _STOP.set()
+
     def hard_exit():
         print(f'{reason}: shutdown did not finish within {SHUTDOWN_GRACE_S:g} s; exiting',
               file=sys.stderr, flush=True)
@@ -399,7 +412,6 @@ def _shut_down(reason: str) -> None:
     timer = threading.Timer(SHUTDOWN_GRACE_S, hard_exit)
     timer.daemon = True
     timer.start()
-    rclpy.try_shutdown()
 
 
 def _watch_lifeline() -> None:
