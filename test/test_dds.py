@@ -63,3 +63,20 @@ def test_a_node_holds_no_socket_beyond_loopback_and_no_shared_memory(spawn):
         sockets
     with open(f'/proc/{node.pid}/maps') as f:
         assert not [line for line in f if '/dev/shm/fastrtps' in line]
+    # the discovery group's receiver hears loopback only: the group is joined on lo alone
+    groups = {a for a, _ in sockets if a.startswith('239.255.')}
+    assert groups and all(_joined_on(g) == {'lo'} for g in groups), \
+        {g: _joined_on(g) for g in groups}
+
+
+def _joined_on(group: str) -> set[str]:
+    """The interfaces this host has joined multicast ``group`` on (/proc/net/igmp)."""
+    hexed = f'{struct.unpack("<I", socket.inet_aton(group))[0]:08X}'
+    devices, device = set(), None
+    with open('/proc/net/igmp') as f:
+        for line in f.readlines()[1:]:
+            if not line[0].isspace():
+                device = line.split()[1]
+            elif line.split()[0] == hexed:
+                devices.add(device)
+    return devices
