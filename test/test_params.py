@@ -55,6 +55,10 @@ def test_broken_yaml_names_file_and_line(tmp_path):
     ('gamma: [2.5, 2.0, 2.0]', 'gamma: [2.5, 2.0]', ['speed_controller.gamma', '3 values']),
     ('gamma: [2.5, 2.0, 2.0]', 'gamma: [1.2, 1.2, 1.2]', ['speed_controller.gamma', 'CDM']),
     ('backend: sim ', 'backend: drive ', ['plant.backend', 'sim']),
+    # issue 25 item 5: 1 ns was taken, and simulate and run hung on 3e8 steps with no word
+    ('control_period: 1.0e-4 ', 'control_period: 1.0e-9 ', ['control_period', '[1e-06, 1.0]']),
+    ('duration: 0.3 ', 'duration: 6000.0 ', ['plant.scenario.duration', '60,000,000 steps',
+                                            'more than a run may take (50,000,000']),
 ])
 def test_bad_values_are_named(tmp_path, old, new, words):
     path = _edit(tmp_path, old, new)

@@ -18,6 +18,12 @@ def step_count(duration_s: float, period_s: float) -> int:
     return max(1, round(duration_s / period_s))
 
 
+#: The shortest control period a bench runs at (s): 1 MHz, beyond any drive's current loop.
+MIN_CONTROL_PERIOD = 1.0e-6
+#: The most steps one run may take (an hour at 10 kHz is 3.6e7; offline, about 3,000 steps/s).
+MAX_RUN_STEPS = 50_000_000
+
+
 def run_steps(plant_params: Mapping[str, Any]) -> int:
     """Steps of the run that validated ``plant`` parameters describe."""
     return step_count(plant_params['scenario.duration'], plant_params['control_period'])

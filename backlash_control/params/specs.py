@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 from ..core.excitation import EXCITATION_KINDS
+from ..core.timebase import MAX_RUN_STEPS, MIN_CONTROL_PERIOD, run_steps
 from ..core.observer import DEFAULT_DISCRETIZATION, DISCRETIZATIONS
 from ..errors import ConfigError
 
@@ -123,8 +124,8 @@ def _non_negative(name: str, what: str, unit: str, high: float = DAMPING_MAX) ->
 
 #: What every node shares (the ``/**`` section): the nominal model and the control period.
 SHARED_SPECS = (
-    ParamSpec('control_period', 'double', 'control period Tc', 's', low=0.0, low_open=True,
-              high=1.0, read_only=True),
+    ParamSpec('control_period', 'double', 'control period Tc (a bench samples at 1 MHz at most)',
+              's', low=MIN_CONTROL_PERIOD, high=1.0, read_only=True),
     _inertia('model.J_motor', 'motor plus motor-side gear inertia Jm'),
     _inertia('model.J_gear', 'load-side gear inertia Jg'),
     _inertia('model.J_load', 'load inertia Jl'),
@@ -452,6 +453,11 @@ def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:
         raise ConfigError(f'{source}: {node}.command_delay_periods: {p["command_delay_periods"]!r}'
                           f': only a lockstep plant takes a command delay; the {p["backend"]} '
                           'bridge on the wall clock has its own (one period)')
+    if node == PLANT and run_steps(p) > MAX_RUN_STEPS:
+        raise ConfigError(f'{source}: {node}.scenario.duration: {p["scenario.duration"]!r} s at '
+                          f'control_period {p["control_period"]!r} s is {run_steps(p):,} steps, '
+                          f'more than a run may take ({MAX_RUN_STEPS:,}: an hour at 10 kHz is '
+                          '36,000,000)')
     if node == PLANT and kind != 'none' and p['scenario.excitation.start'] >= p['scenario.duration']:
         raise ConfigError(f'{source}: {node}.scenario.excitation.start: '
                           f'{p["scenario.excitation.start"]!r} s is not before the end of the run '

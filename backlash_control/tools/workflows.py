@@ -20,6 +20,7 @@ from ..core.metrics import compare_metrics, run_metrics
 from ..core.observer import DISCRETIZATIONS
 from ..core.sweep import measured_index, parse_values, sweep_table
 from ..core.sampled import margins, sampled_stability, sampled_tradeoff
+from ..core.timebase import run_steps
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
 from ..params.scenarios import CASE_NAMES, CASES, at_rate, case_config, get_case
@@ -121,6 +122,10 @@ def twin_report(cc: TestbenchConfig, metrics: dict,
             'within': all(r['within'] is not False for r in rows)}
 
 
+#: A run this long says how many steps it takes before it starts (offline: about 3,000 a second).
+LONG_RUN_STEPS = 100_000
+
+
 def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                bag_dir: Path | None = None, compress: bool = False,
                retunes: Sequence = (), quiet: bool = False,
@@ -133,6 +138,9 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
     """
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
+    steps = run_steps(cc.node(PLANT))
+    if steps >= LONG_RUN_STEPS and not quiet:
+        progress(f'{name} ({mode}): {steps:,} steps of {cc.control_period:g} s')
     if mode == 'offline':
         traj = simulate(cc)
         loop_wall = time.perf_counter() - t0
