@@ -57,8 +57,6 @@ def test_broken_yaml_names_file_and_line(tmp_path):
     ('backend: sim ', 'backend: drive ', ['plant.backend', 'sim']),
     # issue 25 item 5: 1 ns was taken, and simulate and run hung on 3e8 steps with no word
     ('control_period: 1.0e-4 ', 'control_period: 1.0e-9 ', ['control_period', '[1e-06, 1.0]']),
-    ('duration: 0.3 ', 'duration: 6000.0 ', ['plant.scenario.duration', '60,000,000 steps',
-                                            'more than a run may take (50,000,000']),
 ])
 def test_bad_values_are_named(tmp_path, old, new, words):
     path = _edit(tmp_path, old, new)
@@ -68,6 +66,14 @@ def test_bad_values_are_named(tmp_path, old, new, words):
     assert str(path) in msg
     for w in words:
         assert w in msg, msg
+
+
+def test_a_run_of_too_many_steps_is_refused_with_its_count(tmp_path):
+    text = CONFIG.read_text().replace('control_period: 1.0e-4 ', 'control_period: 1.0e-5 ', 1)
+    path = _write(tmp_path, text.replace('duration: 0.3 ', 'duration: 600.0 ', 1))
+    with pytest.raises(ConfigError, match=r'plant\.scenario\.duration: 600\.0 s at control_period '
+                       r'1e-05 s is 60,000,000 steps, more than a run may take \(50,000,000'):
+        load_config(path)
 
 
 def test_missing_key_is_named(tmp_path):
