@@ -377,7 +377,10 @@ class PlantNode(Node):
         try:
             value = scalar_value(MOTOR_TORQUE_COMMAND, msg)
         except ValueError as exc:
-            self.get_logger().error(f'malformed command dropped: {exc}')
+            self.safety.counters.malformed += 1
+            self.get_logger().error(f'malformed command dropped: {exc} '
+                                    f'({self.safety.counters.malformed} so far)',
+                                    throttle_duration_sec=1.0)
             return
         if not self.lockstep:
             stamp = stamp_ns(msg)

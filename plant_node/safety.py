@@ -39,6 +39,8 @@ class SafetyCounters:
     limited: int = 0
     #: commands from another publisher than the run's compensator (never applied)
     foreign: int = 0
+    #: commands that were not one motor torque (dropped before the supervisor)
+    malformed: int = 0
     faults: list[str] = field(default_factory=list)
 
 

@@ -444,3 +444,52 @@ def test_a_lone_node_stops_on_a_signal_without_a_fatal_or_a_stack(spawn, sig):
         assert p.returncode == 0, (e.name, err[-2000:])
         for bad in ('FATAL', 'Traceback', 'Exception', 'interrupted'):
             assert bad not in out + err, (e.name, out[-2000:] + err[-2000:])
+
+
+def test_joint_states_whose_arrays_disagree_with_their_names_are_refused():
+    from types import SimpleNamespace as NS
+    from backlash_control.ros.interfaces import MAX_JOINTS, joint_sample
+    good = NS(name=['motor', 'gear', 'load'], position=[0.0] * 3, velocity=[1.0, 2.0, 3.0],
+              effort=[4.0, 5.0, 6.0])
+    assert joint_sample(good) == (1.0, 4.0)
+    assert joint_sample(NS(**{**vars(good), 'position': []})) == (1.0, 4.0)  # empty: not given
+    for bad, words in (({'velocity': [1.0]}, '3 names but 1 velocity values'),
+                       ({'effort': [0.0] * 10 ** 6}, '3 names but 1000000 effort values'),
+                       ({'name': ['motor'] * 3}, '3 names, 1 distinct'),
+                       ({'name': [f'j{i}' for i in range(MAX_JOINTS + 1)]}, 'at most 16'),
+                       ({'name': ['gear', 'load', 'x']}, "no velocity and effort of joint 'motor'")):
+        with pytest.raises(ValueError, match=words):
+            joint_sample(NS(**{**vars(good), **bad}))
+
+
+FLOOD = textwrap.dedent('''
+    import sys, time
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from backlash_control.ros.block_node import ros_time
+    from backlash_control.ros.interfaces import JOINT_STATES, LOOP_QOS
+    rclpy.init()
+    node = rclpy.create_node('flood')
+    pub = node.create_publisher(JointState, JOINT_STATES.topic, LOOP_QOS.to_rclpy())
+    while pub.get_subscription_count() < 1:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    time.sleep(0.5)
+    for k in range(500):     # three names, one velocity
+        m = JointState(name=['motor', 'gear', 'load'], velocity=[1.0], effort=[0.0, 0.0, 0.0])
+        m.header.stamp = ros_time(k * 100_000)
+        pub.publish(m)
+    time.sleep(2.0)
+''')
+
+
+def test_500_malformed_inputs_give_a_few_lines_with_a_count(spawn):
+    """Issue 25 item 9: each bogus input was one ERROR line (500 for 500)."""
+    observer = spawn.popen([bin_path('gear_torque_observer'), '--ros-args', '--params-file',
+                            str(CONFIG)])
+    res = spawn.run([sys.executable, '-c', FLOOD], timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    observer.send_signal(signal.SIGINT)
+    _, err = observer.communicate(timeout=30)
+    lines = [x for x in err.splitlines() if 'malformed joint_states' in x]
+    assert 1 <= len(lines) <= 5, err[-3000:]
+    assert '3 names but 1 velocity values' in lines[0] and 'dropped so far' in lines[0]

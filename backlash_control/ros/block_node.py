@@ -220,7 +220,8 @@ class BlockNode(Node):
     def dropped_malformed(self, text: str) -> None:
         """A malformed input, reported and dropped."""
         self.counts['malformed_dropped'] += 1
-        self.get_logger().error(text)
+        self.get_logger().error(f'{text} ({self.counts["malformed_dropped"]} dropped so far)',
+                                throttle_duration_sec=1.0)
 
     def publish_diagnostics(self) -> None:
         pairing = getattr(self, 'pairing', None)

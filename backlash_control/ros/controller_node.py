@@ -14,8 +14,8 @@ from ..errors import InputError
 from ..params.specs import CONTROLLER
 from ..params.wiring import build_controller, retune_controller
 from .block_node import BlockNode, Pairing, node_main, publisher, ros_time
-from .interfaces import (JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE, scalar_message,
-                         stamp_ns)
+from .interfaces import (JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE, joint_sample,
+                         scalar_message, stamp_ns)
 
 
 class SpeedControllerNode(BlockNode):
@@ -37,9 +37,8 @@ class SpeedControllerNode(BlockNode):
     def on_step(self, stamp: int, state, reference: float) -> None:
         self.apply_pending(self.pid)
         try:
-            i = list(state.name).index('motor')
-            out = self.pid.update(reference, state.velocity[i], self.interval(stamp))
-        except (ValueError, IndexError, InputError) as exc:
+            out = self.pid.update(reference, joint_sample(state)[0], self.interval(stamp))
+        except (ValueError, InputError) as exc:
             self.dropped_malformed(f'malformed input, step skipped: {exc}')
             return
         self.pub.publish(scalar_message(TORQUE_REFERENCE, out, ros_time(stamp)))

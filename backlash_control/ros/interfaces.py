@@ -228,6 +228,31 @@ def stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
+#: The most joints a joint_states message may name (the loop's has three).
+MAX_JOINTS = 16
+
+
+def joint_sample(msg: Any, joint: str = 'motor') -> tuple[float, float]:
+    """(velocity rad/s, effort N*m) of ``joint`` in a joint_states message, which must be well
+    formed: distinct names, at most :data:`MAX_JOINTS`, each of position, velocity and effort
+    empty or one value per name (sensor_msgs/JointState's rule), and ``joint`` with a velocity and
+    an effort. Raises ``ValueError`` naming what is wrong."""
+    names = list(msg.name)
+    if len(names) > MAX_JOINTS or len(set(names)) != len(names):
+        raise ValueError(f'{JOINT_STATES.topic}: {len(names)} names, {len(set(names))} distinct '
+                         f'(at most {MAX_JOINTS}, each once)')
+    lengths = {f: len(getattr(msg, f)) for f in ('position', 'velocity', 'effort')}
+    bad = {f: n for f, n in lengths.items() if n not in (0, len(names))}
+    if bad:
+        raise ValueError(f'{JOINT_STATES.topic}: {len(names)} names but ' + ', '.join(
+            f'{n} {f} values' for f, n in bad.items()))
+    if joint not in names or not lengths['velocity'] or not lengths['effort']:
+        raise ValueError(f'{JOINT_STATES.topic}: no velocity and effort of joint {joint!r} '
+                         f'(names {names})')
+    i = names.index(joint)
+    return float(msg.velocity[i]), float(msg.effort[i])
+
+
 def command_token(msg: Any) -> str:
     """The ``command_token`` a motor_torque_command carries (its header's frame_id, which a
     JointState of one scalar does not otherwise use)."""

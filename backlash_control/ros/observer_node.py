@@ -13,7 +13,8 @@ from ..errors import InputError
 from ..params.specs import OBSERVER
 from ..params.wiring import build_observer, retune_observer
 from .block_node import BlockNode, node_main, publisher
-from .interfaces import GEAR_TORQUE_ESTIMATE, JOINT_STATES, scalar_message, stamp_ns
+from .interfaces import (GEAR_TORQUE_ESTIMATE, JOINT_STATES, joint_sample, scalar_message,
+                         stamp_ns)
 
 
 class GearTorqueObserverNode(BlockNode):
@@ -28,10 +29,9 @@ class GearTorqueObserverNode(BlockNode):
     def on_joint_states(self, msg) -> None:
         self.apply_pending(self.observer)
         try:
-            i = list(msg.name).index('motor')
-            estimate = self.observer.step(msg.velocity[i], msg.effort[i],
-                                          self.interval(stamp_ns(msg)))
-        except (ValueError, IndexError, InputError) as exc:
+            velocity, effort = joint_sample(msg)
+            estimate = self.observer.step(velocity, effort, self.interval(stamp_ns(msg)))
+        except (ValueError, InputError) as exc:
             self.dropped_malformed(f'malformed joint_states, step skipped: {exc}')
             return
         self.pub.publish(scalar_message(GEAR_TORQUE_ESTIMATE, estimate, msg.header.stamp))
