@@ -76,6 +76,18 @@ def test_a_run_of_too_many_steps_is_refused_with_its_count(tmp_path):
         load_config(path)
 
 
+def test_a_key_given_twice_is_refused_with_both_lines(tmp_path):
+    """Issue 25 item 9: PyYAML keeps the last of two keys silently (a second J_motor changed
+    the design); rcl refuses such a file too."""
+    text = CONFIG.read_text()
+    line = next(x for x in text.splitlines(keepends=True) if 'J_motor:' in x)
+    path = _write(tmp_path, text.replace(line, line + line.replace('2.5e-3', '5.0e-3'), 1))
+    first = text.splitlines().index(line.rstrip('\n')) + 1
+    with pytest.raises(ConfigError, match=rf"line {first + 1}, .*duplicate key 'J_motor' \(first "
+                                          rf"at line {first}\)"):
+        load_config(path)
+
+
 def test_missing_key_is_named(tmp_path):
     path = _edit(tmp_path, '      J_load: 2.921e-3              # kg*m^2, load (Jl)\n', '')
     with pytest.raises(ConfigError, match=r'model\.J_load: missing'):

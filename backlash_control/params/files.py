@@ -21,7 +21,20 @@ from .specs import NODE_SPECS, NODES, PLANT, follow_the_plant, validate_node
 class ParamsLoader(yaml.SafeLoader):
     """YAML as rcl reads parameter files: floats in the YAML 1.2 sense too (``5e-1``, ``8e3``,
     ``1.0e8``, which YAML 1.1 and so PyYAML's safe loader take for strings); integers stay
-    integers."""
+    integers. A key twice in one mapping is an error (PyYAML keeps the last silently: a second
+    ``J_motor`` changed the design)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if isinstance(key, (str, int, float, bool)) and key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f'duplicate key {key!r} (first at line {seen[key]})',
+                    key_node.start_mark)
+            if isinstance(key, (str, int, float, bool)):
+                seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep)
 
 
 ParamsLoader.add_implicit_resolver(   # a dot or an exponent makes a float; the exponent's sign
