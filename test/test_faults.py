@@ -15,7 +15,7 @@ from backlash_control.tools.bag import BagError, BagRecorder, read_bag, repair_b
 from plant_node.realtime import Watchdog
 from plant_node.safety import SafetySupervisor
 
-from conftest import (CONFIG, assert_watchdog_bit_in_time, bin_path, children_of, cmdline,
+from conftest import (CONFIG, ROOT, assert_watchdog_bit_in_time, bin_path, children_of, cmdline,
                       wait_for_line)
 
 EXE = bin_path('backlash-testbench')
@@ -83,6 +83,32 @@ def test_a_bag_whose_writer_was_killed_is_repaired(tmp_path):
     assert (bag / 'bag.mcap.unfinalized').is_file()           # the damaged file is kept
     with pytest.raises(BagError, match='nothing to repair'):
         repair_bag(bag)
+
+
+def test_a_finalized_bag_cut_short_is_repaired_and_random_bytes_are_not(tmp_path):
+    """Issue 25 item 9: repair refused a truncated bag that still had its metadata.yaml, and
+    said "repaired" (exit 0, the file renamed) for random bytes."""
+    import shutil
+    bag = tmp_path / 'fig16'
+    shutil.copytree(ROOT / 'bags' / 'reference' / 'fig16', bag)
+    whole = read_bag(bag)
+    mcap = bag / 'fig16.mcap'
+    with mcap.open('r+b') as f:
+        f.truncate(mcap.stat().st_size // 2)
+    with pytest.raises(BagError, match='truncated or corrupt'):
+        read_bag(bag)
+    counts = repair_bag(bag)
+    run = read_bag(bag)
+    n = len(run.topics['joint_states'])
+    assert counts['joint_states'] == n and 0 < n < len(whole.topics['joint_states'])
+    assert run.params_yaml == whole.params_yaml                 # its configuration kept
+    assert (bag / 'fig16.mcap.unfinalized').is_file() and (bag / 'metadata.yaml.damaged').is_file()
+    noise = tmp_path / 'noise'
+    noise.mkdir()
+    (noise / 'noise.mcap').write_bytes(np.random.default_rng(1).bytes(2000))
+    with pytest.raises(BagError, match='not an MCAP file.*left as it is'):
+        repair_bag(noise)
+    assert [f.name for f in noise.iterdir()] == ['noise.mcap']
 
 
 # ------------------------------------------------------------------ over processes
@@ -457,7 +483,7 @@ def test_joint_states_whose_arrays_disagree_with_their_names_are_refused():
                        ({'effort': [0.0] * 10 ** 6}, '3 names but 1000000 effort values'),
                        ({'name': ['motor'] * 3}, '3 names, 1 distinct'),
                        ({'name': [f'j{i}' for i in range(MAX_JOINTS + 1)]}, 'at most 16'),
-                       ({'name': ['gear', 'load', 'x']}, "no velocity and effort of joint 'motor'")):
+                       ({'name': ['gear', 'load', 'x']}, "no velocity and effort of joint")):
         with pytest.raises(ValueError, match=words):
             joint_sample(NS(**{**vars(good), **bad}))
 

@@ -52,7 +52,7 @@ class TestbenchConfig:
         return TestbenchConfig(self.source, nodes)
 
     def with_command_token(self) -> 'TestbenchConfig':
-        """This configuration with a fresh ``command_token`` (a run's own), unless it states one."""
+        """This configuration with a fresh ``command_token`` (a run's own) unless it has one."""
         if self.nodes[PLANT]['command_token']:
             return self
         return self.with_overrides({PLANT: {'command_token': secrets.token_hex(8)}})

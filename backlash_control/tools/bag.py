@@ -308,19 +308,31 @@ def repair_bag(path: str | Path) -> dict[str, int]:
 
     The file is read record by record up to where it ends; every whole message is written into a
     new, finalized bag with the configuration and QoS the recorder left in ``recovery.yaml``
-    (else the interfaces table's QoS and no configuration). The damaged file is kept beside it as
-    ``<name>.mcap.unfinalized``; nothing is deleted. Returns the messages recovered per topic.
+    (else the interfaces table's QoS and no configuration). A finalized bag whose file was cut
+    short afterwards (it no longer reads) is rebuilt the same way, its configuration from its
+    metadata. The damaged file is kept beside it as ``<name>.mcap.unfinalized`` (and an old
+    metadata as ``metadata.yaml.damaged``); nothing is deleted. A file that is no MCAP, or holds
+    no channel, is refused and left as it is. Returns the messages recovered per topic.
     """
     from mcap.exceptions import McapError
     from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.stream_reader import InvalidMagic, StreamReader
     path = Path(path)
-    if (path / 'metadata.yaml').is_file():
-        raise BagError(f'{path}: has a metadata.yaml already; nothing to repair')
+    recovery = {}
+    metadata = path / 'metadata.yaml'
+    if metadata.is_file():
+        try:
+            read_bag(path)
+        except BagError:     # finalized, then damaged (a copy cut short): rebuild it too
+            info = (yaml.safe_load(metadata.read_text()) or {}).get(
+                'rosbag2_bagfile_information') or {}
+            recovery = {'custom': info.get('custom_data') or {},
+                        'compress': bool(info.get('compression_format'))}
+        else:
+            raise BagError(f'{path}: reads whole; nothing to repair')
     files = sorted(path.glob('*.mcap'))
     if len(files) != 1:
         raise BagError(f'{path}: expected one .mcap file to repair, found {len(files)}')
-    recovery = {}
     if (path / RECOVERY_FILE).is_file():
         recovery = yaml.safe_load((path / RECOVERY_FILE).read_text()) or {}
     known_qos = {'/' + i.key: i.qos for i in RECORDED}
@@ -337,8 +349,14 @@ def repair_bag(path: str | Path) -> dict[str, int]:
                 elif isinstance(record, Message) and record.channel_id in channels:
                     messages.append((channels[record.channel_id][0], record.log_time,
                                      bytes(record.data)))
+        except InvalidMagic:
+            raise BagError(f'{files[0]}: not an MCAP file (its first bytes are not MCAP\'s '
+                           'magic); nothing repaired, the file is left as it is') from None
         except (McapError, EOFError, ValueError, OSError):
             pass                        # the file ends where the recorder died
+    if not channels:
+        raise BagError(f'{files[0]}: no channel in what the file holds; nothing to rebuild, the '
+                       'file is left as it is')
     staging = Path(tempfile.mkdtemp(prefix='.repair-', dir=path.parent))
     try:
         rebuilt = BagRecorder(staging / path.name, recovery.get('custom') or {},
@@ -353,6 +371,8 @@ def repair_bag(path: str | Path) -> dict[str, int]:
         counts = rebuilt.close()
         original = files[0]
         original.rename(original.with_name(original.name + '.unfinalized'))
+        if metadata.is_file():
+            metadata.rename(metadata.with_name('metadata.yaml.damaged'))
         for f in (staging / path.name).iterdir():
             shutil.move(str(f), path / f.name)
         (path / RECOVERY_FILE).unlink(missing_ok=True)
