@@ -1,7 +1,7 @@
-"""Only the run's own compensator commands the motor (issue 25, item 1): a foreign node that joins
-a run and publishes motor_torque_command (joint ``motor``, 5 N*m, the current sample's stamp, default
-QoS) never has its torque applied; the bridge refuses and records every such message, trips on the
-wall clock, and the run fails naming the intruder."""
+"""Only the run's own compensator commands the motor (issue 25, item 1): a foreign node that
+joins a run and publishes motor_torque_command (joint ``motor``, 5 N*m, the current sample's
+stamp, default QoS) never has its torque applied; the bridge refuses and records every such
+message, trips on the wall clock, and the run fails naming the intruder."""
 import json
 import sys
 import textwrap
