@@ -289,6 +289,31 @@ def test_resume_runs_only_the_missing_chunks(serial, fig16_short, tmp_path):
         robust.start(study, folder)
 
 
+def test_an_edited_or_damaged_chunk_is_named_and_recomputed_never_trusted(serial, fig16_short,
+                                                                          tmp_path):
+    """Issue 25 item 3: a chunk with every metric x 100 (still valid JSON) was taken by
+    --resume (robust Kpf 0.70 instead of 0.75); a truncated one was a JSONDecodeError."""
+    study = _study(fig16_short, 2)
+    folder = tmp_path / 'tampered'
+    first = _run(study, folder)
+    assert first['sha256'] and first['study_sha256'] == robust.study_digest(study)
+    chunks = sorted((folder / robust.CHUNK_FOLDER).glob('*.json'))
+    doc = json.loads(chunks[0].read_text())
+    doc['metrics'] = [[{k: v * 100 if isinstance(v, float) else v for k, v in m.items()} if m
+                       else m for m in row]
+                      for row in doc['metrics']]
+    chunks[0].write_text(json.dumps(doc))
+    chunks[1].write_text(chunks[1].read_text()[:40])
+    said = []
+    again = robust.run(robust.load(folder), folder, log=said.append)
+    for key in STUDY_KEYS:
+        assert again[key] == serial[key], key
+    assert any(chunks[0].name in m and 'does not match its checksum' in m for m in said), said
+    assert any(chunks[1].name in m and 'unreadable' in m for m in said), said
+    assert all((c.parent / (c.name + '.rejected')).is_file() for c in chunks[:2])
+    robust.unsealed(chunks[0], study)            # recomputed and sealed again
+
+
 def test_ctrl_c_keeps_the_finished_chunks_and_resume_finishes(spawn, tmp_path):
     spread = tmp_path / 'spread.yaml'
     spread.write_text(json.dumps(SPREAD))

@@ -2,8 +2,10 @@
 
 The study folder holds everything: ``study.json`` (what was asked, the full parameter file among
 it, so that ``--resume`` rebuilds the same benches), ``chunks/`` (one JSON per finished chunk of
-benches, written whole or not at all), and at the end ``robust.json``, ``robust.png`` and
-``robust.yaml`` (the parameter file with the robust Kpf). A chunk is a task: the benches
+benches, written whole or not at all, with a checksum of its content and of the study: an edited
+or damaged chunk is named, set aside and recomputed on ``--resume``, never trusted), and at the
+end ``robust.json`` (sealed likewise), ``robust.png`` and ``robust.yaml`` (the parameter file
+with the robust Kpf). A chunk is a task: the benches
 ``[first, last)`` at every Kpf as one batch run (:func:`run_chunk`). Results do not depend on the
 number of workers or on the chunk size: bench i is drawn and seeded by its index alone.
 
@@ -13,6 +15,7 @@ have this package installed; ``workers`` = 0 runs the chunks in this process.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import asdict, dataclass, field
@@ -100,8 +103,61 @@ def _write_whole(path: Path, obj: Any) -> None:
     os.replace(tmp, path)          # a chunk file is whole or absent, never half written
 
 
+def _digest(obj: Any) -> str:
+    """SHA-256 of ``obj`` as canonical JSON (sorted keys): what a result file's checksum is."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, allow_nan=False).encode()).hexdigest()
+
+
+def study_digest(study: Study) -> str:
+    """The checksum of what a study runs (its whole configuration among it)."""
+    return _digest(asdict(study))
+
+
+def sealed(content: dict, study: Study) -> dict:
+    """``content`` with the study's checksum and a checksum of both (``sha256``): a chunk or a
+    result that was edited or damaged afterwards no longer matches (:func:`unsealed`). Against
+    mistakes and damage, not against someone who recomputes the checksum."""
+    body = {**content, 'study_sha256': study_digest(study)}
+    return {**body, 'sha256': _digest(body)}
+
+
+def unsealed(path: Path, study: Study) -> dict:
+    """The content of a file :func:`sealed` for ``study``; raises ``ValueError`` saying why it
+    cannot be trusted (unreadable, edited or damaged, of another study)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f'unreadable ({exc})') from None
+    if not isinstance(doc, dict) or 'sha256' not in doc:
+        raise ValueError('no checksum')
+    body = {k: v for k, v in doc.items() if k != 'sha256'}
+    if _digest(body) != doc['sha256']:
+        raise ValueError('its content does not match its checksum (edited or damaged)')
+    if body.get('study_sha256') != study_digest(study):
+        raise ValueError('it belongs to another study (another configuration or grid)')
+    return body
+
+
 def chunk_path(folder: Path, first: int, last: int) -> Path:
     return folder / CHUNK_FOLDER / f'{first:07d}-{last:07d}.json'
+
+
+def _trusted_chunk(folder: Path, first: int, last: int, study: Study, log) -> list | None:
+    """The metrics of a finished chunk, or None when it is to be (re)computed: absent, or not
+    to be trusted (then set aside as ``*.rejected`` and named)."""
+    path = chunk_path(folder, first, last)
+    if not path.exists():
+        return None
+    try:
+        body = unsealed(path, study)
+        if body.get('benches') != [first, last] or len(body.get('metrics', ())) != last - first:
+            raise ValueError(f'it does not hold benches {first} to {last}')
+    except ValueError as exc:
+        rejected = path.with_name(path.name + '.rejected')
+        os.replace(path, rejected)
+        log(f'robust: {path.name}: {exc}; recomputed (the file is kept as {rejected.name})')
+        return None
+    return body['metrics']
 
 
 def start(study: Study, folder: Path) -> None:
@@ -135,7 +191,8 @@ def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = No
     config = study.config()
     if benches is None:      # all drawn and checked before anything runs
         benches = draw_benches(config, study.spreads(), study.samples, study.seed)
-    todo = [c for c in study.chunks() if not chunk_path(folder, *c).exists()]
+    found = {c: _trusted_chunk(folder, *c, study, log) for c in study.chunks()}
+    todo = [c for c, rows in found.items() if rows is None]
     done = study.samples - sum(b - a for a, b in todo)
     if done:
         log(f'robust: {done} of {study.samples} benches already done in {folder}')
@@ -145,7 +202,9 @@ def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = No
 
     def finished(first: int, last: int, rows) -> None:
         nonlocal done
-        _write_whole(chunk_path(folder, first, last), {'benches': [first, last], 'metrics': rows})
+        found[first, last] = rows
+        _write_whole(chunk_path(folder, first, last),
+                     sealed({'benches': [first, last], 'metrics': rows}, study))
         done += last - first
         if progress is not None:
             progress(done, study.samples)
@@ -157,8 +216,8 @@ def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = No
             finished(first, last, run_chunk(config, benches[first:last], study.values,
                                             study.margins))
     metrics: list = []
-    for first, last in study.chunks():
-        metrics.extend(json.loads(chunk_path(folder, first, last).read_text())['metrics'])
+    for chunk in study.chunks():
+        metrics.extend(found[chunk])
     return report(study, config, benches, metrics, nominal, folder)
 
 
@@ -214,5 +273,6 @@ def report(study: Study, config: TestbenchConfig, benches: Sequence[dict], metri
             choice[CONTROLLER] = {'Kd_margin': out['robust_Kd_margin']}
         robust = config.with_overrides(choice)
         out['params_file'] = str(write_params_file(robust, folder / 'robust.yaml'))
+    out = sealed(out, study)
     _write_whole(folder / RESULT_FILE, out)
     return out
