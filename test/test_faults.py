@@ -519,3 +519,32 @@ def test_500_malformed_inputs_give_a_few_lines_with_a_count(spawn):
     lines = [x for x in err.splitlines() if 'malformed joint_states' in x]
     assert 1 <= len(lines) <= 5, err[-3000:]
     assert '3 names but 1 velocity values' in lines[0] and 'dropped so far' in lines[0]
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 200 KB tmpfs (root only: mount)."""
+    mnt = tmp_path / 'small'
+    mnt.mkdir()
+    res = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=200k', 'tmpfs', str(mnt)],
+                         capture_output=True, text=True)
+    if res.returncode != 0:
+        pytest.skip(f'cannot mount a small tmpfs here: {res.stderr.strip()}')
+    yield mnt
+    subprocess.run(['umount', '-l', str(mnt)], check=False)
+
+
+def test_a_full_disk_is_one_line_and_leaves_a_repairable_bag(spawn, small_disk):
+    """Issue 25 item 4: --bag-dir on a 200 KB tmpfs gave two chained tracebacks and exit 1."""
+    bag = small_disk / 'bag'
+    res = spawn.run([EXE, 'run', '--scenario', 'fig16', '--composed', '--bag-dir', str(bag)],
+                    timeout=180)
+    assert res.returncode == 2, res.stderr[-3000:]
+    assert 'Traceback' not in res.stderr, res.stderr[-3000:]
+    (line,) = [x for x in res.stderr.splitlines() if 'cannot write the bag' in x]
+    assert 'No space left on device' in line and f'bag repair {bag}' in line
+    with pytest.raises(BagError, match='bag repair'):
+        read_bag(bag)
+    subprocess.run(['mount', '-o', 'remount,size=20m', str(small_disk)], check=True)
+    assert repair_bag(bag)['joint_states'] > 0
+    assert len(read_bag(bag).topics['joint_states']) > 0

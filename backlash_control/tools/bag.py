@@ -103,6 +103,9 @@ class BagRecorder:
         #: Messages for topics never declared (a publisher this run does not know), per topic.
         self.foreign: Counter = Counter()
         self.closed = False
+        #: the write that failed (a full disk, say): nothing more is written, the file is left
+        #: as it is for :func:`repair_bag`
+        self.failed: BagError | None = None
         self._recovery = {'custom': dict(custom or {}), 'compress': compress, 'topics': {}}
         self._save_recovery()
         self._last_checkpoint = time.monotonic()
@@ -132,9 +135,25 @@ class BagRecorder:
         interrupts.enter()          # the hot path: no context manager
         try:
             self.received[topic] += 1
-            self._writer.write(connection, log_time_ns, data)
+            if self.failed is None:
+                self._writer.write(connection, log_time_ns, data)
+        except OSError as exc:
+            raise self._fail(exc) from None
         finally:
             interrupts.leave()
+
+    def _fail(self, exc: OSError) -> BagError:
+        """The first failed write, as one error that says what is left and how to mend it."""
+        if self.failed is None:
+            try:
+                free = f', {shutil.disk_usage(self.path).free:,} bytes free there'
+            except OSError:
+                free = ''
+            self.failed = BagError(
+                f'{self.path}: cannot write the bag: {exc.strerror or exc}{free}. What was '
+                'written up to here is kept (the file and recovery.yaml); once there is room, '
+                f'`backlash-testbench bag repair {self.path}` makes a readable bag of it')
+        return self.failed
 
     def checkpoint(self, force: bool = False) -> None:
         """Put the messages held in memory into the file (a chunk) and flush it, at most every
@@ -145,7 +164,8 @@ class BagRecorder:
         pending chunk early through its MCAP storage (``storage.close_chunk``), when it has one.
         """
         now = time.monotonic()
-        if self.closed or (not force and now - self._last_checkpoint < CHECKPOINT_S):
+        if self.closed or self.failed is not None or (
+                not force and now - self._last_checkpoint < CHECKPOINT_S):
             return
         self._last_checkpoint = now
         storage = getattr(self._writer, 'storage', None)
@@ -153,9 +173,12 @@ class BagRecorder:
         if chunk is None or not hasattr(storage, 'close_chunk'):
             return
         with interrupts.atomic():
-            if chunk.bio.tell():
-                storage.close_chunk()
-            storage.bio.flush()
+            try:
+                if chunk.bio.tell():
+                    storage.close_chunk()
+                storage.bio.flush()
+            except OSError as exc:
+                raise self._fail(exc) from None
 
     def set_custom(self, key: str, value: str) -> None:
         self._writer.set_custom_data(key, value)
@@ -163,9 +186,14 @@ class BagRecorder:
         self._save_recovery()
 
     def _save_recovery(self) -> None:
+        if self.failed is not None:
+            return
         tmp = self.path / (RECOVERY_FILE + '.tmp')
-        tmp.write_text(yaml.safe_dump(self._recovery, sort_keys=False))
-        tmp.replace(self.path / RECOVERY_FILE)
+        try:
+            tmp.write_text(yaml.safe_dump(self._recovery, sort_keys=False))
+            tmp.replace(self.path / RECOVERY_FILE)
+        except OSError as exc:
+            raise self._fail(exc) from None
 
     def written(self) -> dict[str, int]:
         """Messages written per topic so far."""
@@ -176,9 +204,14 @@ class BagRecorder:
         if not self.closed:
             with interrupts.atomic():   # a second Ctrl-C must not leave the bag half finalized
                 counts = self.written()
-                self._writer.close()
                 self.closed = True
                 self._final = counts
+                if self.failed is not None:
+                    return self._final  # left for repair_bag
+                try:
+                    self._writer.close()
+                except OSError as exc:
+                    raise self._fail(exc) from None
                 (self.path / RECOVERY_FILE).unlink(missing_ok=True)
         return self._final
 

@@ -498,6 +498,9 @@ def _run_recorded(name, config, composed, bag_dir, compress, retunes, progress,
         result = run.run()
     except BaseException:
         if recorder is not None:
+            if recorder.failed is not None:       # a full disk: say that, not what it caused
+                recorder.close()
+                raise recorder.failed from None
             if run is not None and run.invalid:     # report and identify refuse such a bag
                 recorder.set_custom(META_FOREIGN, run.invalid)
             recorder.close()
