@@ -11,6 +11,9 @@ Backends (parameter ``backend``):
 - ``sim_realtime`` and ``cia402`` — the wall clock at the control rate, as hardware runs: at each
   period the plant publishes the sample and applies the latest command it has, fresh or not.
 
+``~/stop`` (std_srvs/Trigger) stops the bench at once (zero torque; CiA 402: quick stop), latched
+as a fault until ``~/reset_fault``.
+
 The run begins when ``~/start`` (std_srvs/Trigger) is called, or with ``autostart`` by itself once
 every loop topic has its publisher and subscribers (``ros2 launch``). Before each step listed in
 ``hold_steps`` a lockstep plant holds (status ``held``) until ``~/start`` is called again: the
@@ -148,6 +151,7 @@ class PlantNode(Node):
             subscription(self, DIAGNOSTICS, self._on_diagnostics)
             self._autostart = steady_timer(self, AUTOSTART_POLL_S, self._start_when_matched)
         self.create_service(Trigger, '~/reset_fault', self.on_reset_fault)
+        self.create_service(Trigger, '~/stop', self.on_stop)
         steady_timer(self, p['diagnostics_period'], self.publish_diagnostics)
         if not self.lockstep:
             steady_timer(self, 0.5, self._publish_periodic)
@@ -274,6 +278,18 @@ class PlantNode(Node):
             self._thread.start()
         response.success = True
         response.message = f'running from step {self.step} of {self.signals.steps}'
+        return response
+
+    def on_stop(self, request, response):
+        """The user's stop: zero torque now (CiA 402: quick stop), latched as the fault
+        ``stop requested`` (published, recorded) until ``~/reset_fault``."""
+        self.safety.trip('stop requested (~/stop)')
+        with self._backend_lock:
+            self.backend.halt()
+        self.get_logger().warning(f'stop requested at step {self.step}: zero torque until '
+                                  '~/reset_fault')
+        self._report_fault()
+        response.success, response.message = True, f'stopped at step {self.step}'
         return response
 
     def on_reset_fault(self, request, response):

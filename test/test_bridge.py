@@ -319,3 +319,48 @@ def test_udp_loopback_bus_carries_frames_between_two_ends():
     plugin = can.Bus(interface='backlash_udp', channel='0')     # the entry point of setup.py
     assert isinstance(plugin, UdpLoopbackBus)
     plugin.shutdown()
+
+
+CALL_STOP = textwrap.dedent('''
+    import rclpy
+    from std_srvs.srv import Trigger
+    rclpy.init()
+    node = rclpy.create_node('stop_button')
+    client = node.create_client(Trigger, '/plant/stop')
+    assert client.wait_for_service(timeout_sec=30), 'no /plant/stop'
+    future = client.call_async(Trigger.Request())
+    rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+    print(future.result().success, future.result().message, flush=True)
+''')
+
+
+@pytest.mark.parametrize('backend', ['sim_realtime', 'cia402'])
+def test_stop_zeroes_the_torque_at_once_and_latches(spawn, tmp_path, backend):
+    """Issue 25: a stop a user can call. ~/stop mid-run: zero torque from the next period
+    (CiA 402: quick stop), latched as the fault 'stop requested', recorded; the run exits 3."""
+    bag = tmp_path / 'bag'
+    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--bag-dir', str(bag),
+                            '--set', f'plant.backend={backend}', *AT_1KHZ,
+                            '--set', 'plant.scenario.duration=3.0',
+                            '--set', 'plant.watchdog_periods=1000'])
+    wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
+    res = spawn.run([sys.executable, '-c', CALL_STOP], timeout=90)
+    assert res.returncode == 0 and res.stdout.startswith('True stopped at step'), res.stderr
+    out, err = launcher.communicate(timeout=120)
+    assert launcher.returncode == 3, err[-3000:]
+    assert out.startswith('FAULT in fig16: the bridge tripped at step ') and 'stop requested' in out
+    run = read_bag(bag, topics=['joint_states', 'testbench_status'])
+    status = json.loads(run.topics['testbench_status'][-1].data)
+    assert status['fault'] == 'stop requested (~/stop)'
+    applied = np.array([m.effort[0] for m in run.topics['joint_states']])
+    k = status['fault_step']
+    # the drive's torque actual reaches a sample a few periods late (its TPDO answers an earlier
+    # SYNC: 3 here); the simulated bench's effort is the torque of the period before the sample
+    late = 1 + (DRIVE_REPORT_PERIODS if backend == 'cia402' else 0)
+    assert np.any(applied[:k] != 0.0)
+    assert len(applied) > k + late + 100 and np.all(applied[k + late:] == 0.0), \
+        applied[k - 2:k + late + 2]
+
+
+#: Periods by which a CiA 402 drive's torque actual may trail the torque it applies, in a sample.
+DRIVE_REPORT_PERIODS = 20
