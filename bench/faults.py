@@ -5,6 +5,9 @@
 - kill -9 of each node in turn in lockstep: the run fails naming it, the bag is readable;
 - SIGINT and SIGTERM of the launcher: exit 130 / 143, the bag is readable;
 - kill -9 of the launcher: its nodes are gone, the bag is repaired, the next run on the domain runs;
+- a rogue publisher (bench/rogue.py: 5 N*m on motor_torque_command, the sample's stamp) joins a
+  lockstep and a wall-clock run: none of its torque applied, every refused command in the bag, the
+  run invalid (exit 4), the wall-clock bridge tripped;
 - two runs at once: on one domain the second is refused; without a domain both run, apart.
 
 Bounded: every run has a timeout and stops by itself; everything stays on this host (loopback,
@@ -30,6 +33,8 @@ WALL = ['--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.001'
 #: The bridge as a bench runs it: SCHED_FIFO (a starved process cannot keep any deadline; without
 #: it 3 of 20 tries tripped late or not at all while this machine was busy). --no-rt leaves it out.
 RT = ['--set', 'plant.rt_priority=50']
+ROGUE = Path(__file__).with_name('rogue.py')
+ROGUE_TORQUE = 5.0
 LIMIT_MS = 10.0 + 1.0 + 5.0      # watchdog 10 periods + one period + 5 ms lateness
 NODES = ('plant', 'gear_torque_observer', 'speed_controller', 'gear_torque_compensator')
 
@@ -192,6 +197,42 @@ class Campaign:
                     f'nodes gone after {gone_s:.1f} s ({len(left)} left), repair rc '
                     f'{repaired.returncode} ({repaired.stderr.strip()[:60]}...), next run rc {rc}')
 
+    def rogue(self) -> None:
+        """A foreign node (bench/rogue.py, 5 N*m) joins a run once the loop is closed: none of
+        its torque applied, every refused command in the bag, the run invalid (exit 4), and on
+        the wall clock the bridge tripped."""
+        import json
+        import numpy as np
+        from backlash_control.tools.bag import read_bag
+        for label, args in (('lockstep', []), ('wall clock', WALL + ['--set',
+                                                                    'plant.watchdog_periods=1000'])):
+            bag = self.bag()
+            p = self.start('--scenario', 'fig16', '--composed', '--bag-dir', str(bag), *args,
+                           '--set', 'plant.scenario.duration=3.0')
+            self.wait_line(p, 'the loop is closed')
+            rogue = subprocess.Popen([sys.executable, str(ROGUE), str(ROGUE_TORQUE)],
+                                     env=self.env, start_new_session=True,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            rc, err = self.finish(p, timeout=240)
+            os.killpg(rogue.pid, signal.SIGKILL)
+            rogue.wait()
+            try:
+                run = read_bag(bag)
+                status = json.loads(run.topics['testbench_status'][-1].data)
+                applied = np.array([m.effort[0] for m in run.topics['joint_states']])
+                refused = len(run.topics.get('plant/refused_commands', []))
+            except Exception as exc:  # noqa: BLE001 - a row of the table, not a crash
+                self.record(f'rogue publisher ({label})', False, f'bag unreadable: {exc}')
+                continue
+            tripped = (status['fault'] or '').startswith('foreign ')
+            ok = (rc == 4 and '/rogue' in err and not np.any(applied == ROGUE_TORQUE)
+                  and 0 < status['foreign_commands'] <= refused
+                  and (tripped if label == 'wall clock' else status['fault'] is None))
+            self.record(f'rogue publisher ({label})', ok,
+                        f'rc {rc}, refused {status["foreign_commands"]} (bag {refused}), '
+                        f'rogue torque applied {int(np.sum(applied == ROGUE_TORQUE))} times, '
+                        f'fault: {status["fault"]}')
+
     def concurrent(self) -> None:
         first = self.start('--scenario', 'fig16', '--composed', '--no-record',
                            '--set', 'plant.scenario.duration=3.0')     # long enough to overlap
@@ -228,6 +269,7 @@ def main() -> int:
     c.kill_each_node()
     c.signal_launcher()
     c.kill_launcher()
+    c.rogue()
     c.concurrent()
     failed = [r for r in c.rows if not r[1]]
     print()

@@ -367,7 +367,8 @@ class PlantNode(Node):
         stranger's first command can arrive; in lockstep its commands are dropped by the token."""
         if info.current_count <= 1:
             return
-        names = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in
+        names = sorted({'a node not yet discovered' if 'UNKNOWN' in i.node_name else
+                        f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in
                         self.get_publishers_info_by_topic(MOTOR_TORQUE_COMMAND.topic)})
         what = (f'{info.current_count} publishers on {MOTOR_TORQUE_COMMAND.topic} '
                 f'({", ".join(names) or "not yet discovered"}); the run has one')

@@ -4,7 +4,6 @@ stamp, default QoS) never has its torque applied; the bridge refuses and records
 message, trips on the wall clock, and the run fails naming the intruder."""
 import json
 import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -13,33 +12,18 @@ from backlash_control.errors import ConfigError
 from backlash_control.params import COMPENSATOR, PLANT, load_config
 from backlash_control.params.scenarios import case_config
 from backlash_control.params.wiring import simulate
-from backlash_control.ros.interfaces import (JOINT_STATES, MOTOR_TORQUE_COMMAND, REFUSED_COMMANDS,
-                                             RUN_STATUS)
+from backlash_control.ros.interfaces import JOINT_STATES, REFUSED_COMMANDS, RUN_STATUS
 from backlash_control.ros.launch_plan import launch_plan
 from backlash_control.tools.bag import read_bag
 from backlash_control.tools.recorded import trajectory_from_topics
 
-from conftest import CONFIG, bin_path, wait_for_line
+from conftest import CONFIG, ROOT, bin_path, wait_for_line
 
 EXE = bin_path('backlash-testbench')
-ROGUE_TORQUE = 5.0
+ROGUE_TORQUE = 5.0     # bench/rogue.py's
 
-#: Answers every sample with 5 N*m stamped like it, as a stray teleop or test node would.
-ROGUE = textwrap.dedent(f'''
-    import rclpy
-    from sensor_msgs.msg import JointState
-    rclpy.init()
-    node = rclpy.create_node('rogue')
-    pub = node.create_publisher(JointState, {MOTOR_TORQUE_COMMAND.topic!r}, 10)
-    def on_sample(m):
-        c = JointState()
-        c.header.stamp = m.header.stamp
-        c.name = ['motor']
-        c.effort = [{ROGUE_TORQUE!r}]
-        pub.publish(c)
-    node.create_subscription(JointState, {JOINT_STATES.topic!r}, on_sample, 10)
-    rclpy.spin(node)
-''')
+#: The rogue of ``make faults``: answers every sample with 5 N*m, stamped like it.
+ROGUE = ROOT / 'bench' / 'rogue.py'
 
 
 def _run_with_a_rogue(spawn, tmp_path, *sets):
@@ -48,7 +32,7 @@ def _run_with_a_rogue(spawn, tmp_path, *sets):
     run = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--composed', '--bag-dir', str(bag),
                        *[a for kv in sets for a in ('--set', kv)]])
     seen = wait_for_line(run.stderr, 'the loop is closed', timeout=120)
-    spawn.popen([sys.executable, '-c', ROGUE])
+    spawn.popen([sys.executable, str(ROGUE), str(ROGUE_TORQUE)])
     _, err = run.communicate(timeout=240)
     return seen + err, run.returncode, read_bag(bag)
 
