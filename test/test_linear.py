@@ -71,3 +71,19 @@ def test_the_linear_model_predicts_the_simulation_in_contact(config):
     # and the sampled frequency response is the same model (its DC gain: 1 / (s J_total))
     gm, _ = model_response(m, [0.1], Tc)
     assert abs(gm[0]) == pytest.approx(1.0 / (2 * np.pi * 0.1 * (m.J_1 + m.J_load)), rel=1e-2)
+
+
+@pytest.mark.parametrize('kind', ['distinct', 'jordan'])
+def test_the_resolvent_row_from_partial_fractions_is_the_solve(kind):
+    """design and sampled evaluate frequency responses from the poles' partial fractions; a
+    matrix whose eigenvectors are degenerate (a chain of delays: a Jordan block) is solved."""
+    from backlash_control.core.linear import resolvent_row
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(6, 6))
+    if kind == 'jordan':
+        A = np.diag(np.full(6, -2.0)) + np.diag(np.ones(5), 1)
+    B = rng.normal(size=(6, 2))
+    s = 1j * np.geomspace(0.1, 1e4, 500)
+    direct = np.linalg.solve(s[:, None, None] * np.eye(6)[None] - A[None],
+                             np.broadcast_to(B, (len(s), 6, 2)))[:, 2, :]
+    np.testing.assert_allclose(resolvent_row(A, B, 2)(s), direct, rtol=1e-9, atol=1e-12)

@@ -12,6 +12,7 @@ import numpy as np
 
 from .compensator import ideal_gear_torque_ratio
 from ..errors import DesignError
+from .linear import resolvent_row
 from .model import PlantModel
 from .pid import PidGains
 
@@ -280,15 +281,23 @@ def _state_space(model: PlantModel, Kpf: float, bandwidth: float):
     return A, B
 
 
+def observer_response(model: PlantModel, Kpf: float, bandwidth: float):
+    """``response(omega) -> (E(jw), F(jw))`` with a gear torque observer of finite ``bandwidth``
+    g (rad/s), for many calls at one ``Kpf`` (the motor speed's row of the resolvent, from its
+    partial fractions: :func:`~.linear.resolvent_row`)."""
+    A, B = _state_space(model, Kpf, bandwidth)
+    speed = resolvent_row(A, B, 1)
+
+    def response(omega):
+        s = 1j * np.atleast_1d(np.asarray(omega, dtype=float))
+        wm = speed(s)
+        return model.J_1 * s * wm[:, 0], wm[:, 1]
+    return response
+
+
 def EF_response_observer(model: PlantModel, Kpf: float, omega, bandwidth: float):
     """E(jw) and F(jw) with a gear torque observer of finite ``bandwidth`` g (rad/s)."""
-    A, B = _state_space(model, Kpf, bandwidth)
-    w = np.atleast_1d(np.asarray(omega, dtype=float))
-    M = 1j * w[:, None, None] * np.eye(4)[None] - A[None]
-    X = np.linalg.solve(M, np.broadcast_to(B, (len(w), 4, 2)))
-    wm = X[:, 1, :]
-    E = model.J_1 * 1j * w * wm[:, 0]
-    return E, wm[:, 1]
+    return observer_response(model, Kpf, bandwidth)(omega)
 
 
 def _peak_on_grid(func, lo: float = 1.0, hi: float = 1.0e6, n: int = 4000) -> float:
@@ -317,8 +326,9 @@ def tradeoff(model: PlantModel, Kpf, bandwidth: float | None = None):
         Ep = np.empty_like(Kpf)
         Fr = np.empty_like(Kpf)
         for i, k in enumerate(Kpf):
-            Ep[i] = _peak_on_grid(lambda w, k=k: EF_response_observer(model, k, w, bandwidth)[0])
-            Fr[i] = abs(EF_response_observer(model, k, [wr], bandwidth)[1][0])
+            response = observer_response(model, k, bandwidth)
+            Ep[i] = _peak_on_grid(lambda w, r=response: r(w)[0])
+            Fr[i] = abs(response([wr])[1][0])
     with np.errstate(divide='ignore'):
         Z = Ep / (model.J_1 * wr * Fr)
     return Ep, Fr, Z

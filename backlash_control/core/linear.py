@@ -31,6 +31,31 @@ def zero_order_hold(A: np.ndarray, B: np.ndarray,
     return E[:n, :n], E[:n, n:]
 
 
+#: Above this condition number of the eigenvectors, :func:`resolvent_row` solves instead.
+EIGENVECTOR_CONDITION_MAX = 1e8
+
+
+def resolvent_row(A: np.ndarray, B: np.ndarray, row: int):
+    """``response(s) -> X`` of shape (len(s), inputs): row ``row`` of (sI - A)^-1 B at each
+    complex ``s`` (s = jw for a continuous system, z = e^{jwT} for a sampled one).
+
+    From the partial fractions over A's eigenvalues p_j (eigenvectors V): the row is
+    sum_j R_j / (s - p_j) with R = V[row] * V^-1 B, a few divisions per point instead of an n x n
+    solve; where V is ill-conditioned (eigenvalues that nearly coincide, a chain of delays) it
+    solves (sI - A) X = B at each point."""
+    poles, V = np.linalg.eig(A)
+    if np.linalg.cond(V) < EIGENVECTOR_CONDITION_MAX:
+        residues = V[row, :, None] * np.linalg.solve(V, B.astype(complex))   # (pole, input)
+        return lambda s: (1.0 / (np.asarray(s)[:, None] - poles[None, :])) @ residues
+    n = A.shape[0]
+
+    def solved(s):
+        s = np.asarray(s)
+        return np.linalg.solve(s[:, None, None] * np.eye(n)[None] - A[None],
+                               np.broadcast_to(B, (len(s),) + B.shape))[:, row, :]
+    return solved
+
+
 def prepare_zero_order_hold() -> None:
     """Import what :func:`zero_order_hold` needs now (``scipy.linalg``, about 0.5 s), not at its
     first call: a wall-clock node whose first stability check came mid-run stalled its loop."""

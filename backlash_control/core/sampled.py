@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import DesignError
 from .compensator import ideal_gear_torque_ratio
-from .linear import contact_state_space, zero_order_hold
+from .linear import contact_state_space, resolvent_row, zero_order_hold
 from .model import PlantModel
 from .observer import DEFAULT_DISCRETIZATION, DISCRETIZATIONS
 from .pid import PidGains
@@ -299,11 +299,7 @@ def motor_gear_responses(model: PlantModel, Kpf: float, frequency_hz, period: fl
     M, Bs = _motor_gear_system(model, Kpf, period, observer_bandwidth, observer_form,
                                command_delay_periods)
     w = 2 * np.pi * np.atleast_1d(np.asarray(frequency_hz, dtype=float))
-    zs = np.exp(1j * w * period)
-    n = M.shape[0]
-    X = np.linalg.solve(zs[:, None, None] * np.eye(n)[None] - M[None],
-                        np.broadcast_to(Bs, (len(zs), n, 2)))
-    wm = X[:, 0, :]
+    wm = resolvent_row(M, Bs, 0)(np.exp(1j * w * period))
     return model.J_1 * 1j * w * wm[:, 0], wm[:, 1]
 
 
