@@ -546,5 +546,6 @@ def test_a_full_disk_is_one_line_and_leaves_a_repairable_bag(spawn, small_disk):
     with pytest.raises(BagError, match='bag repair'):
         read_bag(bag)
     subprocess.run(['mount', '-o', 'remount,size=20m', str(small_disk)], check=True)
-    assert repair_bag(bag)['joint_states'] > 0
-    assert len(read_bag(bag).topics['joint_states']) > 0
+    counts = repair_bag(bag)        # what reached the disk before it was full (the cut falls
+    assert sum(counts.values()) > 0  # anywhere in a record: one failed CI run cut a header)
+    assert {t: len(m) for t, m in read_bag(bag).topics.items()} == counts

@@ -55,4 +55,10 @@ class TestbenchConfig:
         """This configuration with a fresh ``command_token`` (a run's own) unless it has one."""
         if self.nodes[PLANT]['command_token']:
             return self
-        return self.with_overrides({PLANT: {'command_token': secrets.token_hex(8)}})
+        # set where it is declared (the plant, and the compensator, which follows it), not
+        # validated again: a hex string is a valid token, and a run started on purpose with a
+        # value its node must refuse (a test of the launcher's error) keeps it
+        token = secrets.token_hex(8)
+        return TestbenchConfig(self.source, {
+            n: {**p, 'command_token': token} if 'command_token' in p else p
+            for n, p in self.nodes.items()})

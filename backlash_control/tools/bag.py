@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import struct
 import tempfile
 import time
 from collections import Counter
@@ -385,8 +386,8 @@ def repair_bag(path: str | Path) -> dict[str, int]:
         except InvalidMagic:
             raise BagError(f'{files[0]}: not an MCAP file (its first bytes are not MCAP\'s '
                            'magic); nothing repaired, the file is left as it is') from None
-        except (McapError, EOFError, ValueError, OSError):
-            pass                        # the file ends where the recorder died
+        except (McapError, EOFError, ValueError, OSError, struct.error):
+            pass                        # the file ends where the recorder died (or the disk)
     if not channels:
         raise BagError(f'{files[0]}: no channel in what the file holds; nothing to rebuild, the '
                        'file is left as it is')

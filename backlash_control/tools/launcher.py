@@ -7,6 +7,10 @@ every loop topic has the publishers and subscribers the interfaces table names; 
 watch the run, applying scheduled retunes (:class:`~.retune.RetuneScheduler`) where the plant holds;
 stop every process; and rebuild the run from the messages the bag tap (:class:`~.bag_tap.BagTap`)
 received, to compute the same metrics as ``simulate``.
+
+Long because the run protocol is one sequence with one set of invariants (which messages are the
+run's, when the bag is complete, which failure the run reports), from start to the accounting at
+its end; split, each part would have to know the others' state.
 """
 from __future__ import annotations
 
