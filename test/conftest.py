@@ -55,6 +55,7 @@ import shutil  # noqa: E402
 import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
+import textwrap  # noqa: E402
 import time  # noqa: E402
 
 #: Domains a run that chooses its own takes first (DomainClaim: the lowest free one); the tests'
@@ -228,3 +229,19 @@ def assert_watchdog_bit_in_time(message, limit_ms=10.0):
     silent_ms, gap_ms = SafetySupervisor.watchdog_trip_times(message)
     assert limit_ms < silent_ms and silent_ms - gap_ms <= limit_ms + 0.002, message  # printed to µs
     return silent_ms
+
+
+def trigger_script(service: str) -> str:
+    """A script that calls the std_srvs/Trigger ``service`` once (waiting for it up to 30 s) and
+    prints ``<success> <message>``."""
+    return textwrap.dedent(f'''
+        import rclpy
+        from std_srvs.srv import Trigger
+        rclpy.init()
+        node = rclpy.create_node('trigger')
+        client = node.create_client(Trigger, {service!r})
+        assert client.wait_for_service(timeout_sec=30), 'no {service}'
+        future = client.call_async(Trigger.Request())
+        rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+        print(future.result().success, future.result().message, flush=True)
+    ''')

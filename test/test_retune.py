@@ -12,7 +12,7 @@ from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER
 from backlash_control.params.wiring import build_controller, check_loop_change, retune_controller
 
 from conftest import (CONFIG, ROOT, assert_same_metrics, bin_path, isolated_env,
-                      topic_values)
+                      topic_values, trigger_script)
 
 EXE = bin_path('backlash-testbench')
 REFERENCE = ROOT / 'bags' / 'reference' / 'fig16'
@@ -188,17 +188,7 @@ def test_controller_change_checks_stability(config):
     assert pid.gains.setpoint_weight == 0.7 and pid.torque_limit == 5.0
 
 
-START_PLANT = '''
-import rclpy
-from std_srvs.srv import Trigger
-rclpy.init()
-node = rclpy.create_node('start_plant')
-client = node.create_client(Trigger, '/plant/start')
-assert client.wait_for_service(timeout_sec=30), 'no /plant/start'
-future = client.call_async(Trigger.Request())
-rclpy.spin_until_future_complete(node, future, timeout_sec=30)
-print(future.result().message)
-'''
+START_PLANT = trigger_script('/plant/start')
 
 
 def test_plant_parameters_are_validated_live(spawn):
