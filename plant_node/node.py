@@ -204,7 +204,7 @@ class PlantNode(Node):
              ('fault_step', self.fault_step),
              ('rejected_nonfinite_commands', c.rejected_nonfinite),
              ('missing_commands', c.missing), ('limited_commands', c.limited),
-             ('foreign_commands', c.foreign),
+             ('foreign_commands', c.foreign), ('malformed_commands', c.malformed),
              ('faults', '; '.join(c.faults)), *timing, *matched_values(self)))
         self.pub_diag.publish(diagnostics.message([status], self._stamp()))
 

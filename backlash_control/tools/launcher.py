@@ -418,9 +418,10 @@ class TestbenchRun:
     def _refused_text(self) -> str:
         """What the bridge did about commands that were not this run's, for an error."""
         refused = self.status.get('foreign_commands') or 0
+        kept = (f' (the bag holds them on {REFUSED_COMMANDS.topic})' if self.recorder is not None
+                else '')
         text = (f'; the bridge refused {refused} {MOTOR_TORQUE_COMMAND.topic} message(s) without '
-                f'this run\'s command token and applied none (the bag holds them on '
-                f'{REFUSED_COMMANDS.topic})' if refused else '')
+                f'this run\'s command token and applied none{kept}' if refused else '')
         fault = self.status.get('fault')
         return text + (f'; the bridge tripped: {fault}' if fault else '')
 
