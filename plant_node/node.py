@@ -355,7 +355,7 @@ class PlantNode(Node):
         torque = self.safety.command(command, self._speeds, time.perf_counter())
         if self.backend.faulted():
             self.safety.trip('drive fault (statusword)')
-        if self.safety.fault is not None and self.fault_step is None:
+        if self.safety.zeroed and self.fault_step is None:
             self.fault_step = self.step
         _, dist = self.signals.at(self.step)
         with self._backend_lock:

@@ -71,6 +71,9 @@ class SafetySupervisor:
         self.speed_limit = float(speed_limit)
         self.watchdog_timeout = watchdog_timeout
         self.fault: str | None = None
+        #: the torque the last :meth:`command` returned was the fault's zero (decided with it, so
+        #: a trip from another thread cannot fall between the two)
+        self.zeroed = False
         self.counters = SafetyCounters()
         self._held = 0.0                  # the last good command
         self._last_fresh: float | None = None      # the last finite command applied
@@ -158,7 +161,8 @@ class SafetySupervisor:
         else:
             c.commands += 1
             self._last_fresh = self._looked['loop'] = now
-        if self.fault is not None:
+        self.zeroed = self.fault is not None
+        if self.zeroed:
             return 0.0
         if command is None:
             return 0.0 if self.watchdog_timeout is None else self._held

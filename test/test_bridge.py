@@ -331,11 +331,13 @@ def test_stop_zeroes_the_torque_at_once_and_latches(spawn, tmp_path, backend):
     bag = tmp_path / 'bag'
     launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--bag-dir', str(bag),
                             '--set', f'plant.backend={backend}', *AT_1KHZ,
-                            '--set', 'plant.scenario.duration=3.0',
+                            '--set', 'plant.scenario.duration=8.0',
                             '--set', 'plant.watchdog_periods=1000'])
     wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
     res = spawn.run([sys.executable, '-c', CALL_STOP], timeout=90)
     assert res.returncode == 0 and res.stdout.startswith('True stopped at step'), res.stderr
+    # mid-run (8 s: a loaded CI run took more than 3 s to start the caller and find the service)
+    assert int(res.stdout.split()[-1]) < 7000, res.stdout
     out, err = launcher.communicate(timeout=120)
     assert launcher.returncode == 3, err[-3000:]
     assert out.startswith('FAULT in fig16: the bridge tripped at step ') and 'stop requested' in out
