@@ -124,7 +124,9 @@ REACTIONS = BRIDGE_CLIENT + textwrap.dedent('''
     feed(float('nan'), 0.005); out['after_nan'] = applied[-1]
     feed(2.0, 0.2)
     feed(50.0, 0.3); out['over_limit'] = applied[-1]
-    spin(0.5); out['stale'] = applied[-1]
+    feed(-50.0, 0.3)    # as long back (clipped alike): the bench near standstill again, so that
+    feed(0.5, 0.05)     # the small torque held below cannot overspeed it before the watchdog
+    spin(1.5); out['stale'] = applied[-1]
     spin(0.6)
     lvl = lambda s: s.level if isinstance(s.level, int) else ord(s.level)
     out['diag_fault'] = [(lvl(s), s.message, {v.key: v.value for v in s.values}) for s in diags]
@@ -164,7 +166,7 @@ def test_a_run_without_any_command_trips_the_first_command_watchdog(spawn):
 def test_nan_over_limit_and_stale_commands(spawn, tmp_path):
     plant = spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(CONFIG),
                          '-p', 'plant:backend:=sim_realtime', '-p', 'plant:control_period:=0.002',
-                         '-p', 'plant:scenario.duration:=30.0', '-p', 'plant:watchdog_periods:=100',
+                         '-p', 'plant:scenario.duration:=30.0', '-p', 'plant:watchdog_periods:=500',
                          '-p', 'plant:scenario.speed_reference:=0.0',
                          '-p', 'plant:scenario.disturbance_torque:=0.0'])
     res = spawn.run([sys.executable, '-c', REACTIONS], timeout=120)
@@ -173,8 +175,8 @@ def test_nan_over_limit_and_stale_commands(spawn, tmp_path):
     assert out['normal'] == 2.0
     assert out['after_nan'] == 2.0                       # NaN rejected: the last good one held
     assert out['over_limit'] == 10.0                     # clipped to the torque limit
-    # 500 ms without a command: the watchdog (200 ms: a feeder starved for a few tens of ms on
-    # a loaded machine must not trip it in the phases before) has tripped
+    # 1.5 s without a command: the watchdog (1 s: a feeder or a plant starved for 200 ms on a
+    # loaded machine tripped a 200 ms one in the phases before, once in CI) has tripped
     assert out['stale'] == 0.0
     errors = [d for d in out['diag_fault'] if d[0] == 2]
     assert errors and errors[-1][1].startswith('watchdog')
@@ -327,25 +329,26 @@ CALL_STOP = trigger_script('/plant/stop')
 @pytest.mark.parametrize('backend', ['sim_realtime', 'cia402'])
 def test_stop_zeroes_the_torque_at_once_and_latches(spawn, tmp_path, backend):
     """Issue 25: a stop a user can call. ~/stop mid-run: zero torque from the next period
-    (CiA 402: quick stop), latched as the fault 'stop requested', recorded; the run exits 3."""
+    (CiA 402: quick stop), latched as the fault 'stop requested' and recorded. The run is long
+    and interrupted once the stop is in (a loaded CI run took 7.7 s to start the caller and find
+    the service); that a tripped run exits 3 is test_a_run_whose_bridge_tripped_says_so_first."""
     bag = tmp_path / 'bag'
     launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--bag-dir', str(bag),
                             '--set', f'plant.backend={backend}', *AT_1KHZ,
-                            '--set', 'plant.scenario.duration=8.0',
+                            '--set', 'plant.scenario.duration=60.0',
                             '--set', 'plant.watchdog_periods=1000'])
     wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
     res = spawn.run([sys.executable, '-c', CALL_STOP], timeout=90)
     assert res.returncode == 0 and res.stdout.startswith('True stopped at step'), res.stderr
-    # mid-run (8 s: a loaded CI run took more than 3 s to start the caller and find the service)
-    assert int(res.stdout.split()[-1]) < 7000, res.stdout
-    out, err = launcher.communicate(timeout=120)
-    assert launcher.returncode == 3, err[-3000:]
-    assert out.startswith('FAULT in fig16: the bridge tripped at step ') and 'stop requested' in out
+    time.sleep(1.5)                  # a second of stopped bench in the bag, and its status
+    launcher.send_signal(signal.SIGINT)
+    _, err = launcher.communicate(timeout=120)
+    assert launcher.returncode == 130, err[-3000:]
     run = read_bag(bag, topics=['joint_states', 'testbench_status'])
-    status = json.loads(run.topics['testbench_status'][-1].data)
-    assert status['fault'] == 'stop requested (~/stop)'
+    statuses = [json.loads(m.data) for m in run.topics['testbench_status']]
+    assert statuses[-1]['fault'] == 'stop requested (~/stop)', statuses[-1]
+    k = next(s['fault_step'] for s in reversed(statuses) if s['fault_step'] is not None)
     applied = np.array([m.effort[0] for m in run.topics['joint_states']])
-    k = status['fault_step']
     assert np.any(applied[:k] != 0.0)
     if backend == 'sim_realtime':     # a sample's effort: the torque over the period before it
         assert len(applied) > k + 100 and np.all(applied[k + 1:] == 0.0), applied[k - 2:k + 4]
