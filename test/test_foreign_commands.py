@@ -48,8 +48,10 @@ def _check_the_record(err, code, rec):
     assert 'another publisher on ROS_DOMAIN_ID=' in err and '/rogue' in err, err[-3000:]
     assert 'Traceback' not in err
     refused, status = _refused_and_status(rec)
-    # every command the bridge refused is in the bag, as it came
-    assert 0 < status['foreign_commands'] <= len(refused), (status, len(refused))
+    # every command the bridge refused is in the bag, as it came (none, when the wall-clock
+    # bridge tripped as the rogue matched, before the rogue had matched joint_states itself)
+    assert status['foreign_commands'] <= len(refused), (status, len(refused))
+    assert status['foreign_commands'] or (status['fault'] or '').startswith('foreign publisher')
     assert all(list(m.name) == ['motor'] and list(m.effort) == [ROGUE_TORQUE] and
                m.header.frame_id == '' for m in refused)
     return status
@@ -59,7 +61,7 @@ def test_a_rogue_on_the_wall_clock_trips_the_bridge_and_moves_nothing(spawn, tmp
     err, code, rec = _run_with_a_rogue(
         spawn, tmp_path, 'plant.backend=sim_realtime', '*.control_period=0.001',
         'gear_torque_observer.bandwidth=2000.0', 'plant.watchdog_periods=1000',
-        'plant.scenario.duration=4.0')
+        'plant.scenario.duration=8.0')         # the rogue took 3.5 s to join a loaded CI run
     status = _check_the_record(err, code, rec)
     assert status['fault'].startswith('foreign '), status      # publisher matched, or command
     assert 'the bridge tripped: foreign ' in err
@@ -72,11 +74,12 @@ def test_a_rogue_on_the_wall_clock_trips_the_bridge_and_moves_nothing(spawn, tmp
 
 
 def test_a_rogue_in_lockstep_is_dropped_and_the_run_is_the_simulation(spawn, tmp_path, config):
-    err, code, rec = _run_with_a_rogue(spawn, tmp_path)
+    err, code, rec = _run_with_a_rogue(spawn, tmp_path, 'plant.scenario.duration=0.8')
     status = _check_the_record(err, code, rec)
     assert status['fault'] is None and status['state'] == 'done'
+    assert status['foreign_commands'] > 0          # lockstep: refused one by one, no trip
     # zero foreign torque: the recorded run is the offline simulation of the scenario
-    cc = case_config('fig16', config)
+    cc = case_config('fig16', config).with_overrides({PLANT: {'scenario.duration': 0.8}})
     run = trajectory_from_topics(rec.topics, cc.control_period)
     ref = simulate(cc)
     assert run.steps == ref.steps

@@ -182,8 +182,9 @@ class TestbenchRun:
             raise InvalidRunError('messages that are not this run\'s arrived on ' + ', '.join(
                 f'{t} ({n})' for t, n in sorted(foreign.items())) + ': another publisher on '
                 f'ROS_DOMAIN_ID={self.domain.domain}; the run is not valid')
-        if self.status.get('foreign_commands'):
-            self.invalid = 'the bridge refused commands of another publisher'
+        if self.status.get('foreign_commands') or (self.status.get('fault') or '').startswith(
+                'foreign '):        # refused its commands, or tripped when it matched
+            self.invalid = 'another publisher on motor_torque_command'
             raise InvalidRunError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}'
                                   + self._refused_text() + '. The run is not valid.')
         failed = {n: c for n, c in codes.items() if c not in (0, None)}
@@ -375,6 +376,7 @@ class TestbenchRun:
             if self.status.get('state') == 'done':
                 if self.lockstep and all(len(v) >= steps for v in raw.values()):
                     self._await_refused()
+                    self._check_graph()      # a stranger that came late is named too
                     return
                 if not self.lockstep:
                     # On the wall clock nothing waits for the launcher: a sample it dropped
@@ -387,6 +389,7 @@ class TestbenchRun:
                         self.progress(f'warning: the launcher missed {lost} of '
                                       f'{self.status.get("step")} samples of this wall-clock '
                                       'run; its metrics come from a record with gaps')
+                    self._check_graph()      # a stranger that came late is named too
                     return
             now = time.monotonic()
             if self.recorder is not None:
