@@ -52,7 +52,8 @@ from backlash_control.ros.block_node import (declare_and_validate, node_main, pu
                                              ros_time, subscription, validating_callback)
 from backlash_control.ros.clocks import steady_timer
 from backlash_control.ros.readiness import (MatchWatch, matched_values, output_matches,
-                                            reported_matches, unready_loop_topics)
+                                            publisher_names, reported_matches,
+                                            unready_loop_topics)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
                                              LOAD_TORQUE, MOTOR_TORQUE_COMMAND,
                                              NEWEST_INPUT_QOS, REFUSED_COMMANDS, RUN_STATUS,
@@ -367,9 +368,7 @@ class PlantNode(Node):
         stranger's first command can arrive; in lockstep its commands are dropped by the token."""
         if info.current_count <= 1:
             return
-        names = sorted({'a node not yet discovered' if 'UNKNOWN' in i.node_name else
-                        f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in
-                        self.get_publishers_info_by_topic(MOTOR_TORQUE_COMMAND.topic)})
+        names = publisher_names(self, [MOTOR_TORQUE_COMMAND.topic])
         what = (f'{info.current_count} publishers on {MOTOR_TORQUE_COMMAND.topic} '
                 f'({", ".join(names) or "not yet discovered"}); the run has one')
         if self.lockstep:

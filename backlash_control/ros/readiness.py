@@ -84,3 +84,11 @@ class MatchWatch:
         if now and all(n >= max(required[t], self._node.count_subscribers(t))
                        for t, n in now.items()):
             self._timer.cancel()
+
+
+def publisher_names(node: Node, topics: Iterable[str]) -> list[str]:
+    """The nodes publishing on ``topics`` as the graph shows them (``/namespace/name``; one whose
+    name discovery has not brought yet, as such), sorted, each once."""
+    return sorted({'a node still being discovered' if 'UNKNOWN' in p.node_name else
+                   f'{p.node_namespace.rstrip("/")}/{p.node_name}'
+                   for t in topics for p in node.get_publishers_info_by_topic(t)})

@@ -32,7 +32,7 @@ from ..ros.interfaces import (JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TAB
 from ..ros.block_node import LIFELINE_ENV
 from ..ros.clocks import steady_timer
 from ..ros.dds import dds_environment
-from ..ros.readiness import reported_matches, unready_loop_topics
+from ..ros.readiness import publisher_names, reported_matches, unready_loop_topics
 from .bag_tap import BagTap
 from .processes import InvalidRunError, LaunchError, ProcessSet, describe_exit
 from .retune import Retune, RetuneScheduler
@@ -305,13 +305,10 @@ class TestbenchRun:
     def _check_graph(self) -> None:
         """Exactly one publisher per loop topic: more means another bench (or a node left over
         from one) on this domain, and its messages would mix with this run's."""
-        extra = {i.topic: self.launcher.get_publishers_info_by_topic(i.topic) for i in LOOP
-                 if self.launcher.count_publishers(i.topic) > 1}
+        extra = [i.topic for i in LOOP if self.launcher.count_publishers(i.topic) > 1]
         if not extra:
             return
-        nodes = sorted({'a node still being discovered' if 'UNKNOWN' in p.node_name else
-                        f'{p.node_namespace.rstrip("/")}/{p.node_name}'
-                        for infos in extra.values() for p in infos})
+        nodes = publisher_names(self.launcher, extra)
         where = f'{", ".join(extra)} (publishers: {", ".join(nodes)})'
         if self._started:
             # The bridge keeps the stranger off the motor (command_token); the run goes on to its
