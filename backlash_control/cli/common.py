@@ -10,6 +10,7 @@ from typing import Any, Sequence
 
 from ..params import TestbenchConfig, load_config, parse_setting
 from ..tools.live_view import DEFAULT_HOST, DEFAULT_PORT
+from ..tools.processes import InvalidRunError
 from ..params.scenarios import CASE_NAMES, at_rate, get_case
 
 
@@ -63,16 +64,18 @@ def live_view(args):
         yield view
 
 
+EXIT_TRIPPED = 3
 #: What the command line's exit status means (every subcommand; ``--help`` lists them).
 EXIT_CODES = (
     (0, 'done'),
     (1, 'a check failed: a replay lost messages, a node rejected a parameter'),
     (2, 'bad input (a parameter, a file, a bag) or a run that failed; one line says which'),
-    (3, 'the bench tripped: the bridge latched a fault during the run (zero torque from then on)'),
-    (4, 'the run is not valid: another publisher\'s messages reached its topics'),
+    (EXIT_TRIPPED, 'the bench tripped: the bridge latched a fault during the run (zero torque '
+     'from then on)'),
+    (InvalidRunError.exit_code, 'the run is not valid: another publisher\'s messages reached its '
+     'topics'),
     (130, 'interrupted (Ctrl-C, SIGTERM); what was recorded is kept'),
 )
-EXIT_TRIPPED = 3
 
 
 def exit_codes_text() -> str:
