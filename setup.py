@@ -29,6 +29,7 @@ setup(
             'gear_torque_observer = backlash_control.ros.observer_node:main',
             'speed_controller = backlash_control.ros.controller_node:main',
             'gear_torque_compensator = backlash_control.ros.compensator_node:main',
+            'testbench_container = backlash_control.ros.container:main',
         ],
         # python-can finds the two-process bus by its interface name
         'can.interface': ['backlash_udp = plant_node.udp_can:UdpLoopbackBus'],

@@ -8,7 +8,8 @@ clock: at period k it applies the newest command it has (the age: k minus the sa
 was computed from), then publishes sample k.
 
     python bare_chain.py ROLE RATE_HZ SECONDS     ROLE: plant, observer, controller, compensator,
-                                                  or composed (all four in this process)
+                                                  composed (all four in this process), or owning
+                                                  (composed, the plant's loop runs the executor)
 
 RATE_HZ 0: lockstep instead (sample k + 1 goes out when the command for k is back), SECONDS
 then the number of steps. The plant (or ``composed``) prints its figures as one JSON line and
@@ -25,7 +26,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from backlash_control.ros.block_node import make_executor
+from backlash_control.ros.executable import make_executor
 from backlash_control.ros.dds import apply_dds_environment
 
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -76,6 +77,12 @@ def compensator(node):
     paired(node, ('torque_reference', 'gear_torque_estimate'), 'motor_torque_command')
 
 
+def spin_until(executor, deadline: float) -> None:
+    """Run the executor's events until ``deadline`` (``time.perf_counter``)."""
+    while (left := deadline - time.perf_counter()) > 0:
+        executor.spin_once(timeout_sec=left)
+
+
 class Plant:
     def __init__(self, node, rate_hz: float, seconds: float):
         self.node = node
@@ -96,14 +103,16 @@ class Plant:
         return (self.js.get_subscription_count() >= 2 and self.ref.get_subscription_count() >= 1
                 and self.node.count_publishers('motor_torque_command') >= 1)
 
-    def loop(self):
+    def loop(self, wait=None):
         t0 = time.perf_counter()
         stamp0 = time.time_ns()
         steps = {}
         source = None
         for k in range(self.steps):
-            delay = t0 + k * self.period_ns * 1e-9 - time.perf_counter()
-            if delay > 0:
+            deadline = t0 + k * self.period_ns * 1e-9
+            if wait is not None:
+                wait(deadline)
+            elif (delay := deadline - time.perf_counter()) > 0:
                 time.sleep(delay)
             with self.lock:
                 latest, self.latest = self.latest, None
@@ -115,6 +124,11 @@ class Plant:
             steps[stamp] = k
             self.ref.publish(joint_state(stamp))
             self.js.publish(joint_state(stamp))
+
+    def owned_loop(self, executor):
+        """The loop thread owns the executor: between two periods it runs the chain's events
+        itself (no second thread handing the GIL back and forth)."""
+        self.loop(wait=lambda deadline: spin_until(executor, deadline))
 
     def lockstep(self, executor, steps: int) -> dict:
         """Sample k + 1 out once the command for sample k is back; steps per second."""
@@ -138,9 +152,10 @@ def main(role: str, rate_hz: float, seconds: float) -> None:
     apply_dds_environment()
     rclpy.init()
     executor = make_executor()
-    roles = ('observer', 'controller', 'compensator') if role == 'composed' else (role,)
+    together = role in ('composed', 'owning')
+    roles = ('observer', 'controller', 'compensator') if together else (role,)
     plant = None
-    for r in roles + (('plant',) if role == 'composed' else ()):
+    for r in roles + (('plant',) if together else ()):
         node = rclpy.create_node(f'bare_{r}')
         executor.add_node(node)
         if r == 'plant':
@@ -158,6 +173,10 @@ def main(role: str, rate_hz: float, seconds: float) -> None:
         time.sleep(0.5)                 # the matches of the other readers complete too
         if rate_hz == 0:
             print(json.dumps(plant.lockstep(executor, int(seconds))), flush=True)
+            return
+        if role == 'owning':
+            plant.owned_loop(executor)
+            print(json.dumps(plant.summary()), flush=True)
             return
         sys.setswitchinterval(2e-4)     # as the product's bridge does: the GIL every 0.2 ms
         thread = threading.Thread(target=plant.loop, name='bare_plant_loop')

@@ -20,7 +20,7 @@ from pathlib import Path
 ECHO = r'''
 import rclpy
 from std_msgs.msg import Float64
-from backlash_control.ros.block_node import make_executor
+from backlash_control.ros.executable import make_executor
 from backlash_control.ros.interfaces import LOOP_QOS
 rclpy.init()
 node = rclpy.create_node('bench_echo')
@@ -40,7 +40,7 @@ def one_hop_latency(n=3000):
     import rclpy
     from std_msgs.msg import Float64
 
-    from backlash_control.ros.block_node import make_executor
+    from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import LOOP_QOS
     echo = subprocess.Popen([sys.executable, '-c', ECHO], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)

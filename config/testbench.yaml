@@ -29,6 +29,7 @@ plant:
     watchdog_periods: 10            # wall-clock backends: no fresh command for this long -> fault
     first_command_timeout: 5.0      # s; wall-clock backends: no command at all after the start -> fault
     rt_priority: 0                  # wall-clock backends: SCHED_FIFO priority of the bridge (0: off)
+    loop_cpu: -1                    # wall-clock backends: a CPU for the bridge's loop alone (-1: any)
     can:                            # backend cia402 (CANopen CiA 402, cyclic synchronous torque)
       interface: virtual            # python-can interface: socketcan on a bench
       channel: backlash_vcan        # can0 ...

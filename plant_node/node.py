@@ -25,6 +25,13 @@ and on a second publisher matching the topic).
 
 Safety (``plant_node.safety``): torque limit, speed limit, command watchdog, NaN rejection; a fault
 is published on ``/diagnostics`` and in ``testbench_status``, and only ``~/reset_fault`` clears it.
+
+The wall-clock loop runs on a thread of its own, or — in ``testbench_container``
+(:mod:`backlash_control.ros.container`) — in the caller that owns the executor, which it runs
+between its deadlines.
+
+Long because the bridge is one state machine (ready, running, held, done; a fault latched across
+them; two kinds of loop) whose parts share that state; split, each would reach into the others.
 """
 from __future__ import annotations
 
@@ -48,9 +55,10 @@ from backlash_control.errors import InputError
 from backlash_control.params.specs import PLANT, is_lockstep
 from backlash_control.params.wiring import build_plant
 from backlash_control.ros import diagnostics
-from backlash_control.ros.block_node import (declare_and_validate, node_main, publisher,
-                                             ros_time, subscription, validating_callback)
+from backlash_control.ros.block_node import (declare_and_validate, publisher, ros_time,
+                                             subscription, validating_callback)
 from backlash_control.ros.clocks import steady_timer
+from backlash_control.ros.executable import node_main
 from backlash_control.ros.readiness import (MatchWatch, matched_values, output_matches,
                                             publisher_names, reported_matches,
                                             unready_loop_topics)
@@ -60,7 +68,7 @@ from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JO
                                              SPEED_REFERENCE, command_token, scalar_message,
                                              scalar_value, stamp_ns)
 from .backends import PlantBackend, SimBackend
-from .realtime import CommandAge, PeriodClock, Watchdog, set_fifo_priority
+from .realtime import CommandAge, PeriodClock, Watchdog, apply_levers, sleep_until
 from .safety import SafetySupervisor
 
 
@@ -125,6 +133,10 @@ class PlantNode(Node):
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        #: what the wall-clock loop does until each deadline: sleep, on a thread of its own
+        #: (None); or run the process's executor, in the caller of run_owned_loop
+        self._idle = None
+        self._loop_wanted = threading.Event()
         self._reported_fault: str | None = None
         #: the first period the bridge applied zero torque for the fault (None: not yet)
         self.fault_step: int | None = None
@@ -274,9 +286,12 @@ class PlantNode(Node):
             self._watchdog = Watchdog(self.period, self.safety.check, self._halt,
                                       priority=min(99, prio + 1) if prio else 0)
             self._watchdog.start()
-            self._thread = threading.Thread(target=self._wall_clock_loop, name='plant_loop',
-                                            daemon=True)
-            self._thread.start()
+            if self._idle is None:
+                self._thread = threading.Thread(target=self._wall_clock_loop, name='plant_loop',
+                                                daemon=True)
+                self._thread.start()
+            else:
+                self._loop_wanted.set()    # the owner runs it once this callback has returned
         response.success = True
         response.message = f'running from step {self.step} of {self.signals.steps}'
         return response
@@ -309,6 +324,22 @@ class PlantNode(Node):
         return response
 
     # ------------------------------------------------------------------ the loop
+    def own_the_period(self, idle) -> None:
+        """Hand the wall-clock loop to the caller (``testbench_container``): ~/start starts no
+        thread, the caller's :meth:`run_owned_loop` runs the loop, and ``idle(deadline)`` runs the
+        process's executor until each deadline, so the chain answers each sample in this thread."""
+        self._idle = idle
+
+    def run_owned_loop(self) -> None:
+        """Run the wall-clock loop here, to its end, if ~/start has asked for it."""
+        if self._loop_wanted.is_set():
+            self._loop_wanted.clear()
+            self._wall_clock_loop()
+
+    def stop_loop(self) -> None:
+        """End the wall-clock loop at its next period (shutdown)."""
+        self._stop.set()
+
     def _stamp(self):
         """Now: in lockstep the simulation's time of this step (exact in ns, what /clock says);
         on the wall clock the system clock (not the node's clock: with use_sim_time and no
@@ -438,15 +469,17 @@ class PlantNode(Node):
         then apply the latched command. Latched before the sample goes out, as a drive latches
         its RPDO at SYNC: the command applied in period k was computed from a sample before k
         (age >= 1), even when the loop thread is held up between publishing and applying."""
-        refused = set_fifo_priority(self.params['rt_priority'])
-        if refused:
-            self.get_logger().warning(f'rt_priority {self.params["rt_priority"]}: SCHED_FIFO '
-                                      f'refused ({refused}); running with ordinary scheduling')
-        clock = PeriodClock(self.period)
+        levers = {'layout': 'loop thread' if self._idle is None else 'owns the executor',
+                  **apply_levers(self.params['rt_priority'], self.params['loop_cpu'])}
+        for name, reason in levers['refused'].items():
+            self.get_logger().warning(f'{name}: refused ({reason}); running without it')
+        clock = PeriodClock(self.period, self._idle or sleep_until)
         self._t0_ns = self._system_clock.now().nanoseconds     # the schedule's start, k = 0
         try:
             while self.step < self.signals.steps and not self._stop.is_set():
                 began = clock.wait(self.step)
+                if self._stop.is_set():
+                    break
                 with self._lock:
                     latest, self._latest = self._latest, None
                 self.publish_sample()
@@ -458,7 +491,7 @@ class PlantNode(Node):
             if not self.context.ok():
                 return            # shutting down (SIGINT/SIGTERM): nothing left to publish to
             self.safety.trip(f'bridge error: {type(exc).__name__}: {exc}')
-        self.timing = {**clock.summary(), **self._command_age.summary()}
+        self.timing = {**clock.summary(), **self._command_age.summary(), 'levers': levers}
         if self._watchdog is not None:
             self._watchdog.stop()
         self._loop_ended = True   # the executor reports the end (_report_from_loop)
@@ -477,7 +510,7 @@ class PlantNode(Node):
         self.get_logger().info(f'run complete: {self.step} steps{extra}')
 
     def destroy_node(self):
-        self._stop.set()
+        self.stop_loop()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         if self._watchdog is not None:

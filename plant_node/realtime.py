@@ -15,6 +15,27 @@ import threading
 import time
 
 
+def isolate_on_cpu(cpu: int) -> str | None:
+    """The calling thread on ``cpu`` alone: every other thread of this process moved to the other
+    CPUs it may use (threads started later by them inherit that). -1: leave it. The reason if
+    refused."""
+    if cpu < 0:
+        return None
+    allowed = os.sched_getaffinity(0)
+    if cpu not in allowed:
+        return f'this process may run on CPUs {sorted(allowed)} only'
+    others = allowed - {cpu}
+    me = threading.get_native_id()
+    for task in os.listdir('/proc/self/task') if others else ():
+        if int(task) != me:
+            try:
+                os.sched_setaffinity(int(task), others)
+            except OSError:          # a thread that ended meanwhile
+                pass
+    os.sched_setaffinity(0, {cpu})
+    return None
+
+
 def set_fifo_priority(priority: int) -> str | None:
     """SCHED_FIFO at ``priority`` for the calling thread (0: leave it); the reason if refused."""
     if not priority:
@@ -26,11 +47,30 @@ def set_fifo_priority(priority: int) -> str | None:
     return None
 
 
-class PeriodClock:
-    """Deadlines ``t0 + k * period`` from the moment it is made, on ``time.perf_counter``."""
+def sleep_until(deadline: float) -> None:
+    """Sleep until ``deadline`` (``time.perf_counter``): the wait of a loop thread of its own."""
+    delay = deadline - time.perf_counter()
+    if delay > 0:
+        time.sleep(delay)
 
-    def __init__(self, period: float):
+
+def apply_levers(priority: int, cpu: int) -> dict:
+    """The calling thread (the loop) at SCHED_FIFO ``priority`` (0: off) and on CPU ``cpu`` alone
+    (-1: off): what was asked and what the system refused (the reason), as the run reports it."""
+    refused = {name: reason for name, reason in (('sched_fifo', set_fifo_priority(priority)),
+                                                 ('loop_cpu', isolate_on_cpu(cpu))) if reason}
+    return {'sched_fifo_priority': priority, 'loop_cpu': cpu, 'refused': refused}
+
+
+class PeriodClock:
+    """Deadlines ``t0 + k * period`` from the moment it is made, on ``time.perf_counter``.
+
+    ``idle(deadline)`` is what the loop does until a deadline: sleep (a loop thread of its own), or
+    run the process's executor (the loop that owns the period and runs the chain itself)."""
+
+    def __init__(self, period: float, idle=sleep_until):
         self.period = float(period)
+        self._idle = idle
         self.t0 = time.perf_counter()
         self.ticks: list[float] = []
         self.lateness: list[float] = []
@@ -39,9 +79,7 @@ class PeriodClock:
     def wait(self, k: int) -> float:
         """Sleep until the deadline of period ``k``; returns the time the period began."""
         deadline = self.t0 + k * self.period
-        delay = deadline - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
+        self._idle(deadline)
         now = time.perf_counter()
         self.ticks.append(now)
         self.lateness.append(max(0.0, now - deadline))

@@ -10,7 +10,7 @@ import pytest
 # requirements-test.txt skips this module rather than fail it
 grimp = pytest.importorskip('grimp', reason='grimp and import-linter come from requirements-test.txt')
 
-from backlash_control.ros.interfaces import NODE_TABLE
+from backlash_control.ros.interfaces import CONTAINER, NODE_TABLE
 from conftest import ROOT, bin_path
 
 PACKAGES = ('backlash_control', 'plant_node')
@@ -83,8 +83,8 @@ def test_console_scripts_are_the_node_table():
                    for k, v in zip(node.keys, node.values)
                    if isinstance(k, ast.Constant) and k.value == 'console_scripts')
     nodes = {s for s in scripts if not s.startswith('backlash-testbench')}
-    assert nodes == {entry.entry_point for entry in NODE_TABLE}
-    for entry in NODE_TABLE:                # and each names a real class
+    assert nodes == {entry.entry_point for entry in NODE_TABLE + (CONTAINER,)}
+    for entry in NODE_TABLE + (CONTAINER,):     # and each names a real class (a composition)
         assert entry.load().__name__ == entry.implementation.split(':')[1]
 
 

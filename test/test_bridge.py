@@ -82,7 +82,7 @@ BRIDGE_CLIENT = textwrap.dedent('''
     from sensor_msgs.msg import JointState
     from builtin_interfaces.msg import Time
     from std_srvs.srv import Trigger
-    from backlash_control.ros.block_node import make_executor
+    from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import (LOOP_QOS, MOTOR_TORQUE_COMMAND, STATUS_QOS,
                                                  scalar_message)
     rclpy.init()

@@ -16,7 +16,8 @@ PROBE = textwrap.dedent('''
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
-    from backlash_control.ros.block_node import make_executor, ros_time
+    from backlash_control.ros.block_node import ros_time
+    from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import DIAGNOSTICS, JOINT_STATES
     rclpy.init()
     node = rclpy.create_node('probe')

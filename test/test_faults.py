@@ -257,7 +257,8 @@ FEED_COMPENSATOR = textwrap.dedent('''
     import json, sys, time
     import rclpy
     from sensor_msgs.msg import JointState
-    from backlash_control.ros.block_node import make_executor, ros_time
+    from backlash_control.ros.block_node import ros_time
+    from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import (GEAR_TORQUE_ESTIMATE, LOOP_QOS,
         MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE, scalar_message, scalar_value, stamp_ns)
     rclpy.init()

@@ -22,7 +22,7 @@ DEFAULT_LISTENER = textwrap.dedent('''
     import json, sys, time
     import rclpy
     from rclpy.qos import QoSProfile
-    from backlash_control.ros.block_node import make_executor
+    from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import LOOP, message_class
     rclpy.init()
     node = rclpy.create_node('default_qos_listener')
@@ -62,7 +62,8 @@ DEFAULT_PUBLISHER = textwrap.dedent('''
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
-    from backlash_control.ros.block_node import make_executor, ros_time
+    from backlash_control.ros.block_node import ros_time
+    from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import (JOINT_STATES, LOOP_RECORDER_QOS, message_class,
                                                  scalar_message, stamp_ns)
     from backlash_control.tools.replay import node_inputs, node_outputs

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from backlash_control.ros.block_node import SHUTDOWN_GRACE_S
+from backlash_control.ros.executable import SHUTDOWN_GRACE_S
 from backlash_control.tools.bag import read_bag
 from backlash_control.tools.replay import SubscriberSeen, TopicAccount
 
@@ -24,7 +24,7 @@ COLLECT = textwrap.dedent('''
     import json, sys, time
     import rclpy
     from sensor_msgs.msg import JointState
-    from backlash_control.ros.block_node import make_executor
+    from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import QosSpec
     n, out = int(sys.argv[1]), sys.argv[2]
     rclpy.init()

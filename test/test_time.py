@@ -114,7 +114,7 @@ STAMPS = textwrap.dedent('''
     import rclpy
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
-    from backlash_control.ros.block_node import make_executor
+    from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import JOINT_STATES, LOOP_RECORDER_QOS, stamp_ns
     rclpy.init()
     node = rclpy.create_node('stamp_probe')

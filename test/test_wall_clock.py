@@ -2,23 +2,28 @@
 the bridge skips samples (and counts them) instead of queueing them, and the command age stays
 bounded. Behaviour, never speed: the chain is made slow on purpose, far slower than any machine."""
 import json
+import signal
 import statistics
 import sys
+import time
 from pathlib import Path
+
+import pytest
 
 from backlash_control.params import load_config
 from backlash_control.params.files import write_params_file
 from backlash_control.params.specs import NODES, OBSERVER, PLANT
-from conftest import CONFIG, bin_path
+from backlash_control.ros.interfaces import NODE_TABLE
+from conftest import CONFIG, bin_path, wait_for_line
 
 HERE = Path(__file__).resolve().parent
 #: 500 Hz; the compensator sleeps 4 periods in each update.
 PERIOD, SLEEP_PERIODS, SECONDS = 0.002, 4, 3.0
 
 
-def wall_clock_params(path: Path) -> Path:
+def wall_clock_params(path: Path, seconds: float = SECONDS, **plant) -> Path:
     overrides = {n: {'control_period': PERIOD} for n in NODES}
-    overrides[PLANT].update({'backend': 'sim_realtime', 'scenario.duration': SECONDS,
+    overrides[PLANT].update({'backend': 'sim_realtime', 'scenario.duration': seconds, **plant,
                              'watchdog_periods': 1_000_000, 'scenario.speed_reference': 0.0,
                              'scenario.disturbance_torque': 0.0})
     overrides[OBSERVER]['bandwidth'] = 900.0
@@ -49,10 +54,13 @@ def test_a_slow_block_skips_samples_and_the_command_age_stays_bounded(spawn, tmp
     assert late < steps / 4, (late, max(ages))
 
 
-def test_the_twin_of_a_wall_clock_run_is_the_run_that_happened(spawn, tmp_path):
+@pytest.mark.parametrize('layout', ['processes', 'composed'])
+def test_the_twin_of_a_wall_clock_run_is_the_run_that_happened(spawn, tmp_path, layout):
     """Issue 24: replayed offline with each period's recorded command age and each block's
     recorded skipped samples, the simulated bench moves exactly as the bridge's did (1e-9),
-    whatever the machine made of the run's timing; and ``run --twin`` compares with that twin."""
+    whatever the machine made of the run's timing; and ``run --twin`` compares with that twin.
+    Composed on the wall clock, the four nodes run in ``testbench_container``, whose bridge loop
+    runs the executor itself, and the launcher records them from its own process."""
     from backlash_control.params.wiring import simulate_trace, twin_config
     from backlash_control.tools.bag import read_bag
     from backlash_control.tools.recorded import recorded_trace
@@ -63,10 +71,19 @@ def test_the_twin_of_a_wall_clock_run_is_the_run_that_happened(spawn, tmp_path):
             'plant.scenario.disturbance_time=0.5']
     res = spawn.run([bin_path('backlash-testbench'), 'run', '--scenario', 'fig17',
                      '--twin', '--json', '--bag-dir', str(bag),
+                     *(['--composed'] if layout == 'composed' else []),
                      *[a for kv in sets for a in ('--set', kv)]], timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout)
     assert out['twin']['command_delay_periods']['recorded'] is True
+    levers = out['bridge']['timing']['levers']
+    owner = 'testbench_container' if layout == 'composed' else 'plant_node'
+    assert {Path(exe).name for exe in out['executables'].values()} == (
+        {owner} if layout == 'composed' else {e.executable for e in NODE_TABLE})
+    assert levers['layout'] == ('owns the executor' if layout == 'composed' else 'loop thread')
+    assert f'loop: {levers["layout"]}' in res.stderr
+    for topic, c in out['recording'].items():       # the recorder, elsewhere, lost nothing
+        assert c['published'] in (None, c['received']) and c['received'] == c['written'], topic
     run = read_bag(bag)
     cc = load_config(bag / 'params', text=run.params_yaml)
     trace = recorded_trace(run, cc.control_period)
@@ -102,3 +119,19 @@ def test_a_trace_of_a_drive_is_the_one_period_twin(config):
     skipped = simulate_trace(cc, LoopTrace.from_ages(steps, 1, [[1, steps - 1]], skipping))
     assert np.isnan(skipped['torque_reference'][1]) and not np.array_equal(
         skipped['omega_motor'], traced['omega_motor'])
+
+
+def test_the_container_runs_by_itself_and_stops_cleanly_mid_run(spawn, tmp_path):
+    """``ros2 run backlash_control testbench_container`` with autostart: the four nodes in one
+    process start the wall-clock run by themselves; a SIGTERM in the middle of it ends the loop
+    that owns the executor at its next period and the process exits 0, without a traceback."""
+    params = wall_clock_params(tmp_path / 'params.yaml', seconds=600.0, autostart=True)
+    proc = spawn.popen([bin_path('testbench_container'), '--ros-args', '--params-file',
+                        str(params)])
+    wait_for_line(proc.stderr, 'autostart: every loop topic matched', timeout=60)
+    time.sleep(1.0)                         # the loop is running, owning the executor
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err[-3000:]
+    assert 'Traceback' not in err and 'FATAL' not in err, err[-3000:]

@@ -166,6 +166,10 @@ PLANT_SPECS = (
               'loop thread, the watchdog thread one above (1-98; 0: ordinary scheduling); needs '
               'CAP_SYS_NICE, else a warning',
               low=0, high=98, default=0, read_only=True),
+    ParamSpec('loop_cpu', 'integer', 'wall-clock backends: the CPU the plant loop thread runs on '
+              'alone, the process\'s other threads (DDS\'s, the executor\'s, the watchdog) moved '
+              'to the others it may use (-1: leave it to the scheduler); refused with a warning '
+              'when not allowed', low=-1, high=4095, default=-1, read_only=True),
     ParamSpec('can.interface', 'string', 'python-can interface (socketcan on a bench, virtual '
               'for the emulated drive)', default='virtual', read_only=True),
     ParamSpec('can.channel', 'string', 'CAN channel (can0 ...)', default='backlash_vcan',

@@ -12,7 +12,8 @@ import sys
 from ..errors import InputError
 from ..params.specs import COMPENSATOR
 from ..params.wiring import build_compensator, retune_compensator
-from .block_node import BlockNode, Pairing, node_main, publisher, ros_time
+from .block_node import BlockNode, Pairing, publisher, ros_time
+from .executable import node_main
 from .interfaces import (GEAR_TORQUE_ESTIMATE, MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE,
                          scalar_message)
 

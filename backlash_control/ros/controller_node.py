@@ -13,7 +13,8 @@ import sys
 from ..errors import InputError
 from ..params.specs import CONTROLLER
 from ..params.wiring import build_controller, retune_controller
-from .block_node import BlockNode, Pairing, node_main, publisher, ros_time
+from .block_node import BlockNode, Pairing, publisher, ros_time
+from .executable import node_main
 from .interfaces import (JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE, joint_sample,
                          scalar_message, stamp_ns)
 

@@ -212,6 +212,10 @@ NODE_TABLE = (
               'backlash_control.ros.compensator_node:GearTorqueCompensatorNode'),
 )
 assert tuple(n.name for n in NODE_TABLE) == NODES
+#: The four nodes in one process whose wall-clock loop owns the period (``run --composed`` on a
+#: wall-clock backend; ``implementation`` is its composition, the node table's classes).
+CONTAINER = NodeEntry('testbench_container', 'testbench_container',
+                      'backlash_control.ros.container:compose')
 
 
 def message_class(type_name: str) -> type:

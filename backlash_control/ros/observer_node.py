@@ -12,7 +12,8 @@ import sys
 from ..errors import InputError
 from ..params.specs import OBSERVER
 from ..params.wiring import build_observer, retune_observer
-from .block_node import BlockNode, node_main, publisher
+from .block_node import BlockNode, publisher
+from .executable import node_main
 from .interfaces import (GEAR_TORQUE_ESTIMATE, JOINT_STATES, joint_sample, scalar_message,
                          stamp_ns)
 

@@ -27,9 +27,9 @@ from .. import interrupts
 from ..core.timebase import period_ns, run_steps
 from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..params.specs import is_lockstep
-from ..ros.interfaces import (JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE,
+from ..ros.interfaces import (CONTAINER, JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE,
                               REFUSED_COMMANDS, message_class)
-from ..ros.block_node import LIFELINE_ENV
+from ..ros.executable import LIFELINE_ENV
 from ..ros.clocks import steady_timer
 from ..ros.dds import dds_environment
 from ..ros.readiness import publisher_names, reported_matches, unready_loop_topics
@@ -81,6 +81,9 @@ class TestbenchRun:
         config = config.with_command_token()      # only this run's compensator commands the motor
         self.config = config.with_overrides({PLANT: {'hold_steps': holds}}) if holds else config
         self.composed = composed
+        #: composed on the wall clock: the four nodes in a process of their own whose bridge loop
+        #: owns the period (:mod:`..ros.container`); the recorder stays here, out of its way
+        self.owning = composed and not is_lockstep(plant)
         self.work_dir = Path(work_dir or tempfile.mkdtemp(prefix='backlash_run_'))
         #: a folder of its own (not a bag's logs/): removed after a good run unless ``keep_logs``
         self._own_work_dir = work_dir is None
@@ -148,7 +151,8 @@ class TestbenchRun:
         self.context = rclpy.Context()
         # Python's own SIGINT handling: Ctrl-C raises KeyboardInterrupt here, and the finally
         # below stops the nodes and finalizes the bag.
-        rclpy.init(args=['backlash-testbench'] + (ros_args[:3] if self.composed else []),
+        rclpy.init(args=['backlash-testbench'] + (ros_args[:3] if self.composed and not self.owning
+                                                  else []),
                    context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.executor = None
         codes: dict[str, int | None] = {}
@@ -232,7 +236,7 @@ class TestbenchRun:
         import rclpy
         from std_srvs.srv import Trigger
 
-        from ..ros.block_node import make_executor
+        from ..ros.executable import make_executor
         node = rclpy.create_node('testbench_launcher', context=self.context)
         self.launcher = node
         self.tap.subscribe(node)
@@ -262,6 +266,11 @@ class TestbenchRun:
                     self.status['fault_step'] = int(values['fault_step'])
 
     def _start_nodes(self, ros_args: list[str], env: dict[str, str]) -> None:
+        if self.owning:
+            self.processes.start((CONTAINER,), ros_args, env)
+            self.executables = {entry.name: self.processes.executables[CONTAINER.name]
+                                for entry in NODE_TABLE}
+            return
         if self.composed:       # the same node classes, loaded by name as a component container
             from rclpy.parameter import Parameter
             sim_time = [Parameter('use_sim_time', value=True)] if self.sim_time else []
@@ -280,7 +289,7 @@ class TestbenchRun:
             return
         name, code, tail = exited
         bridge = ''
-        if self.grace_s and name != PLANT and self.status.get('state') == 'running':
+        if self.grace_s and name not in (PLANT, CONTAINER.name) and self.status.get('state') == 'running':
             bridge = self._await_bridge_reaction()
         raise LaunchError(f'node {name} {describe_exit(code)} {phase}'
                           + (f':\n{tail}' if tail else '') + bridge)

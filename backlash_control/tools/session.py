@@ -22,7 +22,7 @@ def tool_session(node_name: str):
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from ..ros.block_node import make_executor
+    from ..ros.executable import make_executor
     apply_dds_environment()
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)

@@ -180,6 +180,8 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                      f'{timing["command_age_p99_periods"]}, max '
                      f'{timing["command_age_max_periods"]}; at 1 in '
                      f'{timing["command_age_one_fraction"] * 100:.1f} % of the periods')
+        if 'levers' in timing:
+            progress(f'  loop: {levers_text(timing["levers"])}')
     if timing:
         verdict = rate_not_held(timing)
         extra['rate_held'] = not verdict
@@ -188,6 +190,17 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
     return traj, {**case_entry(name, cc, mode, traj.steps, metrics),
                   'wall_s': wall, 'loop_wall_s': loop_wall,
                   'steps_per_s': traj.steps / loop_wall, **extra}
+
+
+def levers_text(levers: dict) -> str:
+    """What the bridge's loop ran with (its layout, SCHED_FIFO, its CPU), and what was refused."""
+    fifo, cpu = levers.get('sched_fifo_priority', 0), levers.get('loop_cpu', -1)
+    refused = levers.get('refused') or {}
+    said = [levers.get('layout', '?'),
+            f'SCHED_FIFO {fifo}' if fifo and 'sched_fifo' not in refused else
+            'ordinary scheduling',
+            f'CPU {cpu} alone' if cpu >= 0 and 'loop_cpu' not in refused else 'any CPU']
+    return ', '.join(said) + ''.join(f'; {k} refused: {v}' for k, v in refused.items())
 
 
 #: A wall-clock loop holds its rate when it achieves this share of the target rate and applies
@@ -211,8 +224,9 @@ def rate_not_held(timing: dict) -> str:
     if not missed:
         return ''
     return (f'the loop did not hold {target:,.0f} Hz: {"; ".join(missed)}. This experiment ran '
-            'with a longer delay than a drive\'s one period; a lower rate, or the bridge on a '
-            'core of its own, may hold it')
+            'with a longer delay than a drive\'s one period; a lower rate, the layout that owns '
+            'the period (--composed), or its loop on a CPU of its own at SCHED_FIFO '
+            '(plant.loop_cpu, plant.rt_priority) may hold it')
 
 
 def case_entry(name: str, cc: TestbenchConfig, mode: str, steps: int, metrics: dict) -> dict:
