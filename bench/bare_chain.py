@@ -12,7 +12,8 @@ was computed from), then publishes sample k.
                                                   (composed, the plant's loop runs the executor)
 
 RATE_HZ 0: lockstep instead (sample k + 1 goes out when the command for k is back), SECONDS
-then the number of steps. The plant (or ``composed``) prints its figures as one JSON line and
+then the number of steps. ``BARE_LEVERS=PRIORITY,CPU`` runs the loop thread at SCHED_FIFO PRIORITY on
+CPU alone, as the product's ``plant.rt_priority`` and ``plant.loop_cpu`` do (the same function). The plant (or ``composed``) prints its figures as one JSON line and
 exits; the others spin until SIGINT.
 """
 import json
@@ -28,6 +29,7 @@ from sensor_msgs.msg import JointState
 
 from backlash_control.ros.executable import make_executor
 from backlash_control.ros.dds import apply_dds_environment
+from plant_node.realtime import apply_levers
 
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                  durability=DurabilityPolicy.VOLATILE)
@@ -93,6 +95,7 @@ class Plant:
         self.latest: int | None = None
         self.lock = threading.Lock()
         self.ages: list[int] = []
+        self.levers: dict = {}
         node.create_subscription(JointState, 'motor_torque_command', self.on_command, QOS)
 
     def on_command(self, msg):
@@ -104,6 +107,10 @@ class Plant:
                 and self.node.count_publishers('motor_torque_command') >= 1)
 
     def loop(self, wait=None):
+        levers = os.environ.get('BARE_LEVERS')
+        if levers:
+            priority, cpu = (int(x) for x in levers.split(','))
+            self.levers = apply_levers(priority, cpu)
         t0 = time.perf_counter()
         stamp0 = time.time_ns()
         steps = {}
@@ -145,7 +152,7 @@ class Plant:
         ages = sorted(self.ages) or [0]
         return {'periods': self.steps, 'age_one_fraction': ages.count(1) / len(ages),
                 'age_p50': ages[len(ages) // 2], 'age_p99': ages[int(0.99 * len(ages))],
-                'age_max': ages[-1]}
+                'age_max': ages[-1], 'levers': self.levers}
 
 
 def main(role: str, rate_hz: float, seconds: float) -> None:

@@ -1,12 +1,15 @@
 """The loop against the physical limit (``make bench``; prints figures, asserts nothing).
 
-First the lockstep step of both layouts against the bare lockstep chain. Then, for each layout
-and rate on the wall clock: the bare chain (``bare_chain.py``: the same topology with pass-through
-callbacks), the product (``run --scenario fig17`` on ``sim_realtime``, recorded), the bare chain
-again (A/B/A: the machine's hour moves figures by tens of percent, so the product is judged
-against the mean of the two bare runs beside it). Age = periods from a sample to the command
-applied for it (1 is what a drive gives). Prints the age-1 fractions, their ratio and both age
-maxima.
+First the lockstep step of both layouts against the bare lockstep chain. Then, for each layout,
+rate and set of levers on the wall clock: the bare chain (``bare_chain.py``: the same topology
+with pass-through callbacks), the product (``run --scenario fig17`` on ``sim_realtime``,
+recorded), the bare chain again (A/B/A: the machine's hour moves figures by tens of percent, so the
+product is judged against the mean of the two bare runs beside it). The layouts: four processes,
+and composed — on the wall clock the product's ``testbench_container``, whose bridge loop runs the
+executor itself, against the bare chain whose loop does the same (``owning``). The levers: the loop
+thread at SCHED_FIFO 50 on the last CPU alone (``plant.rt_priority``, ``plant.loop_cpu``; the bare
+chain's loop the same). Age = periods from a sample to the command applied for it (1 is what a
+drive gives). Prints the age-1 fractions, their ratio and both age maxima.
 
     BENCH_CHAIN_SECONDS=10 python bench/bench_chain.py
 """
@@ -20,21 +23,27 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 EXE = Path(sys.executable).parent / 'backlash-testbench'
-#: (layout, rate): four processes at 500 Hz and one process at 1 kHz (the issue's must-show),
-#: and 2 kHz, where neither layout holds the rate.
-CASES = (('processes', 500), ('composed', 1000), ('processes', 2000), ('composed', 2000))
+#: (layout, rate, levers): four processes and the owning layout at 500 Hz and 1 kHz (the issue's
+#: must-show: processes 500 Hz, owning 1 kHz), without and with the levers, and 2 kHz with them.
+CASES = (('processes', 500, False), ('processes', 500, True), ('composed', 500, False),
+         ('composed', 500, True), ('composed', 1000, False), ('composed', 1000, True),
+         ('processes', 1000, True), ('processes', 2000, True), ('composed', 2000, True))
+#: The levers: SCHED_FIFO priority of the loop thread, and the CPU it runs on alone (the last).
+LEVERS = (50, max(os.sched_getaffinity(0)))
 
 
-def bare(layout: str, rate: float, seconds: float) -> dict | None:
+def bare(layout: str, rate: float, seconds: float, levers: bool = False) -> dict | None:
     """One bare-chain run; its age figures (``rate`` 0: lockstep, ``seconds`` steps; its
-    steps per second)."""
+    steps per second). Composed on the wall clock, the loop owns the executor."""
     cmd = [sys.executable, str(HERE / 'bare_chain.py')]
+    env = {**os.environ, **({'BARE_LEVERS': ','.join(map(str, LEVERS))} if levers else {})}
+    role = 'plant' if layout == 'processes' else 'owning' if rate else 'composed'
     others = []
     if layout == 'processes':
         others = [subprocess.Popen(cmd + [r, str(rate), str(seconds)], start_new_session=True)
                   for r in ('observer', 'controller', 'compensator')]
     try:
-        out = subprocess.run(cmd + ['plant' if others else 'composed', str(rate), str(seconds)],
+        out = subprocess.run(cmd + [role, str(rate), str(seconds)], env=env,
                              capture_output=True, text=True, timeout=seconds * 3 + 90)
     finally:
         for p in others:
@@ -44,10 +53,12 @@ def bare(layout: str, rate: float, seconds: float) -> dict | None:
     return json.loads(lines[-1]) if out.returncode == 0 and lines else None
 
 
-def product(layout: str, rate: float, seconds: float, bags: Path) -> tuple[dict | None, str]:
+def product(layout: str, rate: float, seconds: float, bags: Path,
+            levers: bool = False) -> tuple[dict | None, str]:
     """One recorded fig17 run of the product on the wall clock; its age figures, or the error."""
     period = 1.0 / rate
     sets = ['plant.backend=sim_realtime', f'*.control_period={period!r}',
+            *([f'plant.rt_priority={LEVERS[0]}', f'plant.loop_cpu={LEVERS[1]}'] if levers else []),
             f'gear_torque_observer.bandwidth={min(8000.0, 0.6 * 3.14159 / period)!r}',
             'plant.watchdog_periods=1000000', f'plant.scenario.duration={seconds!r}']
     out = subprocess.run(
@@ -63,7 +74,7 @@ def product(layout: str, rate: float, seconds: float, bags: Path) -> tuple[dict 
             'age_p50': t.get('command_age_p50_periods'),
             'age_p99': t.get('command_age_p99_periods'),
             'age_max': t.get('command_age_max_periods'),
-            'achieved_rate_hz': t.get('achieved_rate_hz')}, ''
+            'achieved_rate_hz': t.get('achieved_rate_hz'), 'levers': t.get('levers')}, ''
 
 
 def lockstep_product(layout: str) -> float | None:
@@ -94,11 +105,12 @@ def main() -> None:
     for layout in ('processes', 'composed'):
         lockstep(layout)
     with tempfile.TemporaryDirectory() as tmp:
-        for layout, rate in CASES:
-            a1 = bare(layout, rate, seconds)
-            b, err = product(layout, rate, seconds, Path(tmp))
-            a2 = bare(layout, rate, seconds)
-            label = f'{layout}, {rate:g} Hz, {seconds:g} s'
+        for layout, rate, levers in CASES:
+            a1 = bare(layout, rate, seconds, levers)
+            b, err = product(layout, rate, seconds, Path(tmp), levers)
+            a2 = bare(layout, rate, seconds, levers)
+            label = (f'{layout}, {rate:g} Hz, {seconds:g} s, '
+                     + (f'loop SCHED_FIFO {LEVERS[0]} on CPU {LEVERS[1]}' if levers else 'no levers'))
             runs = [a for a in (a1, a2) if a]
             if not runs or b is None:
                 print(f'{label}: failed ({"bare chain" if not runs else err})')
@@ -110,7 +122,9 @@ def main() -> None:
                   + f'), ratio {b["age_one_fraction"] / limit if limit else float("nan"):.2f}; '
                   f'age p50/p99/max {b["age_p50"]}/{b["age_p99"]}/{b["age_max"]} against '
                   + ' / '.join(f'{a["age_p50"]}/{a["age_p99"]}/{a["age_max"]}' for a in runs)
-                  + f'; product achieved {b["achieved_rate_hz"]:,.0f} Hz', flush=True)
+                  + f'; product achieved {b["achieved_rate_hz"]:,.0f} Hz'
+                  + ''.join(f'; refused {k}: {v}' for k, v in
+                            ((b.get('levers') or {}).get('refused') or {}).items()), flush=True)
 
 
 if __name__ == '__main__':

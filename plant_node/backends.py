@@ -32,6 +32,9 @@ class PlantBackend(Protocol):
 
     period: float
 
+    def enable(self) -> None:
+        """Ready to apply torque (a drive: through its state machine to Operation Enabled)."""
+
     def read(self) -> Measurement:
         """The bench's state at the current sample."""
 
@@ -55,6 +58,26 @@ class PlantBackend(Protocol):
         """Release the hardware (zero torque first)."""
 
 
+class Unconfigured:
+    """The bridge's backend before lifecycle ``configure`` and after ``cleanup``: nothing to stop,
+    nothing to read."""
+
+    period = 0.0
+
+    def enable(self) -> None:
+        raise RuntimeError('the bridge is not configured (lifecycle configure first)')
+
+    read = write = enable
+
+    def halt(self) -> None:
+        pass
+
+    reset = close = halt
+
+    def faulted(self) -> bool:
+        return False
+
+
 #: Backends on the wall clock (the others are stepped in lockstep by the controllers).
 WALL_CLOCK_BACKENDS = ('sim_realtime', 'cia402')
 
@@ -66,6 +89,9 @@ class SimBackend:
     def __init__(self, plant: ThreeInertiaPlant, period: float):
         self.plant = plant
         self.period = float(period)
+
+    def enable(self) -> None:
+        pass                    # the simulated bench is always ready
 
     def read(self) -> Measurement:
         s = self.plant.measurement()

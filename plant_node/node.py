@@ -42,7 +42,7 @@ import time
 
 from rclpy.clock import Clock as SystemClock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
@@ -51,7 +51,7 @@ from std_srvs.srv import Trigger
 from backlash_control.core.loop import CommandDelay, ScenarioSignals
 from backlash_control.core.model import PlantModel
 from backlash_control.core.timebase import period_ns
-from backlash_control.errors import InputError
+from backlash_control.errors import BacklashControlError, InputError
 from backlash_control.params.specs import PLANT, is_lockstep
 from backlash_control.params.wiring import build_plant
 from backlash_control.ros import diagnostics
@@ -67,38 +67,37 @@ from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JO
                                              NEWEST_INPUT_QOS, REFUSED_COMMANDS, RUN_STATUS,
                                              SPEED_REFERENCE, command_token, scalar_message,
                                              scalar_value, stamp_ns)
-from .backends import PlantBackend, SimBackend
+from .backends import PlantBackend, SimBackend, Unconfigured
 from .realtime import CommandAge, PeriodClock, Watchdog, apply_levers, sleep_until
 from .safety import SafetySupervisor
 
 
 #: How often the executor reports what the wall-clock loop found (a fault, the end), s.
 REPORT_PERIOD_S = 0.02
+#: The loop that owns the executor: a chain this many samples behind gets until it answers the
+#: current one, for at most CHAIN_WAIT_PERIODS periods (:meth:`PlantNode._chain_turn`).
+CHAIN_BEHIND_PERIODS = 2
+CHAIN_WAIT_PERIODS = 10
 #: How often an ``autostart`` plant looks at the graph (s).
 AUTOSTART_POLL_S = 0.1
 
 
 def make_backend(p) -> PlantBackend:
-    """The backend the ``backend`` parameter names, from validated plant parameters."""
+    """The backend the ``backend`` parameter names, from validated plant parameters, connected
+    but not enabled (a drive: the bus open, the node found; :meth:`~.PlantBackend.enable` next)."""
     if p['backend'] in ('sim', 'sim_realtime'):
         return SimBackend(build_plant(p), p['control_period'])
     from .cia402 import Cia402Backend
-    backend = Cia402Backend(PlantModel.from_params(p), p['control_period'],
-                            lockstep=p['can.lockstep'],
-                            interface=p['can.interface'], channel=p['can.channel'],
-                            bitrate=p['can.bitrate'], node_id=p['can.node_id'],
-                            eds_file=p['can.eds_file'], emulate=p['can.emulate_drive'],
-                            substeps=p['substeps'], rigid_gear=p['rigid_gear'],
-                            rt_priority=p['rt_priority'], pdo_codec=p['can.pdo_codec'])
-    try:
-        backend.enable()
-    except Exception:
-        backend.close()
-        raise
-    return backend
+    return Cia402Backend(PlantModel.from_params(p), p['control_period'],
+                         lockstep=p['can.lockstep'],
+                         interface=p['can.interface'], channel=p['can.channel'],
+                         bitrate=p['can.bitrate'], node_id=p['can.node_id'],
+                         eds_file=p['can.eds_file'], emulate=p['can.emulate_drive'],
+                         substeps=p['substeps'], rigid_gear=p['rigid_gear'],
+                         rt_priority=p['rt_priority'], pdo_codec=p['can.pdo_codec'])
 
 
-class PlantNode(Node):
+class PlantNode(LifecycleNode):
     """The ROS adapter of the bench: samples out, commands in, the scenario played, safety kept.
 
     Parameters are validated like the other nodes', live too: the model, the backend and the
@@ -150,7 +149,9 @@ class PlantNode(Node):
         self.pub_js = publisher(self, JOINT_STATES)
         self.pub_status = publisher(self, RUN_STATUS)
         self.pub_diag = publisher(self, DIAGNOSTICS)
-        self.backend: PlantBackend = make_backend(p)
+        self.backend: PlantBackend = Unconfigured()
+        self._active = False                       # lifecycle: activated, and not deactivated
+        self._transition_error = ''
         self.pub_refused = publisher(self, REFUSED_COMMANDS)
         subscription(self, MOTOR_TORQUE_COMMAND, self.on_command,
                      qos=None if self.lockstep else NEWEST_INPUT_QOS, overridable=True,
@@ -175,8 +176,11 @@ class PlantNode(Node):
         self.publish_status()
         self.publish_diagnostics()
         MatchWatch(self, self.publish_diagnostics)
+        self._come_up(p['initial_state'])
         self.get_logger().info(f'backend {p["backend"]}: {self.signals.steps} steps of '
-                               f'{self.period:g} s, waiting for ~/start')
+                               f'{self.period:g} s, {p["initial_state"]}' + (
+                                   ', waiting for ~/start' if self._active else
+                                   ': waiting for /plant/change_state'))
 
     def _accept_change(self, params) -> None:
         """A validated change of the scenario (read-only parameters never get here)."""
@@ -201,7 +205,8 @@ class PlantNode(Node):
         p = self.params
         if p['backend'] == 'cia402':
             return (f'CiA 402 drive: {p["can.interface"]} {p["can.channel"]}, node '
-                    f'{p["can.node_id"]}, PDOs by {self.backend.pdo_path}')
+                    f'{p["can.node_id"]}, PDOs by '
+                    f'{getattr(self.backend, "pdo_path", "(not configured yet)")}')
         return f'simulated bench ({p["backend"]}) on {diagnostics.HOST}'
 
     def publish_diagnostics(self) -> None:
@@ -269,6 +274,11 @@ class PlantNode(Node):
         self.on_start(Trigger.Request(), Trigger.Response())
 
     def on_start(self, request, response):
+        if not self._active:
+            response.success = False
+            response.message = ('the bridge is not active (lifecycle: configure and activate it '
+                                'through /plant/change_state first)')
+            return response
         if self.state not in ('ready', 'held'):
             response.success, response.message = False, f'already {self.state}'
             return response
@@ -323,6 +333,75 @@ class PlantNode(Node):
         response.success, response.message = True, f'cleared: {cleared}'
         return response
 
+    # ------------------------------------------------------------------ lifecycle
+    # Managed like a ros2_control hardware component: configure connects the bench (a drive:
+    # the bus and the node), activate enables it, deactivate is a quick stop, cleanup lets it
+    # go. The standard services (/plant/change_state, /plant/get_state, ...) drive it.
+    def _come_up(self, target: str) -> None:
+        """At start-up: to ``initial_state`` by the node's own transitions; a bench that cannot
+        be brought up is a :class:`BacklashControlError` (the executable's exit code 2)."""
+        for state, transition in (('inactive', self.trigger_configure),
+                                  ('active', self.trigger_activate)):
+            if target == 'unconfigured':
+                return
+            if transition() != TransitionCallbackReturn.SUCCESS:
+                raise BacklashControlError(self._transition_error)
+            if target == state:
+                return
+
+    def _transition(self, what: str, action) -> TransitionCallbackReturn:
+        try:
+            action()
+        except Exception as exc:  # noqa: BLE001 - a transition that fails says why, once
+            self._transition_error = f'lifecycle {what} failed: {type(exc).__name__}: {exc}'
+            self.get_logger().error(self._transition_error)
+            return TransitionCallbackReturn.FAILURE
+        self.publish_diagnostics()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        def connect():
+            self.backend = make_backend(self.params)
+        return self._transition('configure', connect)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        def enable():
+            self.backend.enable()
+            self._stop.clear()              # a deactivation before it stopped no loop of this
+            self._active = True
+        return self._transition('activate', enable)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('deactivate', self._quick_stop)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('cleanup', self._let_go)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('shutdown', self._let_go)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._let_go()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _quick_stop(self) -> None:
+        """Deactivated: zero torque now (CiA 402: quick stop); a run under way is stopped and
+        the stop latched as a fault, as ``~/stop`` does."""
+        self._active = False
+        if self.state in ('running', 'held'):
+            self.safety.trip('deactivated (lifecycle): quick stop')
+            self._report_fault()
+        with self._backend_lock:
+            self.backend.halt()
+        self.stop_loop()
+
+    def _let_go(self) -> None:
+        """Cleanup, shutdown or an error: stopped, then the bench released."""
+        self._quick_stop()
+        with self._backend_lock:
+            self.backend.close()
+            self.backend = Unconfigured()
+
     # ------------------------------------------------------------------ the loop
     def own_the_period(self, idle) -> None:
         """Hand the wall-clock loop to the caller (``testbench_container``): ~/start starts no
@@ -335,6 +414,24 @@ class PlantNode(Node):
         if self._loop_wanted.is_set():
             self._loop_wanted.clear()
             self._wall_clock_loop()
+
+    def _chain_turn(self, clock: PeriodClock) -> None:
+        """The loop that owns the executor, after its period's work: the chain's events until it
+        has answered this sample, or the next deadline (half a period at least, so that a loop
+        whose own work fills the period leaves the chain time). A chain that has answered none
+        of the last CHAIN_BEHIND_PERIODS samples gets until it answers this one (at most
+        CHAIN_WAIT_PERIODS), as a cyclic executive runs its update to the end: the period
+        overruns (missed periods are skipped and counted), so a machine too slow for the rate
+        runs the loop slower with fresh commands — the report says the rate was not held —
+        instead of publishing samples the chain never gets to answer (a block's two inputs, each
+        the newest, then rarely belong to one sample)."""
+        stamp = self._t0_ns + self.step * self.period_ns
+        now = time.perf_counter()
+        if stamp - self._newest_stamp >= CHAIN_BEHIND_PERIODS * self.period_ns:
+            until = now + CHAIN_WAIT_PERIODS * self.period
+        else:
+            until = max(clock.deadline(self.step + 1), now + 0.5 * self.period)
+        self._idle(until, lambda: self._newest_stamp >= stamp)
 
     def stop_loop(self) -> None:
         """End the wall-clock loop at its next period (shutdown)."""
@@ -473,7 +570,8 @@ class PlantNode(Node):
                   **apply_levers(self.params['rt_priority'], self.params['loop_cpu'])}
         for name, reason in levers['refused'].items():
             self.get_logger().warning(f'{name}: refused ({reason}); running without it')
-        clock = PeriodClock(self.period, self._idle or sleep_until)
+        clock = PeriodClock(self.period, self._idle or sleep_until,
+                            skip_missed=self._idle is not None)
         self._t0_ns = self._system_clock.now().nanoseconds     # the schedule's start, k = 0
         try:
             while self.step < self.signals.steps and not self._stop.is_set():
@@ -486,6 +584,8 @@ class PlantNode(Node):
                 self._command_age.applied(self.step, None if latest is None else latest[1])
                 self._apply(None if latest is None else latest[0])
                 clock.done(began)
+                if self._idle is not None:
+                    self._chain_turn(clock)
                 self.step += 1
         except Exception as exc:  # noqa: BLE001 - the bridge must report, not die silently
             if not self.context.ok():
@@ -516,6 +616,7 @@ class PlantNode(Node):
         if self._watchdog is not None:
             self._watchdog.stop()
         self.backend.close()
+        self.backend = Unconfigured()
         return super().destroy_node()
 
 

@@ -47,8 +47,9 @@ def set_fifo_priority(priority: int) -> str | None:
     return None
 
 
-def sleep_until(deadline: float) -> None:
-    """Sleep until ``deadline`` (``time.perf_counter``): the wait of a loop thread of its own."""
+def sleep_until(deadline: float, done=None) -> None:
+    """Sleep until ``deadline`` (``time.perf_counter``): the wait of a loop thread of its own
+    (``done``, what an executor-owning wait may end on early, is not looked at)."""
     delay = deadline - time.perf_counter()
     if delay > 0:
         time.sleep(delay)
@@ -66,11 +67,18 @@ class PeriodClock:
     """Deadlines ``t0 + k * period`` from the moment it is made, on ``time.perf_counter``.
 
     ``idle(deadline)`` is what the loop does until a deadline: sleep (a loop thread of its own), or
-    run the process's executor (the loop that owns the period and runs the chain itself)."""
+    run the process's executor (the loop that owns the period and runs the chain itself).
 
-    def __init__(self, period: float, idle=sleep_until):
+    ``skip_missed``: a period begun more than one period late moves the schedule on to now, the
+    periods missed are skipped and counted (``skipped_periods``), never run back to back — as
+    ros2_control's loop does. A loop that owns the executor must: catching up, it would publish
+    sample after sample and leave the chain no time to answer any."""
+
+    def __init__(self, period: float, idle=sleep_until, skip_missed: bool = False):
         self.period = float(period)
         self._idle = idle
+        self._skip = skip_missed
+        self.skipped = 0
         self.t0 = time.perf_counter()
         self.ticks: list[float] = []
         self.lateness: list[float] = []
@@ -78,19 +86,29 @@ class PeriodClock:
 
     def wait(self, k: int) -> float:
         """Sleep until the deadline of period ``k``; returns the time the period began."""
-        deadline = self.t0 + k * self.period
+        deadline = self.deadline(k)
         self._idle(deadline)
         now = time.perf_counter()
+        if self._skip and now - deadline > self.period:
+            missed = int((now - deadline) / self.period)
+            self.skipped += missed
+            self.t0 += missed * self.period
+            deadline += missed * self.period
         self.ticks.append(now)
         self.lateness.append(max(0.0, now - deadline))
         return now
+
+    def deadline(self, k: int) -> float:
+        """When period ``k`` is due (``time.perf_counter``)."""
+        return self.t0 + k * self.period
 
     def done(self, began: float) -> None:
         """The work of the period that began at ``began`` is finished."""
         self.work.append(time.perf_counter() - began)
 
     def summary(self) -> dict:
-        return timing_summary(self.ticks, self.lateness, self.period, self.work)
+        summary = timing_summary(self.ticks, self.lateness, self.period, self.work)
+        return {**summary, 'skipped_periods': self.skipped} if self._skip and summary else summary
 
 
 def _quantile(xs: list, f: float):

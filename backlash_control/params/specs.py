@@ -253,6 +253,11 @@ PLANT_SPECS = (
     ParamSpec('autostart', 'bool', 'start the run by itself once every loop topic has its '
               'publisher and subscribers (ros2 launch); false: wait for ~/start', default=False,
               read_only=True),
+    ParamSpec('initial_state', 'string', 'the bridge\'s lifecycle state once it is up: active '
+              '(configured and activated by itself, as ros2_control brings up a hardware '
+              'component), inactive, or unconfigured (a manager — the run launcher — drives '
+              'it through /plant/change_state)', choices=('unconfigured', 'inactive', 'active'),
+              default='active', read_only=True),
 )
 
 OBSERVER_SPECS = (

@@ -41,9 +41,12 @@ def spin_owning(nodes: list) -> None:
     executor = make_executor()
     plant = nodes[0]
 
-    def idle(deadline: float) -> None:
+    def idle(deadline: float, done=None) -> None:
+        """The executor's events until ``deadline`` (``time.perf_counter``), or until ``done()``."""
         while (left := deadline - time.perf_counter()) > 0 and not stopping():
             executor.spin_once(timeout_sec=left)
+            if done is not None and done():
+                return
         if stopping():
             plant.stop_loop()
     plant.own_the_period(idle)

@@ -34,6 +34,7 @@ from ..ros.clocks import steady_timer
 from ..ros.dds import dds_environment
 from ..ros.readiness import publisher_names, reported_matches, unready_loop_topics
 from .bag_tap import BagTap
+from .lifecycle import bring_up
 from .processes import InvalidRunError, LaunchError, ProcessSet, describe_exit
 from .retune import Retune, RetuneScheduler
 from .session import DomainClaim
@@ -79,6 +80,9 @@ class TestbenchRun:
                                          run_steps(plant))
         holds = self.scheduler.hold_steps()
         config = config.with_command_token()      # only this run's compensator commands the motor
+        # the launcher manages the bridge: it configures and activates it (lifecycle) once the
+        # graph is matched, just before the run
+        config = config.with_overrides({PLANT: {'initial_state': 'unconfigured'}})
         self.config = config.with_overrides({PLANT: {'hold_steps': holds}}) if holds else config
         self.composed = composed
         #: composed on the wall clock: the four nodes in a process of their own whose bridge loop
@@ -161,6 +165,9 @@ class TestbenchRun:
             self._start_nodes(ros_args, env)
             self._wait_matched(t_start)
             self.tap.declare(self.launcher)
+            bring_up(self.launcher, '/plant', self._spin,
+                     lambda: self._check_processes('while the bridge was brought up'),
+                     why=lambda: self.processes.tail(PLANT, CONTAINER.name))
             self._apply_retunes(0)
             self._start_plant()
             t_loop = time.perf_counter()

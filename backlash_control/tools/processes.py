@@ -123,6 +123,10 @@ class ProcessSet:
             proc.start(env)
             self.processes[entry.name] = proc
 
+    def tail(self, *names: str) -> str:
+        """The last lines of the log of the first of ``names`` started here ('' if none)."""
+        return next((self.processes[n].tail() for n in names if n in self.processes), '')
+
     def first_exit(self) -> tuple[str, int, str] | None:
         """(name, exit code, last lines of its log) of a node that has exited, else None."""
         for name, p in self.processes.items():
