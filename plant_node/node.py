@@ -55,18 +55,17 @@ from backlash_control.errors import BacklashControlError, InputError
 from backlash_control.params.specs import PLANT, is_lockstep
 from backlash_control.params.wiring import build_plant
 from backlash_control.ros import diagnostics
-from backlash_control.ros.block_node import (declare_and_validate, publisher, ros_time,
-                                             subscription, validating_callback)
+from backlash_control.ros.block_node import (ScalarPublisher, declare_and_validate, publisher,
+                                             ros_time, subscription, validating_callback)
 from backlash_control.ros.clocks import steady_timer
 from backlash_control.ros.executable import node_main
 from backlash_control.ros.readiness import (MatchWatch, matched_values, output_matches,
                                             publisher_names, reported_matches,
                                             unready_loop_topics)
 from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
-                                             LOAD_TORQUE, MOTOR_TORQUE_COMMAND,
-                                             NEWEST_INPUT_QOS, REFUSED_COMMANDS, RUN_STATUS,
-                                             SPEED_REFERENCE, command_token, scalar_message,
-                                             scalar_value, stamp_ns)
+                                             LOAD_TORQUE, MOTOR_TORQUE_COMMAND, NEWEST_INPUT_QOS,
+                                             REFUSED_COMMANDS, RUN_STATUS, SPEED_REFERENCE,
+                                             command_token, scalar_value, stamp_ns)
 from .backends import PlantBackend, SimBackend, Unconfigured
 from .realtime import CommandAge, PeriodClock, Watchdog, apply_levers, sleep_until
 from .safety import SafetySupervisor
@@ -144,9 +143,10 @@ class PlantNode(LifecycleNode):
         self._watchdog: Watchdog | None = None
         self._loop_ended = False
         self.pub_clock = publisher(self, CLOCK) if self.lockstep else None
-        self.pub_ref = publisher(self, SPEED_REFERENCE)
+        self.pub_ref = ScalarPublisher(self, SPEED_REFERENCE)
         self.pub_load = publisher(self, LOAD_TORQUE)
         self.pub_js = publisher(self, JOINT_STATES)
+        self._sample_msgs = (JointState(name=list(JOINT_NAMES)), Float64(), Clock())
         self.pub_status = publisher(self, RUN_STATUS)
         self.pub_diag = publisher(self, DIAGNOSTICS)
         self.backend: PlantBackend = Unconfigured()
@@ -445,37 +445,35 @@ class PlantNode(LifecycleNode):
             return ros_time(self.step * self.period_ns)
         return self._system_clock.now().to_msg()
 
-    def _sample_stamp(self):
-        """The time sample ``step`` belongs to: in lockstep the simulation's; on the wall clock
-        its period's place on the schedule, k Tc after the loop started (system time), as a
-        drive samples at each SYNC. Stamps are then whole periods apart however late a period
-        ran (its lateness is in the timing figures), and a block that skipped samples integrates
-        whole periods."""
-        if self.lockstep:
-            return self._stamp()
-        return ros_time(self._t0_ns + self.step * self.period_ns)
+    def _sample_ns(self) -> int:
+        """The time sample ``step`` belongs to, integer ns: in lockstep the simulation's; on the
+        wall clock its period's place on the schedule, k Tc after the loop started (system
+        time), as a drive samples at each SYNC. Stamps are then whole periods apart however late
+        a period ran (its lateness is in the timing figures), and a block that skipped samples
+        integrates whole periods."""
+        return (0 if self.lockstep else self._t0_ns) + self.step * self.period_ns
 
     def publish_sample(self) -> None:
         k = self.step
-        t = self._sample_stamp()
+        stamp = self._sample_ns()
         ref, dist = self.signals.at(k)
         m = self.backend.read()
-        js = JointState()
-        js.header.stamp = t
-        js.name = list(JOINT_NAMES)
-        js.position = list(m.positions)
-        js.velocity = list(m.velocities)
-        js.effort = list(m.efforts)
+        # the sample written into the messages kept for it (block_node.ScalarPublisher's reason)
+        js, load, clock = self._sample_msgs
+        js.header.stamp.sec, js.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        js.position, js.velocity, js.effort = m.positions, m.velocities, m.efforts
+        load.data = dist
         # What the loop waits for goes out first; load_torque is for the record, and /clock
         # exists where the simulation owns time (lockstep) only.
-        self.pub_ref.publish(scalar_message(SPEED_REFERENCE, ref, t))
+        self.pub_ref.publish(ref, stamp)
         self.pub_js.publish(js)
-        self.pub_load.publish(Float64(data=dist))
+        self.pub_load.publish(load)
         if self.pub_clock is not None:
-            self.pub_clock.publish(Clock(clock=t))
+            clock.clock = js.header.stamp
+            self.pub_clock.publish(clock)
         self._speeds = m.velocities
         if not self.lockstep:
-            self._command_age.sampled(stamp_ns(js), k)
+            self._command_age.sampled(stamp, k)
 
     def _apply(self, command: float | None) -> None:
         """One period: the supervisor's torque (or none, in a fault) to the backend."""

@@ -218,10 +218,15 @@ def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus
                bag=tmp_path / 'cia402')
     assert can['steps'] == 3000 and can['bridge']['fault'] is None
     diagnostics = read_bag(tmp_path / 'cia402', topics=['diagnostics']).topics['diagnostics']
-    ids = {s.hardware_id for d in diagnostics for s in d.status if s.name == 'plant: safety'}
+    ids = list(dict.fromkeys(s.hardware_id for d in diagnostics for s in d.status
+                             if s.name == 'plant: safety'))
     where = ('virtual backlash_vcan' if bus == ('plant.can.interface=virtual',)
              else 'backlash_udp 0')
-    assert ids == {f'CiA 402 drive: {where}, node 1, PDOs by struct codecs'}, ids
+    # the bridge's lifecycle, in order: up unconfigured, configured, enabled (the run)
+    drive = f'CiA 402 drive: {where}, node 1, PDOs by '
+    seen = [drive + '(not configured yet)', drive + 'canopen (not enabled yet)',
+            drive + 'struct codecs']
+    assert ids[-1] == seen[-1] and ids == [i for i in seen if i in ids], ids
     m = can['metrics']
     for key in ('overshoot_pct', 'settling_time_s', 'disturbance_dip', 'recovery_time_s',
                 'backlash_vib_speed', 'backlash_vib_torque', 'shaft_vib'):

@@ -62,3 +62,10 @@ class TestbenchConfig:
         return TestbenchConfig(self.source, {
             n: {**p, 'command_token': token} if 'command_token' in p else p
             for n, p in self.nodes.items()})
+
+    def managed(self) -> 'TestbenchConfig':
+        """This configuration with the bridge left unconfigured at start-up, for a manager (the
+        run launcher) to bring up through its lifecycle services. Not validated again, as
+        :meth:`with_command_token`: a choice of the parameter's is always valid."""
+        return TestbenchConfig(self.source, {
+            **self.nodes, PLANT: {**self.nodes[PLANT], 'initial_state': 'unconfigured'}})

@@ -27,7 +27,7 @@ from ..params.specs import (NODE_SPECS, QOS_OVERRIDE_PREFIX, ParamSpec, did_you_
 from . import diagnostics
 from .clocks import steady_timer
 from .interfaces import (DIAGNOSTICS, NEWEST_INPUT_QOS, Interface, QosSpec, message_class,
-                         scalar_value, stamp_ns)
+                         scalar_message, scalar_value, stamp_ns)
 from .loop_view import LoopView, plain
 from .readiness import MatchWatch, matched_values
 
@@ -273,6 +273,29 @@ def publisher(node: Node, iface: Interface, overridable: bool = True):
     take QoS overrides)."""
     return node.create_publisher(message_class(iface.type), iface.topic, iface.qos.to_rclpy(),
                                  qos_overriding_options=_overriding(overridable))
+
+
+class ScalarPublisher:
+    """The publisher of a loop signal that is one number (:class:`~.interfaces.Scalar`), writing
+    each sample's stamp and value into one message it keeps: built anew for every sample, the
+    messages (JointState, Header, Time, each through rosidl's checking setters) cost a tenth of
+    the chain's time per sample. rclpy serializes a message before ``publish`` returns, so the
+    next sample may overwrite it. ``token``: the header's frame_id (a command's token)."""
+
+    def __init__(self, node: Node, iface: Interface, token: str = ''):
+        self.publisher = publisher(node, iface)
+        self._msg = scalar_message(iface, 0.0, Time(), token)
+        self._values = getattr(self._msg, iface.scalar.field)
+        self._stamp = self._msg.header.stamp
+
+    def get_subscription_count(self) -> int:
+        return self.publisher.get_subscription_count()
+
+    def publish(self, value: float, stamp: int) -> None:
+        """``value`` for the sample stamped ``stamp`` (integer ns)."""
+        self._stamp.sec, self._stamp.nanosec = divmod(stamp, 1_000_000_000)
+        self._values[0] = value
+        self.publisher.publish(self._msg)
 
 
 def subscription(node: Node, iface: Interface, callback: Callable, raw: bool = False,

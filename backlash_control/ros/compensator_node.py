@@ -12,10 +12,9 @@ import sys
 from ..errors import InputError
 from ..params.specs import COMPENSATOR
 from ..params.wiring import build_compensator, retune_compensator
-from .block_node import BlockNode, Pairing, publisher, ros_time
+from .block_node import BlockNode, Pairing, ScalarPublisher
 from .executable import node_main
-from .interfaces import (GEAR_TORQUE_ESTIMATE, MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE,
-                         scalar_message)
+from .interfaces import GEAR_TORQUE_ESTIMATE, MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE
 
 
 class GearTorqueCompensatorNode(BlockNode):
@@ -26,7 +25,7 @@ class GearTorqueCompensatorNode(BlockNode):
         self.compensator = build_compensator(self.params)
         self.pairing = Pairing(('reference', 'estimate'), self.on_step, self.report_mismatch,
                                newest=self.wall_clock)
-        self.pub = publisher(self, MOTOR_TORQUE_COMMAND)
+        self.pub = ScalarPublisher(self, MOTOR_TORQUE_COMMAND, self.params['command_token'])
         self.pair_scalar(TORQUE_REFERENCE, 'reference')
         self.pair_scalar(GEAR_TORQUE_ESTIMATE, 'estimate')
 
@@ -37,8 +36,7 @@ class GearTorqueCompensatorNode(BlockNode):
         except InputError as exc:
             self.dropped_malformed(f'non-finite input, step skipped: {exc}')
             return
-        self.pub.publish(scalar_message(MOTOR_TORQUE_COMMAND, out, ros_time(stamp),
-                                        self.params['command_token']))
+        self.pub.publish(out, stamp)
         self.count_output(stamp)
 
 

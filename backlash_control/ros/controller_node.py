@@ -13,10 +13,10 @@ import sys
 from ..errors import InputError
 from ..params.specs import CONTROLLER
 from ..params.wiring import build_controller, retune_controller
-from .block_node import BlockNode, Pairing, publisher, ros_time
+from .block_node import BlockNode, Pairing, ScalarPublisher
 from .executable import node_main
 from .interfaces import (JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE, joint_sample,
-                         scalar_message, stamp_ns)
+                         stamp_ns)
 
 
 class SpeedControllerNode(BlockNode):
@@ -31,7 +31,7 @@ class SpeedControllerNode(BlockNode):
             f'b={g.setpoint_weight:g}' + ('; Kd adjusted by eq. (19)' if design.Kd_adjusted else ''))
         self.pairing = Pairing(('state', 'reference'), self.on_step, self.report_mismatch,
                                newest=self.wall_clock)
-        self.pub = publisher(self, TORQUE_REFERENCE)
+        self.pub = ScalarPublisher(self, TORQUE_REFERENCE)
         self.loop_input(JOINT_STATES, lambda m: self.pairing.put('state', stamp_ns(m), m))
         self.pair_scalar(SPEED_REFERENCE, 'reference')
 
@@ -42,7 +42,7 @@ class SpeedControllerNode(BlockNode):
         except (ValueError, InputError) as exc:
             self.dropped_malformed(f'malformed input, step skipped: {exc}')
             return
-        self.pub.publish(scalar_message(TORQUE_REFERENCE, out, ros_time(stamp)))
+        self.pub.publish(out, stamp)
         self.count_output(stamp)
 
 

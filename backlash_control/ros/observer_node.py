@@ -12,10 +12,9 @@ import sys
 from ..errors import InputError
 from ..params.specs import OBSERVER
 from ..params.wiring import build_observer, retune_observer
-from .block_node import BlockNode, publisher
+from .block_node import BlockNode, ScalarPublisher
 from .executable import node_main
-from .interfaces import (GEAR_TORQUE_ESTIMATE, JOINT_STATES, joint_sample, scalar_message,
-                         stamp_ns)
+from .interfaces import GEAR_TORQUE_ESTIMATE, JOINT_STATES, joint_sample, stamp_ns
 
 
 class GearTorqueObserverNode(BlockNode):
@@ -24,7 +23,7 @@ class GearTorqueObserverNode(BlockNode):
     def __init__(self, **kwargs):
         super().__init__(OBSERVER, retune_observer, **kwargs)
         self.observer = build_observer(self.params)
-        self.pub = publisher(self, GEAR_TORQUE_ESTIMATE)
+        self.pub = ScalarPublisher(self, GEAR_TORQUE_ESTIMATE)
         self.loop_input(JOINT_STATES, self.on_joint_states)
 
     def on_joint_states(self, msg) -> None:
@@ -35,8 +34,9 @@ class GearTorqueObserverNode(BlockNode):
         except (ValueError, InputError) as exc:
             self.dropped_malformed(f'malformed joint_states, step skipped: {exc}')
             return
-        self.pub.publish(scalar_message(GEAR_TORQUE_ESTIMATE, estimate, msg.header.stamp))
-        self.count_output(stamp_ns(msg))
+        stamp = stamp_ns(msg)
+        self.pub.publish(estimate, stamp)
+        self.count_output(stamp)
 
 
 def main(args=None):

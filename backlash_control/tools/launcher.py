@@ -82,7 +82,7 @@ class TestbenchRun:
         config = config.with_command_token()      # only this run's compensator commands the motor
         # the launcher manages the bridge: it configures and activates it (lifecycle) once the
         # graph is matched, just before the run
-        config = config.with_overrides({PLANT: {'initial_state': 'unconfigured'}})
+        config = config.managed()
         self.config = config.with_overrides({PLANT: {'hold_steps': holds}}) if holds else config
         self.composed = composed
         #: composed on the wall clock: the four nodes in a process of their own whose bridge loop
