@@ -11,7 +11,7 @@ import yaml
 from backlash_control.errors import ConfigError
 from backlash_control.params import load_config
 from backlash_control.params.scenarios import case_overrides, get_case
-from backlash_control.ros.interfaces import NODE_TABLE
+from backlash_control.ros.interfaces import CONTAINER, NODE_TABLE
 from backlash_control.ros.launch_plan import LAUNCH_ARGUMENTS, launch_plan
 
 from conftest import CONFIG, ROOT, bin_path, wait_for_line
@@ -45,10 +45,27 @@ def test_a_scenario_and_a_backend_become_overrides():
     assert all(n.namespace == 'bench1' and n.parameters[1]['use_sim_time'] for n in plan.values())
 
 
+def test_composed_the_plan_is_one_container_with_every_nodes_section():
+    (only,) = launch_plan(CONFIG, scenario='fig16', backend='sim_realtime', composed='true')
+    assert only.executable == CONTAINER.executable and only.name is None
+    effective, common = only.parameters
+    assert common == {'use_sim_time': False}
+    sections = yaml.safe_load(open(effective))
+    assert set(sections) == {e.name for e in NODE_TABLE}
+    plant = sections['plant']['ros__parameters']
+    assert plant['backend'] == 'sim_realtime' and plant['autostart'] is True
+    token = plant['command_token']
+    assert token and sections['gear_torque_compensator']['ros__parameters'][
+        'command_token'] == token                           # the token follows the plant
+    assert all(sections[n]['ros__parameters']['wall_clock'] is True for n in sections
+               if n != 'plant')
+
+
 @pytest.mark.parametrize('args,needle', [
     ({'scenario': 'fig99'}, 'scenario:=fig99'),
     ({'backend': 'ethercat'}, 'backend'),
     ({'autostart': 'maybe'}, 'autostart:='),
+    ({'composed': 'yes'}, 'composed:='),
     ({'params_file': '/nonexistent.yaml'}, '/nonexistent.yaml'),
 ])
 def test_a_bad_launch_argument_is_refused_by_name(args, needle):
@@ -96,6 +113,20 @@ def test_nodes_started_as_the_launch_file_does_run_by_themselves(spawn, tmp_path
         overrides.write_text(yaml.safe_dump({n.name: {'ros__parameters': n.parameters[1]}}))
         spawn.popen([bin_path(n.executable), '--ros-args', '-r', f'__node:={n.name}',
                      '--params-file', n.parameters[0], '--params-file', str(overrides)])
+    out, _ = watcher.communicate(timeout=180)
+    final = json.loads(out.strip().splitlines()[-1])
+    assert final.get('state') == 'done', final
+    assert final['step'] == final['steps']
+
+
+def test_the_container_started_as_the_launch_file_does_runs_by_itself(spawn, tmp_path):
+    """``composed:=true``: the four nodes in one process, as ``ros2 launch`` starts it (the plan's
+    effective parameter file), run a lockstep scenario to its end by themselves."""
+    (plan,) = launch_plan(CONFIG, scenario='fig13', composed=True)
+    watcher = spawn.popen([sys.executable, '-c', STATUS])
+    wait_for_line(watcher.stdout, 'ready', timeout=60)
+    spawn.popen([bin_path(plan.executable), '--ros-args', '--params-file', plan.parameters[0],
+                 '-p', f'use_sim_time:={str(plan.parameters[1]["use_sim_time"]).lower()}'])
     out, _ = watcher.communicate(timeout=180)
     final = json.loads(out.strip().splitlines()[-1])
     assert final.get('state') == 'done', final

@@ -8,16 +8,17 @@ name) where launch is not installed.
 """
 from __future__ import annotations
 
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
 from ..params import load_config
-from ..params.files import default_params_file
+from ..params.files import default_params_file, write_params_file
 from ..params.scenarios import CASE_NAMES, case_overrides, get_case
 from ..params.specs import FOLLOWS_THE_PLANT, PLANT, is_lockstep
-from .interfaces import NODE_TABLE
+from .interfaces import CONTAINER, NODE_TABLE
 
 #: The launch arguments: name, default ('' = the parameter file's own), description.
 LAUNCH_ARGUMENTS = (
@@ -31,15 +32,18 @@ LAUNCH_ARGUMENTS = (
     ('namespace', '', 'namespace of the whole bench'),
     ('autostart', 'true', 'the plant starts the run once every node is matched (false: '
      'call /plant/start)'),
+    ('composed', 'false', 'the four nodes in one process (testbench_container), whose bridge '
+     'loop owns the period on a wall-clock backend (run --composed does the same)'),
 )
 
 
 @dataclass(frozen=True)
 class NodeLaunch:
-    """One node to start: executable of this package, node name, namespace, and its parameters
-    (the file, then a dict of overrides, in launch_ros's ``parameters`` order)."""
+    """One node to start: executable of this package, node name (None: a process of several,
+    each keeping its own), namespace, and its parameters (a file, then a dict of overrides, in
+    launch_ros's ``parameters`` order)."""
 
-    name: str
+    name: str | None
     executable: str
     namespace: str
     parameters: list[Any] = field(default_factory=list)
@@ -56,10 +60,14 @@ def _flag(name: str, text: str | bool) -> bool:
 
 def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str = '',
                 use_sim_time: str | bool = '', namespace: str = '',
-                autostart: str | bool = True) -> list[NodeLaunch]:
+                autostart: str | bool = True, composed: str | bool = False) -> list[NodeLaunch]:
     """The nodes ``testbench.launch.py`` starts, from the launch arguments (strings, as launch
     gives them). Raises :class:`ConfigError` naming the argument or parameter that is wrong; the
-    configuration is validated as a whole, as ``run`` does, before anything starts."""
+    configuration is validated as a whole, as ``run`` does, before anything starts.
+
+    ``composed``: one process, ``testbench_container``; its nodes' parameters, one section each,
+    in an effective parameter file written for this launch (launch_ros's override dicts would
+    apply to every node of the process)."""
     path = Path(params_file) if params_file else default_params_file()
     config = load_config(path)
     overrides: dict[str, dict[str, Any]] = {}
@@ -80,6 +88,11 @@ def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str =
     # each node, since the file alone does not say it
     follows = {n: {k: p[k] for k in FOLLOWS_THE_PLANT if k in p}
                for n, p in merged.nodes.items() if n != PLANT}
+    if _flag('composed', composed):
+        effective = Path(tempfile.mkstemp(prefix='backlash_launch_', suffix='.yaml')[1])
+        write_params_file(merged, effective)
+        return [NodeLaunch(None, CONTAINER.executable, namespace.strip('/'),
+                           [str(effective), {'use_sim_time': sim_time}])]
     return [NodeLaunch(entry.name, entry.executable, namespace.strip('/'),
                        [str(path), {**overrides.get(entry.name, {}), **follows.get(entry.name, {}),
                                     'use_sim_time': sim_time}])
