@@ -424,10 +424,11 @@ class PlantNode(LifecycleNode):
         overruns (missed periods are skipped and counted), so a machine too slow for the rate
         runs the loop slower with fresh commands — the report says the rate was not held —
         instead of publishing samples the chain never gets to answer (a block's two inputs, each
-        the newest, then rarely belong to one sample)."""
+        the newest, then rarely belong to one sample). Once tripped, it waits for nobody."""
         stamp = self._t0_ns + self.step * self.period_ns
         now = time.perf_counter()
-        if stamp - self._newest_stamp >= CHAIN_BEHIND_PERIODS * self.period_ns:
+        if (stamp - self._newest_stamp >= CHAIN_BEHIND_PERIODS * self.period_ns
+                and self.safety.fault is None):     # a tripped bridge waits for nobody
             until = now + CHAIN_WAIT_PERIODS * self.period
         else:
             until = max(clock.deadline(self.step + 1), now + 0.5 * self.period)

@@ -135,3 +135,21 @@ def test_the_container_runs_by_itself_and_stops_cleanly_mid_run(spawn, tmp_path)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err[-3000:]
     assert 'Traceback' not in err and 'FATAL' not in err, err[-3000:]
+
+
+def test_the_loop_that_owns_the_period_never_starves_its_chain(spawn, tmp_path):
+    """At a rate no machine holds in Python (20 kHz: six publishes alone take longer than a
+    period), the loop that owns the executor skips the periods it missed instead of publishing
+    sample after sample with no time left for the chain (which then answered none: ages of 1,200
+    periods at 2 kHz, then the watchdog); the chain keeps answering, the age stays at a period
+    or two, and the run says that the rate was not held."""
+    sets = ['plant.backend=sim_realtime', '*.control_period=5e-05',
+            'plant.watchdog_periods=1000000', 'plant.scenario.duration=0.2']
+    res = spawn.run([bin_path('backlash-testbench'), 'run', '--scenario', 'fig17', '--composed',
+                     '--json', '--no-record', *[a for kv in sets for a in ('--set', kv)]],
+                    timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    timing = json.loads(res.stdout)['bridge']['timing']
+    assert timing['periods'] == 4000 and timing['skipped_periods'] > 0
+    assert timing['command_age_p50_periods'] <= 2, timing
+    assert 'warning: the loop did not hold 20,000 Hz' in res.stderr
