@@ -15,6 +15,7 @@ from backlash_control.params.files import write_params_file
 from backlash_control.params.specs import NODES, OBSERVER, PLANT
 from backlash_control.ros.interfaces import NODE_TABLE
 from conftest import CONFIG, bin_path, wait_for_line
+from plant_node.node import CHAIN_BEHIND_PERIODS
 
 HERE = Path(__file__).resolve().parent
 #: 500 Hz; the compensator sleeps 4 periods in each update.
@@ -141,8 +142,8 @@ def test_the_loop_that_owns_the_period_never_starves_its_chain(spawn, tmp_path):
     """At a rate no machine holds in Python (20 kHz: six publishes alone take longer than a
     period), the loop that owns the executor skips the periods it missed instead of publishing
     sample after sample with no time left for the chain (which then answered none: ages of 1,200
-    periods at 2 kHz, then the watchdog); the chain keeps answering, the age stays at a period
-    or two, and the run says that the rate was not held."""
+    periods at 2 kHz, then the watchdog); the chain keeps answering, the age stays at a few
+    periods, and the run says that the rate was not held."""
     sets = ['plant.backend=sim_realtime', '*.control_period=5e-05',
             'plant.watchdog_periods=1000000', 'plant.scenario.duration=0.2']
     res = spawn.run([bin_path('backlash-testbench'), 'run', '--scenario', 'fig17', '--composed',
@@ -151,5 +152,7 @@ def test_the_loop_that_owns_the_period_never_starves_its_chain(spawn, tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     timing = json.loads(res.stdout)['bridge']['timing']
     assert timing['periods'] == 4000 and timing['skipped_periods'] > 0
-    assert timing['command_age_p50_periods'] <= 2, timing
+    # a chain CHAIN_BEHIND_PERIODS behind is waited for: the age stays at two or three (it ran
+    # away before: a p50 of 55 periods at 2 kHz, growing with the run)
+    assert timing['command_age_p50_periods'] <= CHAIN_BEHIND_PERIODS + 1, timing
     assert 'warning: the loop did not hold 20,000 Hz' in res.stderr
