@@ -74,9 +74,12 @@ from .safety import SafetySupervisor
 #: How often the executor reports what the wall-clock loop found (a fault, the end), s.
 REPORT_PERIOD_S = 0.02
 #: The loop that owns the executor: a chain this many samples behind gets until it answers the
-#: current one, for at most CHAIN_WAIT_PERIODS periods (:meth:`PlantNode._chain_turn`).
+#: current one, for at most CHAIN_WAIT_PERIODS periods or CHAIN_WAIT_S, whichever is longer (a
+#: pass of the chain takes about a millisecond, longer on a loaded machine, whatever the rate)
+#: (:meth:`PlantNode._chain_turn`).
 CHAIN_BEHIND_PERIODS = 2
 CHAIN_WAIT_PERIODS = 10
+CHAIN_WAIT_S = 0.02
 #: How often an ``autostart`` plant looks at the graph (s).
 AUTOSTART_POLL_S = 0.1
 
@@ -420,16 +423,17 @@ class PlantNode(LifecycleNode):
         has answered this sample, or the next deadline (half a period at least, so that a loop
         whose own work fills the period leaves the chain time). A chain that has answered none
         of the last CHAIN_BEHIND_PERIODS samples gets until it answers this one (at most
-        CHAIN_WAIT_PERIODS), as a cyclic executive runs its update to the end: the period
-        overruns (missed periods are skipped and counted), so a machine too slow for the rate
-        runs the loop slower with fresh commands — the report says the rate was not held —
-        instead of publishing samples the chain never gets to answer (a block's two inputs, each
-        the newest, then rarely belong to one sample). Once tripped, it waits for nobody."""
+        CHAIN_WAIT_PERIODS or CHAIN_WAIT_S), as a cyclic executive runs its update to the end:
+        the period overruns (missed periods are skipped and counted), so a machine too slow for
+        the rate runs the loop slower with fresh commands — the report says the rate was not
+        held — instead of publishing samples the chain never gets to answer (a block's two
+        inputs, each the newest, then rarely belong to one sample). Once tripped, it waits for
+        nobody."""
         stamp = self._t0_ns + self.step * self.period_ns
         now = time.perf_counter()
         if (stamp - self._newest_stamp >= CHAIN_BEHIND_PERIODS * self.period_ns
                 and self.safety.fault is None):     # a tripped bridge waits for nobody
-            until = now + CHAIN_WAIT_PERIODS * self.period
+            until = now + max(CHAIN_WAIT_PERIODS * self.period, CHAIN_WAIT_S)
         else:
             until = max(clock.deadline(self.step + 1), now + 0.5 * self.period)
         self._idle(until, lambda: self._newest_stamp >= stamp)

@@ -28,9 +28,11 @@ def test_a_run_whose_bridge_tripped_says_so_first_and_exits_3(spawn):
     """The observer frozen (SIGSTOP) for 1 s of a wall-clock run: the watchdog trips, the run
     goes on to its end at zero torque, and its summary's first line, stderr and the exit status
     (3) say so (issue 25: such a run used to exit 0, the trip only in --json)."""
+    # 8 s: on a loaded machine the first command can come seconds into the run (4 s runs had
+    # ended, and taken the observer with them, by the time the test looked for it)
     launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--no-record',
                             '--set', 'plant.backend=sim_realtime', *AT_1KHZ,
-                            '--set', 'plant.scenario.duration=4.0',
+                            '--set', 'plant.scenario.duration=8.0',
                             '--set', f'plant.watchdog_periods={KILL_WATCHDOG_PERIODS}'])
     wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
     (victim,) = [p for p in children_of(launcher.pid) if 'gear_torque_observer' in cmdline(p)]
