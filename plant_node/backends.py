@@ -32,6 +32,9 @@ class PlantBackend(Protocol):
 
     period: float
 
+    def connect(self) -> None:
+        """Talk to the hardware (a drive: read its PDO mapping, set its mode); nothing moves."""
+
     def enable(self) -> None:
         """Ready to apply torque (a drive: through its state machine to Operation Enabled)."""
 
@@ -67,7 +70,7 @@ class Unconfigured:
     def enable(self) -> None:
         raise RuntimeError('the bridge is not configured (lifecycle configure first)')
 
-    read = write = enable
+    read = write = connect = enable
 
     def halt(self) -> None:
         pass
@@ -89,6 +92,9 @@ class SimBackend:
     def __init__(self, plant: ThreeInertiaPlant, period: float):
         self.plant = plant
         self.period = float(period)
+
+    def connect(self) -> None:
+        pass
 
     def enable(self) -> None:
         pass                    # the simulated bench is always ready

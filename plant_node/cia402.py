@@ -113,6 +113,7 @@ class Cia402Backend:
             self.close()
             raise DriveError(f'CiA 402: cannot open {interface} channel {channel!r}: {exc}') from None
         self.transitions: list[str] = []
+        self._connected = False
 
     def _start_emulator_process(self, model: PlantModel, node_id: int, substeps: int,
                                 rigid_gear: bool, rt_priority: int, pdo_codec: str) -> None:
@@ -135,14 +136,27 @@ class Cia402Backend:
             raise DriveError('CiA 402: the emulated drive process did not start within 10 s')
 
     # -------------------------------------------------------------- bring-up and shutdown
-    def enable(self, timeout: float = 5.0) -> None:
-        """NMT to operational, PDO mapping read from the drive, CST mode, OPERATION ENABLED."""
+    def connect(self) -> None:
+        """NMT to pre-operational, the PDO mapping read from the drive, CST mode (the bridge's
+        lifecycle ``configure``); :meth:`enable` does it first if it has not been done."""
         d = self.drive
-        self._cyclic_by_canopen()         # the state machine below waits on canopen's PDO maps
         try:
             d.nmt.state = 'PRE-OPERATIONAL'
             d.setup_402_state_machine(read_pdos=True)
             d.sdo[0x6060].raw = CST_MODE
+        except Exception as exc:  # noqa: BLE001 - SDO timeouts, aborts, bus errors
+            raise DriveError(f'CiA 402: bring-up failed reading the drive (mapping, mode): '
+                             f'{type(exc).__name__}: {exc}') from None
+        self._connected = True
+
+    def enable(self, timeout: float = 5.0) -> None:
+        """OPERATION ENABLED (NMT to operational, the state machine through its states), after
+        :meth:`connect`."""
+        if not self._connected:
+            self.connect()
+        d = self.drive
+        self._cyclic_by_canopen()         # the state machine below waits on canopen's PDO maps
+        try:
             d.rpdo[1]['Target torque'].raw = 0
             # While the state machine runs, RPDO1 and SYNC go out periodically (canopen's
             # BaseNode402 expects that of synchronous PDOs); the cyclic exchange then sends both
@@ -239,6 +253,7 @@ class Cia402Backend:
         """After a fault or a quick stop: fault reset and back to OPERATION ENABLED."""
         if self.drive.state == 'FAULT':
             self._send(State402.CW_SWITCH_ON_DISABLED, 0.0, 0.0)
+        self._connected = False          # the whole bring-up again, mapping and mode included
         self.enable()
 
     def close(self) -> None:

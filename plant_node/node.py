@@ -270,8 +270,9 @@ class PlantNode(LifecycleNode):
         if self.state != 'ready':
             self._autostart.cancel()
             return
-        if unready_loop_topics(self, {**self._matches, **output_matches(self)}):
-            return
+        if not self._active or unready_loop_topics(self, {**self._matches,
+                                                          **output_matches(self)}):
+            return          # not yet activated (a launch file drives the lifecycle) or matched
         self._autostart.cancel()
         self.get_logger().info('autostart: every loop topic matched, starting the run')
         self.on_start(Trigger.Request(), Trigger.Response())
@@ -365,6 +366,12 @@ class PlantNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         def connect():
             self.backend = make_backend(self.params)
+            try:
+                self.backend.connect()
+            except BaseException:
+                self.backend.close()
+                self.backend = Unconfigured()
+                raise
         return self._transition('configure', connect)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
