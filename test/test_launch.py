@@ -26,6 +26,9 @@ def test_the_plan_is_the_node_table_with_the_parameter_file():
         assert n.parameters[0] == str(CONFIG) and n.namespace == ''
         assert n.parameters[1]['use_sim_time'] is True     # lockstep sim: /clock owns time
     assert plan[0].parameters[1]['autostart'] is True
+    # the launch file drives the bridge's lifecycle (configure, then activate once inactive)
+    assert [n.managed for n in plan] == [True, False, False, False]
+    assert plan[0].parameters[1]['initial_state'] == 'unconfigured'
     wall = launch_plan(CONFIG, backend='sim_realtime')
     assert not any(n.parameters[1]['use_sim_time'] for n in wall)   # no /clock there
     # the blocks' newest-sample inputs follow the backend as use_sim_time does (issue 24)
@@ -79,6 +82,10 @@ def test_the_launch_file_declares_every_argument_of_the_plan():
     names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
     assert {'LAUNCH_ARGUMENTS', 'launch_plan', 'generate_launch_description'} <= names | {
         f.name for f in ast.walk(tree) if isinstance(f, ast.FunctionDef)}
+    # the managed bridge: a launch_ros LifecycleNode, configured, activated once inactive
+    assert {'LifecycleNode', 'ChangeState', 'OnStateTransition', 'Transition'} <= names
+    assert {'TRANSITION_CONFIGURE', 'TRANSITION_ACTIVATE'} <= {
+        a.attr for a in ast.walk(tree) if isinstance(a, ast.Attribute)}
     import inspect
     assert [a[0] for a in LAUNCH_ARGUMENTS] == list(inspect.signature(launch_plan).parameters)
 
@@ -101,10 +108,23 @@ STATUS = textwrap.dedent('''
 ''')
 
 
+#: What the launch file's events do to the managed bridge: configure, then activate, through the
+#: standard lifecycle services (launch_ros calls /plant/change_state).
+LIFECYCLE = textwrap.dedent('''
+    import rclpy
+    from backlash_control.tools.lifecycle import bring_up
+    rclpy.init()
+    node = rclpy.create_node('launch_events')
+    bring_up(node, '/plant', lambda t: rclpy.spin_once(node, timeout_sec=t))
+    print('active', flush=True)
+''')
+
+
 def test_nodes_started_as_the_launch_file_does_run_by_themselves(spawn, tmp_path):
     """Each node as ``ros2 launch`` starts it (its executable, the package's parameter file, the
-    plan's overrides as a second file): the plant starts the run once all are matched, and runs
-    it to the end, no launcher involved."""
+    plan's overrides as a second file), the bridge configured and activated as the launch file's
+    lifecycle events do: the plant starts the run once active and all are matched, and runs it to
+    the end, no launcher involved."""
     plan = launch_plan(CONFIG, scenario='fig13')
     watcher = spawn.popen([sys.executable, '-c', STATUS])
     wait_for_line(watcher.stdout, 'ready', timeout=60)
@@ -113,6 +133,8 @@ def test_nodes_started_as_the_launch_file_does_run_by_themselves(spawn, tmp_path
         overrides.write_text(yaml.safe_dump({n.name: {'ros__parameters': n.parameters[1]}}))
         spawn.popen([bin_path(n.executable), '--ros-args', '-r', f'__node:={n.name}',
                      '--params-file', n.parameters[0], '--params-file', str(overrides)])
+    events = spawn.run([sys.executable, '-c', LIFECYCLE], timeout=120)
+    assert events.returncode == 0 and 'active' in events.stdout, events.stderr[-3000:]
     out, _ = watcher.communicate(timeout=180)
     final = json.loads(out.strip().splitlines()[-1])
     assert final.get('state') == 'done', final

@@ -47,6 +47,8 @@ class NodeLaunch:
     executable: str
     namespace: str
     parameters: list[Any] = field(default_factory=list)
+    #: a lifecycle node the launch file drives (configure, then activate once inactive)
+    managed: bool = False
 
 
 def _flag(name: str, text: str | bool) -> bool:
@@ -79,6 +81,9 @@ def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str =
     if backend:
         overrides.setdefault(PLANT, {})['backend'] = backend
     overrides.setdefault(PLANT, {})['autostart'] = _flag('autostart', autostart)
+    composed = _flag('composed', composed)
+    if not composed:        # the launch file drives the bridge's lifecycle (a container's own
+        overrides[PLANT]['initial_state'] = 'unconfigured'      # plant brings itself up)
     # refuses a bad combination before anything runs; each launch its own command token
     merged = config.with_overrides(overrides).with_command_token()
     overrides[PLANT]['command_token'] = merged.node(PLANT)['command_token']
@@ -88,12 +93,12 @@ def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str =
     # each node, since the file alone does not say it
     follows = {n: {k: p[k] for k in FOLLOWS_THE_PLANT if k in p}
                for n, p in merged.nodes.items() if n != PLANT}
-    if _flag('composed', composed):
+    if composed:
         effective = Path(tempfile.mkstemp(prefix='backlash_launch_', suffix='.yaml')[1])
         write_params_file(merged, effective)
         return [NodeLaunch(None, CONTAINER.executable, namespace.strip('/'),
                            [str(effective), {'use_sim_time': sim_time}])]
     return [NodeLaunch(entry.name, entry.executable, namespace.strip('/'),
                        [str(path), {**overrides.get(entry.name, {}), **follows.get(entry.name, {}),
-                                    'use_sim_time': sim_time}])
+                                    'use_sim_time': sim_time}], managed=entry.name == PLANT)
             for entry in NODE_TABLE]
