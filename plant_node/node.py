@@ -85,8 +85,8 @@ AUTOSTART_POLL_S = 0.1
 
 
 def make_backend(p) -> PlantBackend:
-    """The backend the ``backend`` parameter names, from validated plant parameters, connected
-    but not enabled (a drive: the bus open, the node found; :meth:`~.PlantBackend.enable` next)."""
+    """The backend the ``backend`` parameter names, from validated plant parameters: a drive's bus
+    open, nothing read from it yet (:meth:`~.PlantBackend.connect`, then ``enable``)."""
     if p['backend'] in ('sim', 'sim_realtime'):
         return SimBackend(build_plant(p), p['control_period'])
     from .cia402 import Cia402Backend
@@ -339,8 +339,8 @@ class PlantNode(LifecycleNode):
 
     # ------------------------------------------------------------------ lifecycle
     # Managed like a ros2_control hardware component: configure connects the bench (a drive:
-    # the bus and the node), activate enables it, deactivate is a quick stop, cleanup lets it
-    # go. The standard services (/plant/change_state, /plant/get_state, ...) drive it.
+    # the bus opened, its PDO mapping read, CST mode), activate enables it, deactivate is a
+    # quick stop, cleanup lets it go. The standard services (/plant/change_state, ...) drive it.
     def _come_up(self, target: str) -> None:
         """At start-up: to ``initial_state`` by the node's own transitions; a bench that cannot
         be brought up is a :class:`BacklashControlError` (the executable's exit code 2)."""
