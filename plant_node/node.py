@@ -138,7 +138,7 @@ class PlantNode(LifecycleNode):
         #: (None); or run the process's executor, in the caller of run_owned_loop
         self._idle = None
         self._loop_wanted = threading.Event()
-        self._reported_fault: str | None = None
+        self._reported_fault: tuple[str, int | None] | None = None    # (fault, fault_step)
         #: the first period the bridge applied zero torque for the fault (None: not yet)
         self.fault_step: int | None = None
         self._speeds = (0.0, 0.0, 0.0)             # last measured, for the speed limit
@@ -230,15 +230,20 @@ class PlantNode(LifecycleNode):
         self.pub_diag.publish(diagnostics.message([status], self._stamp()))
 
     def _report_fault(self) -> None:
-        """Log, publish and put in the status a fault the first time it is seen."""
+        """Log, publish and put in the status a fault the first time it is seen, and publish
+        again once the loop has applied zero torque for it (``fault_step``): a trip from the
+        watchdog's thread is seen before the loop's next period, and a record that ends soon
+        after the trip (a controller died) must still say at which step the torque went."""
         fault = self.safety.fault
-        if fault and fault != self._reported_fault:
-            self._reported_fault = fault
+        if not fault or (fault, self.fault_step) == self._reported_fault:
+            return
+        if self._reported_fault is None or self._reported_fault[0] != fault:
             at = self.step if self.fault_step is None else self.fault_step
             self.get_logger().error(f'FAULT at step {at}: {fault}; zero torque '
                                     'until ~/reset_fault')
-            self.publish_diagnostics()
-            self.publish_status()
+        self._reported_fault = (fault, self.fault_step)
+        self.publish_diagnostics()
+        self.publish_status()
 
     def _publish_periodic(self) -> None:
         """Wall clock: diagnostics and the status twice a second, so that a listener that missed
