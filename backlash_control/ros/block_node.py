@@ -277,10 +277,11 @@ def publisher(node: Node, iface: Interface, overridable: bool = True):
 
 class ScalarPublisher:
     """The publisher of a loop signal that is one number (:class:`~.interfaces.Scalar`), writing
-    each sample's stamp and value into one message it keeps: built anew for every sample, the
-    messages (JointState, Header, Time, each through rosidl's checking setters) cost a tenth of
-    the chain's time per sample. rclpy serializes a message before ``publish`` returns, so the
-    next sample may overwrite it. ``token``: the header's frame_id (a command's token)."""
+    each sample's stamp and value into one message it keeps: built anew for every sample, a
+    message (JointState, Header, Time, each through rosidl's checking setters) cost about 10 us
+    with warm caches and more between periods, a few per cent of a pass. rclpy serializes a
+    message before ``publish`` returns, so the next sample may overwrite it. ``token``: the
+    header's frame_id (a command's token)."""
 
     def __init__(self, node: Node, iface: Interface, token: str = ''):
         self.publisher = publisher(node, iface)
