@@ -14,6 +14,8 @@ import statistics
 import threading
 import time
 
+from backlash_control.ros.affinity import move_threads
+
 
 def isolate_on_cpu(cpu: int) -> str | None:
     """The calling thread on ``cpu`` alone: every other thread of this process moved to the other
@@ -24,14 +26,8 @@ def isolate_on_cpu(cpu: int) -> str | None:
     allowed = os.sched_getaffinity(0)
     if cpu not in allowed:
         return f'this process may run on CPUs {sorted(allowed)} only'
-    others = allowed - {cpu}
-    me = threading.get_native_id()
-    for task in os.listdir('/proc/self/task') if others else ():
-        if int(task) != me:
-            try:
-                os.sched_setaffinity(int(task), others)
-            except OSError:          # a thread that ended meanwhile
-                pass
+    if allowed - {cpu}:
+        move_threads(allowed - {cpu}, but=threading.get_native_id())
     os.sched_setaffinity(0, {cpu})
     return None
 
@@ -47,9 +43,8 @@ def set_fifo_priority(priority: int) -> str | None:
     return None
 
 
-def sleep_until(deadline: float, done=None) -> None:
-    """Sleep until ``deadline`` (``time.perf_counter``): the wait of a loop thread of its own
-    (``done``, what an executor-owning wait may end on early, is not looked at)."""
+def sleep_until(deadline: float) -> None:
+    """Sleep until ``deadline`` (``time.perf_counter``): the wait of a loop thread of its own."""
     delay = deadline - time.perf_counter()
     if delay > 0:
         time.sleep(delay)

@@ -18,6 +18,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from ..errors import BacklashControlError, ConfigError
+from .affinity import move_threads
 from .dds import apply_dds_environment
 
 
@@ -109,11 +110,7 @@ def pin_process(cpus) -> None:
     if not set(cpus) <= allowed:
         raise ConfigError(f'cpu_affinity {list(cpus)}: this process may run on CPUs '
                           f'{sorted(allowed)} only')
-    for task in os.listdir('/proc/self/task'):
-        try:
-            os.sched_setaffinity(int(task), set(cpus))
-        except OSError:          # a thread that ended meanwhile
-            pass
+    move_threads(set(cpus))
     os.sched_setaffinity(0, set(cpus))      # and the threads started from now on
 
 
