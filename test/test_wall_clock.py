@@ -5,7 +5,7 @@ import json
 import signal
 import statistics
 import sys
-import time
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -122,15 +122,34 @@ def test_a_trace_of_a_drive_is_the_one_period_twin(config):
         skipped['omega_motor'], traced['omega_motor'])
 
 
+#: Waits until the plant's status says it runs, 100 periods in (it publishes the status twice a
+#: second while running), and says so.
+UNTIL_RUNNING = textwrap.dedent('''
+    import json
+    import rclpy
+    from std_msgs.msg import String
+    from backlash_control.ros.interfaces import RUN_STATUS
+    rclpy.init()
+    node = rclpy.create_node('until_running')
+    status = {}
+    node.create_subscription(String, RUN_STATUS.topic, lambda m: status.update(
+        json.loads(m.data)), RUN_STATUS.qos.to_rclpy())
+    while status.get('state') != 'running' or status.get('step', 0) < 100:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    print('running', flush=True)
+''')
+
+
 def test_the_container_runs_by_itself_and_stops_cleanly_mid_run(spawn, tmp_path):
     """``ros2 run backlash_control testbench_container`` with autostart: the four nodes in one
     process start the wall-clock run by themselves; a SIGTERM in the middle of it ends the loop
     that owns the executor at its next period and the process exits 0, without a traceback."""
     params = wall_clock_params(tmp_path / 'params.yaml', seconds=600.0, autostart=True)
+    watcher = spawn.popen([sys.executable, '-c', UNTIL_RUNNING])
     proc = spawn.popen([bin_path('testbench_container'), '--ros-args', '--params-file',
                         str(params)])
-    wait_for_line(proc.stderr, 'autostart: every loop topic matched', timeout=60)
-    time.sleep(1.0)                         # the loop is running, owning the executor
+    # the loop is running, owning the executor: its status says so, a hundred periods in
+    wait_for_line(watcher.stdout, 'running', timeout=120)
     assert proc.poll() is None
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
