@@ -441,7 +441,7 @@ class PlantNode(LifecycleNode):
         held — instead of publishing samples the chain never gets to answer (a block's two
         inputs, each the newest, then rarely belong to one sample). Once tripped, it waits for
         nobody."""
-        stamp = self._t0_ns + self.step * self.period_ns
+        stamp = self._sample_ns()
         now = time.perf_counter()
         if (stamp - self._newest_stamp >= CHAIN_BEHIND_PERIODS * self.period_ns
                 and self.safety.fault is None):     # a tripped bridge waits for nobody
