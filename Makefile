@@ -6,7 +6,8 @@ PY     := $(VENV)/bin/python
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-fast test-loaded bench faults docs reference-bags clean
+.PHONY: install demo test test-fast test-loaded bench faults docs docs-reference docs-html \
+  reference-bags clean
 
 $(STAMP): requirements.txt requirements-test.txt setup.py setup.cfg package.xml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else \
@@ -59,6 +60,14 @@ WORN := --set plant.model.backlash=0.026 --set plant.model.K_gear=1500.0 --set p
 # eq. (19) Kd (with it the loop at Kpf = 0 is unstable when sampled and has no linear response).
 FIG7 := --torque-amplitude 0.05 --set speed_controller.gains_from_design=false \
   --set speed_controller.Kp=0.435 --set speed_controller.Ki=14.26 --set speed_controller.Kd=0.0
+# The reference pages generated from the code (parameters, topics, command line, API index).
+docs-reference: $(STAMP)
+	$(PY) docs/generate_reference.py
+
+# The manual as HTML (Sphinx, myst-parser, numpydoc; warnings are errors) in docs/_build/html.
+docs-html: docs-reference
+	$(PY) -m sphinx -W --keep-going -b html docs docs/_build/html
+
 docs: $(STAMP)
 	$(BIN)/backlash-testbench reproduce --sensitivity --figures docs > docs/reproduce.txt
 	rm -rf out/docs-bags
@@ -67,7 +76,8 @@ docs: $(STAMP)
 	$(BIN)/backlash-testbench identify out/docs-bags/chirp out/docs-bags/reversal \
 	  --write-params docs/identified.yaml --plot docs/identify.png > docs/identify.txt
 	$(BIN)/backlash-testbench sweep --param gear_torque_compensator.Kpf --values 0:1:0.05 \
-	  --scenario fig16 --composed --bag-root out/docs-bags --plot docs/sweep.png > docs/sweep.txt
+	  --scenario fig16 --composed --set plant.allow_unstable_start=true \
+	  --bag-root out/docs-bags --plot docs/sweep.png > docs/sweep.txt
 	for k in 0 1; do $(BIN)/backlash-testbench excite --kind chirp --composed $(FIG7) \
 	  --set gear_torque_compensator.Kpf=$$k --bag-dir out/docs-bags/fig7_kpf$$k || exit 1; done
 	$(BIN)/backlash-testbench measure-e out/docs-bags/fig7_kpf0 out/docs-bags/fig7_kpf1 \

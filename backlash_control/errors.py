@@ -23,3 +23,7 @@ class SimulationError(BacklashControlError):
 
 class IdentificationError(BacklashControlError, ValueError):
     """Recorded data cannot be used for identification (names the bag and what is missing)."""
+
+
+class RenamedParameterWarning(UserWarning):
+    """A parameter file uses a parameter's old name; it still reads, under the new one."""

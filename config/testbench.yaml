@@ -1,13 +1,21 @@
-# The testbench: Table 1 of Odai & Hori (2000) as reconstructed in shared/method.md §5, and the
+# The testbench: Table 1 of Odai & Hori (2000) as reconstructed in docs/method.md, and the
 # controller settings. ROS 2 parameter-file form: every node is started with
 #   --ros-args --params-file config/testbench.yaml
 # and the offline tools (`backlash-testbench design|simulate|reproduce`) read the same file.
 # `/**` holds what every node shares: the nominal plant model and the control period. A node's own
 # section may override any of it (for example give `plant` a different J_gear to simulate a
 # mismatch between the bench and the design model).
+#
+# Every parameter the nodes declare is here, or named in a comment (`# name:`) that says why it is
+# left at its default. Each node's section has two groups: "read-only" (read once, at start) and
+# "live" (`backlash-testbench param set` / `ros2 param set` change them while the nodes run).
+# As shipped, the file runs a stable loop: Kpf is left out, so the compensator starts at Kpf*
+# computed from the model (the Fig. 16 configuration). A loop that would start unstable is refused
+# unless plant.allow_unstable_start says it is meant (the Figs. 14 and 15 scenarios set it).
 # SI units throughout: kg*m^2, N*m/rad, N*m*s/rad, rad, rad/s, N*m, s.
 /**:
   ros__parameters:
+    # read-only
     control_period: 1.0e-4          # s, Tc (10 kHz)
     model:
       J_motor: 2.5e-3               # kg*m^2, motor + motor-side gear (Jm)
@@ -20,16 +28,29 @@
       B_motor: 0.0                  # N*m*s/rad, motor viscous friction (Bm)
       B_load: 0.0                   # N*m*s/rad, load viscous friction (Bl)
       backlash: 0.017453292519943295  # rad, total dead-zone width (1 deg); simulation only
-      torque_limit: 10.0            # N*m, drive torque limit (|Tm|)
+      torque_limit: 10.0            # N*m, the drive's torque limit |Tm| (the bridge clips to it)
+    input_bound:
+      speed: 1.0e4                  # rad/s, a larger |speed| input is rejected like NaN
+      torque: 1.0e4                 # N*m, a larger |torque| input is rejected like NaN
+    diagnostics_period: 1.0         # s, each node's /diagnostics status
+    # cpu_affinity: left out (any CPU); e.g. [1] in one node's section pins its process
+    # wall_clock: left out: the blocks follow the plant's backend (stated, it must agree)
 
 plant:
   ros__parameters:
+    # read-only
     backend: sim                    # sim: lockstep simulation; sim_realtime; cia402
+    initial_state: active           # lifecycle state once up (unconfigured, inactive, active)
+    autostart: false                # true: start the run once every loop topic is matched
+    allow_unstable_start: false     # true: start even if the sampled loop is unstable
     speed_limit: 1000.0             # rad/s, a faster joint trips the bridge's fault
     watchdog_periods: 10            # wall-clock backends: no fresh command for this long -> fault
     first_command_timeout: 5.0      # s; wall-clock backends: no command at all after the start -> fault
     rt_priority: 0                  # wall-clock backends: SCHED_FIFO priority of the bridge (0: off)
     loop_cpu: -1                    # wall-clock backends: a CPU for the bridge's loop alone (-1: any)
+    command_token: ''               # '' (nodes started by hand): any compensator's command is
+                                    # applied; the launcher and the launch file draw one per run
+    # hold_steps: left out (none); the launcher sets it for scheduled retunes
     can:                            # backend cia402 (CANopen CiA 402, cyclic synchronous torque)
       interface: virtual            # python-can interface: socketcan on a bench
       channel: backlash_vcan        # can0 ...
@@ -57,6 +78,7 @@ plant:
       encoder_counts_load: 0        # counts/rev
       speed_noise: 0.0              # rad/s, std of white noise on each measured speed
       noise_seed: 0
+    # live (before ~/start only: a run under way keeps its scenario)
     scenario:
       speed_reference: 20.0         # rad/s, step height
       reference_time: 0.0           # s, step time
@@ -74,12 +96,15 @@ plant:
 
 gear_torque_observer:
   ros__parameters:
+    # read-only
+    discretization: momentum        # momentum: exact for a held torque; zoh: the held-wm form,
+                                    # biased by (g Tc/(1 - exp(-g Tc)) - 1) Jmn alpha
+    # live
     bandwidth: 8000.0               # rad/s, observer bandwidth g (nominal Jm from model.J_motor)
-    discretization: momentum        # momentum: exact for a held torque; zoh: method.md's held-wm
-                                    # form, biased by (g Tc/(1 - exp(-g Tc)) - 1) Jmn alpha
 
 speed_controller:
   ros__parameters:
+    # live (each change is checked: one that would leave the sampled loop unstable is refused)
     gains_from_design: true         # true: CDM gains from the model; false: Kp, Ki, Kd below
     gamma: [2.5, 2.0, 2.0]          # CDM stability indices (gamma1, gamma2, gamma3)
     adjust_Kd: true                 # apply eq. (19) when eq. (17) says the 3-inertia loop is unstable
@@ -89,8 +114,11 @@ speed_controller:
     Kd: 0.0                         # N*m*s^2/rad
     setpoint_weight: 0.3            # b in eq. (16)
     derivative_filter: 0.0          # s, first-order filter time constant on the D term (0: none)
-    torque_limit: 10.0              # N*m, output saturation of Tm*
+    torque_reference_limit: 10.0    # N*m, output saturation of the torque reference Tm*
 
-gear_torque_compensator:
-  ros__parameters:
-    Kpf: 0.0                        # compensation gain, 0 (off) .. 1 (full); scenarios set it
+# gear_torque_compensator: nothing to set here. Its command_token follows the plant's (stated, it
+# must agree). Its one live parameter, Kpf (0: off .. 1: full), is left out, so the compensator
+# starts at Kpf* computed from the model (eq. 15); the scenarios set it, and a number overrides it:
+# gear_torque_compensator:
+#   ros__parameters:
+#     Kpf: 0.5

@@ -15,7 +15,10 @@ Backends (parameter ``backend``):
 as a fault until ``~/reset_fault``.
 
 The run begins when ``~/start`` (std_srvs/Trigger) is called, or with ``autostart`` by itself once
-every loop topic has its publisher and subscribers (``ros2 launch``). Before each step listed in
+every loop topic has its publisher and subscribers (``ros2 launch``). A run whose sampled loop
+(the three blocks' parameters as they are, fetched like a block's live check does) is unstable is
+refused unless ``allow_unstable_start``; a bridge with none of the blocks on the graph starts
+unchecked, with a warning. Before each step listed in
 ``hold_steps`` a lockstep plant holds (status ``held``) until ``~/start`` is called again: the
 launcher changes parameters there, so a scheduled retune takes effect exactly at that step.
 
@@ -51,13 +54,14 @@ from std_srvs.srv import Trigger
 from backlash_control.core.loop import CommandDelay, ScenarioSignals
 from backlash_control.core.model import PlantModel
 from backlash_control.core.timebase import period_ns
-from backlash_control.errors import BacklashControlError, InputError
-from backlash_control.params.specs import PLANT, is_lockstep
-from backlash_control.params.wiring import build_plant
+from backlash_control.errors import BacklashControlError, ConfigError, InputError
+from backlash_control.params.specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, is_lockstep
+from backlash_control.params.wiring import build_plant, check_start
 from backlash_control.ros import diagnostics
 from backlash_control.ros.block_node import (ScalarPublisher, declare_and_validate, publisher,
                                              ros_time, subscription, validating_callback)
 from backlash_control.ros.clocks import steady_timer
+from backlash_control.ros.loop_view import LOOP_NODES, UNCHECKED, LoopView
 from backlash_control.ros.executable import node_main
 from backlash_control.ros.readiness import (MatchWatch, matched_values, output_matches,
                                             publisher_names, reported_matches,
@@ -86,7 +90,7 @@ AUTOSTART_POLL_S = 0.1
 
 def make_backend(p) -> PlantBackend:
     """The backend the ``backend`` parameter names, from validated plant parameters: a drive's bus
-    open, nothing read from it yet (:meth:`~.PlantBackend.connect`, then ``enable``)."""
+    open, nothing read from it yet (:meth:`~.backends.PlantBackend.connect`, then ``enable``)."""
     if p['backend'] in ('sim', 'sim_realtime'):
         return SimBackend(build_plant(p), p['control_period'])
     from .cia402 import Cia402Backend
@@ -161,6 +165,9 @@ class PlantNode(LifecycleNode):
                      event_callbacks=SubscriptionEventCallbacks(matched=self._on_command_matched))
         self.add_on_set_parameters_callback(validating_callback(PLANT, self.params,
                                                                 self._accept_change))
+        #: the three blocks' parameters, for the stability check of a run's start (none where
+        #: an unstable start is allowed: nothing to check)
+        self.loop_view = None if p['allow_unstable_start'] else LoopView(self, PLANT, self.params)
         self.create_service(Trigger, '~/start', self.on_start)
         self._autostart = None
         if p['autostart']:
@@ -278,6 +285,8 @@ class PlantNode(LifecycleNode):
         if not self._active or unready_loop_topics(self, {**self._matches,
                                                           **output_matches(self)}):
             return          # not yet activated (a launch file drives the lifecycle) or matched
+        if self.loop_view is not None and not self.loop_view.complete:
+            return          # the blocks' parameters not known yet: the start could not be checked
         self._autostart.cancel()
         self.get_logger().info('autostart: every loop topic matched, starting the run')
         self.on_start(Trigger.Request(), Trigger.Response())
@@ -290,6 +299,12 @@ class PlantNode(LifecycleNode):
             return response
         if self.state not in ('ready', 'held'):
             response.success, response.message = False, f'already {self.state}'
+            return response
+        refusal = self._start_refusal() if self.state == 'ready' else None
+        if refusal:
+            response.success, response.message = False, refusal
+            if not refusal.startswith(UNCHECKED):     # a caller retries that one
+                self.get_logger().error(f'~/start refused: {refusal}')
             return response
         self.state = 'running'
         self.publish_status()
@@ -314,6 +329,24 @@ class PlantNode(LifecycleNode):
         response.success = True
         response.message = f'running from step {self.step} of {self.signals.steps}'
         return response
+
+    def _start_refusal(self) -> str | None:
+        """Why the run must not start (its sampled loop unstable, or the blocks' parameters not
+        known yet: :data:`~backlash_control.ros.loop_view.UNCHECKED`), or None. A bridge with none
+        of the three blocks on the graph starts unchecked, with a warning."""
+        if self.loop_view is None:
+            return None
+        ns = self.get_namespace()
+        if not any(n in LOOP_NODES and s == ns for n, s in self.get_node_names_and_namespaces()):
+            # a bridge alone (bring-up, a controller of the user's own): no loop of ours to check
+            self.get_logger().warning('starting without a stability check: no '
+                                      f'{", ".join(LOOP_NODES)} on the graph')
+            return None
+        try:
+            loop = self.loop_view.current()
+        except ConfigError as exc:
+            return str(exc)
+        return check_start(self.params, loop[OBSERVER], loop[CONTROLLER], loop[COMPENSATOR])
 
     def on_stop(self, request, response):
         """The user's stop: zero torque now (CiA 402: quick stop), latched as the fault

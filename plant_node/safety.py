@@ -50,9 +50,9 @@ class SafetySupervisor:
     Parameters
     ----------
     torque_limit : float
-        |Tm| (N*m) the bridge ever applies.
+        ``|Tm|`` (N*m) the bridge ever applies.
     speed_limit : float
-        |w| (rad/s) of any measured joint beyond which the bridge trips.
+        ``|w|`` (rad/s) of any measured joint beyond which the bridge trips.
     watchdog_timeout : float or None
         Seconds without a fresh finite command that trip the watchdog; None disables it (the
         lockstep simulation, where the plant waits for every command).

@@ -232,16 +232,24 @@ def assert_watchdog_bit_in_time(message, limit_ms=10.0):
 
 
 def trigger_script(service: str) -> str:
-    """A script that calls the std_srvs/Trigger ``service`` once (waiting for it up to 30 s) and
-    prints ``<success> <message>``."""
+    """A script that calls the std_srvs/Trigger ``service`` (waiting for it up to 30 s) and
+    prints ``<success> <message>``; asked again while the plant says it cannot check the loop yet
+    (``loop_view.UNCHECKED``), as the launcher does."""
     return textwrap.dedent(f'''
+        import time
         import rclpy
         from std_srvs.srv import Trigger
+        from backlash_control.ros.loop_view import UNCHECKED
         rclpy.init()
         node = rclpy.create_node('trigger')
         client = node.create_client(Trigger, {service!r})
         assert client.wait_for_service(timeout_sec=30), 'no {service}'
-        future = client.call_async(Trigger.Request())
-        rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+        end = time.monotonic() + 30
+        while True:
+            future = client.call_async(Trigger.Request())
+            rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+            if not future.result().message.startswith(UNCHECKED) or time.monotonic() > end:
+                break
+            rclpy.spin_once(node, timeout_sec=0.1)
         print(future.result().success, future.result().message, flush=True)
     ''')

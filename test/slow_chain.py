@@ -41,7 +41,8 @@ def main(params_file: str, sleep_periods: int) -> dict:
         while time.monotonic() < end and not (
                 plant.pub_js.get_subscription_count() >= 2
                 and plant.pub_ref.get_subscription_count() >= 1
-                and all(b.pub.get_subscription_count() >= 1 for b in blocks)):
+                and all(b.pub.get_subscription_count() >= 1 for b in blocks)
+                and plant.loop_view.complete):       # the start's stability check can be made
             executor.spin_once(timeout_sec=0.05)
         plant.on_start(Trigger.Request(), Trigger.Response())
         while plant.state == 'running':

@@ -280,10 +280,13 @@ def test_identify_names_a_bag_that_is_no_experiment(identified):
 
 
 def test_sweep_records_one_run_per_value_and_draws_the_tradeoff(spawn):
-    res = spawn.run([EXE, 'sweep', '--param', 'gear_torque_compensator.Kpf', '--values',
-                     '0:1:0.25', '--scenario', 'fig16', '--composed', '--bag-root', 'sweeps',
-                     '--json'],
-                    timeout=600)
+    sweep = [EXE, 'sweep', '--param', 'gear_torque_compensator.Kpf', '--values', '0:1:0.25',
+             '--scenario', 'fig16', '--composed', '--bag-root', 'sweeps', '--json']
+    # Kpf = 0 on fig16's loop is unstable when sampled: refused before the first run, named
+    refused = spawn.run(sweep, timeout=120)
+    assert refused.returncode == 2 and 'unstable at Kpf = 0' in refused.stderr, refused.stderr
+    assert 'allow_unstable_start' in refused.stderr and not (spawn.cwd / 'sweeps').exists()
+    res = spawn.run(sweep + ['--set', 'plant.allow_unstable_start=true'], timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout)
     assert out['values'] == [0.0, 0.25, 0.5, 0.75, 1.0]

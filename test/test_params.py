@@ -20,8 +20,12 @@ def _write(tmp_path, text, name='bad.yaml'):
     return path
 
 
+#: The shipped file leaves the compensator out (Kpf* from the model): a file that states it.
+WITH_KPF = CONFIG.read_text() + 'gear_torque_compensator:\n  ros__parameters:\n    Kpf: 0.5 \n'
+
+
 def _edit(tmp_path, old, new):
-    text = CONFIG.read_text()
+    text = WITH_KPF
     assert old in text
     return _write(tmp_path, text.replace(old, new, 1))
 
@@ -47,11 +51,11 @@ def test_broken_yaml_names_file_and_line(tmp_path):
     ('J_motor: 2.5e-3 ', 'J_motor: -2.5e-3 ', ['model.J_motor', 'outside']),
     ('K_shaft: 39.21 ', 'K_shaft: .nan ', ['model.K_shaft', 'finite']),
     ('K_gear: 2000.0 ', 'K_gear: .inf ', ['model.K_gear', 'finite']),
-    ('torque_limit: 10.0            # N*m, drive', 'torque_limit: 10            # N*m, drive',
+    ('torque_limit: 10.0            # N*m, the drive', 'torque_limit: 10            # N*m, the drive',
      ['model.torque_limit', 'double']),
-    ('Kpf: 0.0 ', 'Kpf: 1.5 ', ['gear_torque_compensator.Kpf', '[0.0, 1.0]']),
+    ('Kpf: 0.5 ', 'Kpf: 1.5 ', ['gear_torque_compensator.Kpf', '[0.0, 1.0]']),
     ('bandwidth: 8000.0 ', 'bandwidth: 40000.0 ', ['bandwidth', 'Nyquist']),
-    ('Kpf: 0.0 ', 'Kfp: 0.0 ', ['Kfp', 'unknown']),
+    ('Kpf: 0.5 ', 'Kfp: 0.5 ', ['Kfp', 'unknown']),
     ('gamma: [2.5, 2.0, 2.0]', 'gamma: [2.5, 2.0]', ['speed_controller.gamma', '3 values']),
     ('gamma: [2.5, 2.0, 2.0]', 'gamma: [1.2, 1.2, 1.2]', ['speed_controller.gamma', 'CDM']),
     ('backend: sim ', 'backend: drive ', ['plant.backend', 'sim']),

@@ -184,7 +184,7 @@ def test_controller_change_checks_stability(config):
     with pytest.raises(DesignError, match='Hurwitz'):
         check_stable(config.model, PidGains(Kp=-0.1, Ki=14.0, Kd=-0.002))
     pid, _ = build_controller(p)
-    retune_controller(pid, {**p, 'setpoint_weight': 0.7, 'torque_limit': 5.0})
+    retune_controller(pid, {**p, 'setpoint_weight': 0.7, 'torque_reference_limit': 5.0})
     assert pid.gains.setpoint_weight == 0.7 and pid.torque_limit == 5.0
 
 

@@ -150,7 +150,8 @@ def test_launcher_reports_which_node_failed_to_start(spawn, tmp_path):
 
 def test_run_rejects_a_bad_file_before_starting_anything(spawn, tmp_path):
     bad = tmp_path / 'bad.yaml'
-    bad.write_text(CONFIG.read_text().replace('Kpf: 0.0 ', 'Kpf: .nan '))
+    bad.write_text(CONFIG.read_text() + 'gear_torque_compensator:\n  ros__parameters:\n'
+                   '    Kpf: .nan\n')
     res = spawn.run([EXE, 'run', '--scenario', 'fig13', '--params', str(bad)], timeout=60)
     assert res.returncode == 2 and 'gear_torque_compensator.Kpf' in res.stderr
 

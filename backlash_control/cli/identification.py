@@ -14,6 +14,7 @@ from ..errors import ConfigError, IdentificationError
 from ..params import COMPENSATOR, CONTROLLER, PLANT, TestbenchConfig, load_config, parse_setting
 from ..params import default_params_file
 from ..params.scenarios import CASE_NAMES, case_config, get_case
+from ..params.wiring import start_refusal
 from ..tools.recorded import load_recorded_run
 from ..tools.workflows import design_report, progress, run_config
 from .common import jsonable, live_view, print_json, report_faults, settings
@@ -245,6 +246,12 @@ def cmd_sweep(args) -> int:
         for n, p in parse_setting(f'{args.param}={v!r}').items():
             o.setdefault(n, {}).update(p)
         configs.append(case_config(name, config).with_overrides(o))
+    refusals = [(v, start_refusal(cc)) for v, cc in zip(values, configs)]
+    unstable = [(v, why) for v, why in refusals if why]
+    if unstable:                   # refused before the first run, not in the middle of the sweep
+        raise ConfigError(f'--values: the loop would start unstable at {pname} = '
+                          f'{", ".join(f"{v:g}" for v, _ in unstable)}; at {unstable[0][0]:g}: '
+                          f'{unstable[0][1]} (--set plant.allow_unstable_start=true)')
     mode = 'composed' if args.composed else 'processes'
     stamp = datetime.datetime.now().strftime('%Y%m%d-%H%M%S')
     folder = Path(args.bag_root) / f'{stamp}_sweep_{name}_{pname}'

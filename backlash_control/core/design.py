@@ -231,10 +231,10 @@ def F_response(model: PlantModel, Kpf, omega):
 
 
 def peak_E(model: PlantModel, Kpf):
-    """Ep = max over w of |E(jw)|, exactly (eq. 12); vectorised over ``Kpf``.
+    """Ep = max over w of ``|E(jw)|``, exactly (eq. 12); vectorised over ``Kpf``.
 
-    |E|^2 = N(x)/D(x) with x = w^2 and N, D quadratics; the stationary points are the roots of
-    the quadratic N'D - ND', so the peak is one of those, x = 0 (|E| = 1) or x -> inf (Jeq/Jm).
+    ``|E|^2 = N(x)/D(x)`` with x = w^2 and N, D quadratics; the stationary points are the roots of
+    the quadratic N'D - ND', so the peak is one of those, x = 0 (``|E|`` = 1) or x -> inf (Jeq/Jm).
     Infinite when the mesh is undamped (cg = 0) and Kpf < 1.
     """
     Kpf = np.asarray(Kpf, dtype=float)
@@ -315,7 +315,7 @@ def _peak_on_grid(func, lo: float = 1.0, hi: float = 1.0e6, n: int = 4000) -> fl
 def tradeoff(model: PlantModel, Kpf, bandwidth: float | None = None):
     """Ep, Fr and Z (eqs. 12-14) for each ``Kpf``; ``bandwidth`` None for the ideal observer.
 
-    Fr = |F(j wr)| at the two-inertia resonance wr; Z = Ep / ((Jmn + Jgn) wr Fr).
+    Fr = ``|F(j wr)|`` at the two-inertia resonance wr; Z = Ep / ((Jmn + Jgn) wr Fr).
     """
     Kpf = np.atleast_1d(np.asarray(Kpf, dtype=float))
     wr = model.omega_r

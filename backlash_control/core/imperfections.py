@@ -35,8 +35,8 @@ import numpy as np
 
 from ..errors import ConfigError
 
-#: RK4's stability limit on the real axis is |h lambda| < 2.78; the friction band is refused beyond
-#: this (a margin below it).
+#: RK4's stability limit on the real axis is ``|h lambda|`` < 2.78; the friction band is refused
+#: beyond this (a margin below it).
 RK4_STEP_LIMIT = 2.5
 #: Normal draws are taken in blocks of this many samples (each of two values: motor, load), so a
 #: bench run alone and the same bench in a batch draw the same stream.

@@ -15,7 +15,7 @@ from ..errors import InputError
 
 @dataclass(frozen=True)
 class InputBounds:
-    """Largest |speed| (rad/s) and |torque| (N*m) a block takes as an input."""
+    """Largest ``|speed|`` (rad/s) and ``|torque|`` (N*m) a block takes as an input."""
 
     speed: float = math.inf
     torque: float = math.inf

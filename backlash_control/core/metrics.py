@@ -1,7 +1,7 @@
 """Metrics of a run: tracking, backlash vibration, shaft vibration, saturation (method.md §6).
 
-All metrics are computed from the per-step columns of a :class:`~backlash_control.testbench.Trajectory`,
-so a live run, an offline run and a run read back from a bag give the same numbers.
+All metrics are computed from the per-step columns of a :class:`~.loop.Trajectory`, so a live run,
+an offline run and a run read back from a bag give the same numbers.
 
 Key names (stable; the README documents them):
 

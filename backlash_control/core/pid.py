@@ -44,7 +44,7 @@ class TwoDofPid:
     period : float
         Control period Tc (s), positive.
     torque_limit : float
-        Output saturation |Tm*| <= torque_limit (N*m); ``inf`` for none.
+        Output saturation ``|Tm*|`` <= torque_limit (N*m); ``inf`` for none.
     derivative_filter : float
         Time constant (s) of the first-order filter on the derivative; 0 for a plain difference.
     """

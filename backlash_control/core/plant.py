@@ -250,7 +250,7 @@ class ThreeInertiaPlant:
 
     @property
     def gear_deflection(self):
-        """thm - thg (rad): inside the gap while |deflection| <= backlash/2."""
+        """thm - thg (rad): inside the gap while ``|deflection|`` <= backlash/2."""
         return self._x[0] - self._x[2]
 
 

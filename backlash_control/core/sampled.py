@@ -25,7 +25,8 @@ from .model import PlantModel
 from .observer import DEFAULT_DISCRETIZATION, DISCRETIZATIONS
 from .pid import PidGains
 
-#: |eigenvalue| at or above this is not asymptotically stable (a pure integrator sits at 1 exactly).
+#: ``|eigenvalue|`` at or above this is not asymptotically stable (a pure integrator sits at 1
+#: exactly).
 STABILITY_RADIUS = 1.0 - 1e-9
 
 
@@ -156,7 +157,7 @@ class Margins:
     <= 0; ``-inf``: down to -80 dB); both from the eigenvalues of the loop with that gain.
     ``phase_margin_deg``: the smallest phase lag that, added at the input, puts the loop gain on
     -1 at a gain crossover (Nyquist: the encirclements change only there), at
-    ``gain_crossover_hz``. ``modulus_margin``: min |1 + L|, the distance to -1.
+    ``gain_crossover_hz``. ``modulus_margin``: min ``|1 + L|``, the distance to -1.
     ``delay_margin_periods``: how many more periods of command delay it stays stable with.
     """
 
@@ -307,8 +308,8 @@ def sampled_tradeoff(model: PlantModel, Kpf, period: float, observer_bandwidth: 
                      observer_form: str = DEFAULT_DISCRETIZATION, command_delay_periods: int = 0,
                      points: int = 4000):
     """Ep, Fr and Z (eqs. 12-14) of the sampled motor-gear part for each ``Kpf``: Ep the peak of
-    |E| below the Nyquist frequency (a log grid refined around its best point), Fr = |F| at the
-    two-inertia resonance, Z = Ep / ((Jmn + Jgn) wr Fr). Z is inf where the compensated motor
+    ``|E|`` below the Nyquist frequency (a log grid refined around its best point), Fr = ``|F|``
+    at the two-inertia resonance, Z = Ep / ((Jmn + Jgn) wr Fr). Z is inf where the compensated motor
     is unstable by itself (an eigenvalue outside the unit circle; the free rigid-body mode sits
     on it)."""
     Kpf = np.atleast_1d(np.asarray(Kpf, dtype=float))

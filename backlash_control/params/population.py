@@ -53,7 +53,7 @@ def batch_controller(config: TestbenchConfig) -> BatchController:
     obs, ctl, comp = config.node(OBSERVER), config.node(CONTROLLER), config.node(COMPENSATOR)
     design = speed_controller_design(PlantModel.from_params(ctl), ctl)
     return BatchController(obs['model.J_motor'], obs['bandwidth'], obs['discretization'],
-                           design.gains, ctl['torque_limit'], ctl['derivative_filter'],
+                           design.gains, ctl['torque_reference_limit'], ctl['derivative_filter'],
                            ideal_gear_torque_ratio(comp['model.J_motor'], comp['model.J_gear']))
 
 

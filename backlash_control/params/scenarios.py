@@ -30,15 +30,18 @@ class Case:
     adjust_Kd: bool
     Kpf: float | str
     paper_says: str
+    #: the loop this case starts is unstable, and that is what it shows (plant.allow_unstable_start)
+    unstable_on_purpose: bool = False
 
 
 CASES = (
     Case('fig13', 'no backlash, CDM PID', True, False, 0.0,
          'the target response'),
     Case('fig14', 'backlash, same PID', False, False, 0.0,
-         'violent vibration'),
+         'violent vibration', unstable_on_purpose=True),
     Case('fig15', 'backlash, Kd adjusted by eq. (19)', False, True, 0.0,
-         'less unstable than Fig. 14; backlash vibration not sufficiently suppressed'),
+         'less unstable than Fig. 14; backlash vibration not sufficiently suppressed',
+         unstable_on_purpose=True),
     Case('fig16', 'backlash, Kd adjusted + compensator, Kpf = Kpf*', False, True, 'optimal',
          'backlash vibration well suppressed; some shaft vibration remains'),
     Case('fig17', 'backlash, Kd adjusted + compensator, Kpf = 0.5', False, True, 0.5,
@@ -64,8 +67,11 @@ def resolve_Kpf(case: Case, config: TestbenchConfig) -> float:
 
 def case_overrides(case: Case, config: TestbenchConfig) -> dict[str, dict[str, Any]]:
     """``{node: {parameter: value}}`` that turn the parameter file into this experiment."""
+    plant = {'rigid_gear': case.rigid_gear}
+    if case.unstable_on_purpose:
+        plant['allow_unstable_start'] = True
     return {
-        PLANT: {'rigid_gear': case.rigid_gear},
+        PLANT: plant,
         CONTROLLER: {'gains_from_design': True, 'adjust_Kd': case.adjust_Kd},
         COMPENSATOR: {'Kpf': resolve_Kpf(case, config)},
     }

@@ -3,18 +3,25 @@
 Each parameter is described once, by a :class:`ParamSpec`; the offline loader validates files with
 it and the nodes turn the same specs into ``ParameterDescriptor`` s and on-set checks, so the offline
 check and the live check cannot drift apart.
+
+Long because it is the one table of every parameter, with the checks that read it: split, a
+parameter would have two homes.
 """
 from __future__ import annotations
 
 import difflib
+import functools
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
+from ..core.design import optimal_Kpf
 from ..core.excitation import EXCITATION_KINDS
+from ..core.model import PlantModel
 from ..core.timebase import MAX_RUN_STEPS, MIN_CONTROL_PERIOD, run_steps
 from ..core.observer import DEFAULT_DISCRETIZATION, DISCRETIZATIONS
-from ..errors import ConfigError
+from ..errors import ConfigError, RenamedParameterWarning
 
 #: Node names, as the executables name their nodes and the parameter file addresses them.
 PLANT = 'plant'
@@ -29,8 +36,10 @@ NODES = (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)
 class ParamSpec:
     """One parameter: its ROS type, range and meaning.
 
-    ``default`` of ``None`` means required: a file that lacks it is an error. ``low``/``high`` are
-    inclusive bounds unless ``low_open``/``high_open`` say otherwise. ``choices`` restricts strings.
+    ``default`` of ``None`` means required: a file that lacks it is an error, unless ``derive``
+    computes the value from the node's other (validated) values. ``low``/``high`` are inclusive
+    bounds unless ``low_open``/``high_open`` say otherwise. ``choices`` restricts strings.
+    ``derived_from`` says in words what ``derive`` computes (for the parameter reference).
     """
 
     name: str
@@ -45,6 +54,8 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
     length: int | None = None
     read_only: bool = False
+    derive: Callable[[Mapping[str, Any]], Any] | None = None
+    derived_from: str = ''
 
     def range_text(self) -> str:
         """The admissible range in interval notation, for error messages."""
@@ -253,6 +264,10 @@ PLANT_SPECS = (
     ParamSpec('autostart', 'bool', 'start the run by itself once every loop topic has its '
               'publisher and subscribers (ros2 launch); false: wait for ~/start', default=False,
               read_only=True),
+    ParamSpec('allow_unstable_start', 'bool', 'start a run whose sampled loop is unstable (the '
+              'observer, PID and compensator as configured, the bench in contact): false refuses '
+              'it, naming the unstable mode; the Figs. 14 and 15 scenarios set it, on purpose',
+              default=False, read_only=True),
     ParamSpec('initial_state', 'string', 'the bridge\'s lifecycle state once it is up: active '
               '(configured and activated by itself, as ros2_control brings up a hardware '
               'component), inactive, or unconfigured (a manager — the run launcher — drives '
@@ -285,13 +300,29 @@ CONTROLLER_SPECS = (
               high=1.0),
     ParamSpec('derivative_filter', 'double', 'time constant of the first-order D-term filter', 's',
               low=0.0, default=0.0),
-    ParamSpec('torque_limit', 'double', 'output saturation of Tm*', 'N*m', low=0.0, low_open=True),
+    ParamSpec('torque_reference_limit', 'double', 'output saturation of the torque reference '
+              'Tm* (the drive\'s own limit is model.torque_limit)', 'N*m', low=0.0,
+              low_open=True),
 )
+
+
+@functools.lru_cache(maxsize=32)
+def _kpf_star(model: PlantModel) -> float:
+    return optimal_Kpf(model).Kpf
+
 
 COMPENSATOR_SPECS = (
     ParamSpec('Kpf', 'double', 'gear torque compensation gain (0: off, 1: full)', low=0.0,
-              high=1.0),
+              high=1.0, derive=lambda p: _kpf_star(PlantModel.from_params(p)),
+              derived_from='Kpf*, the minimum of Z(Kpf) on the nominal model (eq. 15), computed '
+              'at start'),
 )
+
+#: Parameters that were renamed: node -> {old name: new name}. A file with the old name still
+#: reads (with a :class:`~backlash_control.errors.RenamedParameterWarning`).
+RENAMED: dict[str, dict[str, str]] = {
+    CONTROLLER: {'torque_limit': 'torque_reference_limit'},
+}
 
 #: What every block of the loop (observer, controller, compensator) has. ``wall_clock`` follows
 #: the plant's backend (:func:`follow_the_plant`): a parameter file need not say it.
@@ -381,6 +412,7 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
     """
     specs = NODE_SPECS[node] if specs is None else specs
     known = {s.name: s for s in specs}
+    values = _renamed(node, values, source)
     qos = {k: check_qos_override(node, k, v, source) for k, v in values.items()
            if k.startswith(QOS_OVERRIDE_PREFIX)}
     for key in values:
@@ -388,7 +420,11 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
             raise ConfigError(f'{source}: {node}.{key}: unknown parameter{did_you_mean(key, known)}'
                               f' (known: {", ".join(sorted(known))})')
     out: dict[str, Any] = {}
+    derived = []
     for spec in specs:
+        if spec.name not in values and spec.derive is not None:
+            derived.append(spec)
+            continue
         if spec.name not in values:
             if spec.default is None:
                 raise ConfigError(f'{source}: {node}.{spec.name}: missing ({spec.description})')
@@ -399,8 +435,27 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
             out[spec.name] = spec.check(values[spec.name])
         except ValueError as exc:
             raise ConfigError(f'{source}: {node}.{spec.name}: {exc}') from None
+    for spec in derived:           # from the values checked above
+        out[spec.name] = spec.check(float(spec.derive(out)) if spec.kind == 'double'
+                                    else spec.derive(out))
     _check_combinations(node, out, source)
     out.update(qos)
+    return out
+
+
+def _renamed(node: str, values: Mapping[str, Any], source: str) -> Mapping[str, Any]:
+    """``values`` with the old names of :data:`RENAMED` read as the new ones (a warning each)."""
+    renamed = {old: new for old, new in RENAMED.get(node, {}).items() if old in values}
+    if not renamed:
+        return values
+    out = dict(values)
+    for old, new in renamed.items():
+        if new in values:
+            raise ConfigError(f'{source}: {node}: both {old!r} and its new name {new!r} are given '
+                              f'(keep {new!r})')
+        warnings.warn(f'{source}: {node}.{old} is now called {new}; the old name still reads',
+                      RenamedParameterWarning, stacklevel=3)
+        out[new] = out.pop(old)
     return out
 
 

@@ -6,6 +6,7 @@ offline with the loop of :mod:`backlash_control.core.loop`.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Mapping
 
 from ..core.compensator import GearTorqueCompensator, ideal_gear_torque_ratio
@@ -17,7 +18,8 @@ from ..core.model import PlantModel
 from ..core.observer import GearTorqueObserver
 from ..core.pid import TwoDofPid
 from ..core.plant import ThreeInertiaPlant
-from ..core.sampled import SampledLoop, SampledStability, check_sampled_stable
+from ..core.sampled import (SampledLoop, SampledStability, check_sampled_stable,
+                            sampled_stability)
 from .config import TestbenchConfig
 from .specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, is_lockstep
 
@@ -40,8 +42,8 @@ def build_observer(p: Mapping[str, Any]) -> GearTorqueObserver:
 def build_controller(p: Mapping[str, Any]) -> tuple[TwoDofPid, ControllerDesign]:
     """The PID (and how its gains were chosen) from validated ``speed_controller`` parameters."""
     design = speed_controller_design(PlantModel.from_params(p), p)
-    pid = TwoDofPid(design.gains, p['control_period'], p['torque_limit'], p['derivative_filter'],
-                    InputBounds.from_params(p))
+    pid = TwoDofPid(design.gains, p['control_period'], p['torque_reference_limit'],
+                    p['derivative_filter'], InputBounds.from_params(p))
     return pid, design
 
 
@@ -59,7 +61,7 @@ def retune_observer(observer: GearTorqueObserver, p: Mapping[str, Any]) -> None:
 
 def retune_controller(pid: TwoDofPid, p: Mapping[str, Any]) -> None:
     pid.set_gains(speed_controller_design(PlantModel.from_params(p), p).gains)
-    pid.torque_limit = p['torque_limit']
+    pid.torque_limit = p['torque_reference_limit']
     pid.derivative_filter = p['derivative_filter']
 
 
@@ -92,6 +94,26 @@ def sampled_loop(observer: Mapping[str, Any], controller: Mapping[str, Any],
                        controller['control_period'], compensator['Kpf'], observer['bandwidth'],
                        observer['discretization'], controller['derivative_filter'],
                        command_delay_periods)
+
+
+def check_start(plant: Mapping[str, Any], observer: Mapping[str, Any],
+                controller: Mapping[str, Any], compensator: Mapping[str, Any]) -> str | None:
+    """Whether a run may start with these four nodes' validated parameters: ``None`` if its
+    sampled loop is stable (the bench in contact, or rigid where the plant's gear is) or the
+    plant allows an unstable start (``allow_unstable_start``); else the refusal, in one line."""
+    loop = sampled_loop(observer, controller, compensator, command_delay_periods(plant))
+    stability = sampled_stability(replace(loop, rigid=plant['rigid_gear']))
+    if stability.stable or plant['allow_unstable_start']:
+        return None
+    return (f'the loop as configured is unstable (Kpf = {compensator["Kpf"]:.6g}, Kd = '
+            f'{loop.gains.Kd:.6g} N*m*s^2/rad: spectral radius {stability.spectral_radius:.6g} '
+            f'>= 1 at {stability.dominant_hz:.4g} Hz); set plant.allow_unstable_start: true to '
+            'run it on purpose')
+
+
+def start_refusal(config: TestbenchConfig) -> str | None:
+    """:func:`check_start` of a whole configuration."""
+    return check_start(*(config.node(n) for n in (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)))
 
 
 def check_loop_change(node: str, p: Mapping[str, Any], loop: Mapping[str, Mapping[str, Any]],

@@ -7,6 +7,7 @@ move numbers between messages and that object.
 """
 from __future__ import annotations
 
+import warnings
 from collections import Counter
 from typing import Any, Callable, Iterable
 
@@ -21,8 +22,8 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from ..core.linear import prepare_zero_order_hold
 from ..core.timebase import period_ns, update_interval
-from ..errors import ConfigError
-from ..params.specs import (NODE_SPECS, QOS_OVERRIDE_PREFIX, ParamSpec, did_you_mean,
+from ..errors import ConfigError, RenamedParameterWarning
+from ..params.specs import (NODE_SPECS, QOS_OVERRIDE_PREFIX, RENAMED, ParamSpec, did_you_mean,
                             validate_node)
 from . import diagnostics
 from .clocks import steady_timer
@@ -83,19 +84,33 @@ def declare_and_validate(node: Node, node_kind: str) -> dict[str, Any]:
     # rclpy ignores overrides nobody declares: a misspelt `Kpff:` in a parameter file would leave
     # Kpf at its default without a word, so a name the node does not know stops it (as offline).
     overrides = getattr(node, '_parameter_overrides', {})   # rclpy keeps them here, unexposed
-    unknown = sorted(n for n in overrides if not node.has_parameter(n)
+    old_names = {old: overrides[old].value for old in RENAMED.get(node_kind, {})
+                 if old in overrides}
+    unknown = sorted(n for n in overrides if not node.has_parameter(n) and n not in old_names
                      and not n.startswith(QOS_OVERRIDE_PREFIX))
     if unknown:
         raise ConfigError(f'{name}: unknown parameter{"s" if len(unknown) > 1 else ""} '
                           + ', '.join(f'{u!r}{did_you_mean(u, [s.name for s in specs])}'
                                       for u in unknown))
-    values = {}
+    values = {old: plain(value) for old, value in old_names.items()}
     for spec in specs:
         try:
             values[spec.name] = plain(node.get_parameter(spec.name).value)
         except ParameterUninitializedException:
-            continue   # validate_node reports it as missing
-    return validate_node(node_kind, values, source='ROS parameters')
+            continue   # validate_node reports it as missing, or derives it
+    with warnings.catch_warnings(record=True) as caught:     # a renamed parameter: in the log
+        warnings.simplefilter('always', RenamedParameterWarning)
+        validated = validate_node(node_kind, values, source='ROS parameters')
+    for w in caught:
+        node.get_logger().warning(str(w.message))
+    # what the node did not get but derived (Kpf*) or read under an old name: its parameter says it
+    new_names = set(RENAMED.get(node_kind, {}).values())
+    unset = [Parameter(s.name, value=validated[s.name]) for s in specs if s.name not in values
+             and (s.derive is not None or s.name in new_names)]
+    for param, result in zip(unset, node.set_parameters(unset)):
+        if not result.successful:
+            raise ConfigError(f'{name}.{param.name}: {result.reason}')
+    return validated
 
 
 def _placeholder(spec: ParamSpec):

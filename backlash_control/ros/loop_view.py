@@ -48,7 +48,8 @@ def plain(value: Any) -> Any:
 
 
 class LoopView:
-    """The current validated parameters of the loop nodes other than ``own`` (in its namespace)."""
+    """The current validated parameters of the loop nodes other than ``own`` (in its namespace);
+    the plant's view (``own`` the plant) has all three blocks, for the check at ``~/start``."""
 
     def __init__(self, node: Node, own: str, own_params: dict[str, Any]):
         self.node = node
@@ -56,7 +57,8 @@ class LoopView:
         self._own_params = own_params      # the node's live dict: updated on every accepted set
         self.peers = tuple(n for n in LOOP_NODES if n != own)
         ns = node.get_namespace().rstrip('/')
-        self._asking = (*self.peers, PLANT)          # the plant only if there is one
+        # the plant only if there is one (and not the plant itself, whose view checks the start)
+        self._asking = self.peers if own == PLANT else (*self.peers, PLANT)
         self._by_fqn = {f'{ns}/{p}': p for p in self._asking}
         self._clients = {p: AsyncParameterClient(node, f'{ns}/{p}') for p in self._asking}
         self._fetched: dict[str, dict[str, Any]] = {}
@@ -132,7 +134,7 @@ class LoopView:
 
     def command_delay_periods(self) -> int:
         """The plant's command delay (periods); 0 while no plant has answered."""
-        plant = self._fetched.get(PLANT)
+        plant = self._own_params if self.own == PLANT else self._fetched.get(PLANT)
         if plant is None or any(n not in plant for n in PLANT_NAMES):
             return 0
         return command_delay_periods(plant)

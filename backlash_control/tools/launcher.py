@@ -25,8 +25,10 @@ from typing import Any
 
 from .. import interrupts
 from ..core.timebase import period_ns, run_steps
+from ..errors import ConfigError
 from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..params.specs import is_lockstep
+from ..params.wiring import start_refusal
 from ..ros.interfaces import (CONTAINER, JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE,
                               REFUSED_COMMANDS, message_class)
 from ..ros.executable import LIFELINE_ENV
@@ -75,6 +77,9 @@ class TestbenchRun:
                  retunes: list[Retune] = (), domain: DomainClaim | None = None, live=None,
                  keep_logs: bool = False):
         plant = config.node(PLANT)
+        refusal = start_refusal(config)
+        if refusal:
+            raise ConfigError(f'{config.source}: {refusal}')
         self.progress = progress or (lambda msg: None)
         self.scheduler = RetuneScheduler(retunes, plant['control_period'], self.progress,
                                          run_steps(plant))
@@ -358,19 +363,27 @@ class TestbenchRun:
 
     def _start_plant(self) -> None:
         from std_srvs.srv import Trigger
+        from ..ros.loop_view import UNCHECKED
         self._started = True
         deadline = time.monotonic() + START_ANSWER_S
-        future = self.start_client.call_async(Trigger.Request())
-        while not future.done():
+        while True:
+            future = self.start_client.call_async(Trigger.Request())
+            while not future.done():
+                self._spin(0.05)
+                self._check_processes('while starting the run')
+                if time.monotonic() > deadline:
+                    # Fast DDS drops a reply whose reader it has not matched yet: the plant may
+                    # be running anyway, and its status says so.
+                    if self.status.get('state') == 'running':
+                        break
+                    raise LaunchError(f'the plant did not answer ~/start within '
+                                      f'{START_ANSWER_S:g} s and its status does not say it runs')
+            # the plant checks the loop's stability with the blocks' parameters before it starts:
+            # until it has them it says so, and is asked again
+            if not (future.done() and future.result().message.startswith(UNCHECKED)
+                    and time.monotonic() < deadline):
+                break
             self._spin(0.05)
-            self._check_processes('while starting the run')
-            if time.monotonic() > deadline:
-                # Fast DDS drops a reply whose reader it has not matched yet: the plant may be
-                # running anyway, and its status says so.
-                if self.status.get('state') == 'running':
-                    break
-                raise LaunchError(f'the plant did not answer ~/start within {START_ANSWER_S:g} s '
-                                  'and its status does not say it runs')
         if future.done() and not future.result().success:
             raise LaunchError(f'plant refused to start: {future.result().message}')
         self._t_run = time.monotonic()

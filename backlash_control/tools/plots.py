@@ -62,7 +62,8 @@ def plot_tradeoff(ax, model: PlantModel, Kpf_opt: float, band: Sequence[float]) 
 
 
 def plot_design(model: PlantModel, Kpf_opt: float, band: Sequence[float], path) -> Path:
-    """Figs. 7-10 on one page: |E| and |F| for several Kpf, the trade-off, E and F at Kpf*."""
+    """Figs. 7-10 on one page: ``|E|`` and ``|F|`` for several Kpf, the trade-off, E and F at
+    Kpf*."""
     w = np.logspace(1, 5, 2000)
     fig, axes = plt.subplots(2, 2, figsize=(12, 8.5))
     ax = axes[0, 0]
@@ -253,7 +254,7 @@ def plot_sweep(table: dict, parameter: str, path, model: PlantModel | None = Non
 
 
 def plot_measured_E(results, path) -> Path:
-    """Fig. 7 on the bench: |E| measured (dots) over the designed E (ideal observer dashed, the
+    """Fig. 7 on the bench: ``|E|`` measured (dots) over the designed E (ideal observer dashed, the
     run's observer bandwidth solid) for each recorded Kpf."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for i, r in enumerate(sorted(results, key=lambda r: r['Kpf'])):
