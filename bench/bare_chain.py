@@ -27,8 +27,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from backlash_control.ros.executable import make_executor
 from backlash_control.ros.dds import apply_dds_environment
+from backlash_control.ros.executable import make_executor
 from plant_node.realtime import apply_levers
 
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,

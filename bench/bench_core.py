@@ -7,8 +7,8 @@ import time
 import numpy as np
 
 from backlash_control.core.design import optimal_Kpf, tradeoff
-from backlash_control.core.timebase import run_steps
 from backlash_control.core.identification import Experiment, identify
+from backlash_control.core.timebase import run_steps
 from backlash_control.params import PLANT, load_config
 from backlash_control.params.scenarios import CASE_NAMES, case_config
 from backlash_control.params.wiring import simulate

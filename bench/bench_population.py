@@ -18,12 +18,12 @@ import numpy as np
 
 from backlash_control.core.batch import run_batch
 from backlash_control.core.loop import ScenarioSignals
+from backlash_control.core.robust import DEFAULT_CHUNK
 from backlash_control.params import COMPENSATOR, PLANT, load_config
 from backlash_control.params.population import batch_controller, bench_column
 from backlash_control.params.scenarios import case_config
 from backlash_control.params.spread import draw_benches, read_spread
 from backlash_control.params.wiring import simulate
-from backlash_control.core.robust import DEFAULT_CHUNK
 from backlash_control.tools import robust
 
 ROOT = Path(__file__).resolve().parents[1]

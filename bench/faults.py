@@ -202,7 +202,9 @@ class Campaign:
         its torque applied, every refused command in the bag, the run invalid (exit 4), and on
         the wall clock the bridge tripped."""
         import json
+
         import numpy as np
+
         from backlash_control.tools.bag import read_bag
         for label, args in (('lockstep', []), ('wall clock', WALL + ['--set',
                                                                     'plant.watchdog_periods=1000'])):

@@ -11,7 +11,6 @@ is active and every node is matched; else call
 ``ros2 service call /plant/start std_srvs/srv/Trigger``. This starts the bench only: recording is
 ``ros2 bag record -a -s mcap`` beside it, or ``backlash-testbench run`` (which also checks the run).
 """
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.events import matches_action
 from launch.substitutions import LaunchConfiguration
@@ -21,6 +20,7 @@ from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 
 from backlash_control.ros.launch_plan import LAUNCH_ARGUMENTS, launch_plan
+from launch import LaunchDescription
 
 
 def _managed(n):

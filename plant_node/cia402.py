@@ -23,9 +23,15 @@ from backlash_control.errors import BacklashControlError
 from backlash_control.params.specs import PDO_CODECS
 
 from .backends import Measurement
-from .drive_dictionary import (COUNTS_PER_RAD, CST_MODE, EMULATED_LOAD_TORQUE, UDP_INTERFACE,
-                               drive_object_dictionary)
+from .drive_dictionary import (
+    COUNTS_PER_RAD,
+    CST_MODE,
+    EMULATED_LOAD_TORQUE,
+    UDP_INTERFACE,
+    drive_object_dictionary,
+)
 from .pdo_codec import PdoCodec
+
 
 class DriveError(BacklashControlError):
     """The drive did not reach a state, reported a fault, or cannot be reached on the bus."""

@@ -17,8 +17,16 @@ from __future__ import annotations
 import math
 
 import canopen
-from canopen.objectdictionary import (INTEGER8, INTEGER16, INTEGER32, UNSIGNED8, UNSIGNED16,
-                                      UNSIGNED32, ODRecord, ODVariable)
+from canopen.objectdictionary import (
+    INTEGER8,
+    INTEGER16,
+    INTEGER32,
+    UNSIGNED8,
+    UNSIGNED16,
+    UNSIGNED32,
+    ODRecord,
+    ODVariable,
+)
 
 #: ``can.interface`` of the two-process bus (:mod:`plant_node.udp_can`): with ``emulate``, the
 #: emulated drive runs as a process of its own.

@@ -43,7 +43,8 @@ import sys
 import threading
 import time
 
-from rclpy.clock import Clock as SystemClock, ClockType
+from rclpy.clock import Clock as SystemClock
+from rclpy.clock import ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
@@ -58,22 +59,44 @@ from backlash_control.errors import BacklashControlError, ConfigError, InputErro
 from backlash_control.params.specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, is_lockstep
 from backlash_control.params.wiring import build_plant, check_start
 from backlash_control.ros import diagnostics
-from backlash_control.ros.block_node import (ScalarPublisher, declare_and_validate, publisher,
-                                             ros_time, subscription, validating_callback)
+from backlash_control.ros.block_node import (
+    ScalarPublisher,
+    declare_and_validate,
+    publisher,
+    ros_time,
+    subscription,
+    validating_callback,
+)
 from backlash_control.ros.clocks import steady_timer
-from backlash_control.ros.loop_view import LOOP_NODES, UNCHECKED, LoopView
 from backlash_control.ros.executable import node_main
-from backlash_control.ros.readiness import (MatchWatch, matched_values, output_matches,
-                                            publisher_names, reported_matches,
-                                            unready_loop_topics)
-from backlash_control.ros.interfaces import (CLOCK, DIAGNOSTICS, JOINT_NAMES, JOINT_STATES,
-                                             LOAD_TORQUE, MOTOR_TORQUE_COMMAND, NEWEST_INPUT_QOS,
-                                             REFUSED_COMMANDS, RUN_STATUS, SPEED_REFERENCE,
-                                             command_token, scalar_value, stamp_ns)
+from backlash_control.ros.interfaces import (
+    CLOCK,
+    DIAGNOSTICS,
+    JOINT_NAMES,
+    JOINT_STATES,
+    LOAD_TORQUE,
+    MOTOR_TORQUE_COMMAND,
+    NEWEST_INPUT_QOS,
+    REFUSED_COMMANDS,
+    RUN_STATUS,
+    SPEED_REFERENCE,
+    command_token,
+    scalar_value,
+    stamp_ns,
+)
+from backlash_control.ros.loop_view import LOOP_NODES, UNCHECKED, LoopView
+from backlash_control.ros.readiness import (
+    MatchWatch,
+    matched_values,
+    output_matches,
+    publisher_names,
+    reported_matches,
+    unready_loop_topics,
+)
+
 from .backends import PlantBackend, SimBackend, Unconfigured
 from .realtime import CommandAge, PeriodClock, Watchdog, apply_levers, sleep_until
 from .safety import SafetySupervisor
-
 
 #: How often the executor reports what the wall-clock loop found (a fault, the end), s.
 REPORT_PERIOD_S = 0.02

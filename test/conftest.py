@@ -126,7 +126,8 @@ class Spawned:
         except subprocess.TimeoutExpired:
             self.stop_all()
             out, err = p.communicate()
-            raise AssertionError(f'{args} did not finish in {timeout} s:\n{err[-3000:]}')
+            raise AssertionError(f'{args} did not finish in {timeout} s:\n{err[-3000:]}') \
+                from None
         return subprocess.CompletedProcess(args, p.returncode, out, err)
 
     def stop_all(self):

@@ -15,10 +15,10 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from std_srvs.srv import Trigger
 
-from backlash_control.ros.executable import make_executor
 from backlash_control.ros.compensator_node import GearTorqueCompensatorNode
 from backlash_control.ros.controller_node import SpeedControllerNode
 from backlash_control.ros.dds import apply_dds_environment
+from backlash_control.ros.executable import make_executor
 from backlash_control.ros.observer_node import GearTorqueObserverNode
 from plant_node.node import PlantNode
 

@@ -8,10 +8,11 @@ import pytest
 
 # import-linter and grimp have no rosdep key (package.xml): a ROS install without
 # requirements-test.txt skips this module rather than fail it
-grimp = pytest.importorskip('grimp', reason='grimp and import-linter come from requirements-test.txt')
+grimp = pytest.importorskip('grimp',
+                            reason='grimp and import-linter come from requirements-test.txt')
 
-from backlash_control.ros.interfaces import CONTAINER, NODE_TABLE
-from conftest import ROOT, bin_path
+from backlash_control.ros.interfaces import CONTAINER, NODE_TABLE  # noqa: E402 (after the skip)
+from conftest import ROOT, bin_path  # noqa: E402
 
 PACKAGES = ('backlash_control', 'plant_node')
 LONG_MODULE_LINES = 500

@@ -11,14 +11,21 @@ from pathlib import Path
 import pytest
 import yaml
 
-from backlash_control.tools.bag import read_bag
 from backlash_control.core.metrics import run_metrics
 from backlash_control.params import PLANT
 from backlash_control.params.scenarios import CASE_NAMES, case_config
 from backlash_control.params.wiring import simulate
-
-from conftest import (CONFIG, ROOT, assert_same_metrics, bin_path, children_of, cmdline,
-                      isolated_env, wait_for_line)
+from backlash_control.tools.bag import read_bag
+from conftest import (
+    CONFIG,
+    ROOT,
+    assert_same_metrics,
+    bin_path,
+    children_of,
+    cmdline,
+    isolated_env,
+    wait_for_line,
+)
 
 EXE = bin_path('backlash-testbench')
 REFERENCE = ROOT / 'bags' / 'reference'
@@ -154,6 +161,7 @@ def test_a_bag_recorded_before_the_loop_was_stamped_still_reports(tmp_path):
     """The same run with its scalar loop topics as std_msgs/Float64 (bags of earlier versions)
     reports the same metrics."""
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
     from backlash_control.ros.interfaces import LOOP, scalar_value
     from backlash_control.tools.bag import TYPESTORE
     ref = REFERENCE / 'fig16'

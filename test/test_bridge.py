@@ -11,9 +11,15 @@ import numpy as np
 import pytest
 
 from backlash_control.tools.bag import read_bag
-
-from conftest import (CONFIG, assert_watchdog_bit_in_time, bin_path, children_of, cmdline,
-                      trigger_script, wait_for_line)
+from conftest import (
+    CONFIG,
+    assert_watchdog_bit_in_time,
+    bin_path,
+    children_of,
+    cmdline,
+    trigger_script,
+    wait_for_line,
+)
 
 EXE = bin_path('backlash-testbench')
 AT_1KHZ = ['--set', '*.control_period=0.001', '--set', 'gear_torque_observer.bandwidth=2000.0']

@@ -10,7 +10,6 @@ from pathlib import Path
 import pytest
 
 from backlash_control.core.metrics import METRIC_KEYS
-
 from conftest import CONFIG
 
 EXE = shutil.which('backlash-testbench', path=str(Path(sys.executable).parent)) or 'backlash-testbench'

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from backlash_control.core.compensator import GearTorqueCompensator, ideal_gear_torque_ratio
-from backlash_control.errors import InputError
 from backlash_control.core.observer import GearTorqueObserver
 from backlash_control.core.pid import PidGains, TwoDofPid
 from backlash_control.core.plant import ThreeInertiaPlant, mesh_torque, mesh_torque_array
+from backlash_control.errors import InputError
 
 Tc = 1e-4
 

@@ -4,9 +4,13 @@ import os
 import socket
 import struct
 
-from backlash_control.ros.dds import (PROFILE, PROFILE_DECIDES, PROFILE_VAR, RANGE_VAR,
-                                      dds_environment)
-
+from backlash_control.ros.dds import (
+    PROFILE,
+    PROFILE_DECIDES,
+    PROFILE_VAR,
+    RANGE_VAR,
+    dds_environment,
+)
 from conftest import CONFIG, bin_path
 
 

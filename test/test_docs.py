@@ -141,3 +141,22 @@ def test_the_manual_builds_with_warnings_as_errors(tmp_path):
     assert (tmp_path / 'html' / 'reference' / 'parameters.html').is_file()
     api = (tmp_path / 'html' / 'api' / 'backlash_control.core.html').read_text()
     assert 'mesh_torque' in api                           # the docstrings are in it
+
+
+def test_every_command_says_what_it_does_with_an_example_and_every_choice_is_explained():
+    from backlash_control.cli import build_parser
+    parser = build_parser()
+    commands = dict(generate_reference._subcommands(parser))
+    assert commands
+    for name, command in commands.items():
+        assert command.description and 'example:\n  backlash-testbench ' + name in \
+            command.epilog and 'exit status:' in command.epilog, name
+        for action in command._actions:
+            if not action.option_strings or action.choices:
+                assert action.help, f'{name} {action.dest}: no help text'
+            assert '*' not in (action.metavar or '') or action.dest == 'set', (
+                f'{name} {action.dest}: metavar {action.metavar!r} reads as arithmetic')
+    outputs = {name: [a.option_strings for a in c._actions if '--output' in a.option_strings]
+               for name, c in commands.items()}
+    for name in ('run', 'excite', 'reproduce', 'sweep', 'whatif', 'robust'):
+        assert outputs[name], f'{name}: no --output'

@@ -118,6 +118,7 @@ def _chirp_run(config, Kpf):
     """A chirp of 0.05 N*m (2-500 Hz, 2 s) on the nominal bench at ``Kpf``, offline, held by a PID
     without the eq. (19) Kd (with it, Kpf = 0 is unstable when sampled: no linear response)."""
     from types import SimpleNamespace
+
     from backlash_control.cli.identification import _excitation_overrides
     args = SimpleNamespace(kind='chirp', settle=0.5, window=2.0, band=None, preload=None,
                            bias=None, torque_amplitude=0.05)

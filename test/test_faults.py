@@ -12,11 +12,17 @@ import numpy as np
 import pytest
 
 from backlash_control.tools.bag import BagError, BagRecorder, read_bag, repair_bag
+from conftest import (
+    CONFIG,
+    ROOT,
+    assert_watchdog_bit_in_time,
+    bin_path,
+    children_of,
+    cmdline,
+    wait_for_line,
+)
 from plant_node.realtime import Watchdog
 from plant_node.safety import SafetySupervisor
-
-from conftest import (CONFIG, ROOT, assert_watchdog_bit_in_time, bin_path, children_of, cmdline,
-                      wait_for_line)
 
 EXE = bin_path('backlash-testbench')
 #: As test_bridge's kill test: a watchdog (periods at 1 kHz) that only the kill trips.
@@ -244,6 +250,7 @@ def test_pairing_is_by_sample_whatever_arrives():
 
 def test_scalar_signals_read_new_and_old_messages_and_name_a_bad_one():
     from types import SimpleNamespace as NS
+
     from backlash_control.ros.interfaces import TORQUE_REFERENCE, scalar_value
     assert scalar_value(TORQUE_REFERENCE, NS(name=['motor'], effort=[1.5], velocity=[])) == 1.5
     assert scalar_value(TORQUE_REFERENCE, NS(data=2.5)) == 2.5      # a bag of Float64 scalars
@@ -295,6 +302,7 @@ def test_an_unpaired_torque_reference_shifts_nothing(spawn, config, tmp_path):
     """Item 12 over DDS: the compensator pairs by stamp, says so once, and every command is the
     compensation of its own sample's pair."""
     import json
+
     from backlash_control.params import COMPENSATOR
     from backlash_control.params.wiring import build_compensator
     kpf = tmp_path / 'kpf.yaml'
@@ -385,6 +393,7 @@ def test_nodes_refuse_unknown_parameters_and_unreadable_files(spawn, tmp_path):
 def test_bad_input_to_the_tools_is_one_line_and_exit_2(tmp_path):
     """The probe's tracebacks (item 13), each now one clear line naming the thing."""
     import shutil
+
     from conftest import ROOT
 
     def tool(*args):
@@ -475,6 +484,7 @@ def test_a_lone_node_stops_on_a_signal_without_a_fatal_or_a_stack(spawn, sig):
 
 def test_joint_states_whose_arrays_disagree_with_their_names_are_refused():
     from types import SimpleNamespace as NS
+
     from backlash_control.ros.interfaces import MAX_JOINTS, joint_sample
     good = NS(name=['motor', 'gear', 'load'], position=[0.0] * 3, velocity=[1.0, 2.0, 3.0],
               effort=[4.0, 5.0, 6.0])

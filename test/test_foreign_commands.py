@@ -16,7 +16,6 @@ from backlash_control.ros.interfaces import JOINT_STATES, REFUSED_COMMANDS, RUN_
 from backlash_control.ros.launch_plan import launch_plan
 from backlash_control.tools.bag import read_bag
 from backlash_control.tools.recorded import trajectory_from_topics
-
 from conftest import CONFIG, ROOT, bin_path, wait_for_line
 
 EXE = bin_path('backlash-testbench')

@@ -7,16 +7,15 @@ import pytest
 import yaml
 
 from backlash_control.core.design import optimal_Kpf
-from backlash_control.errors import ConfigError, IdentificationError
 from backlash_control.core.excitation import Excitation
 from backlash_control.core.identification import Experiment, identify, measured_response
 from backlash_control.core.linear import model_response
+from backlash_control.core.sweep import measured_index, parse_values
+from backlash_control.errors import ConfigError, IdentificationError
 from backlash_control.params import PLANT, load_config
 from backlash_control.params.identified import identified_params_text
 from backlash_control.params.scenarios import case_config
-from backlash_control.core.sweep import measured_index, parse_values
 from backlash_control.params.wiring import simulate
-
 from conftest import CONFIG, bin_path, isolated_env
 
 EXE = bin_path('backlash-testbench')

@@ -13,7 +13,6 @@ from backlash_control.params import load_config
 from backlash_control.params.scenarios import case_overrides, get_case
 from backlash_control.ros.interfaces import CONTAINER, NODE_TABLE
 from backlash_control.ros.launch_plan import LAUNCH_ARGUMENTS, launch_plan
-
 from conftest import CONFIG, ROOT, bin_path, wait_for_line
 
 LAUNCH_FILE = ROOT / 'launch' / 'testbench.launch.py'
@@ -62,6 +61,15 @@ def test_composed_the_plan_is_one_container_with_every_nodes_section():
         'command_token'] == token                           # the token follows the plant
     assert all(sections[n]['ros__parameters']['wall_clock'] is True for n in sections
                if n != 'plant')
+
+
+def test_a_launch_whose_loop_starts_unstable_is_refused_unless_the_scenario_means_it(tmp_path):
+    kpf0 = tmp_path / 'kpf0.yaml'
+    kpf0.write_text(CONFIG.read_text() + 'gear_torque_compensator:\n  ros__parameters:\n'
+                    '    Kpf: 0.0\n')
+    with pytest.raises(ConfigError, match='unstable.*allow_unstable_start'):
+        launch_plan(kpf0)
+    assert launch_plan(kpf0, scenario='fig14')          # unstable on purpose: it says so
 
 
 @pytest.mark.parametrize('args,needle', [
@@ -124,8 +132,9 @@ def test_nodes_started_as_the_launch_file_does_run_by_themselves(spawn, tmp_path
     """Each node as ``ros2 launch`` starts it (its executable, the package's parameter file, the
     plan's overrides as a second file), the bridge configured and activated as the launch file's
     lifecycle events do: the plant starts the run once active and all are matched, and runs it to
-    the end, no launcher involved."""
-    plan = launch_plan(CONFIG, scenario='fig13')
+    the end, no launcher involved. No launch argument, as a newcomer types it: the shipped file's
+    stable loop (Kpf* computed at start), which the plant checked before it started."""
+    plan = launch_plan(CONFIG)
     watcher = spawn.popen([sys.executable, '-c', STATUS])
     wait_for_line(watcher.stdout, 'ready', timeout=60)
     for n in plan:

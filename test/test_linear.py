@@ -3,12 +3,12 @@ rational-function algebra, against the design's closed-loop polynomial, and agai
 simulation while the teeth stay in contact."""
 import numpy as np
 import pytest
+from scipy.signal import cont2discrete
 
 from backlash_control.core import design as d
 from backlash_control.core.linear import admittance, contact_state_space, model_response
 from backlash_control.core.plant import ThreeInertiaPlant
 from backlash_control.params import CONTROLLER
-from scipy.signal import cont2discrete
 
 
 @pytest.mark.parametrize('rigid', [False, True])

@@ -14,7 +14,6 @@ import websockets
 from backlash_control.ros.interfaces import LOOP, RECORDED
 from backlash_control.tools.bag import TYPESTORE
 from backlash_control.tools.live_view import DEFAULT_HOST, LiveView
-
 from conftest import ROOT, bin_path, wait_for_line
 
 EXE = bin_path('backlash-testbench')

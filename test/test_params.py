@@ -1,6 +1,5 @@
 """The parameter file: ROS 2 form, clear errors naming the file and the key, rclpy's own reading."""
 import json
-import os
 import subprocess
 import sys
 import textwrap
@@ -8,9 +7,15 @@ import textwrap
 import pytest
 
 from backlash_control.errors import ConfigError
-from backlash_control.params import (CONTROLLER, NODES, OBSERVER, PLANT, load_config, node_values,
-                                     read_params_file)
-
+from backlash_control.params import (
+    CONTROLLER,
+    NODES,
+    OBSERVER,
+    PLANT,
+    load_config,
+    node_values,
+    read_params_file,
+)
 from conftest import CONFIG, isolated_env
 
 

@@ -19,7 +19,6 @@ from backlash_control.params.scenarios import case_config
 from backlash_control.params.spread import draw_benches, parse_spread
 from backlash_control.params.wiring import simulate
 from backlash_control.tools import robust
-
 from conftest import ROOT, assert_same_metrics, bin_path
 
 EXE = bin_path('backlash-testbench')
@@ -371,11 +370,15 @@ def test_identify_on_a_realistic_bench_covers_the_truth_within_two_sigma(config)
     loop, Coulomb friction 2 % of the limit, speed noise) at 1 kHz, the bench 10 % off the file's
     model: the true value lies within +-2 sigma of the estimate in about 95 % of the cases."""
     from types import SimpleNamespace
+
     from backlash_control.cli.identification import _excitation_overrides
     from backlash_control.core.identification import Experiment, identify
     from backlash_control.params.scenarios import at_rate
-    from backlash_control.tools.workflows import (INDUSTRIAL_CURRENT_LOOP, INDUSTRIAL_ENCODERS,
-                                                  industrial_friction)
+    from backlash_control.tools.workflows import (
+        INDUSTRIAL_CURRENT_LOOP,
+        INDUSTRIAL_ENCODERS,
+        industrial_friction,
+    )
     cfg = at_rate(config, 1e-3)
     m = cfg.model
     bench = {'model.J_load': 1.1 * m.J_load, 'model.K_shaft': 0.9 * m.K_shaft,

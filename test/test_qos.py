@@ -12,7 +12,6 @@ import yaml
 from backlash_control.errors import ConfigError
 from backlash_control.params import load_config
 from backlash_control.params.files import params_yaml
-
 from conftest import CONFIG, bin_path, wait_for_line
 
 EXE = bin_path('backlash-testbench')

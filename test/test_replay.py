@@ -13,7 +13,6 @@ import pytest
 from backlash_control.ros.executable import SHUTDOWN_GRACE_S
 from backlash_control.tools.bag import read_bag
 from backlash_control.tools.replay import SubscriberSeen, TopicAccount
-
 from conftest import ROOT, bin_path, topic_values, wait_for_line
 
 EXE = bin_path('backlash-testbench')

@@ -5,14 +5,20 @@ import time
 
 import pytest
 
-from backlash_control.tools.bag import read_bag
 from backlash_control.core.design import DesignError, check_stable
 from backlash_control.core.pid import PidGains
 from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER
 from backlash_control.params.wiring import build_controller, check_loop_change, retune_controller
-
-from conftest import (CONFIG, ROOT, assert_same_metrics, bin_path, isolated_env,
-                      topic_values, trigger_script)
+from backlash_control.tools.bag import read_bag
+from conftest import (
+    CONFIG,
+    ROOT,
+    assert_same_metrics,
+    bin_path,
+    isolated_env,
+    topic_values,
+    trigger_script,
+)
 
 EXE = bin_path('backlash-testbench')
 REFERENCE = ROOT / 'bags' / 'reference' / 'fig16'

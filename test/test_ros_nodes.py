@@ -15,9 +15,15 @@ from backlash_control.core.metrics import run_metrics
 from backlash_control.params import PLANT
 from backlash_control.params.scenarios import CASE_NAMES, case_config
 from backlash_control.params.wiring import simulate
-
-from conftest import (CONFIG, ROOT, assert_same_metrics, bin_path, children_of, cmdline,
-                      wait_for_line)
+from conftest import (
+    CONFIG,
+    ROOT,
+    assert_same_metrics,
+    bin_path,
+    children_of,
+    cmdline,
+    wait_for_line,
+)
 
 EXE = bin_path('backlash-testbench')
 

@@ -13,8 +13,11 @@ from backlash_control.core.linear import contact_state_space
 from backlash_control.core.metrics import run_metrics
 from backlash_control.core.observer import GearTorqueObserver
 from backlash_control.core.pid import PidGains, TwoDofPid
-from backlash_control.core.sampled import (SampledLoop, check_sampled_stable, sampled_stability,
-                                           transition_matrix)
+from backlash_control.core.sampled import (
+    check_sampled_stable,
+    sampled_stability,
+    transition_matrix,
+)
 from backlash_control.errors import DesignError
 from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT
 from backlash_control.params.scenarios import case_config
@@ -141,6 +144,7 @@ def test_margins_agree_with_the_frequency_response(config):
     (eigenvalues) is what the phase margins of the crossovers allow, and the loop gain is the
     open loop's frequency response (python-control)."""
     import control
+
     from backlash_control.core.sampled import loop_gain, margins, open_loop
     loop = loop_of(config, 'fig16')
     m = margins(loop)

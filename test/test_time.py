@@ -8,7 +8,6 @@ import time
 
 from backlash_control.ros.interfaces import stamp_ns
 from backlash_control.tools.bag import read_bag
-
 from conftest import CONFIG, ROOT, bin_path, wait_for_line
 
 EXE = bin_path('backlash-testbench')

@@ -103,6 +103,7 @@ def test_a_trace_of_a_drive_is_the_one_period_twin(config):
     sample's command (a drive) replays exactly as the lockstep twin with one period of delay, bit
     for bit; skipping samples changes the run."""
     import numpy as np
+
     from backlash_control.core.loop import LoopTrace
     from backlash_control.core.timebase import run_steps
     from backlash_control.params.scenarios import case_config

@@ -33,7 +33,35 @@ def build_parser() -> argparse.ArgumentParser:
     shared = parents()
     for family in (experiments, identification, param, recorded, robust):
         family.register(sub, shared)
+    # every command's --help: what it does, an example, and what its exit status means
+    helps = {a.dest: a.help for a in sub._choices_actions}
+    for name, command in sub.choices.items():
+        command.description = helps[name][0].upper() + helps[name][1:] + '.'
+        command.epilog = ('example:\n' + ''.join(f'  {line}\n' for line in EXAMPLES[name])
+                          + '\n' + exit_codes_text())
+        command.formatter_class = argparse.RawDescriptionHelpFormatter
     return parser
+
+
+#: One example per command, as its --help shows it.
+EXAMPLES = {
+    'design': ['backlash-testbench design --control-period 1e-3 --command-delay 1'],
+    'simulate': ['backlash-testbench simulate --scenario fig16 --plot fig16.png'],
+    'reproduce': ['backlash-testbench reproduce --mode processes --figures out/figures'],
+    'run': ['backlash-testbench run --scenario fig16 --retune 0.2:gear_torque_compensator.Kpf=0.5'],
+    'excite': ['backlash-testbench excite --kind chirp --output bags/chirp'],
+    'identify': ['backlash-testbench identify bags/chirp bags/reversal '
+                 '--write-params config/identified.yaml'],
+    'measure-e': ['backlash-testbench measure-e bags/fig7_kpf0 bags/fig7_kpf1 --plot fig7.png'],
+    'sweep': ['backlash-testbench sweep --param gear_torque_compensator.Kpf --values 0.3:1:0.05'],
+    'param': ['backlash-testbench param set gear_torque_compensator Kpf 0.6'],
+    'report': ['backlash-testbench report bags/reference/fig16 --plot fig16.png'],
+    'replay': ['backlash-testbench replay bags/reference/fig16 --topics joint_states --rate 10'],
+    'whatif': ['backlash-testbench whatif bags/reference/fig16 --node gear_torque_observer '
+               '--set gear_torque_observer.bandwidth=2000.0'],
+    'bag': ['backlash-testbench bag info bags/reference/fig16'],
+    'robust': ['backlash-testbench robust --spread config/spread.yaml --samples 200'],
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -9,9 +9,9 @@ from contextlib import contextmanager
 from typing import Any, Sequence
 
 from ..params import TestbenchConfig, load_config, parse_setting
+from ..params.scenarios import CASE_NAMES, at_rate, get_case
 from ..tools.live_view import DEFAULT_HOST, DEFAULT_PORT
 from ..tools.processes import InvalidRunError
-from ..params.scenarios import CASE_NAMES, at_rate, get_case
 
 
 def jsonable(value: Any) -> Any:
@@ -120,8 +120,9 @@ def parents() -> dict[str, argparse.ArgumentParser]:
     the control period and command delay (``--control-period``, ``--command-delay``).
     """
     params = argparse.ArgumentParser(add_help=False)
-    params.add_argument('--params', metavar='FILE', help='ROS 2 parameter file '
-                        '(default: config/testbench.yaml)')
+    params.add_argument('--params', metavar='FILE', help='ROS 2 parameter file (default: '
+                        'config/testbench.yaml of the source tree, else the installed package\'s '
+                        'share/backlash_control/config/testbench.yaml)')
     json_ = argparse.ArgumentParser(add_help=False)
     json_.add_argument('--json', action='store_true', help='print one JSON object')
     nodes = argparse.ArgumentParser(add_help=False)
@@ -139,13 +140,13 @@ def parents() -> dict[str, argparse.ArgumentParser]:
                        'host only; 0.0.0.0 opens it to the network)')
     set_ = argparse.ArgumentParser(add_help=False)
     set_.add_argument('--set', action='append', default=[], metavar='NODE.NAME=VALUE',
-                      help='override a parameter of the file for this run, after the scenario\'s '
-                      'own settings (*.NAME: every node), e.g. plant.command_delay_periods=1; '
+                      help='override a parameter of the file, after the scenario\'s own '
+                      'settings (*.NAME: every node), e.g. plant.command_delay_periods=1; '
                       'repeatable')
     rate = argparse.ArgumentParser(add_help=False)
     rate.add_argument('--control-period', type=float, metavar='T',
                       help='control period Tc (s) for every node; the observer bandwidth becomes '
-                      'min(the file\'s, 0.6 pi/Tc) unless --set')
+                      'min(the file\'s, 0.6 pi/Tc)')
     rate.add_argument('--command-delay', type=int, metavar='N',
                       help='periods from a sample to the period its command is applied in '
                       '(plant.command_delay_periods; 1: as a drive)')

@@ -8,9 +8,19 @@ from typing import Sequence
 from ..core.metrics import METRIC_KEYS
 from ..params import TestbenchConfig, load_config
 from ..params.scenarios import CASE_NAMES, get_case
-from ..tools.workflows import (MODES, case_with_overrides, design_report, progress, rate_table,
-                               reproduce, run_case, run_config, sensitivity, twin_report,
-                               write_figures)
+from ..tools.workflows import (
+    MODES,
+    case_with_overrides,
+    design_report,
+    progress,
+    rate_table,
+    reproduce,
+    run_case,
+    run_config,
+    sensitivity,
+    twin_report,
+    write_figures,
+)
 from .common import configured, live_view, names, print_json, report_faults, settings
 
 
@@ -235,7 +245,7 @@ def register(sub, parents) -> None:
                    help='write the README figures (design, Fig. 9, Figs. 13-17) into DIR')
     p.add_argument('--mode', choices=MODES, default='offline',
                    help='offline (default), or over DDS with the nodes as processes or composed')
-    p.add_argument('--bag-root', metavar='DIR', default='bags',
+    p.add_argument('--output', '--bag-root', dest='bag_root', metavar='DIR', default='bags',
                    help='over DDS, record each experiment into DIR/<YYYYmmdd-HHMMSS>_<scenario> '
                    '(default: bags)')
     p.add_argument('--no-record', action='store_true', help='over DDS, do not record bags')
@@ -246,8 +256,10 @@ def register(sub, parents) -> None:
 
     p = sub.add_parser('run', parents=common + [parents['nodes'], parents['set']],
                        help='run one experiment with the four ROS 2 nodes over DDS')
-    p.add_argument('--scenario', required=True, choices=list(CASE_NAMES))
-    p.add_argument('--bag-dir', metavar='DIR',
+    p.add_argument('--scenario', required=True, choices=list(CASE_NAMES),
+                   help='the experiment: fig13 (no backlash), fig14 (backlash, same PID), fig15 '
+                   '(Kd adjusted), fig16 (compensator at Kpf*), fig17 (compensator at Kpf 0.5)')
+    p.add_argument('--output', '--bag-dir', dest='bag_dir', metavar='DIR',
                    help='record into DIR (default: bags/<YYYYmmdd-HHMMSS>_<scenario>)')
     p.add_argument('--twin', action='store_true',
                    help='also simulate the run\'s lockstep twin and compare backlash_vib_speed, '

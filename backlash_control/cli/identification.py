@@ -11,8 +11,15 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, IdentificationError
-from ..params import COMPENSATOR, CONTROLLER, PLANT, TestbenchConfig, load_config, parse_setting
-from ..params import default_params_file
+from ..params import (
+    COMPENSATOR,
+    CONTROLLER,
+    PLANT,
+    TestbenchConfig,
+    default_params_file,
+    load_config,
+    parse_setting,
+)
 from ..params.scenarios import CASE_NAMES, case_config, get_case
 from ..params.wiring import start_refusal
 from ..tools.recorded import load_recorded_run
@@ -58,9 +65,9 @@ def _excitation_overrides(args, config: TestbenchConfig) -> dict[str, Any]:
 
 
 def cmd_excite(args) -> int:
-    from ..tools.bag import default_bag_dir
     from ..core.excitation import Excitation
     from ..core.identification import contact_loss
+    from ..tools.bag import default_bag_dir
     config = load_config(args.params)
     overrides = settings(args.set)
     overrides.setdefault(PLANT, {}).update(_excitation_overrides(args, config))
@@ -229,9 +236,11 @@ def cmd_measure_e(args) -> int:
 
 def cmd_sweep(args) -> int:
     import datetime
+
     from tqdm import tqdm
-    from ..tools.plots import plot_sweep
+
     from ..core.sweep import measured_index, parse_values, sweep_table
+    from ..tools.plots import plot_sweep
     config = load_config(args.params)
     values = parse_values(args.values)
     name = get_case(args.scenario).name
@@ -318,19 +327,19 @@ def register(sub, parents) -> None:
                    'torque crosses the backlash (default chirp)')
     p.add_argument('--scenario', default='fig16', choices=list(CASE_NAMES),
                    help='whose controller settings hold the speed bias (default fig16)')
-    p.add_argument('--bias', type=float, metavar='RAD/S',
-                   help='speed bias (default: the file\'s scenario.speed_reference)')
-    p.add_argument('--preload', type=float, metavar='N*M', help='constant load torque that '
-                   'keeps the gear in contact (default: 10 %% of the torque limit for chirp/prbs, '
-                   '0 for reversal)')
-    p.add_argument('--torque-amplitude', type=float, metavar='N*M',
-                   help='chirp/prbs amplitude (default: 2 %% of the torque limit)')
+    p.add_argument('--bias', type=float, metavar='SPEED',
+                   help='speed bias, rad/s (default: the file\'s scenario.speed_reference)')
+    p.add_argument('--preload', type=float, metavar='TORQUE', help='constant load torque, N m, '
+                   'that keeps the gear in contact (default: 10 %% of the torque limit for '
+                   'chirp/prbs, 0 for reversal)')
+    p.add_argument('--torque-amplitude', type=float, metavar='TORQUE',
+                   help='chirp/prbs amplitude, N m (default: 2 %% of the torque limit)')
     p.add_argument('--band', metavar='LOW:HIGH', help='chirp/prbs band in Hz (default '
                    '2:500, at most a tenth of the sampling rate)')
     p.add_argument('--window', type=float, default=4.0, metavar='S',
                    help='chirp/prbs: length of the excitation (default 4 s)')
-    p.add_argument('--speed-amplitude', type=float, metavar='RAD/S',
-                   help='reversal: triangle amplitude (default: half the bias)')
+    p.add_argument('--speed-amplitude', type=float, metavar='SPEED',
+                   help='reversal: triangle amplitude, rad/s (default: half the bias)')
     p.add_argument('--reversal-period', type=float, default=1.0, metavar='S',
                    help='reversal: triangle period, two reversals each (default 1 s)')
     p.add_argument('--periods', type=int, default=2, metavar='N',
@@ -338,7 +347,7 @@ def register(sub, parents) -> None:
     p.add_argument('--settle', type=float, default=0.5, metavar='S',
                    help='time for the bias and preload to settle before the excitation '
                    '(default 0.5 s)')
-    p.add_argument('--bag-dir', metavar='DIR',
+    p.add_argument('--output', '--bag-dir', dest='bag_dir', metavar='DIR',
                    help='record into DIR (default: bags/<YYYYmmdd-HHMMSS>_excite_<kind>)')
     p.set_defaults(func=cmd_excite)
 
@@ -377,8 +386,9 @@ def register(sub, parents) -> None:
                    help='START:STOP:STEP (STOP included), e.g. 0:1:0.05, or A,B,C')
     p.add_argument('--scenario', default='fig16', choices=list(CASE_NAMES),
                    help='the experiment run for every value (default fig16)')
-    p.add_argument('--bag-root', metavar='DIR', default='bags',
-                   help='record into DIR/<YYYYmmdd-HHMMSS>_sweep_<scenario>_<name>/ (default: bags)')
+    p.add_argument('--output', '--bag-root', dest='bag_root', metavar='DIR', default='bags',
+                   help='record into DIR/<YYYYmmdd-HHMMSS>_sweep_<scenario>_<name>/ (default: '
+                   'bags)')
     p.add_argument('--plot', metavar='FILE',
                    help='draw the trade-off into FILE (default: sweep.png in the sweep folder)')
     p.set_defaults(func=cmd_sweep)

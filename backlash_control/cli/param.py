@@ -44,7 +44,8 @@ def cmd_param(args) -> int:
 def register(sub, parents) -> None:
     """The command's parser."""
     p = sub.add_parser('param', help='get, set or list parameters of a running node')
-    p.add_argument('action', choices=('get', 'set', 'list'))
+    p.add_argument('action', choices=('get', 'set', 'list'),
+                   help='get NAME, set NAME VALUE (checked by the node), or list its parameters')
     p.add_argument('node', metavar='NODE', help='node name, e.g. gear_torque_compensator')
     p.add_argument('name', metavar='NAME', nargs='?', help='parameter name')
     p.add_argument('value', metavar='VALUE', nargs='?', help='new value (set), parsed by the '

@@ -107,7 +107,8 @@ def register(sub, parents) -> None:
 
     p = sub.add_parser('replay', help='republish a recorded run with its recorded timing')
     p.add_argument('bag', metavar='BAG', help='the bag folder')
-    p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
+    p.add_argument('--rate', type=float, default=1.0, metavar='FACTOR',
+                   help='speed factor (default 1)')
     p.add_argument('--loop', action='store_true', help='start again at the end, until Ctrl-C')
     p.add_argument('--topics', nargs='+', metavar='T', help='only these topics')
     p.add_argument('--start-offset', type=float, default=0.0, metavar='S',
@@ -136,13 +137,15 @@ def register(sub, parents) -> None:
     p.add_argument('--params', metavar='FILE',
                    help='start from this parameter file instead of the one the bag carries')
     p.add_argument('--output', metavar='DIR',
-                   help='the new bag (default bags/<time>_whatif_<node>)')
+                   help='record the new bag into DIR (default bags/<time>_whatif_<node>)')
     p.add_argument('--plot', metavar='FILE', help='recorded against what-if, into FILE (PNG)')
     p.set_defaults(func=cmd_whatif)
 
     p = sub.add_parser('bag', parents=[parents['json']],
                        help='a bag: info (topics, counts, validity) or repair (rebuild a bag whose '
                        'recorder died from what its file holds)')
-    p.add_argument('action', choices=('info', 'repair'))
+    p.add_argument('action', choices=('info', 'repair'),
+                   help='info: topics, counts, validity; repair: rebuild a bag whose recorder '
+                   'died from what its MCAP file holds')
     p.add_argument('bag', metavar='BAG', help='the bag folder')
     p.set_defaults(func=cmd_bag)

@@ -15,8 +15,9 @@ from .common import configured, print_json, settings
 
 def cmd_robust(args) -> int:
     from tqdm import tqdm
-    from ..tools import robust          # numba and Dask: only for this command
+
     from ..params.spread import draw_benches, read_spread
+    from ..tools import robust  # numba and Dask: only for this command
     if args.resume and (args.spread or args.output):
         raise ConfigError('robust: --resume DIR continues a study with its own settings; '
                           '--spread and --output start a new one (not both)')

@@ -139,14 +139,14 @@ def run_batch(columns: Sequence[BenchColumn], controller: BatchController, Kpf: 
     for k in range(steps):
         ref[k], dist[k] = signals.at(k)
         offset[k] = signals.torque_offset(k)
-    c, g = controller, controller.gains
+    ctl, g = controller, controller.gains
     out = np.full((len(BATCH_COLUMNS), n, steps), np.nan)
     diverged_at = np.full(n, -1, dtype=np.int64)
     _kernel(bench, _noise(columns, steps), ref, dist, offset, Tc, int(substeps), bool(rigid_gear),
-            float(bounds.speed), float(bounds.torque), c.J_motor_nominal,
-            math.exp(-c.observer_bandwidth * Tc), c.observer_bandwidth * c.J_motor_nominal,
-            c.discretization == 'momentum', g.Kp, g.Ki, g.Kd, g.setpoint_weight,
-            c.torque_limit, c.derivative_filter, c.Kb, int(command_delay_periods), out,
+            float(bounds.speed), float(bounds.torque), ctl.J_motor_nominal,
+            math.exp(-ctl.observer_bandwidth * Tc), ctl.observer_bandwidth * ctl.J_motor_nominal,
+            ctl.discretization == 'momentum', g.Kp, g.Ki, g.Kd, g.setpoint_weight,
+            ctl.torque_limit, ctl.derivative_filter, ctl.Kb, int(command_delay_periods), out,
             diverged_at)
     return BatchRun(np.arange(steps) * Tc, ref,
                     {name: out[i].T for i, name in enumerate(BATCH_COLUMNS)}, diverged_at)

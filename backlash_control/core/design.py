@@ -10,8 +10,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .compensator import ideal_gear_torque_ratio
 from ..errors import DesignError
+from .compensator import ideal_gear_torque_ratio
 from .linear import resolvent_row
 from .model import PlantModel
 from .pid import PidGains
@@ -302,7 +302,7 @@ def EF_response_observer(model: PlantModel, Kpf: float, omega, bandwidth: float)
 
 def _peak_on_grid(func, lo: float = 1.0, hi: float = 1.0e6, n: int = 4000) -> float:
     """max |func(w)| over [lo, hi]: a log grid, then Brent's method around the best point."""
-    from scipy.optimize import minimize_scalar   # lazily: the nodes import this module
+    from scipy.optimize import minimize_scalar  # lazily: the nodes import this module
     lw = np.linspace(math.log(lo), math.log(hi), n)
     mag = np.abs(func(np.exp(lw)))
     i = int(np.argmax(mag))

@@ -24,7 +24,7 @@ identification (which regenerates the excitation from the recorded parameters) a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
@@ -51,6 +51,9 @@ class Excitation:
     frequency_high: float = 100.0
     speed_amplitude: float = 0.0
     reversal_period: float = 1.0
+    #: kind prbs: the maximum-length sequence (+-1) and the steps each of its bits lasts
+    _prbs: tuple[float, ...] = field(init=False, repr=False, compare=False, default=())
+    _prbs_bit: int = field(init=False, repr=False, compare=False, default=1)
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any]) -> 'Excitation':
@@ -73,9 +76,9 @@ class Excitation:
             bit = max(1, round(1.0 / (2.5 * self.frequency_high * self.period)))
             needed = 1.0 / (self.frequency_low * self.period * bit)
             order = max(3, min(20, math.ceil(math.log2(needed + 1.0))))
-            from scipy.signal import max_len_seq   # lazily: every node imports this module
+            from scipy.signal import max_len_seq  # lazily: every node imports this module
             seq = max_len_seq(order)[0].astype(float) * 2.0 - 1.0
-            object.__setattr__(self, '_prbs', seq)
+            object.__setattr__(self, '_prbs', tuple(seq.tolist()))
             object.__setattr__(self, '_prbs_bit', bit)
 
     @property

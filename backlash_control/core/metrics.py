@@ -59,7 +59,7 @@ def _rms(x: np.ndarray):
 @functools.lru_cache(maxsize=256)
 def _butter(order: int, edges: tuple[float, ...], btype: str) -> np.ndarray:
     # designed once per band: a population computes the same filters thousands of times
-    from scipy.signal import butter     # lazily: a node process never filters a whole run
+    from scipy.signal import butter  # lazily: a node process never filters a whole run
     return butter(order, edges if len(edges) > 1 else edges[0], btype=btype, output='sos')
 
 

@@ -86,7 +86,7 @@ class GearTorqueObserver:
         """At rest: no torque, no estimate, no sample seen yet."""
         self._z = 0.0
         self._omega_prev: float | None = None
-        self.estimate = 0.0
+        self.estimate: float = 0.0
 
     def step(self, omega_motor: float, applied_torque_prev: float,
              interval: float | None = None) -> float:

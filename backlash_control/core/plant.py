@@ -117,16 +117,16 @@ class ThreeInertiaPlant:
         self._half_gap = 0.5 * model.backlash
         self._mesh = mesh_torque if batch is None else mesh_torque_array
         self._ideal = self.friction is None and not self._lag
-        self._friction_checked = None
+        self._friction_checked: float | None = None   # the step the friction was checked at
         self.reset()
 
     def reset(self) -> None:
         """At rest, the gear in the middle of the gap (all angles zero), no torque applied."""
-        zero = 0.0 if self.batch is None else np.zeros(self.batch)
+        zero: Any = 0.0 if self.batch is None else np.zeros(self.batch)   # one run, or a batch
         # thm, wm, thg, wg, thl, wl, and with a current loop the torque the motor produces
-        self._x = [zero] * (7 if self._lag else 6)
+        self._x: list[Any] = [zero] * (7 if self._lag else 6)
         self.time = 0.0
-        self.applied_torque = zero    # Tm held over the last period, after saturation
+        self.applied_torque: Any = zero    # Tm held over the last period, after saturation
         self._sensor = None if self.sensors is None else SensorModel(self.sensors)
         self._measure(None)
 

@@ -6,10 +6,26 @@ Depends on the core only; never imports rclpy.
 """
 from ..core.model import PlantModel
 from .config import TestbenchConfig
-from .files import (default_params_file, load_config, node_values, params_yaml, parse_params_text,
-                    parse_setting, read_params_file, write_params_file)
-from .specs import (COMPENSATOR, CONTROLLER, NODE_SPECS, NODES, OBSERVER, PLANT, ParamSpec,
-                    validate_node)
+from .files import (
+                    default_params_file,
+                    load_config,
+                    node_values,
+                    params_yaml,
+                    parse_params_text,
+                    parse_setting,
+                    read_params_file,
+                    write_params_file,
+)
+from .specs import (
+                    COMPENSATOR,
+                    CONTROLLER,
+                    NODE_SPECS,
+                    NODES,
+                    OBSERVER,
+                    PLANT,
+                    ParamSpec,
+                    validate_node,
+)
 
 __all__ = ['PlantModel', 'TestbenchConfig', 'default_params_file', 'load_config', 'node_values',
            'params_yaml', 'parse_params_text', 'parse_setting', 'read_params_file',

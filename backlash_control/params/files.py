@@ -18,6 +18,7 @@ from ..errors import ConfigError
 from .config import TestbenchConfig
 from .specs import NODE_SPECS, NODES, PLANT, follow_the_plant, validate_node
 
+
 class ParamsLoader(yaml.SafeLoader):
     """YAML as rcl reads parameter files: floats in the YAML 1.2 sense too (``5e-1``, ``8e3``,
     ``1.0e8``, which YAML 1.1 and so PyYAML's safe loader take for strings); integers stay

@@ -6,10 +6,9 @@ The speed step, the load disturbance and every plant value come from the paramet
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
-
-import math
 
 from ..core.design import optimal_Kpf
 from .config import TestbenchConfig

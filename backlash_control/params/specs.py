@@ -19,8 +19,8 @@ from typing import Any, Callable, Mapping
 from ..core.design import optimal_Kpf
 from ..core.excitation import EXCITATION_KINDS
 from ..core.model import PlantModel
-from ..core.timebase import MAX_RUN_STEPS, MIN_CONTROL_PERIOD, run_steps
 from ..core.observer import DEFAULT_DISCRETIZATION, DISCRETIZATIONS
+from ..core.timebase import MAX_RUN_STEPS, MIN_CONTROL_PERIOD, run_steps
 from ..errors import ConfigError, RenamedParameterWarning
 
 #: Node names, as the executables name their nodes and the parameter file addresses them.
@@ -423,7 +423,7 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
     derived = []
     for spec in specs:
         if spec.name not in values and spec.derive is not None:
-            derived.append(spec)
+            derived.append((spec, spec.derive))
             continue
         if spec.name not in values:
             if spec.default is None:
@@ -435,9 +435,9 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
             out[spec.name] = spec.check(values[spec.name])
         except ValueError as exc:
             raise ConfigError(f'{source}: {node}.{spec.name}: {exc}') from None
-    for spec in derived:           # from the values checked above
-        out[spec.name] = spec.check(float(spec.derive(out)) if spec.kind == 'double'
-                                    else spec.derive(out))
+    for spec, derive in derived:           # from the values checked above
+        value = derive(out)
+        out[spec.name] = spec.check(float(value) if spec.kind == 'double' else value)
     _check_combinations(node, out, source)
     out.update(qos)
     return out

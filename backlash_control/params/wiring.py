@@ -18,8 +18,7 @@ from ..core.model import PlantModel
 from ..core.observer import GearTorqueObserver
 from ..core.pid import TwoDofPid
 from ..core.plant import ThreeInertiaPlant
-from ..core.sampled import (SampledLoop, SampledStability, check_sampled_stable,
-                            sampled_stability)
+from ..core.sampled import SampledLoop, SampledStability, check_sampled_stable, sampled_stability
 from .config import TestbenchConfig
 from .specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, is_lockstep
 

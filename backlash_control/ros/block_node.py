@@ -12,8 +12,13 @@ from collections import Counter
 from typing import Any, Callable, Iterable
 
 from builtin_interfaces.msg import Time
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType, SetParametersResult)
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -23,12 +28,26 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from ..core.linear import prepare_zero_order_hold
 from ..core.timebase import period_ns, update_interval
 from ..errors import ConfigError, RenamedParameterWarning
-from ..params.specs import (NODE_SPECS, QOS_OVERRIDE_PREFIX, RENAMED, ParamSpec, did_you_mean,
-                            validate_node)
+from ..params.specs import (
+    NODE_SPECS,
+    QOS_OVERRIDE_PREFIX,
+    RENAMED,
+    ParamSpec,
+    did_you_mean,
+    validate_node,
+)
 from . import diagnostics
 from .clocks import steady_timer
-from .interfaces import (DIAGNOSTICS, NEWEST_INPUT_QOS, Interface, QosSpec, message_class,
-                         scalar_message, scalar_value, stamp_ns)
+from .interfaces import (
+    DIAGNOSTICS,
+    NEWEST_INPUT_QOS,
+    Interface,
+    QosSpec,
+    message_class,
+    scalar_message,
+    scalar_value,
+    stamp_ns,
+)
 from .loop_view import LoopView, plain
 from .readiness import MatchWatch, matched_values
 

@@ -15,8 +15,7 @@ from ..params.specs import CONTROLLER
 from ..params.wiring import build_controller, retune_controller
 from .block_node import BlockNode, Pairing, ScalarPublisher
 from .executable import node_main
-from .interfaces import (JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE, joint_sample,
-                         stamp_ns)
+from .interfaces import JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE, joint_sample, stamp_ns
 
 
 class SpeedControllerNode(BlockNode):

@@ -45,8 +45,14 @@ class QosSpec:
 
     def to_rosbags(self):
         """The rosbags ``Qos`` record (a bag's ``offered_qos_profiles`` entry)."""
-        from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                        QosReliability, QosTime)
+        from rosbags.interfaces import (
+            Qos,
+            QosDurability,
+            QosHistory,
+            QosLiveliness,
+            QosReliability,
+            QosTime,
+        )
         zero = QosTime(sec=0, nsec=0)
         return Qos(history=QosHistory.KEEP_ALL if self.keep_all else QosHistory.KEEP_LAST,
                    depth=self.depth,

@@ -18,6 +18,7 @@ from ..params import load_config
 from ..params.files import default_params_file, write_params_file
 from ..params.scenarios import CASE_NAMES, case_overrides, get_case
 from ..params.specs import FOLLOWS_THE_PLANT, PLANT, is_lockstep
+from ..params.wiring import start_refusal
 from .interfaces import CONTAINER, NODE_TABLE
 
 #: The launch arguments: name, default ('' = the parameter file's own), description.
@@ -86,6 +87,9 @@ def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str =
         overrides[PLANT]['initial_state'] = 'unconfigured'      # plant brings itself up)
     # refuses a bad combination before anything runs; each launch its own command token
     merged = config.with_overrides(overrides).with_command_token()
+    refusal = start_refusal(merged)
+    if refusal:
+        raise ConfigError(f'{path}: {refusal}')
     overrides[PLANT]['command_token'] = merged.node(PLANT)['command_token']
     sim_time = (is_lockstep(merged.node(PLANT)) if use_sim_time in ('', None)
                 else _flag('use_sim_time', use_sim_time))

@@ -20,8 +20,15 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 
 from ..errors import ConfigError
-from ..params.specs import (COMPENSATOR, CONTROLLER, NODE_SPECS, NODE_STATUS_SPECS, OBSERVER, PLANT,
-                            validate_node)
+from ..params.specs import (
+    COMPENSATOR,
+    CONTROLLER,
+    NODE_SPECS,
+    NODE_STATUS_SPECS,
+    OBSERVER,
+    PLANT,
+    validate_node,
+)
 from ..params.wiring import check_loop_change, command_delay_periods
 from .clocks import steady_timer
 from .interfaces import PARAMETER_EVENTS, message_class

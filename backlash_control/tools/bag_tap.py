@@ -17,8 +17,18 @@ from typing import Any, Callable
 
 from ..params.specs import PLANT
 from ..ros.block_node import subscription
-from ..ros.interfaces import (CLOCK, DIAGNOSTICS, LOOP, LOOP_RECORDER_QOS, PARAMETER_EVENTS,
-                              RECORDED, REFUSED_COMMANDS, ROSOUT, RUN_STATUS, QosSpec)
+from ..ros.interfaces import (
+    CLOCK,
+    DIAGNOSTICS,
+    LOOP,
+    LOOP_RECORDER_QOS,
+    PARAMETER_EVENTS,
+    RECORDED,
+    REFUSED_COMMANDS,
+    ROSOUT,
+    RUN_STATUS,
+    QosSpec,
+)
 
 
 class BagTap:

@@ -29,11 +29,18 @@ from ..errors import ConfigError
 from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..params.specs import is_lockstep
 from ..params.wiring import start_refusal
-from ..ros.interfaces import (CONTAINER, JOINT_STATES, LOOP, MOTOR_TORQUE_COMMAND, NODE_TABLE,
-                              REFUSED_COMMANDS, message_class)
-from ..ros.executable import LIFELINE_ENV
 from ..ros.clocks import steady_timer
 from ..ros.dds import dds_environment
+from ..ros.executable import LIFELINE_ENV
+from ..ros.interfaces import (
+    CONTAINER,
+    JOINT_STATES,
+    LOOP,
+    MOTOR_TORQUE_COMMAND,
+    NODE_TABLE,
+    REFUSED_COMMANDS,
+    message_class,
+)
 from ..ros.readiness import publisher_names, reported_matches, unready_loop_topics
 from .bag_tap import BagTap
 from .lifecycle import bring_up
@@ -363,6 +370,7 @@ class TestbenchRun:
 
     def _start_plant(self) -> None:
         from std_srvs.srv import Trigger
+
         from ..ros.loop_view import UNCHECKED
         self._started = True
         deadline = time.monotonic() + START_ANSWER_S

@@ -11,7 +11,6 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-
 from ..errors import BacklashControlError
 from ..params.files import load_yaml
 from .bag import parameter_value

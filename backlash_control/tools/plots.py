@@ -15,9 +15,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..core.design import E_response, F_response, tradeoff  # noqa: E402
-from ..errors import BacklashControlError  # noqa: E402
 from ..core.loop import Trajectory  # noqa: E402
 from ..core.model import PlantModel  # noqa: E402
+from ..errors import BacklashControlError  # noqa: E402
 
 KPF_FAMILY = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)
 

@@ -10,9 +10,19 @@ import numpy as np
 from ..core.loop import COLUMNS, LoopTrace, Trajectory
 from ..core.timebase import period_ns
 from ..params import PLANT, load_config
-from ..ros.interfaces import (GEAR_TORQUE_ESTIMATE, JOINT_NAMES, JOINT_STATES, LOAD_TORQUE, LOOP,
-                              MOTOR_TORQUE_COMMAND, RUN_STATUS, SPEED_REFERENCE,
-                              TORQUE_REFERENCE, scalar_value, stamp_ns)
+from ..ros.interfaces import (
+    GEAR_TORQUE_ESTIMATE,
+    JOINT_NAMES,
+    JOINT_STATES,
+    LOAD_TORQUE,
+    LOOP,
+    MOTOR_TORQUE_COMMAND,
+    RUN_STATUS,
+    SPEED_REFERENCE,
+    TORQUE_REFERENCE,
+    scalar_value,
+    stamp_ns,
+)
 from .bag import REQUIRED_TOPICS, BagError, check_run_topics, read_bag
 
 

@@ -438,8 +438,9 @@ def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 
                 strangers[0] += 1
             answers[key].setdefault(stamp, data)
 
-        subs = [subscription(tool, o, lambda d, k=o.key, c=message_class(o.type):
-                             on_answer(d, k, c), raw=True, qos=LOOP_RECORDER_QOS)
+        classes = {o.key: message_class(o.type) for o in outputs}
+        subs = [subscription(tool, o, lambda d, k=o.key: on_answer(d, k, classes[k]), raw=True,
+                             qos=LOOP_RECORDER_QOS)
                 for o in outputs]
         deadline = time.monotonic() + wait
         while not (all(p.get_subscription_count() > 0 for p in pubs.values())

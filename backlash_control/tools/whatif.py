@@ -27,9 +27,17 @@ from ..core.metrics import BACKLASH_BAND_EDGE, highpass_rms
 from ..errors import BacklashControlError
 from ..params import load_config
 from ..params.files import params_yaml, write_params_file
-from ..ros.interfaces import NODE_TABLE, LOOP_QOS, scalar_value, stamp_ns
-from .bag import (META_PARAMS, META_RUN, TYPESTORE, BagError, BagRecorder, default_bag_dir,
-                  parameter_changes, read_bag)
+from ..ros.interfaces import LOOP_QOS, NODE_TABLE, scalar_value, stamp_ns
+from .bag import (
+    META_PARAMS,
+    META_RUN,
+    TYPESTORE,
+    BagError,
+    BagRecorder,
+    default_bag_dir,
+    parameter_changes,
+    read_bag,
+)
 from .replay import LOCKSTEP_NODES, node_outputs, replay_lockstep
 
 OPEN_LOOP_NOTE = ('open loop: the inputs are the recorded ones and the plant does not react to '
@@ -116,9 +124,9 @@ def whatif(bag: str | Path, node: str, overrides: dict | None = None, params: st
     """Run ``node`` with the recorded run's parameters changed by ``overrides`` on the bag's
     recorded inputs (lockstep), record its outputs in ``output`` (default a new folder under
     ``bags/``), and compare them with the recorded outputs."""
+    from ..ros.dds import dds_environment
     from .launcher import LIFELINE_ENV
     from .processes import LaunchError, ProcessSet, describe_exit
-    from ..ros.dds import dds_environment
     from .session import DomainClaim
 
     progress = progress or (lambda msg: None)

@@ -18,14 +18,19 @@ from ..core.design import design_summary, optimal_Kpf, speed_controller_design
 from ..core.loop import LoopTrace, Trajectory
 from ..core.metrics import compare_metrics, run_metrics
 from ..core.observer import DISCRETIZATIONS
-from ..core.sweep import measured_index, parse_values, sweep_table
 from ..core.sampled import margins, sampled_stability, sampled_tradeoff
+from ..core.sweep import measured_index, parse_values, sweep_table
 from ..core.timebase import run_steps
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
 from ..params.scenarios import CASE_NAMES, CASES, at_rate, case_config, get_case
-from ..params.wiring import (command_delay_periods, sampled_loop, simulate, simulate_trace,
-                             twin_config)
+from ..params.wiring import (
+    command_delay_periods,
+    sampled_loop,
+    simulate,
+    simulate_trace,
+    twin_config,
+)
 from .recorded import as_on_the_wall_clock, loop_trace, trajectory_from_topics
 
 #: How a scenario runs: offline (the core loop alone) or the nodes over DDS.
@@ -274,7 +279,7 @@ def bench_tradeoff(config: TestbenchConfig, step: float = BENCH_TRADEOFF_STEP) -
     The runs are one batch (:func:`~backlash_control.params.population.run_population`: each
     Kpf a column of the compiled loop, equal to the run made alone to rounding); a run that
     diverges has no metrics (None in the table)."""
-    from ..params.population import run_population     # numba: only where a batch runs
+    from ..params.population import run_population  # numba: only where a batch runs
     values = parse_values(f'0:1:{step!r}')
     cc = case_config('fig16', config)
     rows = run_population(cc, [cc.node(PLANT)], values)[0]
@@ -292,10 +297,10 @@ def measured_E(traj: Trajectory, cc: TestbenchConfig, source: str = '') -> dict:
     """Fig. 7 on the bench from one recorded chirp run: E measured and designed (ideal observer,
     and with the run's observer bandwidth), and how far apart they are above
     :data:`E_COMPARE_FROM_OMEGA_R` x wr (dB, per bin: median, 95th percentile, max)."""
+    from ..core.compensator import ideal_gear_torque_ratio
     from ..core.design import E_response, EF_response_observer
     from ..core.excitation import Excitation
     from ..core.identification import compensated_E, contact_loss
-    from ..core.compensator import ideal_gear_torque_ratio
     m = cc.model
     Kpf = cc.node(COMPENSATOR)['Kpf']
     exc = Excitation.from_params(cc.node(PLANT))

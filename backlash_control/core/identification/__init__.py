@@ -38,11 +38,23 @@ from ..linear import MeasurementChain
 from ..loop import Trajectory
 from ..model import PlantModel
 from .backlash import BacklashEstimate, estimate_backlash
-from .estimates import (LOAD_RANGE, MAX_RELATIVE_STD, MIN_INPUT_FRACTION, PRIOR_RELATIVE_STD,
-                        QUANTITIES, Estimate, undetermined)
+from .estimates import (
+    LOAD_RANGE,
+    MAX_RELATIVE_STD,
+    MIN_INPUT_FRACTION,
+    PRIOR_RELATIVE_STD,
+    QUANTITIES,
+    Estimate,
+    undetermined,
+)
 from .fit import ResponseFit, fit_response, response_estimates
-from .response import (FrequencyResponse, compensated_E, contact_loss, excitation_window,
-                       measured_response)
+from .response import (
+    FrequencyResponse,
+    compensated_E,
+    contact_loss,
+    excitation_window,
+    measured_response,
+)
 
 __all__ = ['BacklashEstimate', 'Estimate', 'Experiment', 'FrequencyResponse', 'Identification',
            'LOAD_RANGE', 'MAX_RELATIVE_STD', 'MIN_INPUT_FRACTION', 'MODEL_FIELDS', 'QUANTITIES',
@@ -140,14 +152,14 @@ def identify(experiments: Sequence[Experiment], prior: PlantModel) -> Identifica
         why = 'no chirp or PRBS run: record one with backlash-testbench excite --kind chirp'
         estimates.update({n: undetermined(n, why) for n in QUANTITIES if n != 'backlash'})
     model = _merge(prior, estimates)
-    rel = {n: (e.std / e.value if e.determined and e.value else PRIOR_RELATIVE_STD)
+    rel = {n: (e.known[1] / e.known[0] if e.determined and e.value else PRIOR_RELATIVE_STD)
            for n, e in estimates.items()}
     analyses = [estimate_backlash(e.trajectory, e.excitation, model, rel, e.source)
                 for e in reversals]
-    good = [a.estimate for a in analyses if a.estimate.determined]
+    good = [a.estimate.known for a in analyses if a.estimate.determined]
     if good:
-        w = np.array([1.0 / max(g.std, 1e-12) ** 2 for g in good])
-        value = float(np.sum(w * [g.value for g in good]) / np.sum(w))
+        w = np.array([1.0 / max(std, 1e-12) ** 2 for _, std in good])
+        value = float(np.sum(w * [v for v, _ in good]) / np.sum(w))
         estimates['backlash'] = Estimate('backlash', value, float(1.0 / math.sqrt(np.sum(w))),
                                          QUANTITIES['backlash'],
                                          f'from {len(good)} reversal run(s)')
@@ -166,9 +178,9 @@ def identify(experiments: Sequence[Experiment], prior: PlantModel) -> Identifica
 def _merge(prior: PlantModel, estimates: Mapping[str, Estimate]) -> PlantModel:
     """``prior`` with every determined estimate; a determined J1 without its split keeps the
     prior's ratio Jm/J1."""
-    d = {n: e.value for n, e in estimates.items() if e.determined and n != 'J_1'}
+    d = {n: e.known[0] for n, e in estimates.items() if e.determined and n != 'J_1'}
     j1 = estimates.get('J_1')
     if j1 is not None and j1.determined and 'J_motor' not in d and 'J_gear' not in d:
         ratio = prior.J_motor / prior.J_1
-        d['J_motor'], d['J_gear'] = ratio * j1.value, (1.0 - ratio) * j1.value
+        d['J_motor'], d['J_gear'] = ratio * j1.known[0], (1.0 - ratio) * j1.known[0]
     return prior.with_(**d)

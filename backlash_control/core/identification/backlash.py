@@ -13,7 +13,6 @@ from ..loop import Trajectory
 from ..model import PlantModel
 from .estimates import MAX_RELATIVE_STD, QUANTITIES, Estimate, undetermined
 
-
 #: Savitzky-Golay window for the accelerations (s): smooths encoder noise, keeps the plateaus.
 DERIVATIVE_WINDOW = 5e-3
 
@@ -75,7 +74,7 @@ def estimate_backlash(traj: Trajectory, excitation: Excitation, model: PlantMode
         else:
             merged.append(r)
     plateaus, levels, torques = [], [], []
-    for s, a, b in merged:
+    for _, a, b in merged:
         q = (b - a) // 4            # the middle half: away from the impacts of the crossing
         mid = slice(a + q, b - q + 1)
         levels.append(float(np.median(gap[mid])))

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from ...errors import IdentificationError
+
 #: A quantity whose relative standard uncertainty exceeds this is reported as not determined.
 MAX_RELATIVE_STD = 0.10
 #: Relative uncertainty of a prior value: where the data said nothing, and the hold on the mesh
@@ -36,6 +38,13 @@ class Estimate:
     @property
     def determined(self) -> bool:
         return self.value is not None
+
+    @property
+    def known(self) -> tuple[float, float]:
+        """(value, std) of a determined estimate; :class:`IdentificationError` naming it if not."""
+        if self.value is None or self.std is None:
+            raise IdentificationError(f'{self.name} is not determined: {self.reason}')
+        return self.value, self.std
 
     def as_dict(self) -> dict[str, Any]:
         return {'value': self.value, 'std': self.std, 'unit': self.unit,

@@ -11,10 +11,15 @@ from scipy.optimize import least_squares
 
 from ..linear import IDEAL_CHAIN, MeasurementChain, mode_frequencies, model_response
 from ..model import PlantModel
-from .estimates import (LOAD_RANGE, MAX_RELATIVE_STD, PRIOR_RELATIVE_STD, QUANTITIES, Estimate,
-                        undetermined)
+from .estimates import (
+    LOAD_RANGE,
+    MAX_RELATIVE_STD,
+    PRIOR_RELATIVE_STD,
+    QUANTITIES,
+    Estimate,
+    undetermined,
+)
 from .response import FrequencyResponse
-
 
 #: With a measured noise (periodic excitation) a bin whose response is not this many standard
 #: deviations above its noise is left out: the log of a ratio that noise dominates is biased.

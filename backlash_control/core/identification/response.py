@@ -118,12 +118,12 @@ def _period_spread(excitation: Excitation, f: np.ndarray, u: np.ndarray, outputs
     if periods < MIN_PERIODS:
         return None
     k = np.rint(f * n * excitation.period).astype(int)       # the harmonics in one period
-    per = []
+    rows = []
     for p in range(periods):
         part = slice(p * n, (p + 1) * n)
         U = np.fft.rfft(u[part] - np.mean(u[part]))[k]
-        per.append([np.fft.rfft(y[part] - np.mean(y[part]))[k] / U for y in outputs])
-    per = np.array(per)                       # (period, output, bin)
+        rows.append([np.fft.rfft(y[part] - np.mean(y[part]))[k] / U for y in outputs])
+    per = np.array(rows)                      # (period, output, bin)
     return tuple(np.sqrt(np.sum(np.abs(per - per.mean(axis=0)) ** 2, axis=0) / (periods - 1)
                          / periods))
 
