@@ -20,7 +20,8 @@ setup(
     zip_safe=True,
     maintainer='backlash_control maintainers',
     maintainer_email='maintainers@users.noreply.example',
-    description='Odai-Hori gear torque compensation testbench for a two-inertia system with backlash',
+    description='Odai-Hori gear torque compensation testbench for a two-inertia system with '
+    'backlash',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -4,7 +4,8 @@ Layers, each importing only those below it (import-linter contracts in setup.cfg
 
 - :mod:`.core` — plant model and simulation, observer, compensator, PID, design, metrics,
   identification: plain numpy/scipy, never rclpy;
-- :mod:`.params` — the parameter specs, parameter files, configurations, the blocks built from them;
+- :mod:`.params` — the parameter specs, parameter files, configurations, the blocks built from
+  them;
 - :mod:`.ros` and the ``plant_node`` package — the ROS adapters (interfaces table, the nodes);
 - :mod:`.tools` — launcher, recorder, replay, parameter client, plots, workflows;
 - :mod:`.cli` — the ``backlash-testbench`` command line.

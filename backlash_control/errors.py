@@ -14,7 +14,8 @@ class InputError(BacklashControlError, ValueError):
 
 
 class DesignError(BacklashControlError, ValueError):
-    """The design cannot be carried out for the given plant (for example a non-positive inertia)."""
+    """The design cannot be carried out for the given plant (for example a non-positive
+    inertia)."""
 
 
 class SimulationError(BacklashControlError):

@@ -1,5 +1,5 @@
-"""The bare chain: the loop's topology in rclpy with nothing else, the physical limit the product is
-measured against (``make bench``; asserts nothing).
+"""The bare chain: the loop's topology in rclpy with nothing else, the physical limit the product
+is measured against (``make bench``; asserts nothing).
 
 plant -> observer and PID -> compensator -> plant, one-joint ``sensor_msgs/JointState`` stamped by
 sample, callbacks that forward and pair by stamp but do no control work, the EventsExecutor,
@@ -12,9 +12,10 @@ was computed from), then publishes sample k.
                                                   (composed, the plant's loop runs the executor)
 
 RATE_HZ 0: lockstep instead (sample k + 1 goes out when the command for k is back), SECONDS
-then the number of steps. ``BARE_LEVERS=PRIORITY,CPU`` runs the loop thread at SCHED_FIFO PRIORITY on
-CPU alone, as the product's ``plant.rt_priority`` and ``plant.loop_cpu`` do (the same function). The plant (or ``composed``) prints its figures as one JSON line and
-exits; the others spin until SIGINT.
+then the number of steps. ``BARE_LEVERS=PRIORITY,CPU`` runs the loop thread at SCHED_FIFO PRIORITY
+on CPU alone, as the product's ``plant.rt_priority`` and ``plant.loop_cpu`` do (the same function).
+The plant (or ``composed``) prints its figures as one JSON line and exits; the others spin until
+SIGINT.
 """
 import json
 import os

@@ -110,7 +110,8 @@ def main() -> None:
             b, err = product(layout, rate, seconds, Path(tmp), levers)
             a2 = bare(layout, rate, seconds, levers)
             label = (f'{layout}, {rate:g} Hz, {seconds:g} s, '
-                     + (f'loop SCHED_FIFO {LEVERS[0]} on CPU {LEVERS[1]}' if levers else 'no levers'))
+                     + (f'loop SCHED_FIFO {LEVERS[0]} on CPU '
+                        f'{LEVERS[1]}' if levers else 'no levers'))
             runs = [a for a in (a1, a2) if a]
             if not runs or b is None:
                 print(f'{label}: failed ({"bare chain" if not runs else err})')

@@ -6,8 +6,8 @@
 1. Plant steps per second per core: fig16 run alone (the scalar fast path, and with the realistic
    bench's options on) against a batch of 1,000 benches (the compiled batch path).
 2. A study's scaling from 1 to 2 local Dask workers.
-3. A 1,000-bench x 21-Kpf fig16 study on this machine, wall time; and on paper, a 10,000-bench study
-   on a 32-core Dask cluster at the measured per-core rate and scaling.
+3. A 1,000-bench x 21-Kpf fig16 study on this machine, wall time; and on paper, a 10,000-bench
+   study on a 32-core Dask cluster at the measured per-core rate and scaling.
 """
 import sys
 import tempfile

@@ -48,7 +48,8 @@ def one_hop_latency(n=3000):
     node = rclpy.create_node('bench_ping')
     got = []
     pub = node.create_publisher(Float64, 'ping', LOOP_QOS.to_rclpy())
-    node.create_subscription(Float64, 'pong', lambda m: got.append(time.perf_counter()), LOOP_QOS.to_rclpy())
+    node.create_subscription(Float64, 'pong', lambda m: got.append(time.perf_counter()),
+                             LOOP_QOS.to_rclpy())
     ex = make_executor()
     ex.add_node(node)
     try:

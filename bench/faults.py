@@ -4,7 +4,8 @@
   must trip within the watchdog time + one period (+ the lateness this machine allows);
 - kill -9 of each node in turn in lockstep: the run fails naming it, the bag is readable;
 - SIGINT and SIGTERM of the launcher: exit 130 / 143, the bag is readable;
-- kill -9 of the launcher: its nodes are gone, the bag is repaired, the next run on the domain runs;
+- kill -9 of the launcher: its nodes are gone, the bag is repaired, the next run on the domain
+  runs;
 - a rogue publisher (bench/rogue.py: 5 N*m on motor_torque_command, the sample's stamp) joins a
   lockstep and a wall-clock run: none of its torque applied, every refused command in the bag, the
   run invalid (exit 4), the wall-clock bridge tripped;
@@ -173,7 +174,8 @@ class Campaign:
             p.send_signal(sig)
             rc, _ = self.finish(p)
             left = [c for c in nodes if alive(c)]
-            self.record(f'{sig.name} to the launcher', rc == want and not left and self.bag_ok(bag),
+            self.record(f'{sig.name} to the launcher',
+                        rc == want and not left and self.bag_ok(bag),
                         f'rc {rc} (want {want}), nodes left {len(left)}, bag readable: '
                         f'{self.bag_ok(bag)}')
 
@@ -257,7 +259,8 @@ class Campaign:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument('--tries', type=int, default=20, help='watchdog tries (default 20)')
     ap.add_argument('--domain', type=int, default=90, help='ROS domain of the campaign')
     ap.add_argument('--no-rt', action='store_true',

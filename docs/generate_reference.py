@@ -80,7 +80,8 @@ def parameters_page() -> str:
     renamed = [(node, old, new) for node, names in s.RENAMED.items()
                for old, new in names.items()]
     if renamed:
-        out.append('\n## Old names\n\nA file that uses an old name still reads, with a warning.\n\n'
+        out.append('\n## Old names\n\nA file that uses an old name still reads, with a '
+                   'warning.\n\n'
                    '| node | old name | new name |\n|---|---|---|\n')
         out.extend(f'| `{node}` | `{old}` | `{new}` |\n' for node, old, new in renamed)
     return ''.join(out)

@@ -9,7 +9,8 @@ The bridge is a lifecycle node: the launch file configures it and, once it is in
 it (a composed bridge brings itself up). With autostart (default) the plant starts the run once it
 is active and every node is matched; else call
 ``ros2 service call /plant/start std_srvs/srv/Trigger``. This starts the bench only: recording is
-``ros2 bag record -a -s mcap`` beside it, or ``backlash-testbench run`` (which also checks the run).
+``ros2 bag record -a -s mcap`` beside it, or ``backlash-testbench run`` (which also checks the
+run).
 """
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.events import matches_action

@@ -117,7 +117,8 @@ class Cia402Backend:
             self.network.add_node(self.drive)
         except Exception as exc:  # noqa: BLE001 - python-can raises per interface
             self.close()
-            raise DriveError(f'CiA 402: cannot open {interface} channel {channel!r}: {exc}') from None
+            raise DriveError(f'CiA 402: cannot open {interface} channel {channel!r}: '
+                             f'{exc}') from None
         self.transitions: list[str] = []
         self._connected = False
 

@@ -2,9 +2,9 @@
 
 :class:`EmulatedDrive` serves on any canopen network: in the bridge's process on python-can's
 ``virtual`` bus, or as a process of its own (:func:`main`) on a :mod:`plant_node.udp_can` bus. The
-process is started by the bridge (``can.interface: backlash_udp`` with ``can.emulate_drive: true``);
-it says hello to the bridge's port, serves until its standard input closes (the bridge went away)
-or it gets SIGTERM, and exits. Not meant to be run by hand.
+process is started by the bridge (``can.interface: backlash_udp`` with ``can.emulate_drive:
+true``); it says hello to the bridge's port, serves until its standard input closes (the bridge
+went away) or it gets SIGTERM, and exits. Not meant to be run by hand.
 """
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
-"""Node ``plant``: the bench or its hardware bridge. Publishes ``joint_states``, ``speed_reference``,
-``load_torque``, ``/diagnostics`` and, in lockstep (where the simulation owns time), ``/clock``;
-applies ``motor_torque_command``; plays the scenario; keeps the machine safe whatever the
-controllers send. Samples are stamped with the simulation time in lockstep and with the node's
-clock on the wall clock.
+"""Node ``plant``: the bench or its hardware bridge. Publishes ``joint_states``,
+``speed_reference``, ``load_torque``, ``/diagnostics`` and, in lockstep (where the simulation owns
+time), ``/clock``; applies ``motor_torque_command``; plays the scenario; keeps the machine safe
+whatever the controllers send. Samples are stamped with the simulation time in lockstep and with
+the node's clock on the wall clock.
 
 Backends (parameter ``backend``):
 
@@ -249,7 +249,8 @@ class PlantNode(LifecycleNode):
         timing = [(k, t[k]) for k in ('achieved_rate_hz', 'jitter_p99_s', 'jitter_max_s',
                                       'missed_deadlines') if k in t]
         status = diagnostics.status(
-            'plant', 'safety', self.hardware_id(), diagnostics.ERROR if s.fault else diagnostics.OK,
+            'plant', 'safety', self.hardware_id(),
+            diagnostics.ERROR if s.fault else diagnostics.OK,
             s.fault or 'ok',
             (('step', self.step), ('steps', self.signals.steps), ('state', self.state),
              ('fault_step', self.fault_step),

@@ -8,8 +8,8 @@ point-to-point equivalent, registered as a python-can interface plugin (``can.in
 point), so canopen and python-can use it like any other bus.
 
 ``channel`` is ``'LOCAL_PORT'`` or ``'LOCAL_PORT:PEER_PORT'`` (UDP ports on 127.0.0.1; 0 binds a
-free port, see :attr:`UdpLoopbackBus.port`). Without a peer port the bus answers whoever sent it the
-last datagram, so one side can start first and learn the other from its hello
+free port, see :attr:`UdpLoopbackBus.port`). Without a peer port the bus answers whoever sent it
+the last datagram, so one side can start first and learn the other from its hello
 (:meth:`UdpLoopbackBus.hello`). One datagram carries one CAN frame.
 """
 from __future__ import annotations

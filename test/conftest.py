@@ -47,7 +47,7 @@ def model(config):
     return config.model
 
 
-# ------------------------------------------------------------------ processes on an isolated domain
+# ----------------------------------------------------------------- processes on an isolated domain
 import itertools  # noqa: E402
 import os  # noqa: E402
 import random  # noqa: E402
@@ -73,7 +73,8 @@ def _worker_domains():
     index = int(worker[2:]) if worker.startswith('gw') else 0
     span = (LAST_DOMAIN + 1 - FREE_DOMAINS) // count
     first = FREE_DOMAINS + index * span
-    start = random.Random(os.getpid()).randrange(span)   # another run of the suite starts elsewhere
+    # another run of the suite starts elsewhere
+    start = random.Random(os.getpid()).randrange(span)
     return itertools.cycle([first + (start + i) % span for i in range(span)])
 
 
@@ -228,7 +229,8 @@ def assert_watchdog_bit_in_time(message, limit_ms=10.0):
     checks ran on a loaded machine (how late is `make faults`' figure, not a test's)."""
     from plant_node.safety import SafetySupervisor
     silent_ms, gap_ms = SafetySupervisor.watchdog_trip_times(message)
-    assert limit_ms < silent_ms and silent_ms - gap_ms <= limit_ms + 0.002, message  # printed to µs
+    # printed to the microsecond
+    assert limit_ms < silent_ms and silent_ms - gap_ms <= limit_ms + 0.002, message
     return silent_ms
 
 

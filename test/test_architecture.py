@@ -111,7 +111,9 @@ def test_core_imports_without_ros():
               "from backlash_control.params import load_config\n"
               "from backlash_control.params.wiring import simulate\n"
               "from backlash_control.params.scenarios import case_config\n"
-              f"simulate(case_config('fig13', load_config({str(ROOT / 'config/testbench.yaml')!r})))\n"
-              "bad = [m for m in ('rclpy', 'rosbags', 'canopen', 'matplotlib') if m in sys.modules]\n"
+              f"simulate(case_config('fig13', "
+              f"load_config({str(ROOT / 'config/testbench.yaml')!r})))\n"
+              "bad = [m for m in ('rclpy', 'rosbags', 'canopen', 'matplotlib') if m in "
+              "sys.modules]\n"
               "assert not bad, bad\n")
     _python(script)

@@ -113,7 +113,8 @@ def test_log_time_is_simulation_time(recorded):
     for topic in LOOP_TOPICS + ('clock',):
         times = run.log_times[topic]
         assert times == [k * 100_000 for k in range(3000)], topic
-    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in run.topics['joint_states']]
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+              for m in run.topics['joint_states']]
     assert stamps == run.log_times['joint_states']
 
 
@@ -126,9 +127,10 @@ def test_mcap_library_reads_the_bag(recorded):
         reader = make_reader(f)
         summary = reader.get_summary()
         schemas = {s.name for s in summary.schemas.values()}
-        for _, channel, message in reader.iter_messages():
+        for _, channel, _message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
-    assert {'sensor_msgs/msg/JointState', 'std_msgs/msg/Float64', 'rosgraph_msgs/msg/Clock'} <= schemas
+    assert {'sensor_msgs/msg/JointState', 'std_msgs/msg/Float64',
+            'rosgraph_msgs/msg/Clock'} <= schemas
     assert all(s.encoding == 'ros2msg' for s in summary.schemas.values())
     for topic in LOOP_TOPICS:
         assert counts['/' + topic] == 3000

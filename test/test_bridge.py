@@ -54,7 +54,8 @@ def test_a_run_whose_bridge_tripped_says_so_first_and_exits_3(spawn):
 
 def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
     bag = tmp_path / 'bag'
-    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--set', 'plant.backend=sim_realtime',
+    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--set',
+                            'plant.backend=sim_realtime',
                             '--set', 'plant.scenario.duration=20.0', *AT_1KHZ,
                             '--set', f'plant.watchdog_periods={KILL_WATCHDOG_PERIODS}',
                             '--bag-dir', str(bag)])
@@ -174,7 +175,8 @@ def test_a_run_without_any_command_trips_the_first_command_watchdog(spawn):
 def test_nan_over_limit_and_stale_commands(spawn, tmp_path):
     plant = spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(CONFIG),
                          '-p', 'plant:backend:=sim_realtime', '-p', 'plant:control_period:=0.002',
-                         '-p', 'plant:scenario.duration:=30.0', '-p', 'plant:watchdog_periods:=500',
+                         '-p', 'plant:scenario.duration:=30.0', '-p',
+                         'plant:watchdog_periods:=500',
                          '-p', 'plant:scenario.speed_reference:=0.0',
                          '-p', 'plant:scenario.disturbance_torque:=0.0'])
     res = spawn.run([sys.executable, '-c', REACTIONS], timeout=120)
@@ -269,7 +271,8 @@ def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
     next (README), so only what holds every time is checked."""
     res = spawn.run([EXE, 'run', '--scenario', 'fig17', '--no-record', '--json', '--twin',
                      *[a for kv in ('plant.backend=cia402', 'plant.rt_priority=50',
-                                    '*.control_period=0.001', 'gear_torque_observer.bandwidth=2000.0',
+                                    '*.control_period=0.001',
+                                    'gear_torque_observer.bandwidth=2000.0',
                                     'plant.watchdog_periods=1000',
                                     # 2 s: on a loaded machine the chain's first command can
                                     # take longer than fig17's 0.3 s

@@ -12,7 +12,8 @@ import pytest
 from backlash_control.core.metrics import METRIC_KEYS
 from conftest import CONFIG
 
-EXE = shutil.which('backlash-testbench', path=str(Path(sys.executable).parent)) or 'backlash-testbench'
+EXE = shutil.which('backlash-testbench',
+                   path=str(Path(sys.executable).parent)) or 'backlash-testbench'
 
 
 def run(*args, check=True):
@@ -52,7 +53,8 @@ def test_design_of_the_sampled_loop():
     d = json.loads(run(*slow, '--set', 'gear_torque_observer.discretization=zoh').stdout)
     assert d['sampled_loop_stable'] is False and d['gain_margin_db'] is None   # zoh: does not
     d = json.loads(run('design', '--json').stdout)               # 10 kHz, lockstep: stable
-    assert d['sampled_loop_stable'] is True and d['sampled_loop_stable_without_compensation'] is False
+    assert d['sampled_loop_stable'] is True
+    assert d['sampled_loop_stable_without_compensation'] is False
     assert 0 < d['gain_margin_db'] < 6 and 20 < d['phase_margin_deg'] < 60
     assert 0 <= d['Kpf_opt_sampled'] < 1
     zoh = json.loads(run('design', '--json', '--set',

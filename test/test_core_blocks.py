@@ -186,7 +186,8 @@ def test_full_compensation_makes_the_motor_one_inertia(model, discretization, in
     late = t > 0.01
     full = _open_loop_motor_speed(model, 1.0, torque, seconds, discretization)
     none = _open_loop_motor_speed(model, 0.0, torque, seconds, discretization)
-    # Mean error: each tooth impact leaves a short blip the observer (g = 8000 rad/s) cannot follow.
+    # Mean error: each tooth impact leaves a short blip the observer (g = 8000 rad/s) cannot
+    # follow.
     err_full = np.mean(np.abs(full - one_inertia)[late])
     err_none = np.mean(np.abs(none - one_inertia)[late])
     assert err_full < 0.01 * one_inertia[-1]

@@ -34,7 +34,8 @@ def test_impedance_algebra_matches_closed_forms(model):
     assert rigid == pytest.approx(d.two_inertia_polynomial(model, g.Kp, g.Ki, g.Kd), rel=1e-12)
     full = d.closed_loop_polynomial(model, g.Kp, g.Ki, g.Kd)
     assert len(full) == 7
-    assert full[0] == pytest.approx((model.J_motor + g.Kd) * model.J_gear * model.J_load, rel=1e-12)
+    assert full[0] == pytest.approx((model.J_motor + g.Kd) * model.J_gear * model.J_load,
+                                    rel=1e-12)
 
 
 def test_hurwitz_agrees_with_roots(model):
@@ -86,7 +87,8 @@ def test_describing_function_limits():
     kl = d.describing_function(A, delta)
     assert np.all(np.diff(kl) > 0) and np.all((kl >= 0) & (kl <= 1))
     # Large-amplitude expansion: Kl ~ 1 - 4 d / (pi A).
-    assert d.describing_function(1e3 * delta, delta) == pytest.approx(1 - 4 / (np.pi * 1e3), abs=1e-8)
+    assert d.describing_function(1e3 * delta, delta) == pytest.approx(1 - 4 / (np.pi * 1e3),
+                                                                      abs=1e-8)
     assert d.describing_function(3.0, 0.0) == 1.0
 
 

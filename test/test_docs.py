@@ -15,7 +15,8 @@ from conftest import ROOT
 DOCS = ROOT / 'docs'
 PAGES = [ROOT / 'README.md', ROOT / 'CHANGELOG.md',
          *sorted(p for p in DOCS.rglob('*.md') if '_build' not in p.parts)]
-SOURCES = sorted([*(ROOT / 'backlash_control').rglob('*.py'), *(ROOT / 'plant_node').rglob('*.py')])
+SOURCES = sorted([*(ROOT / 'backlash_control').rglob('*.py'),
+                  *(ROOT / 'plant_node').rglob('*.py')])
 sys.path.insert(0, str(DOCS))
 import generate_reference  # noqa: E402  (docs/ is not a package)
 

@@ -42,13 +42,15 @@ def test_rigid_gear_has_no_backlash_events(results):
 
 
 def test_fig14_vibrates_far_more_than_fig13(results):
-    assert results['fig14'][2]['backlash_vib_speed'] > 10 * results['fig13'][2]['backlash_vib_speed']
+    vib = {name: r[2]['backlash_vib_speed'] for name, r in results.items()}
+    assert vib['fig14'] > 10 * vib['fig13']
     assert results['fig14'][2]['tooth_impacts'] > 10
 
 
 def test_compensator_cuts_backlash_vibration_several_fold(results):
-    assert results['fig15'][2]['backlash_vib_speed'] > 3 * results['fig16'][2]['backlash_vib_speed']
-    assert results['fig15'][2]['backlash_vib_torque'] > 3 * results['fig16'][2]['backlash_vib_torque']
+    fig15, fig16 = results['fig15'][2], results['fig16'][2]
+    assert fig15['backlash_vib_speed'] > 3 * fig16['backlash_vib_speed']
+    assert fig15['backlash_vib_torque'] > 3 * fig16['backlash_vib_torque']
 
 
 def test_more_shaft_vibration_at_Kpf_opt_than_at_half(results):

@@ -231,7 +231,8 @@ def test_pairing_is_by_sample_whatever_arrives():
     from backlash_control.ros.block_node import Pairing
     done, said = [], []
     p = Pairing(('reference', 'estimate'), lambda k, **v: done.append((k, v['reference'],
-                                                                       v['estimate'])), said.append)
+                                                                       v['estimate'])),
+                                                                       said.append)
     p.put('estimate', 0, 'e0')
     p.put('reference', 0, 'r0')
     p.put('reference', 5, 'stranger')          # a sample that never comes
@@ -316,7 +317,8 @@ def test_an_unpaired_torque_reference_shifts_nothing(spawn, config, tmp_path):
     assert got == [(k * 1000, comp.update(1.0 + k, 0.1 * k)) for k in range(10)]
     node.send_signal(signal.SIGINT)
     err = node.communicate(timeout=30)[1]
-    assert 'unpaired input: reference for the sample at 0.000003500 s never got estimate' in err, err
+    assert ('unpaired input: reference for the sample at 0.000003500 s never got estimate'
+            in err), err
 
 
 def test_a_wall_clock_bridge_adds_its_command_delay_to_the_live_check(spawn, tmp_path):

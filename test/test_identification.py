@@ -1,5 +1,6 @@
-"""Identification, re-design and sweeps: excitation signals, the frequency-response fit, the backlash
-from reversals, the identified parameter file, and the commands over real nodes and real bags."""
+"""Identification, re-design and sweeps: excitation signals, the frequency-response fit, the
+backlash from reversals, the identified parameter file, and the commands over real nodes and real
+bags."""
 import json
 
 import numpy as np

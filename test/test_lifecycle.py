@@ -23,7 +23,8 @@ CLIENT = textwrap.dedent('''
     node = rclpy.create_node('lifecycle_probe')
     status = {}
     node.create_subscription(String, RUN_STATUS.topic,
-                             lambda m: status.update(json.loads(m.data)), RUN_STATUS.qos.to_rclpy())
+                             lambda m: status.update(json.loads(m.data)),
+                             RUN_STATUS.qos.to_rclpy())
     change = node.create_client(ChangeState, '/plant/change_state')
     get = node.create_client(GetState, '/plant/get_state')
     start = node.create_client(Trigger, '/plant/start')

@@ -108,7 +108,8 @@ def test_the_live_view_listens_on_loopback_only_by_default():
 
 def test_a_busy_port_is_a_clear_error():
     with LiveView(port=0) as view:
-        with pytest.raises(Exception, match=f'cannot serve the live view on 127.0.0.1:{view.port}'):
+        with pytest.raises(Exception,
+                           match=f'cannot serve the live view on 127.0.0.1:{view.port}'):
             LiveView(port=view.port)
 
 

@@ -18,7 +18,8 @@ ROSDEP_KEY = {
     'matplotlib': 'python3-matplotlib', 'tqdm': 'python3-tqdm', 'can': 'python3-can',
     'canopen': 'canopen-pip', 'rosbags': 'python3-rosbags-pip', 'numba': 'python3-numba',
     'mcap': 'mcap-ros2-support',            # no key of its own; this package depends on it
-    'pytest': 'python3-pytest', 'control': 'python-control-pip', 'websockets': 'python3-websockets',
+    'pytest': 'python3-pytest', 'control': 'python-control-pip',
+    'websockets': 'python3-websockets',
 }
 #: Imported at run time with no rosdep key for Jazzy (package.xml says how to install them).
 NO_ROSDEP_KEY = {'foxglove',       # foxglove-sdk, for the live view only

@@ -1,4 +1,5 @@
-"""The parameter file: ROS 2 form, clear errors naming the file and the key, rclpy's own reading."""
+"""The parameter file: ROS 2 form, clear errors naming the file and the key, rclpy's own
+reading."""
 import json
 import subprocess
 import sys
@@ -56,7 +57,8 @@ def test_broken_yaml_names_file_and_line(tmp_path):
     ('J_motor: 2.5e-3 ', 'J_motor: -2.5e-3 ', ['model.J_motor', 'outside']),
     ('K_shaft: 39.21 ', 'K_shaft: .nan ', ['model.K_shaft', 'finite']),
     ('K_gear: 2000.0 ', 'K_gear: .inf ', ['model.K_gear', 'finite']),
-    ('torque_limit: 10.0            # N*m, the drive', 'torque_limit: 10            # N*m, the drive',
+    ('torque_limit: 10.0            # N*m, the drive',
+     'torque_limit: 10            # N*m, the drive',
      ['model.torque_limit', 'double']),
     ('Kpf: 0.5 ', 'Kpf: 1.5 ', ['gear_torque_compensator.Kpf', '[0.0, 1.0]']),
     ('bandwidth: 8000.0 ', 'bandwidth: 40000.0 ', ['bandwidth', 'Nyquist']),
@@ -112,7 +114,8 @@ def test_missing_file_and_unknown_node(tmp_path):
 
 
 def test_node_section_overrides_wildcard(tmp_path):
-    path = _edit(tmp_path, '    substeps: 10 ', '    model:\n      J_gear: 1.0e-3\n    substeps: 10 ')
+    path = _edit(tmp_path, '    substeps: 10 ',
+                 '    model:\n      J_gear: 1.0e-3\n    substeps: 10 ')
     cfg = load_config(path)
     assert cfg.plant_model.J_gear == 1.0e-3
     assert cfg.model.J_gear == 1.516e-3
@@ -121,7 +124,8 @@ def test_node_section_overrides_wildcard(tmp_path):
 @pytest.mark.ros
 def test_offline_reading_equals_rclpy_reading(tmp_path):
     """rclpy (rcl's YAML parser) and our reader give every node the same values."""
-    path = _edit(tmp_path, '    substeps: 10 ', '    model:\n      J_gear: 1.0e-3\n    substeps: 10 ')
+    path = _edit(tmp_path, '    substeps: 10 ',
+                 '    model:\n      J_gear: 1.0e-3\n    substeps: 10 ')
     # numbers in scientific notation without a dot are doubles to rcl, and so to us
     text = path.read_text().replace('bandwidth: 8000.0 ', 'bandwidth: 8e3 ')
     path.write_text(text.replace('J_gear: 1.0e-3', 'J_gear: 1e-3'))
@@ -192,7 +196,8 @@ def test_the_effective_parameter_file_has_no_yaml_aliases(config):
     from backlash_control.params import params_yaml
     text = params_yaml(config)
     assert '&id' not in text and '*id' not in text
-    assert config.nodes['plant']['cpu_affinity'] is not config.nodes['speed_controller']['cpu_affinity']
+    nodes = config.nodes
+    assert nodes['plant']['cpu_affinity'] is not nodes['speed_controller']['cpu_affinity']
 
 
 def test_the_blocks_wall_clock_follows_the_plant(tmp_path, config):

@@ -249,7 +249,8 @@ def test_the_study_runs_on_an_existing_cluster_through_its_scheduler(serial, fig
     from distributed import LocalCluster
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host='127.0.0.1',
                       dashboard_address=None) as cluster:
-        remote = _run(_study(fig16_short, 3), tmp_path / 'remote', scheduler=cluster.scheduler_address)
+        remote = _run(_study(fig16_short, 3), tmp_path / 'remote',
+                      scheduler=cluster.scheduler_address)
     for key in STUDY_KEYS:
         assert remote[key] == serial[key], key
 
@@ -260,7 +261,8 @@ def test_a_study_over_kd_margins_chooses_a_pair(serial, fig16_short, tmp_path):
     study = robust.Study.make(fig16_short, 'fig16', [0.0, 0.5, 0.75, 1.0],
                               parse_spread(SPREAD, 's'), 6, 5, 2, margins=[0.2, 0.5])
     both = _run(study, tmp_path / 'margins')
-    assert both['Kd_margin'] == [0.2] * 4 + [0.5] * 4 and both['values'] == [0.0, 0.5, 0.75, 1.0] * 2
+    assert both['Kd_margin'] == [0.2] * 4 + [0.5] * 4 and both['values'] == [0.0, 0.5, 0.75,
+                                                                             1.0] * 2
     for key in ('backlash_vib_speed', 'measured_index'):
         for q in ('median', 'p95', 'worst'):
             assert both['quantiles'][key][q][:4] == serial['quantiles'][key][q], (key, q)

@@ -77,7 +77,8 @@ def test_the_account_names_who_missed_what():
     a = TopicAccount('/joint_states', to_publish=3000, published=2000, acknowledged=False,
                      unacknowledged_by=['/gear_torque_observer'])
     assert len(a.losses()) == 2
-    assert 'nobody subscribed within --wait 5 s' in TopicAccount('/x', 3, 3, waited_s=5).losses()[0]
+    assert 'nobody subscribed within --wait 5 s' in TopicAccount('/x', 3, 3,
+                                                                 waited_s=5).losses()[0]
     assert TopicAccount('/x', 3, 3).losses() == []          # nobody asked for: a warning only
     gone = TopicAccount('/joint_states', 3000, 3000)
     gone.subscribers[b'1'] = SubscriberSeen('/gear_torque_observer', True, joined=0, left=3000)

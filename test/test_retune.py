@@ -116,7 +116,8 @@ def test_change_is_in_the_bag_and_the_report(retuned, tmp_path):
     import subprocess
     bag, out, _ = retuned
     run = read_bag(bag, topics=['parameter_events'])
-    changed = [(e.node, p.name) for e in run.topics['parameter_events'] for p in e.changed_parameters]
+    changed = [(e.node,
+                p.name) for e in run.topics['parameter_events'] for p in e.changed_parameters]
     assert ('/gear_torque_compensator', 'Kpf') in changed
     plot = tmp_path / 'r.png'
     res = subprocess.run([EXE, 'report', str(bag), '--json', '--plot', str(plot)],

@@ -71,7 +71,8 @@ def test_a_node_without_the_setting_runs_the_momentum_observer(spawn, tmp_path):
     """Issue 17: the observer node's own default, with a parameter file that does not say."""
     bare = tmp_path / 'bare.yaml'
     text = CONFIG.read_text().replace('discretization: momentum', '')
-    assert 'discretization' not in text.split('gear_torque_observer:')[1].split('speed_controller')[0]
+    observer = text.split('gear_torque_observer:')[1].split('speed_controller')[0]
+    assert 'discretization' not in observer
     bare.write_text(text)
     spawn.popen([bin_path('gear_torque_observer'), '--ros-args', '--params-file', str(bare)])
     res = spawn.run([EXE, 'param', 'get', 'gear_torque_observer', 'discretization'], timeout=60)

@@ -1,5 +1,5 @@
-"""The sampled loop (core/sampled.py): the same arithmetic as the blocks, the continuous loop in the
-limit Tc -> 0, and a verdict the nonlinear simulation bears out."""
+"""The sampled loop (core/sampled.py): the same arithmetic as the blocks, the continuous loop in
+the limit Tc -> 0, and a verdict the nonlinear simulation bears out."""
 import dataclasses
 import math
 

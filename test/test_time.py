@@ -87,7 +87,8 @@ DIAGNOSTICS_LISTENER = textwrap.dedent('''
     node = rclpy.create_node('diagnostics_listener')
     got = []
     node.create_subscription(DiagnosticArray, DIAGNOSTICS.topic,
-                             lambda m: got.extend(s.name for s in m.status), DIAGNOSTICS.qos.to_rclpy())
+                             lambda m: got.extend(s.name for s in m.status),
+                             DIAGNOSTICS.qos.to_rclpy())
     end = time.monotonic() + float(sys.argv[1])
     while time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)

@@ -1,5 +1,5 @@
-"""Issue 24: on the wall clock every loop input keeps the newest sample only, so a chain slower than
-the bridge skips samples (and counts them) instead of queueing them, and the command age stays
+"""Issue 24: on the wall clock every loop input keeps the newest sample only, so a chain slower
+than the bridge skips samples (and counts them) instead of queueing them, and the command age stays
 bounded. Behaviour, never speed: the chain is made slow on purpose, far slower than any machine."""
 import json
 import signal

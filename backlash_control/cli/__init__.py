@@ -6,8 +6,8 @@
 - :mod:`.param` — ``param get|set|list``;
 - :mod:`.robust` — ``robust`` (the Kpf of a population of benches).
 
-Every subcommand reads the parameter file (``--params``, default ``config/testbench.yaml``), prints a
-readable summary, or one JSON object with ``--json``, and exits with a status of
+Every subcommand reads the parameter file (``--params``, default ``config/testbench.yaml``), prints
+a readable summary, or one JSON object with ``--json``, and exits with a status of
 :data:`.common.EXIT_CODES` (a one-line reason for every non-zero one): 2 on bad input, 3 when the
 bench tripped, 4 when another publisher's messages reached the run, 130 on an interrupt.
 """
@@ -48,7 +48,8 @@ EXAMPLES = {
     'design': ['backlash-testbench design --control-period 1e-3 --command-delay 1'],
     'simulate': ['backlash-testbench simulate --scenario fig16 --plot fig16.png'],
     'reproduce': ['backlash-testbench reproduce --mode processes --figures out/figures'],
-    'run': ['backlash-testbench run --scenario fig16 --retune 0.2:gear_torque_compensator.Kpf=0.5'],
+    'run': ['backlash-testbench run --scenario fig16 --retune '
+            '0.2:gear_torque_compensator.Kpf=0.5'],
     'excite': ['backlash-testbench excite --kind chirp --output bags/chirp'],
     'identify': ['backlash-testbench identify bags/chirp bags/reversal '
                  '--write-params config/identified.yaml'],

@@ -25,13 +25,15 @@ from .common import configured, live_view, names, print_json, report_faults, set
 
 
 def print_design(d: dict) -> None:
-    print('CDM PID on the two-inertia model (gamma = %s)' % ', '.join(f'{g:g}' for g in d['gamma']))
+    print('CDM PID on the two-inertia model (gamma = '
+          '%s)' % ', '.join(f'{g:g}' for g in d['gamma']))
     print(f'  Kp = {d["Kp"]:.6g} N*m*s/rad   Ki = {d["Ki"]:.6g} N*m/rad   '
           f'Kd (CDM) = {d["Kd_cdm"]:.6g} N*m*s^2/rad')
     print(f'  tau = Kp/Ki = {d["tau"] * 1e3:.4g} ms   wr = {d["omega_r"]:.5g} rad/s   '
           f'wa = {d["omega_a"]:.5g} rad/s')
     print(f'  gamma recomputed from the gains: {", ".join(f"{g:.4g}" for g in d["gamma_check"])}')
-    verdict = 'holds: the three-inertia loop is unstable' if d['eq17_unstable'] else 'does not hold'
+    verdict = ('holds: the three-inertia loop is unstable' if d['eq17_unstable']
+               else 'does not hold')
     print(f'Eq. (17) Kd < -Jm = {d["Kd_limit_eq18"]:.6g}: {verdict} '
           f'(Hurwitz with CDM Kd: {"stable" if d["three_inertia_stable_cdm"] else "unstable"})')
     if d['Kd_adjusted']:
@@ -41,13 +43,15 @@ def print_design(d: dict) -> None:
         print(f'  Kd kept at {d["Kd"]:.6g}')
     lo, hi = d['Kpf_flat_band']
     print(f'Kpf* = {d["Kpf_opt"]:.4f} (ideal observer; Z = {d["Z_min"]:.5g}; '
-          f'Z within {d["Kpf_flat_tolerance"] * 100:g} % of its minimum for Kpf in [{lo:.3f}, {hi:.3f}])')
+          f'Z within {d["Kpf_flat_tolerance"] * 100:g} % of its minimum for Kpf in [{lo:.3f}, '
+          f'{hi:.3f}])')
     if 'Kpf_opt_observer' in d:
         lo, hi = d['Kpf_flat_band_observer']
         print(f'Kpf* = {d["Kpf_opt_observer"]:.4f} with the observer bandwidth '
               f'{d["observer_bandwidth"]:g} rad/s (flat band [{lo:.3f}, {hi:.3f}])')
     print(f'Sampled loop at Tc = {d["control_period"]:g} s, command delay '
-          f'{d["command_delay_periods"]} period(s) (observer, PID, compensator, bench in contact):')
+          f'{d["command_delay_periods"]} period(s) (observer, PID, compensator, bench in '
+          f'contact):')
     for key, what in (('', f'Kpf* = {d["Kpf_opt"]:.4f}'), ('_without_compensation', 'Kpf = 0')):
         stable = 'stable' if d[f'sampled_loop_stable{key}'] else 'UNSTABLE'
         print(f'  {what}: {stable} (spectral radius {d[f"sampled_spectral_radius{key}"]:.6f}, '
@@ -91,7 +95,8 @@ def print_rate_table(rows: Sequence[dict]) -> None:
     print(f'{"rate":>8} {"delay":>5} {"g rad/s":>8} {"loop, Kpf*":>14} {"GM dB":>6} '
           f'{"PM deg":>6} {"Kpf* samp.":>10} {"vib fig15":>9} {"vib fig16":>9}  compensator')
     for r in rows:
-        loop = f'{"stable" if r["sampled_loop_stable"] else "UNSTABLE"} {r["sampled_spectral_radius"]:.4f}'
+        verdict = 'stable' if r['sampled_loop_stable'] else 'UNSTABLE'
+        loop = f'{verdict} {r["sampled_spectral_radius"]:.4f}'
         gm = '-' if r['gain_margin_db'] is None else f'{r["gain_margin_db"]:.1f}'
         pm = '-' if r['phase_margin_deg'] is None else f'{r["phase_margin_deg"]:.0f}'
         print(f'{1e-3 / r["control_period"]:>6g} kHz {r["command_delay_periods"]:>5} '
@@ -216,7 +221,8 @@ def print_twin(twin: dict) -> None:
         tol = f'{r["tolerance"] * 100:g} %' if rel else f'{r["tolerance"]:g}'
         print(f'{r["metric"]:<22}{r["run"]:>12.4g}{r["reference"]:>12.4g}{diff:>14}{tol:>12}'
               f'  {"within" if r["within"] else "OUTSIDE"}')
-    print('the run is ' + ('within' if twin['within'] else 'NOT within') + ' its twin\'s tolerances')
+    print('the run is ' + ('within' if twin['within'] else 'NOT within') + ' its twin\'s '
+          'tolerances')
 
 
 def register(sub, parents) -> None:

@@ -101,7 +101,8 @@ def cmd_excite(args) -> int:
         print(f'warning: the gear was out of contact {lost:.1%} of the excitation window; raise '
               '--preload or lower --torque-amplitude for a linear response')
     if summary['saturation_fraction'] > 0:
-        print(f'warning: the torque saturated in {summary["saturation_fraction"]:.1%} of the steps')
+        print(f'warning: the torque saturated in {summary["saturation_fraction"]:.1%} of the '
+              f'steps')
     return status
 
 
@@ -358,7 +359,8 @@ def register(sub, parents) -> None:
     p.add_argument('--params', metavar='FILE', help='template for --write-params (default: '
                    'config/testbench.yaml); its /** model is replaced by the identified one')
     p.add_argument('--write-params', metavar='FILE',
-                   help='write the identified parameter file (the format of config/testbench.yaml)')
+                   help='write the identified parameter file (the format of '
+                   'config/testbench.yaml)')
     p.add_argument('--plot', metavar='FILE',
                    help='draw measured against fitted responses and the backlash plateaus')
     p.add_argument('--apply', action='store_true',

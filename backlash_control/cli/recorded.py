@@ -142,7 +142,8 @@ def register(sub, parents) -> None:
     p.set_defaults(func=cmd_whatif)
 
     p = sub.add_parser('bag', parents=[parents['json']],
-                       help='a bag: info (topics, counts, validity) or repair (rebuild a bag whose '
+                       help='a bag: info (topics, counts, validity) or repair (rebuild a bag '
+                       'whose '
                        'recorder died from what its file holds)')
     p.add_argument('action', choices=('info', 'repair'),
                    help='info: topics, counts, validity; repair: rebuild a bag whose recorder '

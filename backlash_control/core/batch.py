@@ -10,8 +10,8 @@ innermost, so the compiler runs several columns per instruction (SIMD); each col
 its own, so results do not depend on how runs are grouped into batches.
 
 A run that diverges (its state not finite or beyond the input bounds, where a run alone raises
-:class:`~backlash_control.errors.SimulationError`) is marked at its step and stops; its columns past
-that step are NaN. Only the columns the metrics read are kept (:data:`BATCH_COLUMNS`).
+:class:`~backlash_control.errors.SimulationError`) is marked at its step and stops; its columns
+past that step are NaN. Only the columns the metrics read are kept (:data:`BATCH_COLUMNS`).
 """
 from __future__ import annotations
 

@@ -1,8 +1,9 @@
 """The paper's claims (§3.2, §4, §6; method.md §6), checked against computed numbers.
 
-This is the only module that knows what the paper reports. Nothing else reads it: the design and the
-simulations compute their results, and here those results are compared with the paper's statements.
-Qualitative statements need a threshold to be checked; each criterion says which one it uses.
+This is the only module that knows what the paper reports. Nothing else reads it: the design and
+the simulations compute their results, and here those results are compared with the paper's
+statements. Qualitative statements need a threshold to be checked; each criterion says which one it
+uses.
 """
 from __future__ import annotations
 
@@ -64,7 +65,8 @@ def design_claims(design: Mapping[str, Any]) -> list[Claim]:
                'flat_band': [_r(x) for x in design['Kpf_flat_band']]},
               abs(design['Kpf_opt'] - PAPER_KPF_OPT) < 0.005),
         Claim('tradeoff_trends', '§3.2, Fig. 9',
-              'Ep (backlash) improves as Kpf grows; Fr (shaft information) improves as Kpf shrinks',
+              'Ep (backlash) improves as Kpf grows; Fr (shaft information) improves as Kpf '
+              'shrinks',
               'Ep non-increasing and Fr decreasing in Kpf over the Z curve',
               {'Ep_at_0': _r(Ep[0]), 'Ep_at_end': _r(Ep[-1]), 'Fr_at_0': _r(Fr[0]),
                'Fr_at_end': _r(Fr[-1])},

@@ -1,4 +1,5 @@
-"""Design: CDM PID gains, closed-loop stability, eqs. (17)-(19), and the choice of Kpf (method.md §3-4).
+"""Design: CDM PID gains, closed-loop stability, eqs. (17)-(19), and the choice of Kpf (method.md
+§3-4).
 
 Polynomials are numpy coefficient arrays, highest power first (``numpy.polyval`` order).
 """
@@ -45,7 +46,8 @@ def cdm_gains(model: PlantModel, gamma=STANDARD_GAMMA) -> CdmGains:
     g1, g2, g3 = (float(g) for g in gamma)
     denom = 1.0 - 1.0 / (g2 * g3) - 1.0 / (g1 * g2)
     if not denom > 0.0:
-        raise DesignError(f'CDM: gamma={gamma!r} has no solution (needs 1/(g2 g3) + 1/(g1 g2) < 1)')
+        raise DesignError(f'CDM: gamma={gamma!r} has no solution (needs 1/(g2 g3) + 1/(g1 g2) < '
+                          f'1)')
     S = 1.0 / denom
     Jl, wa = model.J_load, model.omega_a
     Kp = S / math.sqrt(g2) * Jl * wa
@@ -61,12 +63,13 @@ def two_inertia_polynomial(model: PlantModel, Kp: float, Ki: float, Kd: float) -
 
 
 def stability_indices(poly) -> np.ndarray:
-    """CDM stability indices gamma_i = a_i^2 / (a_(i+1) a_(i-1)), i = 1 .. n-1 (low order first)."""
+    """CDM stability indices gamma_i = a_i^2 / (a_(i+1) a_(i-1)), i = 1 .. n-1 (low order
+    first)."""
     a = np.asarray(poly, dtype=float)[::-1]          # a[0] = a0
     return np.array([a[i] ** 2 / (a[i + 1] * a[i - 1]) for i in range(1, len(a) - 1)])
 
 
-# --------------------------------------------------------------------------- closed-loop polynomials
+# ------------------------------------------------------------------------- closed-loop polynomials
 def _add(a, b):
     return (np.polyadd(np.polymul(a[0], b[1]), np.polymul(b[0], a[1])), np.polymul(a[1], b[1]))
 
@@ -160,7 +163,8 @@ def check_stable(model: PlantModel, gains: PidGains) -> None:
                           f'Kd > -Jm = {-model.J_motor:.6g} N*m*s^2/rad')
     poly = closed_loop_polynomial(model, gains.Kp, gains.Ki, gains.Kd)
     if not is_hurwitz(poly):
-        raise DesignError(f'Kp = {gains.Kp:.6g}, Ki = {gains.Ki:.6g}, Kd = {gains.Kd:.6g} make the '
+        raise DesignError(f'Kp = {gains.Kp:.6g}, Ki = {gains.Ki:.6g}, Kd = {gains.Kd:.6g} make '
+                          f'the '
                           'three-inertia loop unstable (its 6th-order closed-loop polynomial is '
                           'not Hurwitz)')
 
@@ -261,7 +265,8 @@ def peak_E(model: PlantModel, Kpf):
 
 
 def _state_space(model: PlantModel, Kpf: float, bandwidth: float):
-    """Motor-gear part with a finite-bandwidth observer: x = [thm - thg, wm, wg, z], u = [Tm*, Ts]."""
+    """Motor-gear part with a finite-bandwidth observer: x = [thm - thg, wm, wg, z], u = [Tm*,
+    Ts]."""
     m = model
     Jm, Jg, Kg, cg, Bm = m.J_motor, m.J_gear, m.K_gear, m.c_gear, m.B_motor
     g, Kb = bandwidth, ideal_gear_torque_ratio(m.J_motor, m.J_gear)
@@ -359,7 +364,8 @@ def optimal_Kpf(model: PlantModel, bandwidth: float | None = None, tolerance: fl
     ks = np.linspace(0.0, 1.0, grid)[:-1]
     zs = index(ks)[2]
     if not np.any(np.isfinite(zs)):
-        raise DesignError('Z(Kpf) is infinite everywhere: the mesh needs contact damping c_gear > 0')
+        raise DesignError('Z(Kpf) is infinite everywhere: the mesh needs contact damping c_gear > '
+                          '0')
     i = int(np.nanargmin(zs))
     lo, hi = ks[max(i - 1, 0)], ks[min(i + 1, len(ks) - 1)] if i + 1 < len(ks) else ks[i]
     if hi > lo:

@@ -1,8 +1,8 @@
 """Identification experiments: the torque and speed signals that excite the bench.
 
-Three kinds, each riding on the scenario's speed bias (``scenario.speed_reference``) and load torque
-(``scenario.disturbance_torque``, the preload that keeps the gear in contact on a bench without
-friction):
+Three kinds, each riding on the scenario's speed bias (``scenario.speed_reference``) and load
+torque (``scenario.disturbance_torque``, the preload that keeps the gear in contact on a bench
+without friction):
 
 ``chirp``
     A logarithmic torque sweep from ``frequency_low`` to ``frequency_high`` (Hz) over the first
@@ -37,7 +37,8 @@ EXCITATION_KINDS = ('none', 'chirp', 'prbs', 'reversal')
 
 @dataclass(frozen=True)
 class Excitation:
-    """One experiment's excitation over steps ``start_step`` .. ``end_step - 1`` (period ``period``).
+    """One experiment's excitation over steps ``start_step`` .. ``end_step - 1`` (period
+    ``period``).
 
     Parameters are in SI units except the frequencies, in Hz as on a signal generator.
     """
@@ -110,7 +111,8 @@ class Excitation:
                 return 0.0
             return self.torque_amplitude * math.sin(self._chirp_phase(t))
         if self.kind == 'prbs':
-            return self.torque_amplitude * float(self._prbs[(j // self._prbs_bit) % len(self._prbs)])
+            bit = (j // self._prbs_bit) % len(self._prbs)
+            return self.torque_amplitude * float(self._prbs[bit])
         return 0.0
 
     def torque_array(self, stop: int, start: int = 0) -> np.ndarray:

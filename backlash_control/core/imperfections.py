@@ -1,17 +1,18 @@
 """What makes a real bench less than ideal: friction, a current loop, encoders and noise.
 
-Every option is off by default (the ideal bench of method.md §1); each one is a plant parameter, so a
-bag records which bench it came from.
+Every option is off by default (the ideal bench of method.md §1); each one is a plant parameter, so
+a bag records which bench it came from.
 
-Friction (motor and load, N*m), Coulomb with an optional Stribeck rise, regularised near zero speed::
+Friction (motor and load, N*m), Coulomb with an optional Stribeck rise, regularised near zero
+speed::
 
     F(w) = (Fc + (Fs - Fc) / (1 + (w / ws)^2)) * clip(w / w0, -1, 1),   Fs = stribeck_ratio * Fc
 
-The Stribeck curve is the rational (Lorentzian) shape rather than exp(-(w/ws)^2): the same breakaway
-and decay, no transcendental function in the integrator's inner loop, so a batch of benches gives
-the same results compiled or not. ``w0`` (``smoothing_speed``) replaces the sign function's
-jump by a steep slope Fs / w0, which the fixed-step RK4 must resolve: :func:`check_friction_step`
-refuses a band too steep for the step.
+The Stribeck curve is the rational (Lorentzian) shape rather than exp(-(w/ws)^2): the same
+breakaway and decay, no transcendental function in the integrator's inner loop, so a batch of
+benches gives the same results compiled or not. ``w0`` (``smoothing_speed``) replaces the sign
+function's jump by a steep slope Fs / w0, which the fixed-step RK4 must resolve:
+:func:`check_friction_step` refuses a band too steep for the step.
 
 Current loop: the torque the motor produces follows the (saturated) command through a first-order
 lag of bandwidth ``current_loop_bandwidth`` (rad/s; 0: instantaneous). The drive still reports the
@@ -88,8 +89,10 @@ def check_friction_step(friction: Friction, J_motor: float, J_load: float, step:
         slope = coulomb * friction.stribeck_ratio / friction.smoothing_speed / J
         if slope * step > RK4_STEP_LIMIT:
             raise ConfigError(
-                f'plant friction.smoothing_speed = {friction.smoothing_speed:g} rad/s is too steep '
-                f'for the {side} (Fs / (J w0) = {slope:.3g} 1/s against RK4 steps of {step:.3g} s: '
+                f'plant friction.smoothing_speed = {friction.smoothing_speed:g} rad/s is too '
+                f'steep '
+                f'for the {side} (Fs / (J w0) = {slope:.3g} 1/s against RK4 steps of {step:.3g} '
+                f's: '
                 f'needs <= {RK4_STEP_LIMIT / step:.3g} 1/s): a larger smoothing_speed, or more '
                 'substeps')
 

@@ -84,7 +84,8 @@ class MeasurementChain:
 IDEAL_CHAIN = MeasurementChain()
 
 
-def contact_state_space(m: PlantModel, rigid: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def contact_state_space(m: PlantModel, rigid: bool = False) -> tuple[np.ndarray, np.ndarray,
+                                                                     np.ndarray]:
     """(A, B, C) of the bench in contact, input Tm, outputs (wm, wl).
 
     Three inertias: x = [wm, wg, wl, thm - thg, thg - thl]; rigid: x = [w1, wl, th1 - thl].

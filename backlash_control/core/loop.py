@@ -47,7 +47,8 @@ class ScenarioSignals:
         Tc = p['control_period']
         exc = Excitation.from_params(p)
         return cls(Tc, p['scenario.speed_reference'], step_index(p['scenario.reference_time'], Tc),
-                   p['scenario.disturbance_torque'], step_index(p['scenario.disturbance_time'], Tc),
+                   p['scenario.disturbance_torque'], step_index(p['scenario.disturbance_time'],
+                                                                Tc),
                    step_count(p['scenario.duration'], Tc),
                    None if exc.kind == 'none' else exc)
 
@@ -115,7 +116,8 @@ class LoopTrace:
 #: Columns of a recorded run, one value per step, SI units.
 COLUMNS = ('time', 'speed_reference', 'load_torque', 'theta_motor', 'omega_motor', 'theta_gear',
            'omega_gear', 'theta_load', 'omega_load', 'gear_torque', 'shaft_torque',
-           'applied_torque_prev', 'gear_torque_estimate', 'torque_reference', 'motor_torque_command')
+           'applied_torque_prev', 'gear_torque_estimate', 'torque_reference',
+           'motor_torque_command')
 
 
 @dataclass

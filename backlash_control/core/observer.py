@@ -48,7 +48,8 @@ class GearTorqueObserver:
     """
 
     def __init__(self, J_motor_nominal: float, bandwidth: float, period: float,
-                 discretization: str = DEFAULT_DISCRETIZATION, bounds: InputBounds = InputBounds()):
+                 discretization: str = DEFAULT_DISCRETIZATION,
+                 bounds: InputBounds = InputBounds()):
         self.bounds = bounds
         if discretization not in DISCRETIZATIONS:
             raise ConfigError(f'gear torque observer: discretization must be one of '

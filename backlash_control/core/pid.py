@@ -7,8 +7,8 @@ kick on a reference step). Discretised with period Tc: forward-Euler integral, b
 derivative through an optional first-order filter of time constant ``derivative_filter`` (s).
 
 Anti-windup is *conditional integration* (clamping): while the output is saturated, the error that
-would drive it further into saturation is not integrated. It needs no tuning parameter and leaves the
-linear behaviour untouched.
+would drive it further into saturation is not integrated. It needs no tuning parameter and leaves
+the linear behaviour untouched.
 """
 from __future__ import annotations
 

@@ -9,12 +9,12 @@ Three inertias on one axis, referred to the motor side::
     Tg = mesh(thm - thg, wm - wg)       dead zone of width `backlash`, stiffness Kg, damping cg
 
 The rigid variant (``rigid_gear=True``) is the two-inertia plant of eq. (1): Jm and Jg move as one
-inertia J1 = Jm + Jg. Both integrate with fixed-step RK4 and ``substeps`` substeps per control period,
-the motor torque held over the period (zero-order hold), saturated at ``torque_limit``.
+inertia J1 = Jm + Jg. Both integrate with fixed-step RK4 and ``substeps`` substeps per control
+period, the motor torque held over the period (zero-order hold), saturated at ``torque_limit``.
 
 The same arithmetic serves one run (Python floats, the fast path for a control loop) and a batch of
-runs (numpy arrays of shape ``(n,)``): only the mesh's dead zone needs two spellings. Populations of
-benches run compiled, in :mod:`~backlash_control.core.batch`.
+runs (numpy arrays of shape ``(n,)``): only the mesh's dead zone needs two spellings. Populations
+of benches run compiled, in :mod:`~backlash_control.core.batch`.
 
 A real bench's imperfections (:mod:`~backlash_control.core.imperfections`: Coulomb/Stribeck
 friction, a current-loop lag, encoders and noise) are options, off by default; with any of them on
@@ -179,7 +179,8 @@ class ThreeInertiaPlant:
                 wl, (Ts - Td - m.B_load * wl - Fl) / m.J_load) + lag
 
     def advance(self, torque_command, load_torque, dt: float) -> None:
-        """Apply ``torque_command`` (N*m, saturated here) and ``load_torque`` Td (N*m) for ``dt`` s.
+        """Apply ``torque_command`` (N*m, saturated here) and ``load_torque`` Td (N*m) for ``dt``
+        s.
 
         A non-finite input raises :class:`InputError` and leaves the state untouched.
         """
@@ -215,7 +216,8 @@ class ThreeInertiaPlant:
             raise SimulationError(
                 f'the simulated bench diverged at t = {self.time:.6g} s: its state is not finite '
                 f'or beyond the input bounds ({self.bounds.speed:g} rad/s, '
-                f'{self.bounds.torque:g} N*m) (RK4 with {self.substeps} substeps of {dt / self.substeps:.3g} s against '
+                f'{self.bounds.torque:g} N*m) (RK4 with {self.substeps} substeps of '
+                f'{dt / self.substeps:.3g} s against '
                 f'a mesh mode near {self.fastest_mode():.3g} rad/s; more substeps, or a model '
                 'with physical values)')
 
@@ -230,7 +232,8 @@ class ThreeInertiaPlant:
     def fastest_mode(self) -> float:
         """sqrt(Kg / Jm + Kg / Jg) (rad/s): the mode the integration step must resolve."""
         m = self.model
-        stiff = m.K_shaft / m.J_load if self.rigid_gear else m.K_gear / m.J_motor + m.K_gear / m.J_gear
+        stiff = (m.K_shaft / m.J_load if self.rigid_gear
+                 else m.K_gear / m.J_motor + m.K_gear / m.J_gear)
         return math.sqrt(stiff)
 
     def state(self) -> PlantState:

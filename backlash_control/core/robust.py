@@ -1,12 +1,12 @@
 """Robust Kpf: the population's measured trade-off, Kpf by Kpf, and the choice that holds for it.
 
-Each bench i ran at each Kpf_j; ``metrics[i][j]`` is that run's metrics (None: it diverged). Per Kpf
-this module gives the median, the 95th percentile and the worst bench of backlash vibration, shaft
-vibration and overshoot, the share of benches that went unstable (diverged) or saturated, and the
-measured index (backlash x shaft vibration, the bench's Z; :func:`~.sweep.measured_index`) of every
-bench, normalised by the *nominal* bench at the grid's first value so that benches compare on one
-scale. The robust Kpf is the grid value with the smallest 95th percentile of that index: the Kpf
-that is good on 95 % of the benches, not only on the nominal one. A diverged run counts as an
+Each bench i ran at each Kpf_j; ``metrics[i][j]`` is that run's metrics (None: it diverged). Per
+Kpf this module gives the median, the 95th percentile and the worst bench of backlash vibration,
+shaft vibration and overshoot, the share of benches that went unstable (diverged) or saturated, and
+the measured index (backlash x shaft vibration, the bench's Z; :func:`~.sweep.measured_index`) of
+every bench, normalised by the *nominal* bench at the grid's first value so that benches compare on
+one scale. The robust Kpf is the grid value with the smallest 95th percentile of that index: the
+Kpf that is good on 95 % of the benches, not only on the nominal one. A diverged run counts as an
 infinitely bad one, so a Kpf that loses more than 5 % of the benches cannot be chosen.
 """
 from __future__ import annotations

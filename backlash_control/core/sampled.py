@@ -255,8 +255,10 @@ def check_sampled_stable(loop: SampledLoop) -> SampledStability:
     if not s.stable:
         g = loop.gains
         raise DesignError(
-            f'Kp = {g.Kp:.6g}, Ki = {g.Ki:.6g}, Kd = {g.Kd:.6g} with Kpf = {loop.Kpf:.6g}, observer '
-            f'g = {loop.observer_bandwidth:.6g} rad/s ({loop.observer_form}) make the loop sampled '
+            f'Kp = {g.Kp:.6g}, Ki = {g.Ki:.6g}, Kd = {g.Kd:.6g} with Kpf = {loop.Kpf:.6g}, '
+            f'observer '
+            f'g = {loop.observer_bandwidth:.6g} rad/s ({loop.observer_form}) make the loop '
+            f'sampled '
             f'at Tc = {loop.period:.6g} s unstable (command delay {loop.command_delay_periods}; '
             f'spectral radius {s.spectral_radius:.6g} >= 1, at {s.dominant_hz:.4g} Hz)')
     return s
@@ -309,9 +311,9 @@ def sampled_tradeoff(model: PlantModel, Kpf, period: float, observer_bandwidth: 
                      points: int = 4000):
     """Ep, Fr and Z (eqs. 12-14) of the sampled motor-gear part for each ``Kpf``: Ep the peak of
     ``|E|`` below the Nyquist frequency (a log grid refined around its best point), Fr = ``|F|``
-    at the two-inertia resonance, Z = Ep / ((Jmn + Jgn) wr Fr). Z is inf where the compensated motor
-    is unstable by itself (an eigenvalue outside the unit circle; the free rigid-body mode sits
-    on it)."""
+    at the two-inertia resonance, Z = Ep / ((Jmn + Jgn) wr Fr). Z is inf where the compensated
+    motor is unstable by itself (an eigenvalue outside the unit circle; the free rigid-body mode
+    sits on it)."""
     Kpf = np.atleast_1d(np.asarray(Kpf, dtype=float))
     fr = model.omega_r / (2 * np.pi)
     f = np.geomspace(0.1, 0.5 / period * (1 - 1e-6), points)

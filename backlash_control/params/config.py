@@ -27,7 +27,8 @@ class TestbenchConfig:
 
     @property
     def plant_model(self) -> PlantModel:
-        """The simulated bench (the plant node's view; equals the nominal one unless overridden)."""
+        """The simulated bench (the plant node's view; equals the nominal one unless
+        overridden)."""
         return PlantModel.from_params(self.nodes[PLANT])
 
     @property

@@ -1,10 +1,10 @@
 """ROS 2 parameter files, read offline with the rules rcl applies to the nodes.
 
-``config/testbench.yaml`` is a ROS 2 parameter file (``node: ros__parameters: ...``). The nodes read it
-through ``--ros-args --params-file``; the offline tools read it here, with the same rules: entries for
-``/**`` apply to every node, a node's own section overrides them, nested keys become dotted names
-(``model.J_motor``), and a double parameter must be written as a double (``10.0``, not ``10``), exactly
-as rclpy insists.
+``config/testbench.yaml`` is a ROS 2 parameter file (``node: ros__parameters: ...``). The nodes
+read it through ``--ros-args --params-file``; the offline tools read it here, with the same rules:
+entries for ``/**`` apply to every node, a node's own section overrides them, nested keys become
+dotted names (``model.J_motor``), and a double parameter must be written as a double (``10.0``, not
+``10``), exactly as rclpy insists.
 """
 from __future__ import annotations
 

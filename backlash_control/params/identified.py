@@ -32,7 +32,8 @@ def identified_params_text(template_text: str, result: Identification, sources: 
                 params.pop('model')
     lines = ['# Identified by backlash-testbench identify from:']
     lines += [f'#   {s}' for s in sources]
-    lines.append(f'# on the template {template_name}. Estimates (value +/- standard uncertainty, SI):')
+    lines.append(f'# on the template {template_name}. Estimates (value +/- standard uncertainty, '
+                 f'SI):')
     for n, e in result.estimates.items():
         if e.determined:
             lines.append(f'#   {n:<9} = {e.value:.6g} +/- {e.std:.2g} {e.unit}'

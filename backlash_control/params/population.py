@@ -2,10 +2,10 @@
 
 A *bench* is the ``plant`` node's validated parameters (its ``model.*``, ``friction.*``,
 ``current_loop_bandwidth`` and ``sensor.*`` may differ from the nominal file; the controller, the
-observer and the compensator keep the file's nominal model). :func:`run_population` runs every bench
-at every Kpf of a grid as one batch (:mod:`backlash_control.core.batch`) and returns each run's
-metrics, the same numbers :func:`~.wiring.simulate` and :func:`~backlash_control.core.metrics.
-run_metrics` give for that bench alone.
+observer and the compensator keep the file's nominal model). :func:`run_population` runs every
+bench at every Kpf of a grid as one batch (:mod:`backlash_control.core.batch`) and returns each
+run's metrics, the same numbers :func:`~.wiring.simulate` and
+:func:`~backlash_control.core.metrics. run_metrics` give for that bench alone.
 """
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
 """The paper's five experiments (§6, Figs. 13-17) as configurations of the one testbench.
 
-A case says what differs from the parameter file: rigid gear or backlash, Kd from CDM or adjusted by
-eq. (19), and Kpf (a number, or ``'optimal'`` for Kpf* computed from the design model by eq. 15).
-The speed step, the load disturbance and every plant value come from the parameter file.
+A case says what differs from the parameter file: rigid gear or backlash, Kd from CDM or adjusted
+by eq. (19), and Kpf (a number, or ``'optimal'`` for Kpf* computed from the design model by eq.
+15). The speed step, the load disturbance and every plant value come from the parameter file.
 """
 from __future__ import annotations
 
@@ -29,7 +29,8 @@ class Case:
     adjust_Kd: bool
     Kpf: float | str
     paper_says: str
-    #: the loop this case starts is unstable, and that is what it shows (plant.allow_unstable_start)
+    #: the loop this case starts is unstable, and that is what it shows
+    #: (plant.allow_unstable_start)
     unstable_on_purpose: bool = False
 
 
@@ -92,7 +93,8 @@ def at_rate(config: TestbenchConfig, period: float | None = None,
     if period is not None:
         overrides = {n: {'control_period': period} for n in NODES}
         g = config.node(OBSERVER)['bandwidth']
-        overrides[OBSERVER]['bandwidth'] = min(g, OBSERVER_BANDWIDTH_PER_NYQUIST * math.pi / period)
+        overrides[OBSERVER]['bandwidth'] = min(g,
+                                               OBSERVER_BANDWIDTH_PER_NYQUIST * math.pi / period)
     if command_delay_periods is not None:
         overrides.setdefault(PLANT, {})['command_delay_periods'] = command_delay_periods
     return config.with_overrides(overrides) if overrides else config

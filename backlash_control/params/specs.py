@@ -1,8 +1,8 @@
 """The one table of every node's parameters: type, unit, range, read-only, meaning.
 
 Each parameter is described once, by a :class:`ParamSpec`; the offline loader validates files with
-it and the nodes turn the same specs into ``ParameterDescriptor`` s and on-set checks, so the offline
-check and the live check cannot drift apart.
+it and the nodes turn the same specs into ``ParameterDescriptor`` s and on-set checks, so the
+offline check and the live check cannot drift apart.
 
 Long because it is the one table of every parameter, with the checks that read it: split, a
 parameter would have two homes.
@@ -106,7 +106,8 @@ class ParamSpec:
     def _check_number(self, value: float) -> None:
         if not math.isfinite(value):
             raise ValueError(f'must be finite, got {value!r}')
-        bad_low = self.low is not None and (value <= self.low if self.low_open else value < self.low)
+        bad_low = self.low is not None and (
+            value <= self.low if self.low_open else value < self.low)
         bad_high = self.high is not None and (
             value >= self.high if self.high_open else value > self.high)
         if bad_low or bad_high:
@@ -417,7 +418,8 @@ def validate_node(node: str, values: Mapping[str, Any], source: str,
            if k.startswith(QOS_OVERRIDE_PREFIX)}
     for key in values:
         if key not in known and key not in qos:
-            raise ConfigError(f'{source}: {node}.{key}: unknown parameter{did_you_mean(key, known)}'
+            raise ConfigError(f'{source}: {node}.{key}: unknown '
+                              f'parameter{did_you_mean(key, known)}'
                               f' (known: {", ".join(sorted(known))})')
     out: dict[str, Any] = {}
     derived = []
@@ -522,7 +524,8 @@ def _check_combinations(node: str, p: Mapping[str, Any], source: str) -> None:
                           f'control_period {p["control_period"]!r} s is {run_steps(p):,} steps, '
                           f'more than a run may take ({MAX_RUN_STEPS:,}: an hour at 10 kHz is '
                           '36,000,000)')
-    if node == PLANT and kind != 'none' and p['scenario.excitation.start'] >= p['scenario.duration']:
+    if node == PLANT and kind != 'none' and \
+            p['scenario.excitation.start'] >= p['scenario.duration']:
         raise ConfigError(f'{source}: {node}.scenario.excitation.start: '
                           f'{p["scenario.excitation.start"]!r} s is not before the end of the run '
                           f'({p["scenario.duration"]!r} s)')

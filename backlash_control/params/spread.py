@@ -4,18 +4,19 @@ A spread file (YAML) maps plant parameters to distributions, one per line::
 
     model.backlash: {uniform: [0.01745, 0.04363]}        # rad: 1 deg .. 2.5 deg
     model.K_gear: {uniform: [-0.30, 0.0], relative: true} # -30 % .. nominal
-    model.J_load: {normal: [0.0, 0.1], relative: true}    # mean, standard deviation: +-10 % (1 sigma)
-    sensor.encoder_counts_motor: {list: [65536, 131072, 262144]}
+    model.J_load: {normal: [0.0, 0.1], relative: true}    # mean, standard deviation: +-10 % (1
+    sigma) sensor.encoder_counts_motor: {list: [65536, 131072, 262144]}
 
 ``uniform: [low, high]`` (low < high), ``normal: [mean, std]`` (std > 0) or ``list: [a, b, ...]``
 (each equally likely); ``relative: true`` makes the numbers fractions of the nominal value
 (value = nominal x (1 + x)). Names are the ``plant`` node's (``plant.`` in front is allowed); only
 the bench's own values may spread (:data:`~.population.VARIABLE`). Integer parameters are rounded.
 
-The benches are a Latin hypercube sample (scipy.stats.qmc), seeded; each bench's speed noise gets its
-own seed from the study's seed and its index (unless the spread sets ``sensor.noise_seed``), so bench
-i is the same bench whatever the chunking and the number of workers. Every bench is validated like a
-parameter file before anything runs: a draw outside a parameter's range is an error naming the bench.
+The benches are a Latin hypercube sample (scipy.stats.qmc), seeded; each bench's speed noise gets
+its own seed from the study's seed and its index (unless the spread sets ``sensor.noise_seed``), so
+bench i is the same bench whatever the chunking and the number of workers. Every bench is validated
+like a parameter file before anything runs: a draw outside a parameter's range is an error naming
+the bench.
 """
 from __future__ import annotations
 

@@ -47,7 +47,8 @@ def build_controller(p: Mapping[str, Any]) -> tuple[TwoDofPid, ControllerDesign]
 
 
 def build_compensator(p: Mapping[str, Any]) -> GearTorqueCompensator:
-    """The compensator from validated ``gear_torque_compensator`` parameters (Kb from the model)."""
+    """The compensator from validated ``gear_torque_compensator`` parameters (Kb from the
+    model)."""
     return GearTorqueCompensator(p['Kpf'], ideal_gear_torque_ratio(p['model.J_motor'],
                                                                    p['model.J_gear']),
                                  InputBounds.from_params(p))
@@ -87,7 +88,8 @@ def twin_config(config: TestbenchConfig) -> TestbenchConfig:
 
 def sampled_loop(observer: Mapping[str, Any], controller: Mapping[str, Any],
                  compensator: Mapping[str, Any], command_delay_periods: int = 0) -> SampledLoop:
-    """The sampled loop of three nodes' validated parameters (the controller's model and period)."""
+    """The sampled loop of three nodes' validated parameters (the controller's model and
+    period)."""
     model = PlantModel.from_params(controller)
     return SampledLoop(model, speed_controller_design(model, controller).gains,
                        controller['control_period'], compensator['Kpf'], observer['bandwidth'],

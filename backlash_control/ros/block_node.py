@@ -189,7 +189,8 @@ class BlockNode(Node):
         self._period_ns = period_ns(self.params['control_period'])
         self._answered_ns: int | None = None       # the stamp of the sample answered last
         if self.wall_clock:
-            prepare_zero_order_hold()     # the loop check's first use must not stall a running loop
+            # the loop check's first use must not stall a running loop
+            prepare_zero_order_hold()
         self._retune = retune
         self._pending: dict[str, Any] | None = None
         self.loop = LoopView(self, kind, self.params)

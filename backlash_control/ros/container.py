@@ -42,7 +42,8 @@ def spin_owning(nodes: list) -> None:
     plant = nodes[0]
 
     def idle(deadline: float, done=None) -> None:
-        """The executor's events until ``deadline`` (``time.perf_counter``), or until ``done()``."""
+        """The executor's events until ``deadline`` (``time.perf_counter``), or until
+        ``done()``."""
         while (left := deadline - time.perf_counter()) > 0 and not stopping():
             executor.spin_once(timeout_sec=left)
             if done is not None and done():

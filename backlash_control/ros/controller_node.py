@@ -27,7 +27,8 @@ class SpeedControllerNode(BlockNode):
         g = design.gains
         self.get_logger().info(
             f'gains ({design.source}): Kp={g.Kp:.6g} Ki={g.Ki:.6g} Kd={g.Kd:.6g} '
-            f'b={g.setpoint_weight:g}' + ('; Kd adjusted by eq. (19)' if design.Kd_adjusted else ''))
+            f'b={g.setpoint_weight:g}' + ('; Kd adjusted by eq. '
+                                          '(19)' if design.Kd_adjusted else ''))
         self.pairing = Pairing(('state', 'reference'), self.on_step, self.report_mismatch,
                                newest=self.wall_clock)
         self.pub = ScalarPublisher(self, TORQUE_REFERENCE)

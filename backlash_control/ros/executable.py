@@ -133,7 +133,8 @@ def node_main(factory: Callable[[], Node | list[Node]], executable: str, args=No
     try:
         # no rclpy signal handlers: theirs shuts the context down from another thread and then
         # raises KeyboardInterrupt wherever the main thread is, inside a callback too (pybind11's
-        # "Unable to convert call argument" traceback, exit code 1). Ours shuts down, raises nothing.
+        # "Unable to convert call argument" traceback, exit code 1). Ours shuts down, raises
+        # nothing.
         rclpy.init(args=sys.argv if args is None else args,
                    signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as exc:   # a parameter file rcl cannot open or parse, bad --ros-args

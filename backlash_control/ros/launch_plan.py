@@ -27,7 +27,8 @@ LAUNCH_ARGUMENTS = (
      'config/testbench.yaml)'),
     ('scenario', '', f'paper experiment to set up: {", ".join(CASE_NAMES)} (default: the file '
      'as it is)'),
-    ('backend', '', 'plant backend: sim (lockstep), sim_realtime or cia402 (default: the file\'s)'),
+    ('backend', '',
+     'plant backend: sim (lockstep), sim_realtime or cia402 (default: the file\'s)'),
     ('use_sim_time', '', 'nodes take their time from /clock (default: true where the '
      'simulation owns time and publishes /clock, the lockstep backends; false on the wall clock)'),
     ('namespace', '', 'namespace of the whole bench'),

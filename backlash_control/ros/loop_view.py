@@ -104,7 +104,8 @@ class LoopView:
             self._asked.pop(peer, None)
             return
         values = {n: plain(parameter_value_to_python(v)) for n, v in zip(names, result.values)}
-        # NOT_SET (None) leaves the spec's default; a change seen meanwhile is newer than the reply.
+        # NOT_SET (None) leaves the spec's default; a change seen meanwhile is newer than the
+        # reply.
         self._fetched[peer] = {**{n: v for n, v in values.items() if v is not None},
                                **self._events[peer]}
         if self.complete and self.own == CONTROLLER and not self._warned:  # one says it, not three

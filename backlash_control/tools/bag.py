@@ -1,10 +1,11 @@
 """Bags: every run recorded as a rosbag2 bag (version 9, MCAP storage), and read back.
 
-Written with rosbags' ``Writer`` (``StoragePlugin.MCAP``): ``metadata.yaml``, message definitions and
-RIHS01 type hashes from the ROS 2 Jazzy type store, the offered QoS of each topic, and the run's
-configuration in the bag's custom metadata. Messages are written as they travelled (serialized CDR,
-never re-serialized). Read back with rosbags' ``Reader`` into the per-topic message lists that
-:func:`~backlash_control.tools.recorded.trajectory_from_topics` turns into a run.
+Written with rosbags' ``Writer`` (``StoragePlugin.MCAP``): ``metadata.yaml``, message definitions
+and RIHS01 type hashes from the ROS 2 Jazzy type store, the offered QoS of each topic, and the
+run's configuration in the bag's custom metadata. Messages are written as they travelled
+(serialized CDR, never re-serialized). Read back with rosbags' ``Reader`` into the per-topic
+message lists that :func:`~backlash_control.tools.recorded.trajectory_from_topics` turns into a
+run.
 
 This module does not import rclpy: a bag can be analysed on a machine without ROS.
 """

@@ -1,12 +1,12 @@
 """``backlash-testbench run``: the four nodes as processes (or composed in one), one scenario.
 
-The launcher is what ``ros2 launch`` would be on a ROS install, plus what a bench run needs. The run
-protocol (:class:`TestbenchRun`): write the run's effective parameter file; start every node
-(:class:`~.processes.ProcessSet`, the way ``ros2 run`` does, or composed in this process); wait until
-every loop topic has the publishers and subscribers the interfaces table names; start the plant;
-watch the run, applying scheduled retunes (:class:`~.retune.RetuneScheduler`) where the plant holds;
-stop every process; and rebuild the run from the messages the bag tap (:class:`~.bag_tap.BagTap`)
-received, to compute the same metrics as ``simulate``.
+The launcher is what ``ros2 launch`` would be on a ROS install, plus what a bench run needs. The
+run protocol (:class:`TestbenchRun`): write the run's effective parameter file; start every node
+(:class:`~.processes.ProcessSet`, the way ``ros2 run`` does, or composed in this process); wait
+until every loop topic has the publishers and subscribers the interfaces table names; start the
+plant; watch the run, applying scheduled retunes (:class:`~.retune.RetuneScheduler`) where the
+plant holds; stop every process; and rebuild the run from the messages the bag tap
+(:class:`~.bag_tap.BagTap`) received, to compute the same metrics as ``simulate``.
 
 Long because the run protocol is one sequence with one set of invariants (which messages are the
 run's, when the bag is complete, which failure the run reports), from start to the accounting at
@@ -308,7 +308,8 @@ class TestbenchRun:
             return
         name, code, tail = exited
         bridge = ''
-        if self.grace_s and name not in (PLANT, CONTAINER.name) and self.status.get('state') == 'running':
+        if self.grace_s and name not in (PLANT,
+                                         CONTAINER.name) and self.status.get('state') == 'running':
             bridge = self._await_bridge_reaction()
         raise LaunchError(f'node {name} {describe_exit(code)} {phase}'
                           + (f':\n{tail}' if tail else '') + bridge)

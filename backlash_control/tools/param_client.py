@@ -1,9 +1,9 @@
 """Parameters of running nodes through the standard rcl_interfaces services.
 
 ``backlash-testbench param get|set|list`` (:mod:`backlash_control.cli.param`) works against any
-ROS 2 node with this client. Unlike ``ros2 param set`` it exits non-zero and prints the node's reason
-when a value is rejected, and it parses the value by the parameter's declared type (``1`` for a
-double is 1.0). The launcher uses the same client for scheduled retunes.
+ROS 2 node with this client. Unlike ``ros2 param set`` it exits non-zero and prints the node's
+reason when a value is rejected, and it parses the value by the parameter's declared type (``1``
+for a double is 1.0). The launcher uses the same client for scheduled retunes.
 """
 from __future__ import annotations
 

@@ -27,8 +27,10 @@ from .bag import REQUIRED_TOPICS, BagError, check_run_topics, read_bag
 
 
 def trajectory_from_topics(topics: Mapping[str, list], period: float,
-                           info: dict[str, Any] | None = None, lockstep: bool = True) -> Trajectory:
-    """Rebuild the run's columns from the loop's messages, the i-th message of a topic being step i.
+                           info: dict[str, Any] | None = None,
+                           lockstep: bool = True) -> Trajectory:
+    """Rebuild the run's columns from the loop's messages, the i-th message of a topic being step
+    i.
 
     ``topics`` maps the loop's topic names to message lists; messages only need the fields of
     sensor_msgs/JointState (``name``, ``position``, ``velocity``, ``effort``) and std_msgs/Float64

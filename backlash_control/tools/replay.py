@@ -185,7 +185,8 @@ def _read_messages(bag, wanted: set[str] | None, skip: set[str] = frozenset()):
         if not conns:
             raise BagError(f'{bag}: nothing to replay')
         try:
-            messages = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages(connections=conns)]
+            messages = [(c.topic, t, bytes(raw)) for c, t,
+                        raw in reader.messages(connections=conns)]
         except Exception as exc:  # noqa: BLE001
             raise BagError(f'{bag}: cannot read the bag ({exc})') from None
         return conns, messages, reader.start_time

@@ -10,8 +10,8 @@ with the robust Kpf). A chunk is a task: the benches
 number of workers or on the chunk size: bench i is drawn and seeded by its index alone.
 
 Dask: ``workers`` > 0 starts a ``distributed.LocalCluster`` on this machine (loopback only, no
-dashboard); ``scheduler`` (``tcp://HOST:PORT``) uses an existing cluster instead, whose workers must
-have this package installed; ``workers`` = 0 runs the chunks in this process.
+dashboard); ``scheduler`` (``tcp://HOST:PORT``) uses an existing cluster instead, whose workers
+must have this package installed; ``workers`` = 0 runs the chunks in this process.
 """
 from __future__ import annotations
 

@@ -241,7 +241,8 @@ def print_whatif(result: WhatIfResult, echo: Callable[[str], None] = print) -> N
             echo(f'  {cmp.topic}: identical to the recorded run ({cmp.samples} samples, '
                  'bit for bit)')
             continue
-        echo(f'  {cmp.topic}: RMS difference {cmp.rms_difference:.6g}, peak {cmp.peak_difference:.6g}'
+        echo(f'  {cmp.topic}: RMS difference {cmp.rms_difference:.6g}, peak '
+             f'{cmp.peak_difference:.6g}'
              f' over {cmp.samples} samples; above {BACKLASH_BAND_EDGE:g} rad/s: recorded '
              f'{cmp.hf_rms_recorded:.6g}, what-if {cmp.hf_rms_whatif:.6g} RMS'
              + (f'; {cmp.not_recorded} answered samples have no recorded output'

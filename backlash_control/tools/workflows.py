@@ -1,8 +1,8 @@
 """The workflows the commands run: the design report, one experiment (offline or over DDS,
 recorded), the paper reproduced, its sensitivity, and the README figures.
 
-Both paths of :func:`run_config` use the same core objects, so offline and distributed metrics of one
-scenario agree to rounding. Progress goes to standard error, one line per event.
+Both paths of :func:`run_config` use the same core objects, so offline and distributed metrics of
+one scenario agree to rounding. Progress goes to standard error, one line per event.
 """
 from __future__ import annotations
 
@@ -326,7 +326,8 @@ def _everywhere(name: str, value) -> dict[str, dict[str, Any]]:
 
 #: A typical industrial bench: 17-bit encoders on motor and load (speed from count differences),
 #: a current loop of 0.5 kHz bandwidth, Coulomb friction of 2 % of the torque limit on each side.
-INDUSTRIAL_ENCODERS = {'sensor.encoder_counts_motor': 2 ** 17, 'sensor.encoder_counts_load': 2 ** 17}
+INDUSTRIAL_ENCODERS = {'sensor.encoder_counts_motor': 2 ** 17,
+                       'sensor.encoder_counts_load': 2 ** 17}
 INDUSTRIAL_CURRENT_LOOP = {'current_loop_bandwidth': 2 * np.pi * 500.0}
 INDUSTRIAL_FRICTION = 0.02
 

@@ -4,18 +4,19 @@ Two estimators, both on measured signals a real bench has (motor torque applied 
 and load speeds and positions; never the gear side):
 
 1. **Frequency response** (chirp or PRBS runs, gear held in contact by a preload). The measured
-   responses wm/Tm and wl/Tm are the ratio of the discrete Fourier transforms of the outputs and the
-   applied torque over the excitation window. The linear bench model in contact (three inertias,
-   mesh stiffness Kg and damping cg, shaft Ks, cs, load friction Bl), discretised exactly with the
-   zero-order hold the drive applies, is fitted to both responses by nonlinear least squares on the
-   complex logarithm (``scipy.optimize.least_squares``), started from the features of the measured
-   response (low-frequency inertia, anti-resonance, resonance, mesh mode). Standard uncertainties
-   come from the Jacobian at the solution; a periodic (PRBS) run measures each bin's noise over its
-   periods and the fit is weighted by it (:mod:`.fit`). The model includes the run's measurement
-   chain (current loop, encoder count differences: :class:`~..linear.MeasurementChain`). If the data do not reach the mesh mode, only the
+   responses wm/Tm and wl/Tm are the ratio of the discrete Fourier transforms of the outputs and
+   the applied torque over the excitation window. The linear bench model in contact (three
+   inertias, mesh stiffness Kg and damping cg, shaft Ks, cs, load friction Bl), discretised exactly
+   with the zero-order hold the drive applies, is fitted to both responses by nonlinear least
+   squares on the complex logarithm (``scipy.optimize.least_squares``), started from the features
+   of the measured response (low-frequency inertia, anti-resonance, resonance, mesh mode). Standard
+   uncertainties come from the Jacobian at the solution; a periodic (PRBS) run measures each bin's
+   noise over its periods and the fit is weighted by it (:mod:`.fit`). The model includes the run's
+   measurement chain (current loop, encoder count differences:
+   :class:`~..linear.MeasurementChain`). If the data do not reach the mesh mode, only the
    two-inertia model (J1 = Jm + Jg, Jl, Ks) is fitted.
-2. **Backlash** (reversal runs). While the gear torque has one sign the motor-side gear rests on one
-   flank: the gap coordinate thm - thg = thm - thl - Ts/Ks sits on +dtheta/2 (plus the mesh
+2. **Backlash** (reversal runs). While the gear torque has one sign the motor-side gear rests on
+   one flank: the gap coordinate thm - thg = thm - thl - Ts/Ks sits on +dtheta/2 (plus the mesh
    deflection), and on -dtheta/2 after the reversal. Ts = Jl dwl/dt + Bl wl comes from the measured
    load acceleration and the identified Jl, Ks; the jump between the plateaus is dtheta, and the
    spread over the reversals gives its uncertainty.
@@ -58,7 +59,8 @@ from .response import (
 
 __all__ = ['BacklashEstimate', 'Estimate', 'Experiment', 'FrequencyResponse', 'Identification',
            'LOAD_RANGE', 'MAX_RELATIVE_STD', 'MIN_INPUT_FRACTION', 'MODEL_FIELDS', 'QUANTITIES',
-           'ResponseFit', 'compensated_E', 'contact_loss', 'estimate_backlash', 'excitation_window',
+           'ResponseFit', 'compensated_E', 'contact_loss', 'estimate_backlash',
+           'excitation_window',
            'fit_response', 'identify', 'measured_response', 'response_estimates', 'undetermined']
 
 
@@ -170,7 +172,8 @@ def identify(experiments: Sequence[Experiment], prior: PlantModel) -> Identifica
                                                                      for a in analyses))
     else:
         estimates['backlash'] = undetermined(
-            'backlash', 'no reversal run: record one with backlash-testbench excite --kind reversal')
+            'backlash',
+            'no reversal run: record one with backlash-testbench excite --kind reversal')
     estimates = {n: estimates[n] for n in QUANTITIES}
     return Identification(estimates, _merge(prior, estimates), prior, fit, analyses, notes)
 

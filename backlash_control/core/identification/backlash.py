@@ -86,7 +86,8 @@ def estimate_backlash(traj: Trajectory, excitation: Excitation, model: PlantMode
             'shorten reversal_period so that it changes sign at least once'), t, gap, plateaus,
             source)
     # Each pair of neighbouring plateaus is one crossing; the mesh deflection Tg/Kg differs.
-    jumps = np.array([abs(levels[i + 1] - levels[i]) - abs(torques[i + 1] - torques[i]) / model.K_gear
+    jumps = np.array([abs(levels[i + 1] - levels[i])
+                      - abs(torques[i + 1] - torques[i]) / model.K_gear
                       for i in range(len(levels) - 1)])
     twist = np.array([abs(Ts[(merged[i][1] + merged[i][2]) // 2]
                           - Ts[(merged[i + 1][1] + merged[i + 1][2]) // 2]) / model.K_shaft

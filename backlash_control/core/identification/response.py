@@ -63,7 +63,8 @@ def _excited_ratios(excitation: Excitation, first: int, u: np.ndarray, outputs, 
     in_band = (f >= excitation.frequency_low) & (f <= excitation.frequency_high)
     if not np.any(in_band):
         raise IdentificationError(f'{source}: no frequency of the excited band '
-                                  f'{excitation.frequency_low:g}-{excitation.frequency_high:g} Hz is '
+                                  f'{excitation.frequency_low:g}-{excitation.frequency_high:g} Hz '
+                                  f'is '
                                   f'resolved by a {n * excitation.period:.3g} s window')
     level = float(np.median(np.abs(R[in_band])))
     use = in_band & (np.abs(R) > MIN_INPUT_FRACTION * level) & (np.abs(U) > 0)
