@@ -95,9 +95,8 @@ def test_each_launch_draws_its_token_and_the_compensator_follows_the_plant(tmp_p
     assert config.node(COMPENSATOR)['command_token'] == config.node(PLANT)['command_token'] != ''
     assert config.with_command_token() is config           # a stated token is kept
     bad = tmp_path / 'bad.yaml'
-    head = 'gear_torque_compensator:\n  ros__parameters:\n'
-    assert head in CONFIG.read_text()
-    bad.write_text(CONFIG.read_text().replace(head, head + '    command_token: abc\n'))
+    bad.write_text(CONFIG.read_text()
+                   + 'gear_torque_compensator:\n  ros__parameters:\n    command_token: abc\n')
     with pytest.raises(ConfigError, match="gear_torque_compensator.command_token: 'abc', but the "
                                           "plant's command_token is ''"):
         load_config(bad)

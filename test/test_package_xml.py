@@ -30,7 +30,7 @@ COMMANDS = {'ros2launch'}
 RUN_TIME = ['backlash_control', 'plant_node', 'launch']
 #: Imported by tests, with no rosdep key: installed from requirements-test.txt.
 PIP_ONLY = {'grimp'}
-OURS = {'backlash_control', 'plant_node', 'conftest'}
+OURS = {'backlash_control', 'plant_node', 'conftest', 'generate_reference'}
 #: The offline rosdep of this machine: $ROSDEP_CHECK, else beside the clone, else the team's copy.
 ROSDEP_CHECK = next((p for p in (Path(os.environ.get('ROSDEP_CHECK', '/nonexistent')),
                                  ROOT.parent / 'shared' / 'tools' / 'rosdep-check',

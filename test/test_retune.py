@@ -5,9 +5,9 @@ import time
 
 import pytest
 
-from backlash_control.core.design import DesignError, check_stable
+from backlash_control.core.design import DesignError, check_stable, optimal_Kpf
 from backlash_control.core.pid import PidGains
-from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER
+from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER, load_config
 from backlash_control.params.wiring import build_controller, check_loop_change, retune_controller
 from backlash_control.tools.bag import read_bag
 from conftest import (
@@ -149,7 +149,9 @@ def test_param_cli_against_a_running_node(spawn):
         if 'have not answered yet' not in res.stdout:
             break
     assert res.returncode == 0, res.stdout + res.stderr
-    assert '0.0 -> 1.0' in res.stdout
+    # the shipped file leaves Kpf out: the compensator started at Kpf*
+    kpf_star = optimal_Kpf(load_config(CONFIG).model).Kpf
+    assert f'Kpf: {kpf_star!r} -> 1.0' in res.stdout, res.stdout
     res = param('list', 'gear_torque_compensator')
     assert res.returncode == 0 and 'Kpf' in res.stdout.split() and 'model.J_motor' in res.stdout
     assert param('get', 'gear_torque_compensator', 'Kpf').stdout.strip() == '1.0'

@@ -142,7 +142,8 @@ def test_launcher_reports_which_node_failed_to_start(spawn, tmp_path):
         from backlash_control.params import OBSERVER, TestbenchConfig, load_config
         cfg = load_config({str(CONFIG)!r})
         nodes = dict(cfg.nodes)
-        nodes[OBSERVER] = dict(nodes[OBSERVER], bandwidth=-5.0)
+        # not a loop parameter: the launcher's own check of the loop's start passes it on
+        nodes[OBSERVER] = dict(nodes[OBSERVER], diagnostics_period=-5.0)
         try:
             run_nodes(TestbenchConfig('test', nodes), work_dir={str(tmp_path)!r})
         except LaunchError as exc:
@@ -152,7 +153,7 @@ def test_launcher_reports_which_node_failed_to_start(spawn, tmp_path):
     res = spawn.run([sys.executable, '-c', script], timeout=120)
     assert res.returncode == 3, res.stderr
     assert 'node gear_torque_observer exited with code 2 while starting' in res.stdout
-    assert 'bandwidth' in res.stdout
+    assert 'diagnostics_period' in res.stdout
 
 
 def test_run_rejects_a_bad_file_before_starting_anything(spawn, tmp_path):
