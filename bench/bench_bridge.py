@@ -43,7 +43,10 @@ def run(rate_hz, rt_priority, seconds=30.0, backend=BACKENDS['sim_realtime'], ex
     bandwidth = min(8000.0, 0.6 * 3.14159 / period)
     sets = [*backend, *extra, f'*.control_period={period!r}',
             f'gear_torque_observer.bandwidth={bandwidth!r}', 'plant.watchdog_periods=1000000',
-            f'plant.rt_priority={rt_priority}']
+            f'plant.rt_priority={rt_priority}',
+            # timing, not physics: above 1 kHz fig17's sampled loop with a drive's delay is
+            # unstable, which the start check refuses unless told
+            'plant.allow_unstable_start=true']
     if seconds is not None:
         sets.append(f'plant.scenario.duration={seconds!r}')
     out = subprocess.run(

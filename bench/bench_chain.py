@@ -60,7 +60,10 @@ def product(layout: str, rate: float, seconds: float, bags: Path,
     sets = ['plant.backend=sim_realtime', f'*.control_period={period!r}',
             *([f'plant.rt_priority={LEVERS[0]}', f'plant.loop_cpu={LEVERS[1]}'] if levers else []),
             f'gear_torque_observer.bandwidth={min(8000.0, 0.6 * 3.14159 / period)!r}',
-            'plant.watchdog_periods=1000000', f'plant.scenario.duration={seconds!r}']
+            'plant.watchdog_periods=1000000', f'plant.scenario.duration={seconds!r}',
+            # the chain's timing is measured, not the physics: at 2 kHz with the bridge's one
+            # period of delay fig17's loop is unstable when sampled, and the start check says so
+            'plant.allow_unstable_start=true']
     out = subprocess.run(
         [str(EXE), 'run', '--scenario', 'fig17', '--json', '--bag-dir',
          str(bags / f'{layout}_{rate:g}_{len(list(bags.iterdir()))}'),

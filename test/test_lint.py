@@ -17,3 +17,23 @@ def test_ruff_is_clean():
     res = subprocess.run([sys.executable, '-m', 'ruff', 'check', '--no-cache', '.'], cwd=ROOT,
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-5000:] + res.stderr[-2000:]
+
+
+def test_the_tools_return_data_and_only_the_command_line_prints():
+    """tools/ never prints, writes to a standard stream or exits: it returns results and raises
+    the package's errors (its progress is a log record); cli/ renders them."""
+    import ast
+    found = []
+    for path in sorted((ROOT / 'backlash_control' / 'tools').rglob('*.py')):
+        for node in ast.walk(ast.parse(path.read_text())):
+            name = ''
+            if isinstance(node, ast.Call):
+                f = node.func
+                name = (f.id if isinstance(f, ast.Name) else
+                        f'{getattr(f.value, "id", "")}.{f.attr}' if isinstance(f, ast.Attribute)
+                        else '')
+            elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+                name = f'{node.value.id}.{node.attr}'
+            if name in ('print', 'exit', 'sys.exit', 'os._exit', 'sys.stdout', 'sys.stderr'):
+                found.append(f'{path.relative_to(ROOT)}:{node.lineno}: {name}')
+    assert not found, found

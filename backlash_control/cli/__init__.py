@@ -14,6 +14,7 @@ bench tripped, 4 when another publisher's messages reached the run, 130 on an in
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from typing import Sequence
 
@@ -65,9 +66,23 @@ EXAMPLES = {
 }
 
 
+def show_progress() -> None:
+    """The tools' progress and warnings (logger ``backlash_control``) on standard error, one
+    line each, as the command line has always shown them."""
+    log = logging.getLogger('backlash_control')
+    if not any(getattr(h, 'backlash_control', False) for h in log.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter('%(message)s'))
+        handler.backlash_control = True       # type: ignore[attr-defined]  (ours, once)
+        log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    log.propagate = False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    show_progress()
     interrupts.install()         # Ctrl-C and SIGTERM unwind: nodes stopped, bag finalized
     try:
         return args.func(args)

@@ -3,7 +3,7 @@ messages republished, one block re-run on its recorded inputs, and the bag itsel
 ``bag repair``)."""
 from __future__ import annotations
 
-from ..core.metrics import run_metrics
+from ..core.metrics import BACKLASH_BAND_EDGE, run_metrics
 from ..core.timebase import run_steps
 from ..errors import BacklashControlError
 from ..params import PLANT
@@ -47,8 +47,12 @@ def cmd_report(args) -> int:
     return 0
 
 
+#: Exit status of a replay that lost messages (:data:`.common.EXIT_CODES`: a check failed).
+EXIT_LOST = 1
+
+
 def cmd_replay(args) -> int:
-    from ..tools.replay import lockstep_command, replay
+    from ..tools.replay import replay, replay_lockstep
     if args.lockstep:
         given = [o for o, v in (('--topics', args.topics), ('--loop', args.loop),
                                 ('--clock', args.clock), ('--start-offset', args.start_offset),
@@ -56,14 +60,43 @@ def cmd_replay(args) -> int:
         if given:
             raise BacklashControlError(f'--lockstep sends {args.lockstep}\'s own inputs, one '
                                        f'sample per answer: {", ".join(given)} does not apply')
-        return lockstep_command(args.bag, args.lockstep, args.wait, args.ack_timeout, progress)
-    return replay(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
-                  start_offset=args.start_offset, clock=args.clock, wait=args.wait,
-                  ack_timeout=args.ack_timeout, allow_loss=args.allow_loss, progress=progress)
+        run = replay_lockstep(args.bag, args.lockstep, wait=args.wait or 30.0,
+                              answer_timeout=args.ack_timeout, progress=progress)
+        outputs = ', '.join(f'{k} {len(a)}' for k, a in run.answers.items())
+        progress(f'lockstep: {len(run.samples)} samples of {args.bag} into {args.lockstep} in '
+                 f'{run.wall_s:.2f} s, every one answered ({outputs})'
+                 + (f'; {run.incomplete} recorded samples lacked an input and were not sent'
+                    if run.incomplete else ''))
+        return 0
+    result = replay(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
+                    start_offset=args.start_offset, clock=args.clock, wait=args.wait,
+                    ack_timeout=args.ack_timeout, progress=progress)
+    return print_replay(result, args.bag, args.allow_loss)
+
+
+def print_replay(result, bag, allow_loss: bool) -> int:
+    """What each topic's subscribers got, on standard error; the exit status (0, EXIT_LOST on a
+    loss unless ``allow_loss``, 130 when interrupted)."""
+    for account in result.topics.values():
+        progress(account.summary())
+    if result.achieved_rate < 0.9 * result.rate and not result.interrupted:
+        progress(f'asked for {result.rate:g}x, ran at {result.achieved_rate:.3g}x: the '
+                 'subscribers held the replay back (nothing is dropped to keep a rate)')
+    sent = sum(a.published for a in result.topics.values())
+    progress(f'replayed {sent} messages on {len(result.topics)} topics from {bag}')
+    for line in result.losses:
+        progress(f'LOST: {line}')
+    if result.interrupted:
+        progress('replay interrupted')
+        return 130
+    if result.losses and not allow_loss:
+        progress('messages were lost (see above); --allow-loss accepts that')
+        return EXIT_LOST
+    return 0
 
 
 def cmd_whatif(args) -> int:
-    from ..tools.whatif import print_whatif, whatif
+    from ..tools.whatif import whatif
     result = whatif(args.bag, args.node, settings(args.set), params=args.params,
                     output=args.output, plot=args.plot, progress=progress)
     if args.json:
@@ -150,3 +183,27 @@ def register(sub, parents) -> None:
                    'died from what its MCAP file holds')
     p.add_argument('bag', metavar='BAG', help='the bag folder')
     p.set_defaults(func=cmd_bag)
+
+
+def print_whatif(result) -> None:
+    """A what-if's report (:class:`~backlash_control.tools.whatif.WhatIfResult`) as text."""
+    echo = print
+    echo(f'{result.bag}: {result.node}, {result.samples} samples, '
+         + (', '.join(f'{k} {v["recorded"]} -> {v["whatif"]}' for k, v in result.changes.items())
+            or 'no change'))
+    for cmp in result.outputs.values():
+        if cmp.identical:
+            echo(f'  {cmp.topic}: identical to the recorded run ({cmp.samples} samples, '
+                 'bit for bit)')
+            continue
+        echo(f'  {cmp.topic}: RMS difference {cmp.rms_difference:.6g}, peak '
+             f'{cmp.peak_difference:.6g}'
+             f' over {cmp.samples} samples; above {BACKLASH_BAND_EDGE:g} rad/s: recorded '
+             f'{cmp.hf_rms_recorded:.6g}, what-if {cmp.hf_rms_whatif:.6g} RMS'
+             + (f'; {cmp.not_recorded} answered samples have no recorded output'
+                if cmp.not_recorded else ''))
+    if result.incomplete_samples:
+        echo(f'  {result.incomplete_samples} recorded samples lacked an input and were not sent')
+    echo(f'  outputs recorded in {result.output_bag}'
+         + (f'; plot {result.plot}' if result.plot else ''))
+    echo(f'  {result.note}')

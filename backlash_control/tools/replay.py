@@ -33,8 +33,6 @@ from ..params.specs import NODES, PLANT
 from ..ros.interfaces import LOOP, LOOP_RECORDER_QOS, Interface, QosSpec, message_class, stamp_ns
 from .bag import TYPESTORE, BagError, read_bag
 
-#: Exit code of a replay that lost messages (errors are 2, Ctrl-C 130).
-EXIT_LOST = 1
 #: How often (s) the replay looks at the graph for subscribers that came or went.
 GRAPH_POLL_S = 0.1
 #: What the graph calls a node whose name has not been discovered yet.
@@ -195,10 +193,10 @@ def _read_messages(bag, wanted: set[str] | None, skip: set[str] = frozenset()):
 # --------------------------------------------------------------------------- paced replay
 def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
            start_offset: float = 0.0, clock: bool = False, wait: float = 0.0,
-           ack_timeout: float = 10.0, allow_loss: bool = False, progress=None) -> int:
-    """Publish the bag's messages in log-time order, paced by ``rate``; print what each topic's
-    subscribers got; return the exit code (0, :data:`EXIT_LOST` on a loss unless
-    ``allow_loss``, 130 on Ctrl-C)."""
+           ack_timeout: float = 10.0, progress=None) -> ReplayResult:
+    """Publish the bag's messages in log-time order, paced by ``rate``; return what each topic's
+    subscribers got (:attr:`ReplayResult.losses` names every message a subscriber missed).
+    Ctrl-C ends the publishing and returns the account so far (``interrupted``)."""
     from .session import tool_session
 
     progress = progress or (lambda msg: None)
@@ -216,29 +214,8 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
     offset_ns = round(start_offset * 1e9)
     messages = [m for m in messages if m[1] - start_ns >= offset_ns]
     with tool_session('testbench_replay') as (node, executor):
-        try:
-            result = _publish(node, executor, conns, messages, rate, loop, clock, wait,
-                              ack_timeout, progress)
-        except KeyboardInterrupt:
-            progress('replay interrupted')
-            return 130
-    for account in result.topics.values():
-        progress(account.summary())
-    if result.achieved_rate < 0.9 * rate and not result.interrupted:
-        progress(f'asked for {rate:g}x, ran at {result.achieved_rate:.3g}x: the subscribers '
-                 'held the replay back (nothing is dropped to keep a rate)')
-    sent = sum(a.published for a in result.topics.values())
-    progress(f'replayed {sent} messages on {len(result.topics)} topics from {bag}')
-    losses = result.losses
-    for line in losses:
-        progress(f'LOST: {line}')
-    if result.interrupted:
-        progress('replay interrupted')
-        return 130
-    if losses and not allow_loss:
-        progress('messages were lost (see above); --allow-loss accepts that')
-        return EXIT_LOST
-    return 0
+        return _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeout,
+                        progress)
 
 
 def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeout,
@@ -482,17 +459,3 @@ def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 
                        wall)
 
 
-def lockstep_command(bag, node: str, wait: float, answer_timeout: float, progress) -> int:
-    """``replay --lockstep NODE``: feed the node and say what it answered."""
-    try:
-        run = replay_lockstep(bag, node, wait=wait or 30.0, answer_timeout=answer_timeout,
-                              progress=progress)
-    except KeyboardInterrupt:
-        progress('replay interrupted')
-        return 130
-    outputs = ', '.join(f'{k} {len(a)}' for k, a in run.answers.items())
-    progress(f'lockstep: {len(run.samples)} samples of {bag} into {node} in {run.wall_s:.2f} s, '
-             f'every one answered ({outputs})'
-             + (f'; {run.incomplete} recorded samples lacked an input and were not sent'
-                if run.incomplete else ''))
-    return 0

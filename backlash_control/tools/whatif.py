@@ -229,28 +229,3 @@ def _record(out: Path, recorded, run, config, node: str, changes, bag) -> None:
                 rec.write(o.topic, run.answer_log_ns[stamp], run.answers[o.key][stamp])
     finally:
         rec.close()
-
-
-def print_whatif(result: WhatIfResult, echo: Callable[[str], None] = print) -> None:
-    """The report as text."""
-    echo(f'{result.bag}: {result.node}, {result.samples} samples, '
-         + (', '.join(f'{k} {v["recorded"]} -> {v["whatif"]}' for k, v in result.changes.items())
-            or 'no change'))
-    for cmp in result.outputs.values():
-        if cmp.identical:
-            echo(f'  {cmp.topic}: identical to the recorded run ({cmp.samples} samples, '
-                 'bit for bit)')
-            continue
-        echo(f'  {cmp.topic}: RMS difference {cmp.rms_difference:.6g}, peak '
-             f'{cmp.peak_difference:.6g}'
-             f' over {cmp.samples} samples; above {BACKLASH_BAND_EDGE:g} rad/s: recorded '
-             f'{cmp.hf_rms_recorded:.6g}, what-if {cmp.hf_rms_whatif:.6g} RMS'
-             + (f'; {cmp.not_recorded} answered samples have no recorded output'
-                if cmp.not_recorded else ''))
-    if result.incomplete_samples:
-        echo(f'  {result.incomplete_samples} recorded samples lacked an input and were not sent')
-    echo(f'  outputs recorded in {result.output_bag}'
-         + (f'; plot {result.plot}' if result.plot else ''))
-    echo(f'  {result.note}')
-
-

@@ -6,7 +6,7 @@ one scenario agree to rounding. Progress goes to standard error, one line per ev
 """
 from __future__ import annotations
 
-import sys
+import logging
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -42,15 +42,20 @@ TWIN_TOLERANCES = {'backlash_vib_speed': ('relative', 0.10), 'shaft_vib': ('rela
                    'overshoot_pct': ('absolute', 3.0)}
 
 
+#: Where the tools say how long work is going: the command line shows it on standard error
+#: (:func:`backlash_control.cli.main`), a program that imports the tools decides for itself.
+log = logging.getLogger('backlash_control')
+
+
 def progress(msg: str) -> None:
-    """One line of progress on standard error."""
-    print(msg, file=sys.stderr, flush=True)
+    """One line of progress (a log record of :data:`log`)."""
+    log.info(msg)
 
 
 def warnings_only(msg: str) -> None:
     """Progress of a run inside a longer job (a sweep): only what went wrong."""
     if msg.startswith(('warning', 'the bag holds', 'error')):
-        progress(msg)
+        log.warning(msg)
 
 
 def design_report(config: TestbenchConfig) -> dict:
