@@ -18,7 +18,7 @@ PROBE = textwrap.dedent('''
     from sensor_msgs.msg import JointState
     from backlash_control.ros.block_node import ros_time
     from backlash_control.ros.executable import make_executor
-    from backlash_control.ros.interfaces import DIAGNOSTICS, JOINT_STATES
+    from backlash_control.ros.interfaces import DIAGNOSTICS, GEAR_TORQUE_ESTIMATE, JOINT_STATES
     rclpy.init()
     node = rclpy.create_node('probe')
     heard = []
@@ -34,6 +34,18 @@ PROBE = textwrap.dedent('''
             ex.spin_once(timeout_sec=0.02)
     while pub.get_subscription_count() < 1 or not client.service_is_ready():
         spin(0.05)
+    # Our writer matched the observer's reader, but its volatile reader may not have matched our
+    # writer yet and would lose what came before: warm up until one sample is answered.
+    answers = []
+    node.create_subscription(JointState, GEAR_TORQUE_ESTIMATE.topic, answers.append,
+                             GEAR_TORQUE_ESTIMATE.qos.to_rclpy())
+    warm = JointState(name=['motor', 'gear', 'load'], position=[0.0] * 3, velocity=[0.0] * 3,
+                      effort=[0.0] * 3)
+    while not answers:
+        pub.publish(warm)
+        spin(0.1)
+    spin(0.5)                     # every warm-up sample sent is answered by now
+    warmed = len(answers)
     for k in range(5):
         pub.publish(JointState(name=['motor', 'gear', 'load'], position=[0.0] * 3,
                                velocity=[0.1 * k] * 3, effort=[0.0] * 3))
@@ -41,7 +53,8 @@ PROBE = textwrap.dedent('''
     future = client.call_async(SetParameters.Request(parameters=[
         Parameter('bandwidth', value=-1.0).to_parameter_msg()]))
     spin(1.5)
-    print(json.dumps({'refused': not future.result().results[0].successful}), flush=True)
+    print(json.dumps({'refused': not future.result().results[0].successful,
+                      'warm_up_answers': warmed}), flush=True)
     for s in heard:
         print(json.dumps({'name': s.name, 'level': int.from_bytes(s.level, 'little')
                           if isinstance(s.level, bytes) else int(s.level),
@@ -59,12 +72,13 @@ def test_a_node_reports_what_it_did_dropped_and_refused(spawn, tmp_path):
     out, err = probe.communicate(timeout=120)
     assert probe.returncode == 0, err[-2000:]
     lines = [json.loads(x) for x in out.splitlines()]
-    assert lines[0] == {'refused': True}
+    assert lines[0]['refused'] is True
+    warm = lines[0]['warm_up_answers']
     ours = [s for s in lines[1:] if s['name'] == 'gear_torque_observer: gear torque estimate']
     assert len(ours) >= 4, lines             # the first at start-up, then every 0.2 s
     assert all(s['hardware_id'] for s in ours)
     last = ours[-1]['values']
-    assert last['outputs'] == '5' and last['malformed_dropped'] == '1'
+    assert last['outputs'] == str(warm + 5) and last['malformed_dropped'] == '1'
     assert last['rejected_parameter_changes'] == '1'
     assert float(last['last_sample_s']) == 0.0        # the probe's samples carry no stamp
     warned = [s for s in ours if s['level'] == 1]
