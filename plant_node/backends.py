@@ -119,3 +119,4 @@ class SimBackend:
 
     def close(self) -> None:
         pass
+

@@ -53,11 +53,10 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
 from backlash_control.core.loop import CommandDelay, ScenarioSignals
-from backlash_control.core.model import PlantModel
 from backlash_control.core.timebase import period_ns
 from backlash_control.errors import BacklashControlError, ConfigError, InputError
 from backlash_control.params.specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, is_lockstep
-from backlash_control.params.wiring import build_plant, check_start
+from backlash_control.params.wiring import check_start
 from backlash_control.ros import diagnostics
 from backlash_control.ros.block_node import (
     ScalarPublisher,
@@ -94,8 +93,9 @@ from backlash_control.ros.readiness import (
     unready_loop_topics,
 )
 
-from .backends import PlantBackend, SimBackend, Unconfigured
+from .backends import PlantBackend, Unconfigured
 from .realtime import CommandAge, PeriodClock, Watchdog, apply_levers, sleep_until
+from .registry import BACKENDS
 from .safety import SafetySupervisor
 
 #: How often the executor reports what the wall-clock loop found (a fault, the end), s.
@@ -112,18 +112,10 @@ AUTOSTART_POLL_S = 0.1
 
 
 def make_backend(p) -> PlantBackend:
-    """The backend the ``backend`` parameter names, from validated plant parameters: a drive's bus
-    open, nothing read from it yet (:meth:`~.backends.PlantBackend.connect`, then ``enable``)."""
-    if p['backend'] in ('sim', 'sim_realtime'):
-        return SimBackend(build_plant(p), p['control_period'])
-    from .cia402 import Cia402Backend
-    return Cia402Backend(PlantModel.from_params(p), p['control_period'],
-                         lockstep=p['can.lockstep'],
-                         interface=p['can.interface'], channel=p['can.channel'],
-                         bitrate=p['can.bitrate'], node_id=p['can.node_id'],
-                         eds_file=p['can.eds_file'], emulate=p['can.emulate_drive'],
-                         substeps=p['substeps'], rigid_gear=p['rigid_gear'],
-                         rt_priority=p['rt_priority'], pdo_codec=p['can.pdo_codec'])
+    """The backend the ``backend`` parameter names (:data:`~.registry.BACKENDS`), from validated
+    plant parameters: a drive's bus open, nothing read from it yet
+    (:meth:`~.backends.PlantBackend.connect`, then ``enable``)."""
+    return BACKENDS[p['backend']](p)
 
 
 class PlantNode(LifecycleNode):

@@ -37,3 +37,18 @@ def test_the_tools_return_data_and_only_the_command_line_prints():
             if name in ('print', 'exit', 'sys.exit', 'os._exit', 'sys.stdout', 'sys.stderr'):
                 found.append(f'{path.relative_to(ROOT)}:{node.lineno}: {name}')
     assert not found, found
+
+
+def test_every_backend_the_parameter_names_is_in_the_registry_and_speaks_the_protocol():
+    """One registry of backends (plant_node.registry.BACKENDS): the plant parameter's choices are
+    its names, and what each builds satisfies the PlantBackend protocol."""
+    from backlash_control.params import load_config
+    from backlash_control.params.specs import PLANT_SPECS
+    from conftest import CONFIG
+    from plant_node.backends import PlantBackend, Unconfigured
+    from plant_node.registry import BACKENDS
+    choices = next(s.choices for s in PLANT_SPECS if s.name == 'backend')
+    assert set(BACKENDS) == set(choices)
+    plant = load_config(CONFIG).node('plant')
+    assert isinstance(BACKENDS['sim'](plant), PlantBackend)
+    assert isinstance(Unconfigured(), PlantBackend)
