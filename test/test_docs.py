@@ -51,6 +51,15 @@ def test_a_page_speaks_of_the_product_and_its_links_resolve(page):
         assert (page.parent / target).exists(), f'{page.name}: link to {target} goes nowhere'
 
 
+@pytest.mark.parametrize('package', ['backlash_control', 'plant_node', 'launch', 'config'])
+def test_the_docstrings_and_comments_speak_of_the_product(package):
+    """The API pages are the docstrings: they, and the comments beside them, say what the code
+    does and why, not when it was decided (that is the changelog's and the commits')."""
+    said = [f'{p.relative_to(ROOT)}: {m.group(0)}' for p in sorted((ROOT / package).rglob('*'))
+            if p.suffix in ('.py', '.yaml') for m in HISTORY.finditer(p.read_text())]
+    assert not said, said
+
+
 def resolves(name: str) -> bool:
     """Whether ``a.b.c`` names a module or an attribute of one."""
     parts = name.rstrip('.').split('.')

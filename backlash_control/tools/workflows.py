@@ -36,8 +36,8 @@ from .recorded import as_on_the_wall_clock, loop_trace, trajectory_from_topics
 #: How a scenario runs: offline (the core loop alone) or the nodes over DDS.
 MODES = ('offline', 'processes', 'composed')
 
-#: How close a run must come to its lockstep twin's prediction (issue 13's aim for fig17 on a
-#: 1 kHz drive): relative to the twin's value, or absolute in the metric's unit (overshoot points).
+#: How close a run must come to its lockstep twin's prediction (the aim for fig17 on a 1 kHz
+#: drive): relative to the twin's value, or absolute in the metric's unit (overshoot points).
 TWIN_TOLERANCES = {'backlash_vib_speed': ('relative', 0.10), 'shaft_vib': ('relative', 0.10),
                    'overshoot_pct': ('absolute', 3.0)}
 
