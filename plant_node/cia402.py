@@ -183,7 +183,12 @@ class Cia402Backend:
                     try:
                         d.state = target
                     except (RuntimeError, ValueError):
-                        d.check_statusword(timeout=0.1)
+                        try:
+                            d.check_statusword(timeout=0.1)
+                        except RuntimeError:
+                            # no statusword within 0.1 s (a loaded host: seen when a test ran
+                            # beside a CPU hog): ask again, until the deadline says stuck
+                            pass
                 self.transitions.append(target)
         except DriveError:
             raise
