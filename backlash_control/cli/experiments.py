@@ -25,8 +25,8 @@ from .common import configured, live_view, names, print_json, report_faults, set
 
 
 def print_design(d: dict) -> None:
-    print('CDM PID on the two-inertia model (gamma = '
-          '%s)' % ', '.join(f'{g:g}' for g in d['gamma']))
+    print('CDM PID on the two-inertia model (gamma = %s)'
+          % ', '.join(f'{g:g}' for g in d['gamma']))
     print(f'  Kp = {d["Kp"]:.6g} N*m*s/rad   Ki = {d["Ki"]:.6g} N*m/rad   '
           f'Kd (CDM) = {d["Kd_cdm"]:.6g} N*m*s^2/rad')
     print(f'  tau = Kp/Ki = {d["tau"] * 1e3:.4g} ms   wr = {d["omega_r"]:.5g} rad/s   '

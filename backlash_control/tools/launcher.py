@@ -308,8 +308,8 @@ class TestbenchRun:
             return
         name, code, tail = exited
         bridge = ''
-        if self.grace_s and name not in (PLANT,
-                                         CONTAINER.name) and self.status.get('state') == 'running':
+        if (self.grace_s and name not in (PLANT, CONTAINER.name)
+                and self.status.get('state') == 'running'):
             bridge = self._await_bridge_reaction()
         raise LaunchError(f'node {name} {describe_exit(code)} {phase}'
                           + (f':\n{tail}' if tail else '') + bridge)
