@@ -92,8 +92,9 @@ BRIDGE_CLIENT = textwrap.dedent('''
     from builtin_interfaces.msg import Time
     from std_srvs.srv import Trigger
     from backlash_control.ros.executable import make_executor
-    from backlash_control.ros.interfaces import (LOOP_QOS, MOTOR_TORQUE_COMMAND, STATUS_QOS,
-                                                 scalar_message)
+    from std_msgs.msg import String
+    from backlash_control.ros.interfaces import (LOOP_QOS, MOTOR_TORQUE_COMMAND, RUN_STATUS,
+                                                 STATUS_QOS, scalar_message)
     rclpy.init()
     node = rclpy.create_node('reactions')
     ex = make_executor()
@@ -103,6 +104,10 @@ BRIDGE_CLIENT = textwrap.dedent('''
                              LOOP_QOS.to_rclpy())
     node.create_subscription(DiagnosticArray, '/diagnostics',
                              lambda m: diags.append(m.status[0]), STATUS_QOS.to_rclpy())
+    status = [{}]
+    node.create_subscription(String, RUN_STATUS.topic,
+                             lambda m: status.__setitem__(0, json.loads(m.data)),
+                             RUN_STATUS.qos.to_rclpy())
     pub = node.create_publisher(JointState, 'motor_torque_command', LOOP_QOS.to_rclpy())
     start = node.create_client(Trigger, '/plant/start')
     reset = node.create_client(Trigger, '/plant/reset_fault')
@@ -130,7 +135,19 @@ REACTIONS = BRIDGE_CLIENT + textwrap.dedent('''
             spin(0.002)
     out = {}
     feed(2.0, 0.3); out['normal'] = applied[-1]
-    feed(float('nan'), 0.005); out['after_nan'] = applied[-1]
+    # A NaN is kept as the newest command for a few periods, then a good one (so the watchdog
+    # never sees silence), until the plant's status counts a rejection: a NaN fed for a fixed
+    # time was replaced by the next good one before a starved plant had read it.
+    def publish_and_wait(value, samples=3):
+        pub.publish(scalar_message(MOTOR_TORQUE_COMMAND, value, Time()))
+        seen = len(applied)
+        while len(applied) < seen + samples:
+            spin(0.002)
+    t_nan, out['after_nan'] = time.monotonic(), []
+    while status[0].get('rejected_commands', 0) < 1 and time.monotonic() - t_nan < 30:
+        publish_and_wait(float('nan'))
+        out['after_nan'].append(applied[-1])
+        publish_and_wait(2.0)
     feed(2.0, 0.2)
     feed(50.0, 0.3); out['over_limit'] = applied[-1]
     feed(-50.0, 0.3)    # as long back (clipped alike): the bench near standstill again, so that
@@ -183,7 +200,7 @@ def test_nan_over_limit_and_stale_commands(spawn, tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out['normal'] == 2.0
-    assert out['after_nan'] == 2.0                       # NaN rejected: the last good one held
+    assert out['after_nan'] and set(out['after_nan']) == {2.0}  # NaN rejected: 2.0 held
     assert out['over_limit'] == 10.0                     # clipped to the torque limit
     # 1.5 s without a command: the watchdog (1 s: a feeder or a plant starved for 200 ms on a
     # loaded machine tripped a 200 ms one in the phases before, once in CI) has tripped
