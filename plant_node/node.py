@@ -61,6 +61,7 @@ from backlash_control.ros import diagnostics
 from backlash_control.ros.block_node import (
     ScalarPublisher,
     declare_and_validate,
+    loop_publisher,
     publisher,
     ros_time,
     subscription,
@@ -166,8 +167,8 @@ class PlantNode(LifecycleNode):
         self._loop_ended = False
         self.pub_clock = publisher(self, CLOCK) if self.lockstep else None
         self.pub_ref = ScalarPublisher(self, SPEED_REFERENCE)
-        self.pub_load = publisher(self, LOAD_TORQUE)
-        self.pub_js = publisher(self, JOINT_STATES)
+        self.pub_load = loop_publisher(self, LOAD_TORQUE)
+        self.pub_js = loop_publisher(self, JOINT_STATES)
         self._sample_msgs = (JointState(name=list(JOINT_NAMES)), Float64(), Clock())
         self.pub_status = publisher(self, RUN_STATUS)
         self.pub_diag = publisher(self, DIAGNOSTICS)

@@ -13,7 +13,8 @@ import pytest
 from backlash_control.params import load_config
 from backlash_control.params.files import write_params_file
 from backlash_control.params.specs import NODES, OBSERVER, PLANT
-from backlash_control.ros.interfaces import NODE_TABLE
+from backlash_control.ros.interfaces import LOOP, NODE_TABLE
+from backlash_control.ros.readiness import reported_matches
 from conftest import CONFIG, bin_path, wait_for_line
 from plant_node.node import CHAIN_BEHIND_PERIODS
 
@@ -86,6 +87,15 @@ def test_the_twin_of_a_wall_clock_run_is_the_run_that_happened(spawn, tmp_path, 
     for topic, c in out['recording'].items():       # the recorder, elsewhere, lost nothing
         assert c['published'] in (None, c['received']) and c['received'] == c['written'], topic
     run = read_bag(bag)
+    # the recorder reads the loop topics (processes) or the container's batches of them: then
+    # no loop writer has a reader outside its process (each matched its table's subscribers)
+    matched: dict = {}       # the most each reported (a node stopped first lowers the rest)
+    for d in run.topics['diagnostics']:
+        for s in d.status:
+            for topic, n in reported_matches(s.values).items():
+                matched[topic] = max(n, matched.get(topic, 0))
+    launcher = 0 if layout == 'composed' else 1
+    assert matched == {i.topic: len(i.subscribers) + launcher for i in LOOP if i.subscribers}
     cc = load_config(bag / 'params', text=run.params_yaml)
     trace = recorded_trace(run, cc.control_period)
     assert (trace.ages[trace.ages >= 0] >= 1).all()

@@ -36,7 +36,7 @@ from ..params.specs import (
     did_you_mean,
     validate_node,
 )
-from . import diagnostics
+from . import diagnostics, loop_record
 from .clocks import steady_timer
 from .interfaces import (
     DIAGNOSTICS,
@@ -310,6 +310,14 @@ def publisher(node: Node, iface: Interface, overridable: bool = True):
                                  qos_overriding_options=_overriding(overridable))
 
 
+def loop_publisher(node: Node, iface: Interface):
+    """A publisher of the loop topic ``iface``; in a process that records its own loop
+    (:func:`.loop_record.install`: the container), one whose messages also go into that record."""
+    pub = publisher(node, iface)
+    record = loop_record.installed()
+    return pub if record is None else loop_record.RecordedPublisher(pub, iface, record)
+
+
 class ScalarPublisher:
     """The publisher of a loop signal that is one number (:class:`~.interfaces.Scalar`), writing
     each sample's stamp and value into one message it keeps: built anew for every sample, a
@@ -319,7 +327,7 @@ class ScalarPublisher:
     header's frame_id (a command's token)."""
 
     def __init__(self, node: Node, iface: Interface, token: str = ''):
-        self.publisher = publisher(node, iface)
+        self.publisher = loop_publisher(node, iface)
         self._msg = scalar_message(iface, 0.0, Time(), token)
         self._values = getattr(self._msg, iface.scalar.field)
         self._stamp = self._msg.header.stamp

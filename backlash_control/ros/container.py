@@ -7,8 +7,9 @@ command, every period), kept as the nodes exchanging topics: at ``~/start`` the 
 in this process's main thread, and until each period's deadline it runs the executor itself, so
 the observer, the PID and the compensator answer the sample in the same thread and the command is
 latched at the next deadline. No second thread hands the GIL back and forth with the loop, and
-nothing else (the launcher's recorder) shares the process. In lockstep the process spins as any
-node's does.
+nothing else (the launcher's recorder) shares the process. The loop's messages reach a recorder
+in another process in batches (:mod:`.loop_record`), so that no loop publish waits on a socket. In
+lockstep the process spins as any node's does.
 
 The nodes keep their own names and take their parameters from the same file (``--params-file``:
 one section per node); the process's CPU affinity is the plant's ``cpu_affinity``.
@@ -18,12 +19,17 @@ from __future__ import annotations
 import sys
 import time
 
+import rclpy
+
+from . import loop_record
 from .executable import make_executor, node_main, spin_nodes, stopping
 from .interfaces import CONTAINER, NODE_TABLE
 
 
 def compose() -> list:
-    """The node table's nodes, the plant first; those already made are destroyed if one fails."""
+    """The node table's nodes, the plant first, their loop recorded in this process
+    (:func:`.loop_record.install`); those already made are destroyed if one fails."""
+    loop_record.install()
     nodes = []
     try:
         for entry in NODE_TABLE:
@@ -51,7 +57,12 @@ def spin_owning(nodes: list) -> None:
         if stopping():
             plant.stop_loop()
     plant.own_the_period(idle)
-    spin_nodes(nodes, executor, between=plant.run_owned_loop)
+    batches = loop_record.BatchSender(plant, loop_record.installed())
+    try:
+        spin_nodes(nodes, executor, between=plant.run_owned_loop)
+    finally:
+        if rclpy.ok():      # what the last batch had not sent (a run stopped by a signal)
+            batches.send()
 
 
 def main(args=None):

@@ -91,6 +91,9 @@ LOOP_INPUT_QOS = QosSpec(reliable=True, transient_local=False, depth=10_000, kee
 #: What the tools' readers of the loop ask for (the recorder, a lockstep replay's answers):
 #: transient-local as well, so nothing published before their match is lost to them.
 LOOP_RECORDER_QOS = QosSpec(reliable=True, transient_local=True, depth=10_000, keep_all=True)
+#: The loop's record in batches (:mod:`.loop_record`): reliable, and transient-local with the last
+#: 1,000 batches (20 s), so a recorder that matches late still gets them.
+LOOP_RECORD_QOS = QosSpec(reliable=True, transient_local=True, depth=1000)
 #: Every loop input on the wall clock (the bridge's command, the blocks' inputs): only the newest
 #: sample counts, as a drive latches the newest command at SYNC. With KEEP_ALL a chain slower than
 #: the bridge fell behind without bound (command ages of thousands of periods), and a bridge that
@@ -186,6 +189,11 @@ ROSOUT = Interface('/rosout', 'rcl_interfaces/msg/Log', ROSOUT_QOS, None)
 EXTRA = (CLOCK, RUN_STATUS, PARAMETER_EVENTS, ROSOUT, DIAGNOSTICS, REFUSED_COMMANDS)
 #: Every topic a run records, in the bag's order.
 RECORDED = LOOP + EXTRA
+#: The loop's messages in batches for a recorder in another process, from ``testbench_container``
+#: only (:mod:`.loop_record`): its loop writers then have no reader outside their process. The
+#: launcher records from it and writes each message to its own topic; it is not in the bag.
+LOOP_RECORD = Interface('testbench_loop_record', 'std_msgs/msg/UInt8MultiArray', LOOP_RECORD_QOS,
+                        PLANT, subscriber_qos=LOOP_RECORDER_QOS)
 
 
 @dataclass(frozen=True)

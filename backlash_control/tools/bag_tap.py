@@ -6,7 +6,8 @@ In lockstep, log time is the sample time: the k-th message of a loop topic (and 
 belongs to step k and is logged at k*Tc; messages without a step of their own (status,
 diagnostics, parameter events, logs) at the latest sample's time, or at the step the plant holds
 before during a retune. On the wall clock (no ``/clock``) every message is logged at the wall time
-it arrived.
+it arrived — a loop message that came in a batch of the container's loop record
+(:mod:`~backlash_control.ros.loop_record`, ``fed``) at the wall time it was published.
 Those that arrive before the bag's topics are declared wait in a buffer and are written then.
 """
 from __future__ import annotations
@@ -21,6 +22,7 @@ from ..ros.interfaces import (
     CLOCK,
     DIAGNOSTICS,
     LOOP,
+    LOOP_RECORD,
     LOOP_RECORDER_QOS,
     PARAMETER_EVENTS,
     RECORDED,
@@ -29,19 +31,23 @@ from ..ros.interfaces import (
     RUN_STATUS,
     QosSpec,
 )
+from ..ros.loop_record import frames
 
 
 class BagTap:
     """Subscriptions of the launcher's node onto the run, feeding ``recorder`` (or None) and
     ``live`` (a :class:`~.live_view.LiveView`, or None) with the same serialized messages.
 
-    ``on_status(data)`` receives every serialized ``testbench_status`` message.
+    ``on_status(data)`` receives every serialized ``testbench_status`` message. ``fed``: the loop's
+    messages come in the batches of the loop nodes' process (``testbench_container``), not from
+    subscriptions to the loop topics, whose writers then have no reader outside that process.
     """
 
     def __init__(self, recorder, period_ns: int, on_status: Callable[[bytes], None],
                  on_diagnostics: Callable[[bytes], None] = lambda data: None, live=None,
-                 lockstep: bool = True):
+                 lockstep: bool = True, fed: bool = False):
         self.recorder = recorder
+        self.fed = fed
         #: the simulation owns time (sample-time log times, a /clock to record)
         self.lockstep = lockstep
         self.live = live
@@ -64,16 +70,11 @@ class BagTap:
     def subscribe(self, node) -> None:
         """Create the subscriptions on ``node`` (the loop and the status always; the rest when
         recording or relaying to a live view)."""
-        for iface in LOOP:
-            def callback(data, store=self.raw[iface.topic], topic=iface.topic):
-                if self._early is not None:          # before the run: not this run's
-                    self.foreign[topic] += 1
-                    return
-                if self.relaying:
-                    self._write(topic, len(store) * self.period_ns if self.lockstep
-                                else time.time_ns(), data)
-                store.append(data)
-            subscription(node, iface, callback, raw=True, qos=LOOP_RECORDER_QOS)
+        if self.fed:
+            subscription(node, LOOP_RECORD, self._on_batch)
+        for iface in LOOP if not self.fed else ():
+            subscription(node, iface, lambda data, topic=iface.topic: self._on_loop(topic, data),
+                         raw=True, qos=LOOP_RECORDER_QOS)
         subscription(node, RUN_STATUS, self._on_status, raw=True)
         subscription(node, DIAGNOSTICS, self._on_diagnostics, raw=True)
         if self.relaying and self.lockstep:
@@ -82,6 +83,26 @@ class BagTap:
             subscription(node, PARAMETER_EVENTS, self._on_parameter_event, raw=True)
             subscription(node, ROSOUT, lambda d: self.record_now(ROSOUT.topic, d), raw=True)
             subscription(node, REFUSED_COMMANDS, self._on_refused, raw=True)
+
+    def _on_loop(self, topic: str, data: bytes, published_ns: int | None = None) -> None:
+        """A loop message (serialized), published at ``published_ns`` if known."""
+        if self._early is not None:          # before the run: not this run's
+            self.foreign[topic] += 1
+            return
+        store = self.raw[topic]
+        if self.relaying:
+            self._write(topic, len(store) * self.period_ns if self.lockstep
+                        else published_ns or time.time_ns(), data)
+        store.append(data)
+
+    def _on_batch(self, msg) -> None:
+        try:
+            messages = list(frames(msg.data.tobytes()))
+        except ValueError:       # not the container's: a stranger's, the run is not valid
+            self.foreign[LOOP_RECORD.topic] += 1
+            return
+        for topic, published_ns, data in messages:
+            self._on_loop(topic, data, published_ns)
 
     def declare(self, node) -> None:
         """The bag's connections, with the QoS each topic's publishers offer; then the buffer.

@@ -36,6 +36,7 @@ from ..ros.interfaces import (
     CONTAINER,
     JOINT_STATES,
     LOOP,
+    LOOP_RECORD,
     MOTOR_TORQUE_COMMAND,
     NODE_TABLE,
     REFUSED_COMMANDS,
@@ -114,7 +115,8 @@ class TestbenchRun:
         self.grace_s = 0.0 if self.lockstep else min(
             5.0, 2.0 + plant['watchdog_periods'] * plant['control_period'])
         self.tap = BagTap(recorder, period_ns(plant['control_period']), self._on_status,
-                          self._on_diagnostics, live=live, lockstep=is_lockstep(plant))
+                          self._on_diagnostics, live=live, lockstep=is_lockstep(plant),
+                          fed=self.owning)
         self.processes = ProcessSet(self.work_dir)
         self.executables: dict[str, str] = {}
         self.nodes: list = []
@@ -334,7 +336,8 @@ class TestbenchRun:
     def _check_graph(self) -> None:
         """Exactly one publisher per loop topic: more means another bench (or a node left over
         from one) on this domain, and its messages would mix with this run's."""
-        extra = [i.topic for i in LOOP if self.launcher.count_publishers(i.topic) > 1]
+        extra = [i.topic for i in self._loop_topics()
+                 if self.launcher.count_publishers(i.topic) > 1]
         if not extra:
             return
         nodes = publisher_names(self.launcher, extra)
@@ -351,6 +354,11 @@ class TestbenchRun:
                           'another testbench running there (with ROS_DOMAIN_ID unset a run takes '
                           'a free domain)? The plant was not started.')
 
+    def _loop_topics(self) -> tuple:
+        """The loop topics, and the container's batches of them when the run is recorded from
+        those (the owning layout)."""
+        return (*LOOP, LOOP_RECORD) if self.owning else LOOP
+
     def _wait_matched(self, t_start: float) -> None:
         """Every process up, every loop topic with its publishers and subscribers (the
         interfaces table's, plus this launcher), and the plant's start service."""
@@ -360,7 +368,11 @@ class TestbenchRun:
             self._spin(0.05)
             self._check_processes('while starting')
             self._check_graph()
-            missing = unready_loop_topics(node, self.matches, extra_subscribers=1)
+            # the launcher subscribes to the loop topics, or to the container's batches of them
+            missing = unready_loop_topics(node, self.matches, extra_subscribers=0 if self.owning
+                                          else 1)
+            if self.owning and node.count_publishers(LOOP_RECORD.topic) < 1:
+                missing.append(LOOP_RECORD.topic)
             if not missing and self.start_client.service_is_ready():
                 break
             if time.monotonic() > deadline:
