@@ -103,7 +103,7 @@ def topics_page() -> str:
            f'{_qos(i.NEWEST_INPUT_QOS)}.\n\n',
            '| topic | type | publisher | subscribers | publisher QoS | subscription QoS | '
            'carries |\n|---|---|---|---|---|---|---|\n']
-    for iface in i.RECORDED:
+    for iface in (*i.RECORDED, i.LOOP_RECORD):
         carries = (f'`{iface.scalar.joint}` {iface.scalar.field} ({iface.scalar.unit})'
                    if iface.scalar else '')
         out.append('| ' + ' | '.join(_cell(x) for x in (

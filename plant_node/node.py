@@ -63,6 +63,7 @@ from backlash_control.ros.block_node import (
     declare_and_validate,
     loop_publisher,
     publisher,
+    read_loop_message,
     ros_time,
     subscription,
     validating_callback,
@@ -176,8 +177,9 @@ class PlantNode(LifecycleNode):
         self._active = False                       # lifecycle: activated, and not deactivated
         self._transition_error = ''
         self.pub_refused = publisher(self, REFUSED_COMMANDS)
-        subscription(self, MOTOR_TORQUE_COMMAND, self.on_command,
-                     qos=None if self.lockstep else NEWEST_INPUT_QOS, overridable=True,
+        subscription(self, MOTOR_TORQUE_COMMAND,
+                     read_loop_message(MOTOR_TORQUE_COMMAND, self.on_command, self._malformed),
+                     raw=True, qos=None if self.lockstep else NEWEST_INPUT_QOS, overridable=True,
                      event_callbacks=SubscriptionEventCallbacks(matched=self._on_command_matched))
         self.add_on_set_parameters_callback(validating_callback(PLANT, self.params,
                                                                 self._accept_change))
@@ -574,11 +576,19 @@ class PlantNode(LifecycleNode):
         what = (f'a {MOTOR_TORQUE_COMMAND.topic} without this run\'s command token (header.'
                 f'frame_id {command_token(msg)!r}): from another publisher')
         self.safety.foreign_command(what, trip=not self.lockstep)
-        self.pub_refused.publish(msg)
+        self.pub_refused.publish(msg.raw)             # as it came
         self.get_logger().error(f'{what}: refused ({self.safety.counters.foreign} so far)',
                                 throttle_duration_sec=1.0)
 
+    def _malformed(self, exc: ValueError) -> None:
+        self.safety.counters.malformed += 1
+        self.get_logger().error(f'malformed command dropped: {exc} '
+                                f'({self.safety.counters.malformed} so far)',
+                                throttle_duration_sec=1.0)
+
     def on_command(self, msg) -> None:
+        """A motor_torque_command (as :func:`~backlash_control.ros.block_node.read_loop_message`
+        reads it)."""
         token = self.params['command_token']
         if token and command_token(msg) != token:
             self._refuse(msg)
@@ -586,10 +596,7 @@ class PlantNode(LifecycleNode):
         try:
             value = scalar_value(MOTOR_TORQUE_COMMAND, msg)
         except ValueError as exc:
-            self.safety.counters.malformed += 1
-            self.get_logger().error(f'malformed command dropped: {exc} '
-                                    f'({self.safety.counters.malformed} so far)',
-                                    throttle_duration_sec=1.0)
+            self._malformed(exc)
             return
         if not self.lockstep:
             stamp = stamp_ns(msg)

@@ -1,18 +1,25 @@
-"""The container's loop record: the loop's messages encoded as published (byte for byte what
-rosbags writes, read back by rclpy as the message), framed into batches and read out of them.
+"""The loop's messages as published: encoded (byte for byte what rosbags writes, read back by
+rclpy as the message) and read (as rclpy reads them; one that does not hold together refused),
+and the container's loop record, framed into batches and read out of them.
 The run it serves (the launcher recording from the batches) is in test_wall_clock."""
 import math
 
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from backlash_control.ros import cdr, loop_record
-from backlash_control.ros.interfaces import LOOP, MOTOR_TORQUE_COMMAND, scalar_message
+from backlash_control.ros.interfaces import (
+    LOOP,
+    MOTOR_TORQUE_COMMAND,
+    command_token,
+    scalar_message,
+    stamp_ns,
+)
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -74,3 +81,32 @@ def test_a_batch_gives_back_its_messages_in_order_and_a_cut_one_is_refused():
     for cut in (3, len(batch) - 1):
         with pytest.raises(ValueError, match='testbench_loop_record'):
             list(loop_record.frames(batch[:cut]))
+
+
+@pytest.mark.parametrize('msg', JOINT_STATES)
+def test_a_joint_state_is_read_as_rclpy_reads_it(msg):
+    data = bytes(serialize_message(msg))        # rclpy's own, stray trailing bytes and all
+    view = cdr.read_joint_state(data)
+    assert (view.header.stamp.sec, view.header.stamp.nanosec, view.header.frame_id) == (
+        msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id)
+    assert view.name == list(msg.name) and view.raw == data
+    for field in ('position', 'velocity', 'effort'):
+        np.testing.assert_array_equal(getattr(view, field), getattr(msg, field))
+    assert stamp_ns(view) == stamp_ns(msg) and command_token(view) == command_token(msg)
+
+
+def test_a_joint_state_that_does_not_hold_together_is_refused_saying_where():
+    data = cdr.joint_state(JOINT_STATES[2])
+    for cut in range(len(data)):           # cut short anywhere before its last value
+        with pytest.raises(ValueError):
+            cdr.read_joint_state(data[:cut])
+    with pytest.raises(ValueError, match='not CDR little-endian'):
+        cdr.read_joint_state(b'\x00\x00' + data[2:])            # big-endian
+    no_nul = bytearray(data)
+    no_nul[16 + 1 - 1] = ord('x')                      # frame_id "" without its NUL
+    with pytest.raises(ValueError, match='NUL'):
+        cdr.read_joint_state(bytes(no_nul))
+    huge = bytearray(data)
+    huge[20:24] = (2**31).to_bytes(4, 'little')       # the name count
+    with pytest.raises(ValueError, match='at most'):
+        cdr.read_joint_state(bytes(huge))

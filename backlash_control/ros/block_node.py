@@ -36,10 +36,11 @@ from ..params.specs import (
     did_you_mean,
     validate_node,
 )
-from . import diagnostics, loop_record
+from . import cdr, diagnostics, loop_record
 from .clocks import steady_timer
 from .interfaces import (
     DIAGNOSTICS,
+    JOINT_STATE,
     NEWEST_INPUT_QOS,
     Interface,
     QosSpec,
@@ -239,9 +240,11 @@ class BlockNode(Node):
 
     def loop_input(self, iface: Interface, callback: Callable) -> None:
         """Subscribe to a loop input: every sample queued in lockstep, only the newest on the
-        wall clock (:data:`~.interfaces.NEWEST_INPUT_QOS`)."""
-        subscription(self, iface, callback, qos=NEWEST_INPUT_QOS if self.wall_clock else None,
-                     overridable=True)
+        wall clock (:data:`~.interfaces.NEWEST_INPUT_QOS`); ``callback`` gets each message as
+        :func:`read_loop_message` reads it (one that cannot be read is reported and dropped)."""
+        subscription(self, iface, read_loop_message(iface, callback, lambda exc: (
+            self.dropped_malformed(f'malformed {iface.topic} dropped: {exc}'))),
+            raw=True, qos=NEWEST_INPUT_QOS if self.wall_clock else None, overridable=True)
 
     def dropped_malformed(self, text: str) -> None:
         """A malformed input, reported and dropped."""
@@ -340,6 +343,24 @@ class ScalarPublisher:
         self._stamp.sec, self._stamp.nanosec = divmod(stamp, 1_000_000_000)
         self._values[0] = value
         self.publisher.publish(self._msg)
+
+
+def read_loop_message(iface: Interface, callback: Callable[[Any], None],
+                      malformed: Callable[[ValueError], None]) -> Callable[[bytes], None]:
+    """A raw subscription's callback for the JointState topic ``iface`` that hands ``callback``
+    the message read by :func:`.cdr.read_joint_state` (its fields named as rclpy's message names
+    them; building rclpy's message was the largest part of a take), or ``malformed`` the reason
+    it cannot be read."""
+    assert iface.type == JOINT_STATE, iface
+
+    def take(data: bytes) -> None:
+        try:
+            msg = cdr.read_joint_state(data)
+        except ValueError as exc:
+            malformed(exc)
+            return
+        callback(msg)
+    return take
 
 
 def subscription(node: Node, iface: Interface, callback: Callable, raw: bool = False,

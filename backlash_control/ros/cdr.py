@@ -1,5 +1,5 @@
-"""The loop's two message types encoded as a DDS payload (CDR, little-endian, XCDR1), in the
-loop's thread, for :mod:`.loop_record`.
+"""The loop's two message types as a DDS payload (CDR, little-endian, XCDR1): encoded in the
+loop's thread for :mod:`.loop_record`, and a JointState read by the loop nodes' inputs.
 
 Why not rclpy's ``serialize_message``: its buffer is as long as rmw_fastrtps's *estimate* of the
 size, so it ends in a few bytes of whatever memory held (a JointState of one joint: 68 bytes, 8
@@ -10,7 +10,7 @@ to rosbags' and rclpy reading them back equal to the message.
 from __future__ import annotations
 
 import struct
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 #: CDR_LE encapsulation, no options; the alignment of what follows counts from its end.
 _HEADER = b'\x00\x01\x00\x00'
@@ -66,3 +66,80 @@ ENCODERS: dict[str, Callable[[Any], bytes]] = {
     'sensor_msgs/msg/JointState': joint_state,
     'std_msgs/msg/Float64': float64,
 }
+
+
+# ---------------------------------------------------------------------- reading
+class Stamp(NamedTuple):
+    sec: int
+    nanosec: int
+
+
+class Header(NamedTuple):
+    stamp: Stamp
+    frame_id: str
+
+
+class JointStateView(NamedTuple):
+    """What a loop node reads of a ``sensor_msgs/JointState``, as rclpy's message names it;
+    ``raw``: the message as it came (CDR)."""
+
+    header: Header
+    name: list[str]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+    raw: bytes
+
+
+#: A JointState that says it holds more entries than this is refused before anything is read.
+MAX_ENTRIES = 4096
+
+
+def _count(data: bytes, at: int) -> tuple[int, int]:
+    at += -(at - len(_HEADER)) % 4
+    if at + 4 > len(data):
+        raise ValueError(f'cut short at byte {at} of {len(data)}')
+    (n,) = _UINT32.unpack_from(data, at)
+    if n > MAX_ENTRIES:
+        raise ValueError(f'a length of {n} at byte {at} (at most {MAX_ENTRIES})')
+    return n, at + 4
+
+
+def _read_string(data: bytes, at: int) -> tuple[str, int]:
+    n, at = _count(data, at)
+    if n < 1 or at + n > len(data) or data[at + n - 1] != 0:
+        raise ValueError(f'a string of {n} bytes at byte {at} of {len(data)} (not NUL-ended '
+                         'inside the message)')
+    return data[at:at + n - 1].decode(), at + n
+
+
+def _read_float64s(data: bytes, at: int) -> tuple[tuple[float, ...], int]:
+    n, at = _count(data, at)
+    if not n:
+        return (), at
+    at += -(at - len(_HEADER)) % 8
+    if at + 8 * n > len(data):
+        raise ValueError(f'{n} float64 at byte {at} of {len(data)}')
+    return struct.unpack_from(f'<{n}d', data, at), at + 8 * n
+
+
+def read_joint_state(data: bytes) -> JointStateView:
+    """A ``sensor_msgs/JointState`` as published (CDR little-endian, what Fast DDS and Cyclone
+    DDS send on this machine's byte order), in a few us where rclpy's message takes 15-30.
+    Raises ``ValueError`` saying where a message is cut short or does not hold together."""
+    if data[:2] != _HEADER[:2]:
+        raise ValueError(f'encapsulation {bytes(data[:2]).hex()}, not CDR little-endian (0001)')
+    if len(data) < 12:
+        raise ValueError(f'cut short at byte {len(data)}: no header stamp')
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    frame_id, at = _read_string(data, 12)
+    n, at = _count(data, at)
+    names = []
+    for _ in range(n):
+        name, at = _read_string(data, at)
+        names.append(name)
+    position, at = _read_float64s(data, at)
+    velocity, at = _read_float64s(data, at)
+    effort, at = _read_float64s(data, at)
+    return JointStateView(Header(Stamp(sec, nanosec), frame_id), names, position, velocity,
+                          effort, bytes(data))
