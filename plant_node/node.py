@@ -96,7 +96,14 @@ from backlash_control.ros.readiness import (
 )
 
 from .backends import PlantBackend, Unconfigured
-from .realtime import CommandAge, PeriodClock, Watchdog, apply_levers, sleep_until
+from .realtime import (
+    CommandAge,
+    PeriodClock,
+    Preflight,
+    Watchdog,
+    apply_levers,
+    sleep_until,
+)
 from .registry import BACKENDS
 from .safety import SafetySupervisor
 
@@ -150,8 +157,14 @@ class PlantNode(LifecycleNode):
         # wall-clock backends: the newest command and the stamp of the sample it was computed from
         self._latest: tuple[float, int] | None = None
         self._newest_stamp = -1      # of the newest command taken
-        self._t0_ns = 0              # wall clock: the system time the loop's schedule began
+        self._t0_ns = 0              # wall clock: the system time of step 0 on the schedule
+        #: the same, once the loop has set it (the status says it: a sample older is the
+        #: preflight's)
+        self.t0_ns: int | None = None
         self._command_age = CommandAge()
+        self._preflight = Preflight(0 if self.lockstep else round(p['preflight_s'] / self.period))
+        #: the preflight's figures once it is over (:meth:`Preflight.summary`)
+        self.preflight: dict | None = None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -225,7 +238,7 @@ class PlantNode(LifecycleNode):
             'backend': self.params['backend'], 'fault': self.safety.fault,
             'rejected_commands': c.rejected_nonfinite, 'missing_commands': c.missing,
             'limited_commands': c.limited, 'foreign_commands': c.foreign,
-            'fault_step': self.fault_step,
+            'fault_step': self.fault_step, 't0_ns': self.t0_ns, 'preflight': self.preflight,
             'timing': self.timing})))
 
     def hardware_id(self) -> str:
@@ -525,7 +538,7 @@ class PlantNode(LifecycleNode):
     def publish_sample(self) -> None:
         k = self.step
         stamp = self._sample_ns()
-        ref, dist = self.signals.at(k)
+        ref, dist = self.signals.at(k) if k >= 0 else (0.0, 0.0)    # k < 0: the preflight
         m = self.backend.read()
         # the sample written into the messages kept for it (block_node.ScalarPublisher's reason)
         js, load, clock = self._sample_msgs
@@ -536,19 +549,22 @@ class PlantNode(LifecycleNode):
         # exists where the simulation owns time (lockstep) only.
         self.pub_ref.publish(ref, stamp)
         self.pub_js.publish(js)
-        self.pub_load.publish(load)
+        if k >= 0:                      # the preflight's samples belong to no run
+            self.pub_load.publish(load)
         if self.pub_clock is not None:
             clock.clock = js.header.stamp
             self.pub_clock.publish(clock)
         self._speeds = m.velocities
         if not self.lockstep:
-            self._command_age.sampled(stamp, k)
+            (self._command_age if k >= 0 else self._preflight.age).sampled(stamp, k)
 
     def _apply(self, command: float | None) -> None:
         """One period: the supervisor's torque (or none, in a fault) to the backend."""
-        if command is not None:     # the experiment's torque offset; NaN stays NaN (rejected)
+        if command is not None and self.step >= 0:  # the experiment's offset; NaN stays NaN
             command = command + self.signals.torque_offset(self.step)
         torque = self.safety.command(command, self._speeds, time.perf_counter())
+        if self.step < 0:
+            torque = 0.0            # the preflight times the chain; the bench holds still
         if self.backend.faulted():
             self.safety.trip('drive fault (statusword)')
         if self.safety.zeroed and self.fault_step is None:
@@ -600,6 +616,8 @@ class PlantNode(LifecycleNode):
             return
         if not self.lockstep:
             stamp = stamp_ns(msg)
+            if self.step < 0:
+                self._preflight.answered(stamp, time.perf_counter())
             with self._lock:
                 if stamp < self._newest_stamp:
                     return         # never one older than a command already taken
@@ -644,7 +662,14 @@ class PlantNode(LifecycleNode):
             self.get_logger().warning(f'{name}: refused ({reason}); running without it')
         clock = PeriodClock(self.period, self._idle or sleep_until,
                             skip_missed=self._idle is not None)
-        self._t0_ns = self._system_clock.now().nanoseconds     # the schedule's start, k = 0
+        # The preflight's periods come first, k = -P .. -1, on the run's own schedule: the blocks
+        # see one unbroken sequence of samples, and step 0 is due P periods from now.
+        preflight = self._preflight.periods
+        clock.t0 += preflight * self.period
+        self.step = -preflight
+        self._t0_ns = self._system_clock.now().nanoseconds + preflight * self.period_ns
+        self.t0_ns = self._t0_ns
+        self.publish_status()           # says t0_ns: what is older is the preflight's
         try:
             while self.step < self.signals.steps and not self._stop.is_set():
                 began = clock.wait(self.step)
@@ -652,13 +677,22 @@ class PlantNode(LifecycleNode):
                     break
                 with self._lock:
                     latest, self._latest = self._latest, None
+                if preflight and latest is not None and self.step >= 0 \
+                        and latest[1] < self._t0_ns:
+                    latest = None       # the preflight's: the run applies none of its commands
                 self.publish_sample()
-                self._command_age.applied(self.step, None if latest is None else latest[1])
+                if self.step < 0:
+                    self._preflight.sent(self._sample_ns(), began)
+                (self._command_age if self.step >= 0 else self._preflight.age).applied(
+                    self.step, None if latest is None else latest[1])
                 self._apply(None if latest is None else latest[0])
                 clock.done(began)
                 if self._idle is not None:
                     self._chain_turn(clock)
                 self.step += 1
+                if self.step == 0 and preflight:
+                    if not self._end_preflight(clock):
+                        break
         except Exception as exc:  # noqa: BLE001 - the bridge must report, not die silently
             if not self.context.ok():
                 return            # shutting down (SIGINT/SIGTERM): nothing left to publish to
@@ -667,6 +701,24 @@ class PlantNode(LifecycleNode):
         if self._watchdog is not None:
             self._watchdog.stop()
         self._loop_ended = True   # the executor reports the end (_report_from_loop)
+
+    def _end_preflight(self, clock: PeriodClock) -> bool:
+        """The preflight's figures (``self.preflight``, in the status); whether the run goes on:
+        not when ``preflight_strict`` and the chain fell short or its measured delay makes the
+        loop unstable. The run's timing starts afresh at step 0."""
+        delay = None
+        if self.loop_view is not None and self.loop_view.complete:
+            loop = self.loop_view.current()
+            delay = lambda periods: check_start(        # noqa: E731 - one use, here
+                self.params, loop[OBSERVER], loop[CONTROLLER], loop[COMPENSATOR], periods)
+        self.preflight = self._preflight.summary(self.period, delay)
+        clock.restart()
+        self.safety.forget_held()
+        refusal = self.preflight.get('shortfall') if self.params['preflight_strict'] else None
+        if refusal:
+            self.preflight['refused'] = refusal
+            self.get_logger().error(f'preflight: {refusal}; not started (preflight_strict)')
+        return not refusal
 
     def _finish(self) -> None:
         self.state = 'done'

@@ -101,6 +101,10 @@ class PeriodClock:
         """The work of the period that began at ``began`` is finished."""
         self.work.append(time.perf_counter() - began)
 
+    def restart(self) -> None:
+        """The figures start afresh (the run after its preflight), on the same schedule."""
+        self.ticks, self.lateness, self.work, self.skipped = [], [], [], 0
+
     def summary(self) -> dict:
         summary = timing_summary(self.ticks, self.lateness, self.period, self.work)
         return {**summary, 'skipped_periods': self.skipped} if self._skip and summary else summary
@@ -189,6 +193,64 @@ class CommandAge:
                 'commands_for_unknown_samples': self.unknown,
                 'command_age_first_period': self._first,
                 'command_age_runs': runs}
+
+
+#: The preflight's bar: the previous sample's command in at least this fraction of its periods.
+PREFLIGHT_AGE_ONE = 0.99
+
+
+class Preflight:
+    """The zero-torque periods before a wall-clock run's step 0: how old the commands the chain
+    gives are (:class:`CommandAge`), and how long a period takes from its start to the command
+    for its sample (the chain's answer time; its p99 bounds the rate this machine holds at age
+    1). ``periods``: how many (0: no preflight)."""
+
+    def __init__(self, periods: int):
+        self.periods = periods
+        self.age = CommandAge()
+        self._began: dict[int, float] = {}     # sample stamp (ns) -> its period's start
+        self.answer_times: list[float] = []
+
+    def sent(self, stamp_ns: int, began: float) -> None:
+        """The sample stamped ``stamp_ns`` went out in the period begun at ``began``."""
+        self._began[stamp_ns] = began
+
+    def answered(self, stamp_ns: int, now: float) -> None:
+        """The command for the sample stamped ``stamp_ns`` arrived at ``now``."""
+        began = self._began.pop(stamp_ns, None)
+        if began is not None:
+            self.answer_times.append(now - began)
+
+    def summary(self, period: float, unstable_at=None) -> dict:
+        """The figures, and ``shortfall``: why the run should not be trusted to hold its rate
+        (None if it should). ``unstable_at(periods)``: the start check at another delay (the
+        refusal, or None), for the delay measured."""
+        age = self.age.summary()
+        fraction = age.get('command_age_one_fraction', 0.0)
+        times = sorted(self.answer_times)
+        p99 = _quantile(times, 0.99) if times else None
+        out = {'periods': self.periods, 'seconds': self.periods * period,
+               'age_one_fraction': fraction,
+               'age_p50_periods': age.get('command_age_p50_periods'),
+               'age_p99_periods': age.get('command_age_p99_periods'),
+               'age_max_periods': age.get('command_age_max_periods'),
+               'answered_samples': len(times), 'answer_p99_s': p99,
+               'rate_held_hz': None if not p99 else 1.0 / p99}
+        why = []
+        if fraction < PREFLIGHT_AGE_ONE:
+            held = (f'; the chain answered 99 % of its samples within {p99 * 1e3:.3g} ms, so this '
+                    f'machine holds about {1.0 / p99:,.0f} Hz' if p99 else
+                    '; the chain answered none of its samples')
+            why.append(f'the previous sample\'s command in {fraction * 100:.1f} % of '
+                       f'{self.periods} periods at {1.0 / period:,.0f} Hz (at least '
+                       f'{PREFLIGHT_AGE_ONE * 100:.0f} % wanted){held}')
+        delay = out['age_p99_periods']
+        if unstable_at is not None and delay and delay > 1:
+            refusal = unstable_at(delay)
+            if refusal:
+                why.append(f'at the delay measured ({delay} periods, p99) {refusal}')
+        out['shortfall'] = '; '.join(why) or None
+        return out
 
 
 class Watchdog:

@@ -181,6 +181,12 @@ class SafetySupervisor:
         if trip:
             self.trip(f'foreign command: {what}')
 
+    def forget_held(self) -> None:
+        """Hold zero torque until the next good command (the run after its preflight, whose
+        commands are never applied)."""
+        with self._lock:
+            self._held = 0.0
+
     def trip(self, reason: str) -> None:
         """Enter the fault state (latched) for ``reason``; a fault already there is kept."""
         with self._lock:

@@ -140,8 +140,10 @@ REACTIONS = BRIDGE_CLIENT + textwrap.dedent('''
     # time was replaced by the next good one before a starved plant had read it.
     def publish_and_wait(value, samples=3):
         pub.publish(scalar_message(MOTOR_TORQUE_COMMAND, value, Time()))
-        seen = len(applied)
+        seen, give_up = len(applied), time.monotonic() + 10
         while len(applied) < seen + samples:
+            if time.monotonic() > give_up:
+                sys.exit(f'no joint_states for 10 s; plant status {status[0]}')
             spin(0.002)
     t_nan, out['after_nan'] = time.monotonic(), []
     while status[0].get('rejected_commands', 0) < 1 and time.monotonic() - t_nan < 30:

@@ -8,6 +8,7 @@ from typing import Sequence
 from ..core.metrics import METRIC_KEYS
 from ..params import TestbenchConfig, load_config
 from ..params.scenarios import CASE_NAMES, get_case
+from ..params.specs import PLANT, is_lockstep
 from ..tools.workflows import (
     MODES,
     case_with_overrides,
@@ -22,6 +23,9 @@ from ..tools.workflows import (
     write_figures,
 )
 from .common import configured, live_view, names, print_json, report_faults, settings
+
+#: What ``run`` times before a wall-clock run (s), unless ``--preflight`` says otherwise.
+PREFLIGHT_S = 1.0
 
 
 def print_design(d: dict) -> None:
@@ -187,6 +191,9 @@ def cmd_run(args) -> int:
     name = get_case(args.scenario).name
     mode = 'composed' if args.composed else 'processes'
     cc = case_with_overrides(name, config, settings(args.set))
+    if not is_lockstep(cc.node(PLANT)):
+        cc = cc.with_overrides({PLANT: {'preflight_s': args.preflight,
+                                        'preflight_strict': args.strict}})
     bag_dir = None if args.no_record else Path(args.bag_dir or default_bag_dir(name))
     progress(f'running {name} over DDS ({mode})'
              + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
@@ -271,6 +278,14 @@ def register(sub, parents) -> None:
                    help='also simulate the run\'s lockstep twin and compare backlash_vib_speed, '
                    'shaft_vib and overshoot with it: on a wall-clock bridge the run that happened '
                    '(each period\'s recorded command age, each block\'s skipped samples)')
+    p.add_argument('--preflight', type=float, default=PREFLIGHT_S, metavar='SECONDS',
+                   help='on a wall-clock backend, first time the chain this long at zero torque '
+                   'on the run\'s schedule and say what command age it gives and what rate this '
+                   f'machine holds (default {PREFLIGHT_S:g} s; 0: none)')
+    p.add_argument('--strict', action='store_true',
+                   help='refuse to run when the preflight gave the previous sample\'s command '
+                   'in fewer than 99 %% of its periods, or its measured delay makes the loop '
+                   'unstable')
     p.add_argument('--compress', action='store_true', help='zstd-compress the bag\'s chunks')
     p.add_argument('--retune', action='append', default=[], metavar='TIME:NODE.NAME=VALUE',
                    help='change a parameter through its node\'s parameter service at that '

@@ -174,6 +174,14 @@ PLANT_SPECS = (
               'motor_torque_command at all this long after the start trips the watchdog fault '
               '(a controller that never connected)', 's', low=0.0, low_open=True, high=3600.0,
               default=5.0, read_only=True),
+    ParamSpec('preflight_s', 'double', 'wall-clock backends: before step 0, this long of the loop '
+              'at zero torque and reference, on the run\'s schedule, measures the command age the '
+              'chain gives (reported in testbench_status; not recorded as the run); 0: none. The '
+              'run command sets 1 s', 's', low=0.0, high=60.0, default=0.0, read_only=True),
+    ParamSpec('preflight_strict', 'bool', 'wall-clock backends: refuse to run when the preflight '
+              'gave the previous sample\'s command in fewer than 99 % of its periods, or its '
+              'measured delay makes the sampled loop unstable (else a warning)', default=False,
+              read_only=True),
     ParamSpec('rt_priority', 'integer', 'wall-clock backends: SCHED_FIFO priority of the plant '
               'loop thread, the watchdog thread one above (1-98; 0: ordinary scheduling); needs '
               'CAP_SYS_NICE, else a warning',

@@ -98,11 +98,15 @@ def sampled_loop(observer: Mapping[str, Any], controller: Mapping[str, Any],
 
 
 def check_start(plant: Mapping[str, Any], observer: Mapping[str, Any],
-                controller: Mapping[str, Any], compensator: Mapping[str, Any]) -> str | None:
+                controller: Mapping[str, Any], compensator: Mapping[str, Any],
+                delay_periods: int | None = None) -> str | None:
     """Whether a run may start with these four nodes' validated parameters: ``None`` if its
     sampled loop is stable (the bench in contact, or rigid where the plant's gear is) or the
-    plant allows an unstable start (``allow_unstable_start``); else the refusal, in one line."""
-    loop = sampled_loop(observer, controller, compensator, command_delay_periods(plant))
+    plant allows an unstable start (``allow_unstable_start``); else the refusal, in one line.
+    ``delay_periods``: the command delay measured (a wall-clock preflight), instead of the one the
+    bridge's design gives (:func:`command_delay_periods`)."""
+    delay = command_delay_periods(plant) if delay_periods is None else delay_periods
+    loop = sampled_loop(observer, controller, compensator, delay)
     stability = sampled_stability(replace(loop, rigid=plant['rigid_gear']))
     if stability.stable or plant['allow_unstable_start']:
         return None
@@ -114,7 +118,8 @@ def check_start(plant: Mapping[str, Any], observer: Mapping[str, Any],
 
 def start_refusal(config: TestbenchConfig) -> str | None:
     """:func:`check_start` of a whole configuration."""
-    return check_start(*(config.node(n) for n in (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)))
+    return check_start(config.node(PLANT), config.node(OBSERVER), config.node(CONTROLLER),
+                       config.node(COMPENSATOR))
 
 
 def check_loop_change(node: str, p: Mapping[str, Any], loop: Mapping[str, Mapping[str, Any]],

@@ -143,3 +143,11 @@ def read_joint_state(data: bytes) -> JointStateView:
     effort, at = _read_float64s(data, at)
     return JointStateView(Header(Stamp(sec, nanosec), frame_id), names, position, velocity,
                           effort, bytes(data))
+
+
+def stamp_ns(data: bytes) -> int:
+    """The header stamp (integer ns) of a JointState as published, read from its first bytes."""
+    if len(data) < 12 or data[:2] != _HEADER[:2]:
+        raise ValueError(f'no CDR little-endian header stamp in {len(data)} bytes')
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec

@@ -17,10 +17,12 @@ from collections import Counter
 from typing import Any, Callable
 
 from ..params.specs import PLANT
+from ..ros import cdr
 from ..ros.block_node import subscription
 from ..ros.interfaces import (
     CLOCK,
     DIAGNOSTICS,
+    JOINT_STATE,
     LOOP,
     LOOP_RECORD,
     LOOP_RECORDER_QOS,
@@ -32,6 +34,10 @@ from ..ros.interfaces import (
     QosSpec,
 )
 from ..ros.loop_record import frames
+
+#: The loop topics whose messages carry their sample's stamp (all but the load torque, which
+#: the preflight does not publish).
+STAMPED = frozenset(i.topic for i in LOOP if i.type == JOINT_STATE)
 
 
 class BagTap:
@@ -66,6 +72,12 @@ class BagTap:
         #: Loop messages that cannot be this run's: they came before the run's topics were
         #: declared (nothing of this run is published before the plant starts), per topic.
         self.foreign: Counter = Counter()
+        #: Where the run begins: a loop sample stamped before it is the wall-clock preflight's
+        #: (counted here, not recorded). Lockstep: 0. On the wall clock the plant's status says
+        #: it; until then the loop messages wait in ``_unplaced``.
+        self.t0_ns: int | None = 0 if lockstep else None
+        self.preflight: Counter = Counter()
+        self._unplaced: list[tuple[str, bytes, int]] = []
 
     def subscribe(self, node) -> None:
         """Create the subscriptions on ``node`` (the loop and the status always; the rest when
@@ -85,15 +97,37 @@ class BagTap:
             subscription(node, REFUSED_COMMANDS, self._on_refused, raw=True)
 
     def _on_loop(self, topic: str, data: bytes, published_ns: int | None = None) -> None:
-        """A loop message (serialized), published at ``published_ns`` if known."""
+        """A loop message (serialized), published at ``published_ns`` if known (else now)."""
         if self._early is not None:          # before the run: not this run's
             self.foreign[topic] += 1
             return
+        if self.t0_ns is None:
+            self._unplaced.append((topic, data, published_ns or time.time_ns()))
+            return
+        if self.t0_ns and topic in STAMPED:
+            try:
+                stamp = cdr.stamp_ns(data)
+            except ValueError:               # not a JointState of ours
+                self.foreign[topic] += 1
+                return
+            if stamp < self.t0_ns:
+                self.preflight[topic] += 1
+                return
         store = self.raw[topic]
         if self.relaying:
             self._write(topic, len(store) * self.period_ns if self.lockstep
                         else published_ns or time.time_ns(), data)
         store.append(data)
+
+    def start_at(self, t0_ns: int) -> None:
+        """The wall-clock run's step 0 is stamped ``t0_ns`` (the plant's status): the loop
+        messages that waited for it are placed."""
+        if self.t0_ns is not None:
+            return
+        self.t0_ns = t0_ns
+        unplaced, self._unplaced = self._unplaced, []
+        for topic, data, t_ns in unplaced:
+            self._on_loop(topic, data, t_ns)
 
     def _on_batch(self, msg) -> None:
         try:

@@ -128,6 +128,7 @@ class TestbenchRun:
         self._owns_domain = domain is None     # claimed (and released) by run() itself
         #: Why the recording is not this run alone (foreign publishers), once that is known.
         self.invalid: str | None = None
+        self._preflight_said = False
 
     # ------------------------------------------------------------------ public
     def run(self) -> RunResult:
@@ -212,6 +213,10 @@ class TestbenchRun:
             self.invalid = 'another publisher on motor_torque_command'
             raise InvalidRunError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}'
                                   + self._refused_text() + '. The run is not valid.')
+        refused = (self.status.get('preflight') or {}).get('refused')
+        if refused:
+            raise LaunchError(f'preflight: {refused}; the run was not started (--strict, '
+                              'plant.preflight_strict)')
         failed = {n: c for n, c in codes.items() if c not in (0, None)}
         if failed:
             raise LaunchError('the run completed but ' + ', '.join(
@@ -271,6 +276,12 @@ class TestbenchRun:
         from rclpy.serialization import deserialize_message
         from std_msgs.msg import String
         self.status.update(json.loads(deserialize_message(data, String).data))
+        if self.status.get('t0_ns') is not None:
+            self.tap.start_at(self.status['t0_ns'])
+        preflight = self.status.get('preflight')
+        if preflight and not self._preflight_said:
+            self._preflight_said = True
+            self.progress(preflight_text(preflight, self.config.control_period))
 
     def _on_diagnostics(self, data: bytes) -> None:
         """The loop nodes' matches (:mod:`..ros.readiness`), and the bridge's fault from
@@ -508,6 +519,20 @@ class TestbenchRun:
             now_count = self.tap.received()
             if now_count != last:
                 last, quiet_until = now_count, time.monotonic() + quiet_s
+
+
+def preflight_text(preflight: dict, period: float) -> str:
+    """The plant's preflight (:class:`plant_node.realtime.Preflight`'s figures), one line; a
+    warning when it fell short."""
+    held = preflight.get('rate_held_hz')
+    text = (f'preflight: {preflight["seconds"]:g} s at {1.0 / period:,.0f} Hz, zero torque: age 1 '
+            f'in {preflight["age_one_fraction"] * 100:.1f} % of the periods (p99 '
+            f'{preflight["age_p99_periods"]}, max {preflight["age_max_periods"]})'
+            + (f'; the chain answered 99 % within {preflight["answer_p99_s"] * 1e3:.3g} ms '
+               f'(about {held:,.0f} Hz held)' if held else ''))
+    if preflight.get('shortfall'):
+        text += f'\nwarning: preflight: {preflight["shortfall"]}'
+    return text
 
 
 def run_nodes(config: TestbenchConfig, composed: bool = False, work_dir: Path | None = None,
