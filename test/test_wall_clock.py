@@ -13,7 +13,7 @@ import pytest
 from backlash_control.params import load_config
 from backlash_control.params.files import write_params_file
 from backlash_control.params.specs import NODES, OBSERVER, PLANT
-from backlash_control.ros.interfaces import LOOP, NODE_TABLE
+from backlash_control.ros.interfaces import LOOP, NODE_TABLE, stamp_ns
 from backlash_control.ros.readiness import reported_matches
 from conftest import CONFIG, bin_path, wait_for_line
 from plant_node.node import CHAIN_BEHIND_PERIODS
@@ -86,7 +86,14 @@ def test_the_twin_of_a_wall_clock_run_is_the_run_that_happened(spawn, tmp_path, 
     assert f'loop: {levers["layout"]}' in res.stderr
     for topic, c in out['recording'].items():       # the recorder, elsewhere, lost nothing
         assert c['published'] in (None, c['received']) and c['received'] == c['written'], topic
+    # run's preflight (1 s) timed the chain first, on the run's schedule; the bag holds the run
+    preflight = out['bridge']['preflight']
+    assert preflight['periods'] == round(1.0 / PERIOD) and preflight['answered_samples'] > 0
+    assert 'preflight: 1 s at 500 Hz, zero torque: age 1 in' in res.stderr
     run = read_bag(bag)
+    t0 = json.loads(run.topics['testbench_status'][-1].data)['t0_ns']
+    for topic in ('joint_states', 'motor_torque_command'):
+        assert stamp_ns(run.topics[topic][0]) == t0, topic
     # the recorder reads the loop topics (processes) or the container's batches of them: then
     # no loop writer has a reader outside its process (each matched its table's subscribers)
     matched: dict = {}       # the most each reported (a node stopped first lowers the rest)
@@ -106,6 +113,21 @@ def test_the_twin_of_a_wall_clock_run_is_the_run_that_happened(spawn, tmp_path, 
     for i, joint in enumerate(('motor', 'gear', 'load')):
         recorded = [m.velocity[i] for m in js[:n]]
         assert max(abs(a - b) for a, b in zip(recorded, twin[f'omega_{joint}'][:n])) < 1e-9
+
+
+def test_a_preflight_below_the_bar_refuses_a_strict_run(spawn):
+    """At a rate no machine holds in Python (20 kHz), ``--strict`` refuses the run after its
+    preflight, saying what the chain gave and what rate the machine holds; the bench never left
+    zero torque (the run never began)."""
+    sets = ['plant.backend=sim_realtime', '*.control_period=5e-05',
+            'plant.watchdog_periods=1000000', 'plant.scenario.duration=0.2']
+    res = spawn.run([bin_path('backlash-testbench'), 'run', '--scenario', 'fig17', '--composed',
+                     '--no-record', '--preflight', '0.1', '--strict',
+                     *[a for kv in sets for a in ('--set', kv)]], timeout=300)
+    assert res.returncode == 2, res.stderr[-3000:]
+    assert ("preflight: the previous sample's command in" in res.stderr
+            and 'at 20,000 Hz (at least 99 % wanted)' in res.stderr), res.stderr[-3000:]
+    assert 'the run was not started (--strict' in res.stderr and 'Traceback' not in res.stderr
 
 
 def test_a_trace_of_a_drive_is_the_one_period_twin(config):

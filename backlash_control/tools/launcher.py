@@ -229,7 +229,7 @@ class TestbenchRun:
                            bridge={k: self.status.get(k) for k in (
                                'backend', 'fault', 'fault_step', 'rejected_commands',
                                'missing_commands', 'limited_commands', 'foreign_commands',
-                               'timing')})
+                               'preflight', 'timing')})
         if self.recorder is not None:
             result.bag = str(self.recorder.path)
             result.recording = self.tap.recording_check(self.status.get('step', 0), self.lockstep)
