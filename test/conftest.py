@@ -1,4 +1,5 @@
 """Shared fixtures: the default configuration and its nominal model."""
+import json
 from pathlib import Path
 
 import pytest
@@ -256,3 +257,27 @@ def trigger_script(service: str) -> str:
             rclpy.spin_once(node, timeout_sec=0.1)
         print(future.result().success, future.result().message, flush=True)
     ''')
+
+
+#: The keys of every command's --json output, as they were before its tools were changed to
+#: return typed results (test/json_keys.json); BACKLASH_WRITE_JSON_KEYS=1 records them anew.
+JSON_KEYS = Path(__file__).with_name('json_keys.json')
+
+
+def json_keys(value):
+    """The keys of a JSON value, nested (a list by its first element), without the values."""
+    if isinstance(value, dict):
+        return {k: json_keys(v) for k, v in sorted(value.items())}
+    if isinstance(value, list):
+        return [json_keys(value[0])] if value else []
+    return None
+
+
+def assert_json_keys(name: str, output: dict) -> None:
+    """``output`` (a command's --json) has the keys recorded for ``name``, key for key."""
+    recorded = json.loads(JSON_KEYS.read_text()) if JSON_KEYS.exists() else {}
+    if os.environ.get('BACKLASH_WRITE_JSON_KEYS'):
+        recorded[name] = json_keys(output)
+        JSON_KEYS.write_text(json.dumps(recorded, indent=1, sort_keys=True) + '\n')
+        return
+    assert json_keys(output) == recorded[name], f'the --json keys of {name} changed'

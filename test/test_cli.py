@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from backlash_control.core.metrics import METRIC_KEYS
-from conftest import CONFIG
+from conftest import CONFIG, assert_json_keys
 
 EXE = shutil.which('backlash-testbench',
                    path=str(Path(sys.executable).parent)) or 'backlash-testbench'
@@ -33,6 +33,7 @@ def test_help_lists_subcommands():
 def test_design_json(tmp_path):
     plot = tmp_path / 'design.png'
     d = json.loads(run('design', '--json', '--plot', str(plot)).stdout)
+    assert_json_keys('design', d)
     for key in ('Kp', 'Ki', 'Kd_cdm', 'Kd', 'tau', 'omega_r', 'omega_a', 'eq17_unstable',
                 'Kpf_opt', 'Kpf_flat_band', 'Z_curve'):
         assert key in d
@@ -70,6 +71,7 @@ def test_design_text():
 def test_simulate_json_one_scenario(tmp_path):
     plot = tmp_path / 'fig13.png'
     d = json.loads(run('simulate', '--scenario', 'fig13', '--json', '--plot', str(plot)).stdout)
+    assert_json_keys('simulate', d)
     entry = d['scenarios']['fig13']
     assert tuple(entry['metrics']) == METRIC_KEYS and entry['steps'] == 3000
     assert plot.exists()
@@ -86,6 +88,7 @@ def test_bad_params_file_is_one_clear_line(tmp_path):
 
 def test_reproduce_json_marks_every_claim():
     d = json.loads(run('reproduce', '--json').stdout)
+    assert_json_keys('reproduce', d)
     assert set(d['scenarios']) == {'fig13', 'fig14', 'fig15', 'fig16', 'fig17'}
     assert d['claims_total'] == len(d['claims']) >= 12
     for c in d['claims']:

@@ -64,7 +64,7 @@ def test_disturbance_is_rejected(results):
 
 
 def test_claims_report_numbers(results, config):
-    d = design_summary(config.model, config.node(CONTROLLER))
+    d = design_summary(config.model, config.node(CONTROLLER)).as_dict()
     claims = design_claims(d) + experiment_claims({n: r[2] for n, r in results.items()})
     assert len(claims) >= 12
     by_id = {c.id: c for c in claims}

@@ -19,7 +19,7 @@ from backlash_control.params.scenarios import case_config
 from backlash_control.params.spread import draw_benches, parse_spread
 from backlash_control.params.wiring import simulate
 from backlash_control.tools import robust
-from conftest import ROOT, assert_same_metrics, bin_path
+from conftest import ROOT, assert_json_keys, assert_same_metrics, bin_path
 
 EXE = bin_path('backlash-testbench')
 Tc = 1e-4
@@ -338,6 +338,7 @@ def test_ctrl_c_keeps_the_finished_chunks_and_resume_finishes(spawn, tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     assert f'{len(kept)} of {samples} benches already done' in res.stderr
     assert len(json.loads(res.stdout)['samples']) == samples
+    assert_json_keys('robust', json.loads(res.stdout))
 
 
 def test_the_command_refuses_a_bad_spread_before_anything_runs(spawn, tmp_path):

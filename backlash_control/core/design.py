@@ -385,38 +385,87 @@ def optimal_Kpf(model: PlantModel, bandwidth: float | None = None, tolerance: fl
 
 
 # --------------------------------------------------------------------------- the whole design
+@dataclass(frozen=True)
+class DesignSummary:
+    """Everything ``backlash-testbench design`` reports of the design, SI units: the CDM gains
+    (N*m*s/rad, N*m/rad, N*m*s^2/rad), eq. (17)'s instability and eq. (19)'s Kd, the Hurwitz tests,
+    Z(Kpf) and Kpf*. :meth:`as_dict` is its ``--json``."""
+
+    Kp: float
+    Ki: float
+    Kd_cdm: float
+    #: the Kd the controller runs: eq. (19)'s where eq. (17) says the CDM one is unstable
+    Kd: float
+    #: CDM equivalent time constant (s) and stability limit
+    tau: float
+    S: float
+    gamma: list[float]
+    #: the stability indices of the two-inertia polynomial with the CDM gains (equal to gamma)
+    gamma_check: list[float]
+    #: resonance and anti-resonance (rad/s)
+    omega_r: float
+    omega_a: float
+    eq17_unstable: bool
+    Kd_adjusted: bool
+    #: eq. (18): Kd must stay above -J_motor (N*m*s^2/rad)
+    Kd_limit_eq18: float
+    two_inertia_stable: bool
+    three_inertia_stable_cdm: bool
+    three_inertia_stable_adjusted: bool
+    three_inertia_polynomial: list[float]
+    #: the ideal gear-torque ratio J_gear / (J_motor + J_gear)
+    Kb: float
+    Kpf_opt: float
+    Z_min: float
+    Kpf_flat_band: list[float]
+    Kpf_flat_tolerance: float
+    #: rows of (Kpf, Ep, Fr, Z)
+    Z_curve: list[list[float]]
+    #: with an observer of this bandwidth (rad/s) instead of an ideal one
+    observer_bandwidth: float | None = None
+    Kpf_opt_observer: float | None = None
+    Kpf_flat_band_observer: list[float] | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready values; the observer's three only when one was given."""
+        out = dict(vars(self))
+        if self.observer_bandwidth is None:
+            for key in ('observer_bandwidth', 'Kpf_opt_observer', 'Kpf_flat_band_observer'):
+                del out[key]
+        return out
+
+
 def design_summary(model: PlantModel, controller: Mapping[str, Any],
-                   observer_bandwidth: float | None = None, z_points: int = 101) -> dict:
-    """Everything ``backlash-testbench design`` reports, as plain JSON-ready values."""
+                   observer_bandwidth: float | None = None, z_points: int = 101) -> DesignSummary:
+    """The whole design of ``model`` with the speed controller's parameters ``controller``; Z(Kpf)
+    on ``z_points`` values in [0, 1), Kpf* also with an observer of ``observer_bandwidth``."""
     cdm = cdm_gains(model, controller['gamma'])
     chosen = speed_controller_design(model, {**controller, 'gains_from_design': True})
     g = chosen.gains
     ks = np.linspace(0.0, 1.0, z_points)[:-1]
     Ep, Fr, Z = tradeoff(model, ks)
     kpf = optimal_Kpf(model)
-    out = {
-        'Kp': cdm.Kp, 'Ki': cdm.Ki, 'Kd_cdm': cdm.Kd, 'Kd': g.Kd, 'tau': cdm.tau, 'S': cdm.S,
-        'gamma': list(cdm.gamma),
-        'gamma_check': stability_indices(two_inertia_polynomial(model, cdm.Kp, cdm.Ki,
-                                                                cdm.Kd)).tolist(),
-        'omega_r': model.omega_r, 'omega_a': model.omega_a,
-        'eq17_unstable': chosen.eq17_unstable, 'Kd_adjusted': chosen.Kd_adjusted,
-        'Kd_limit_eq18': -model.J_motor,
-        'two_inertia_stable': is_hurwitz(closed_loop_polynomial(model, cdm.Kp, cdm.Ki, cdm.Kd,
-                                                                rigid_gear=True)),
-        'three_inertia_stable_cdm': is_hurwitz(closed_loop_polynomial(model, cdm.Kp, cdm.Ki,
-                                                                      cdm.Kd)),
-        'three_inertia_stable_adjusted': is_hurwitz(closed_loop_polynomial(model, g.Kp, g.Ki,
-                                                                           g.Kd)),
-        'three_inertia_polynomial': closed_loop_polynomial(model, g.Kp, g.Ki, g.Kd).tolist(),
-        'Kb': ideal_gear_torque_ratio(model.J_motor, model.J_gear),
-        'Kpf_opt': kpf.Kpf, 'Z_min': kpf.Z_min, 'Kpf_flat_band': list(kpf.band),
-        'Kpf_flat_tolerance': kpf.tolerance,
-        'Z_curve': np.column_stack([ks, Ep, Fr, Z]).tolist(),
-    }
+    observer: dict[str, Any] = {}
     if observer_bandwidth is not None:
         obs = optimal_Kpf(model, observer_bandwidth)
-        out['observer_bandwidth'] = observer_bandwidth
-        out['Kpf_opt_observer'] = obs.Kpf
-        out['Kpf_flat_band_observer'] = list(obs.band)
-    return out
+        observer = {'observer_bandwidth': observer_bandwidth, 'Kpf_opt_observer': obs.Kpf,
+                    'Kpf_flat_band_observer': list(obs.band)}
+    return DesignSummary(
+        Kp=cdm.Kp, Ki=cdm.Ki, Kd_cdm=cdm.Kd, Kd=g.Kd, tau=cdm.tau, S=cdm.S,
+        gamma=list(cdm.gamma),
+        gamma_check=stability_indices(two_inertia_polynomial(model, cdm.Kp, cdm.Ki,
+                                                             cdm.Kd)).tolist(),
+        omega_r=model.omega_r, omega_a=model.omega_a,
+        eq17_unstable=chosen.eq17_unstable, Kd_adjusted=chosen.Kd_adjusted,
+        Kd_limit_eq18=-model.J_motor,
+        two_inertia_stable=is_hurwitz(closed_loop_polynomial(model, cdm.Kp, cdm.Ki, cdm.Kd,
+                                                             rigid_gear=True)),
+        three_inertia_stable_cdm=is_hurwitz(closed_loop_polynomial(model, cdm.Kp, cdm.Ki,
+                                                                   cdm.Kd)),
+        three_inertia_stable_adjusted=is_hurwitz(closed_loop_polynomial(model, g.Kp, g.Ki,
+                                                                        g.Kd)),
+        three_inertia_polynomial=closed_loop_polynomial(model, g.Kp, g.Ki, g.Kd).tolist(),
+        Kb=ideal_gear_torque_ratio(model.J_motor, model.J_gear),
+        Kpf_opt=kpf.Kpf, Z_min=kpf.Z_min, Kpf_flat_band=list(kpf.band),
+        Kpf_flat_tolerance=kpf.tolerance,
+        Z_curve=np.column_stack([ks, Ep, Fr, Z]).tolist(), **observer)

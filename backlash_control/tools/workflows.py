@@ -64,7 +64,7 @@ def design_report(config: TestbenchConfig) -> dict:
     period on a wall-clock bridge): stable or not with Kpf* and without compensation (Kpf = 0),
     and with Kpf* its margins at the motor-torque input."""
     obs = config.node(OBSERVER)['bandwidth']
-    d = design_summary(config.model, config.node(CONTROLLER), observer_bandwidth=obs)
+    d = design_summary(config.model, config.node(CONTROLLER), observer_bandwidth=obs).as_dict()
     delay = command_delay_periods(config.node(PLANT))
     d['control_period'] = config.control_period
     d['command_delay_periods'] = delay
