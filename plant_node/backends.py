@@ -6,6 +6,7 @@ the node owns the loop and the scenario.
 """
 from __future__ import annotations
 
+import socket
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -60,12 +61,26 @@ class PlantBackend(Protocol):
     def close(self) -> None:
         """Release the hardware (zero torque first)."""
 
+    def hardware_id(self) -> str:
+        """What the bench is, as /diagnostics names it (``DiagnosticStatus.hardware_id``)."""
+
+
+def drive_id(interface: str, channel: str, node_id: int) -> str:
+    """A CiA 402 drive by its bus and node id, as its hardware id begins."""
+    return f'CiA 402 drive: {interface} {channel}, node {node_id}'
+
 
 class Unconfigured:
     """The bridge's backend before lifecycle ``configure`` and after ``cleanup``: nothing to stop,
-    nothing to read."""
+    nothing to read; ``hardware_id`` says what will be configured."""
 
     period = 0.0
+
+    def __init__(self, hardware_id: str = 'not configured yet'):
+        self._hardware_id = hardware_id
+
+    def hardware_id(self) -> str:
+        return self._hardware_id
 
     def enable(self) -> None:
         raise RuntimeError('the bridge is not configured (lifecycle configure first)')
@@ -89,9 +104,13 @@ class SimBackend:
     """The simulated bench: ``write()`` integrates exactly one period (backends ``sim``, lockstep,
     and ``sim_realtime``, on the wall clock)."""
 
-    def __init__(self, plant: ThreeInertiaPlant, period: float):
+    def __init__(self, plant: ThreeInertiaPlant, period: float, name: str = 'sim'):
         self.plant = plant
         self.period = float(period)
+        self.name = name
+
+    def hardware_id(self) -> str:
+        return f'simulated bench ({self.name}) on {socket.gethostname()}'
 
     def connect(self) -> None:
         pass

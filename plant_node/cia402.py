@@ -22,7 +22,7 @@ from backlash_control.core.model import PlantModel
 from backlash_control.errors import BacklashControlError
 from backlash_control.params.specs import PDO_CODECS
 
-from .backends import Measurement
+from .backends import Measurement, drive_id
 from .drive_dictionary import (
     COUNTS_PER_RAD,
     CST_MODE,
@@ -74,6 +74,7 @@ class Cia402Backend:
         self.period = float(period)
         self.lockstep = lockstep
         self.pdo_codec = pdo_codec
+        self._drive = drive_id(interface, channel, node_id)
         #: which path carries the cyclic frames, and why (set by :meth:`enable`)
         self.pdo_path = 'canopen (not enabled yet)'
         self._rpdo: PdoCodec | None = None
@@ -267,6 +268,9 @@ class Cia402Backend:
             self._send(State402.CW_SWITCH_ON_DISABLED, 0.0, 0.0)
         self._connected = False          # the whole bring-up again, mapping and mode included
         self.enable()
+
+    def hardware_id(self) -> str:
+        return f'{self._drive}, PDOs by {self.pdo_path}'
 
     def close(self) -> None:
         """Torque off (disable voltage) and release the bus."""

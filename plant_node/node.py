@@ -95,7 +95,7 @@ from backlash_control.ros.readiness import (
     unready_loop_topics,
 )
 
-from .backends import PlantBackend, Unconfigured
+from .backends import PlantBackend
 from .realtime import (
     CommandAge,
     PeriodClock,
@@ -104,7 +104,7 @@ from .realtime import (
     apply_levers,
     sleep_until,
 )
-from .registry import BACKENDS
+from .registry import BACKENDS, unconfigured
 from .safety import SafetySupervisor
 
 #: How often the executor reports what the wall-clock loop found (a fault, the end), s.
@@ -186,7 +186,7 @@ class PlantNode(LifecycleNode):
         self._sample_msgs = (JointState(name=list(JOINT_NAMES)), Float64(), Clock())
         self.pub_status = publisher(self, RUN_STATUS)
         self.pub_diag = publisher(self, DIAGNOSTICS)
-        self.backend: PlantBackend = Unconfigured()
+        self.backend: PlantBackend = unconfigured(p)
         self._active = False                       # lifecycle: activated, and not deactivated
         self._transition_error = ''
         self.pub_refused = publisher(self, REFUSED_COMMANDS)
@@ -242,13 +242,9 @@ class PlantNode(LifecycleNode):
             'timing': self.timing})))
 
     def hardware_id(self) -> str:
-        """What the bench is: the simulation, or the drive (interface, channel, node id)."""
-        p = self.params
-        if p['backend'] == 'cia402':
-            return (f'CiA 402 drive: {p["can.interface"]} {p["can.channel"]}, node '
-                    f'{p["can.node_id"]}, PDOs by '
-                    f'{getattr(self.backend, "pdo_path", "(not configured yet)")}')
-        return f'simulated bench ({p["backend"]}) on {diagnostics.HOST}'
+        """What the bench is (the backend says): the simulation, or the drive (interface,
+        channel, node id, the PDOs' path)."""
+        return self.backend.hardware_id()
 
     def publish_diagnostics(self) -> None:
         s = self.safety
@@ -440,7 +436,7 @@ class PlantNode(LifecycleNode):
                 self.backend.connect()
             except BaseException:
                 self.backend.close()
-                self.backend = Unconfigured()
+                self.backend = unconfigured(self.params)
                 raise
         return self._transition('configure', connect)
 
@@ -480,7 +476,7 @@ class PlantNode(LifecycleNode):
         self._quick_stop()
         with self._backend_lock:
             self.backend.close()
-            self.backend = Unconfigured()
+            self.backend = unconfigured(self.params)
 
     # ------------------------------------------------------------------ the loop
     def own_the_period(self, idle) -> None:
@@ -740,7 +736,7 @@ class PlantNode(LifecycleNode):
         if self._watchdog is not None:
             self._watchdog.stop()
         self.backend.close()
-        self.backend = Unconfigured()
+        self.backend = unconfigured(self.params)
         return super().destroy_node()
 
 

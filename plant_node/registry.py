@@ -8,11 +8,11 @@ from typing import Any, Callable, Mapping
 from backlash_control.core.model import PlantModel
 from backlash_control.params.wiring import build_plant
 
-from .backends import PlantBackend, SimBackend
+from .backends import PlantBackend, SimBackend, Unconfigured, drive_id
 
 
 def _simulated(p: Mapping[str, Any]) -> PlantBackend:
-    return SimBackend(build_plant(p), p['control_period'])
+    return SimBackend(build_plant(p), p['control_period'], p['backend'])
 
 
 def _cia402(p: Mapping[str, Any]) -> PlantBackend:
@@ -35,3 +35,12 @@ BACKENDS: dict[str, Callable[[Mapping[str, Any]], PlantBackend]] = {
     'sim_realtime': _simulated,     # the same bench on the wall clock
     'cia402': _cia402,              # a CANopen CiA 402 drive, or its emulation
 }
+
+
+def unconfigured(p: Mapping[str, Any]) -> Unconfigured:
+    """The bridge's backend until lifecycle ``configure`` builds the one ``p`` names: its
+    hardware id says what that will be."""
+    if p['backend'] == 'cia402':
+        return Unconfigured(f'{drive_id(p["can.interface"], p["can.channel"], p["can.node_id"])}'
+                            ', PDOs by (not configured yet)')
+    return Unconfigured(f'simulated bench ({p["backend"]}), not configured yet')
