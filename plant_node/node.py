@@ -343,7 +343,8 @@ class PlantNode(LifecycleNode):
             # notifier threads: hand it over every 0.2 ms, not every 5 ms (CPython's default),
             # or a period can wait a whole switch interval.
             sys.setswitchinterval(2e-4)
-            self.safety.start(time.perf_counter())
+            if not self._preflight.periods:     # else at step 0, once the preflight is over
+                self.safety.start(time.perf_counter())
             prio = self.params['rt_priority']
             self._watchdog = Watchdog(self.period, self.safety.check, self._halt,
                                       priority=min(99, prio + 1) if prio else 0)
@@ -556,11 +557,9 @@ class PlantNode(LifecycleNode):
 
     def _apply(self, command: float | None) -> None:
         """One period: the supervisor's torque (or none, in a fault) to the backend."""
-        if command is not None and self.step >= 0:  # the experiment's offset; NaN stays NaN
+        if command is not None:     # the experiment's torque offset; NaN stays NaN (rejected)
             command = command + self.signals.torque_offset(self.step)
         torque = self.safety.command(command, self._speeds, time.perf_counter())
-        if self.step < 0:
-            torque = 0.0            # the preflight times the chain; the bench holds still
         if self.backend.faulted():
             self.safety.trip('drive fault (statusword)')
         if self.safety.zeroed and self.fault_step is None:
@@ -568,6 +567,17 @@ class PlantNode(LifecycleNode):
         _, dist = self.signals.at(self.step)
         with self._backend_lock:
             self.backend.write(torque, dist, enabled=self.safety.fault is None)
+
+    def _apply_preflight(self) -> None:
+        """A preflight period: it times the chain and the bench holds still — zero torque, the
+        speed limit checked, the watchdog not yet armed (at step 0) and no command counted."""
+        self.safety.supervise(self._speeds)
+        if self.backend.faulted():
+            self.safety.trip('drive fault (statusword)')
+        if self.safety.fault is not None and self.fault_step is None:
+            self.fault_step = self.step
+        with self._backend_lock:
+            self.backend.write(0.0, 0.0, enabled=self.safety.fault is None)
 
     def _on_command_matched(self, info) -> None:
         """Publishers on motor_torque_command came or went: more than one is somebody else's
@@ -612,14 +622,17 @@ class PlantNode(LifecycleNode):
             return
         if not self.lockstep:
             stamp = stamp_ns(msg)
-            if self.step < 0:
+            # a command for a preflight sample is timed, never applied nor counted as fresh
+            preflight = bool(self._preflight.periods) and stamp < self._t0_ns
+            if preflight:
                 self._preflight.answered(stamp, time.perf_counter())
             with self._lock:
                 if stamp < self._newest_stamp:
                     return         # never one older than a command already taken
                 self._newest_stamp = stamp
                 self._latest = (value, stamp)
-            self.safety.arrived(value, time.perf_counter())
+            if not preflight:
+                self.safety.arrived(value, time.perf_counter())
             return
         if self.state != 'running':
             self.get_logger().warning(f'motor_torque_command while {self.state}: ignored')
@@ -679,9 +692,12 @@ class PlantNode(LifecycleNode):
                 self.publish_sample()
                 if self.step < 0:
                     self._preflight.sent(self._sample_ns(), began)
-                (self._command_age if self.step >= 0 else self._preflight.age).applied(
-                    self.step, None if latest is None else latest[1])
-                self._apply(None if latest is None else latest[0])
+                if self.step < 0:
+                    self._preflight.age.applied(self.step, None if latest is None else latest[1])
+                    self._apply_preflight()
+                else:
+                    self._command_age.applied(self.step, None if latest is None else latest[1])
+                    self._apply(None if latest is None else latest[0])
                 clock.done(began)
                 if self._idle is not None:
                     self._chain_turn(clock)
@@ -703,13 +719,27 @@ class PlantNode(LifecycleNode):
         not when ``preflight_strict`` and the chain fell short or its measured delay makes the
         loop unstable. The run's timing starts afresh at step 0."""
         delay = None
-        if self.loop_view is not None and self.loop_view.complete:
-            loop = self.loop_view.current()
+        try:
+            loop = self.loop_view.current() if self.loop_view is not None \
+                and self.loop_view.complete else None
+        except ConfigError:         # the blocks' parameters no longer hold together: unchecked
+            loop = None
+        if loop is not None:
             delay = lambda periods: check_start(        # noqa: E731 - one use, here
                 self.params, loop[OBSERVER], loop[CONTROLLER], loop[COMPENSATOR], periods)
         self.preflight = self._preflight.summary(self.period, delay)
+        # A preflight that ran late must not make the run catch up, period after period: step
+        # 0 moves on to the next whole period from now (the stamps stay on one grid; the
+        # launcher knows the preflight by stamps older than the t0 it was told first).
+        late = time.perf_counter() - clock.deadline(0)
+        if late > self.period:
+            behind = int(late / self.period)
+            clock.t0 += behind * self.period
+            self._t0_ns += behind * self.period_ns
+            self.t0_ns = self._t0_ns
+            self.preflight['run_moved_periods'] = behind
         clock.restart()
-        self.safety.forget_held()
+        self.safety.start(time.perf_counter())    # the first command is due from here
         refusal = self.preflight.get('shortfall') if self.params['preflight_strict'] else None
         if refusal:
             self.preflight['refused'] = refusal

@@ -140,6 +140,16 @@ class SafetySupervisor:
             return silence, None
         return silence, float(reason.split('previous check ', 1)[1].split(' ms', 1)[0])
 
+    def supervise(self, speeds) -> None:
+        """The speed limit alone, in a period that applies no command (the preflight's)."""
+        with self._lock:
+            self._check_speeds(speeds)
+
+    def _check_speeds(self, speeds) -> None:
+        for w in speeds:
+            if math.isfinite(w) and abs(w) > self.speed_limit:
+                self.trip(f'overspeed: |{w:.6g}| rad/s > speed_limit {self.speed_limit:g} rad/s')
+
     def command(self, command: float | None, speeds=(), now: float = 0.0) -> float:
         """The torque (N*m) to apply this period for ``command`` (None: nothing fresh arrived);
         ``now`` is the wall time (s) of this period."""
@@ -148,9 +158,7 @@ class SafetySupervisor:
 
     def _command(self, command: float | None, speeds, now: float) -> float:
         c = self.counters
-        for w in speeds:
-            if math.isfinite(w) and abs(w) > self.speed_limit:
-                self.trip(f'overspeed: |{w:.6g}| rad/s > speed_limit {self.speed_limit:g} rad/s')
+        self._check_speeds(speeds)
         if command is not None and not math.isfinite(command):
             c.rejected_nonfinite += 1
             command = None
@@ -180,12 +188,6 @@ class SafetySupervisor:
             self.counters.foreign += 1
         if trip:
             self.trip(f'foreign command: {what}')
-
-    def forget_held(self) -> None:
-        """Hold zero torque until the next good command (the run after its preflight, whose
-        commands are never applied)."""
-        with self._lock:
-            self._held = 0.0
 
     def trip(self, reason: str) -> None:
         """Enter the fault state (latched) for ``reason``; a fault already there is kept."""

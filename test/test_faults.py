@@ -131,10 +131,15 @@ def test_kill_9_of_the_compensator_trips_the_watchdog_every_time(spawn, tmp_path
                                 '--bag-dir', str(bag)])
         # killed while it commands the drive (one killed before its first command is the
         # first-command timeout's case: test_safety)
-        wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
+        said = wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
+        t_closed = time.monotonic()
         time.sleep(1.0 + 0.3 * attempt)
-        (victim,) = [p for p in children_of(launcher.pid)
-                     if 'gear_torque_compensator' in cmdline(p)]
+        victims = [p for p in children_of(launcher.pid) if 'gear_torque_compensator' in cmdline(p)]
+        if not victims:         # the run is over already: say how
+            _, err = launcher.communicate(timeout=60)
+            pytest.fail(f'no compensator left to kill {time.monotonic() - t_closed:.1f} s after '
+                        f'{said!r}; exit {launcher.returncode}:\n{err[-3000:]}')
+        (victim,) = victims
         os.kill(victim, signal.SIGKILL)
         _, err = launcher.communicate(timeout=60)
         assert 'the bridge tripped at step' in err and 'watchdog' in err, err[-2000:]

@@ -92,8 +92,8 @@ def test_the_twin_of_a_wall_clock_run_is_the_run_that_happened(spawn, tmp_path, 
     assert 'preflight: 1 s at 500 Hz, zero torque: age 1 in' in res.stderr
     run = read_bag(bag)
     t0 = json.loads(run.topics['testbench_status'][-1].data)['t0_ns']
-    for topic in ('joint_states', 'motor_torque_command'):
-        assert stamp_ns(run.topics[topic][0]) == t0, topic
+    assert stamp_ns(run.topics['joint_states'][0]) == t0         # every sample of the run
+    assert min(stamp_ns(m) for m in run.topics['motor_torque_command']) >= t0     # none before
     # the recorder reads the loop topics (processes) or the container's batches of them: then
     # no loop writer has a reader outside its process (each matched its table's subscribers)
     matched: dict = {}       # the most each reported (a node stopped first lowers the rest)

@@ -403,11 +403,12 @@ class TestbenchRun:
             while not future.done():
                 self._spin(0.05)
                 self._check_processes('while starting the run')
+                # Fast DDS drops a reply whose reader it has not matched yet: the plant's status
+                # says it runs (a wall-clock run's clock is going: waiting for the reply until
+                # the deadline, a loaded machine let a whole short run pass unwatched)
+                if self.status.get('state') == 'running':
+                    break
                 if time.monotonic() > deadline:
-                    # Fast DDS drops a reply whose reader it has not matched yet: the plant may
-                    # be running anyway, and its status says so.
-                    if self.status.get('state') == 'running':
-                        break
                     raise LaunchError(f'the plant did not answer ~/start within '
                                       f'{START_ANSWER_S:g} s and its status does not say it runs')
             # the plant checks the loop's stability with the blocks' parameters before it starts:

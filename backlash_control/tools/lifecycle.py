@@ -34,13 +34,13 @@ def bring_up(node, node_name: str, spin: Callable[[float], None],
             goal = _goal_state(label)
             deadline = time.monotonic() + TRANSITION_TIMEOUT_S
             while not change.service_is_ready():
-                _wait(spin, check, deadline, f'{node_name}/change_state to appear')
+                _wait(spin, check, deadline, f'{node_name}/change_state service')
             request = ChangeState.Request()
             request.transition = Transition(id=getattr(Transition, f'TRANSITION_{label.upper()}'))
             future = change.call_async(request)
             asked_at = time.monotonic()
             while not future.done():
-                _wait(spin, check, deadline, f'the answer to lifecycle {label} of {node_name}')
+                _wait(spin, check, deadline, f'answer to lifecycle {label} of {node_name}')
                 if time.monotonic() - asked_at > ANSWER_WAIT_S and _state(ask, spin) == goal:
                     break
             if future.done() and not future.result().success:
