@@ -692,7 +692,6 @@ class PlantNode(LifecycleNode):
                 self.publish_sample()
                 if self.step < 0:
                     self._preflight.sent(self._sample_ns(), began)
-                if self.step < 0:
                     self._preflight.age.applied(self.step, None if latest is None else latest[1])
                     self._apply_preflight()
                 else:

@@ -197,6 +197,8 @@ class CommandAge:
 
 #: The preflight's bar: the previous sample's command in at least this fraction of its periods.
 PREFLIGHT_AGE_ONE = 0.99
+#: The preflight's first 1/WARM_UP_FRACTION warms the chain up and is left out of its figures.
+WARM_UP_FRACTION = 4
 
 
 class Preflight:
@@ -225,15 +227,18 @@ class Preflight:
         """The figures, and ``shortfall``: why the run should not be trusted to hold its rate
         (None if it should). ``unstable_at(periods)``: the start check at another delay (the
         refusal, or None), for the delay measured."""
-        age = self.age.summary()
-        fraction = age.get('command_age_one_fraction', 0.0)
-        times = sorted(self.answer_times)
+        # The first quarter warms the chain up (first callbacks, caches, allocations), which
+        # the run is spared: the figures are of the rest, what the run will meet.
+        warm = self.periods // WARM_UP_FRACTION
+        ages = sorted(self.age.ages[warm:])
+        times = sorted(self.answer_times[warm:])
+        fraction = sum(1 for a in ages if a == 1) / len(ages) if ages else 0.0
         p99 = _quantile(times, 0.99) if times else None
         out = {'periods': self.periods, 'seconds': self.periods * period,
-               'age_one_fraction': fraction,
-               'age_p50_periods': age.get('command_age_p50_periods'),
-               'age_p99_periods': age.get('command_age_p99_periods'),
-               'age_max_periods': age.get('command_age_max_periods'),
+               'warm_up_periods': warm, 'age_one_fraction': fraction,
+               'age_p50_periods': _quantile(ages, 0.5) if ages else None,
+               'age_p99_periods': _quantile(ages, 0.99) if ages else None,
+               'age_max_periods': ages[-1] if ages else None,
                'answered_samples': len(times), 'answer_p99_s': p99,
                'rate_held_hz': None if not p99 else 1.0 / p99}
         why = []
@@ -242,7 +247,7 @@ class Preflight:
                     f'machine holds about {1.0 / p99:,.0f} Hz' if p99 else
                     '; the chain answered none of its samples')
             why.append(f'the previous sample\'s command in {fraction * 100:.1f} % of '
-                       f'{self.periods} periods at {1.0 / period:,.0f} Hz (at least '
+                       f'{len(ages)} periods at {1.0 / period:,.0f} Hz (at least '
                        f'{PREFLIGHT_AGE_ONE * 100:.0f} % wanted){held}')
         delay = out['age_p99_periods']
         if unstable_at is not None and delay and delay > 1:

@@ -233,30 +233,33 @@ def test_command_age_counts_periods_from_sample_to_applied_torque():
 
 
 def test_a_preflight_says_what_age_and_rate_the_chain_gave_and_whether_that_falls_short():
-    """Commands for the previous sample, answered 0.4 ms into their period: age 1 throughout and
-    2.5 kHz held, no shortfall. Two periods late, half a period into the next: short of 99 % at
-    age 1, the rate held named, and the start check asked at the delay measured."""
+    """After its first quarter (the chain's warm-up, left out: here no answers at all), commands
+    for the previous sample answered 0.4 ms into their period: age 1 throughout, 2.5 kHz held,
+    no shortfall. Two periods late, half a period into the next: short of 99 % at age 1, the
+    rate held named, and the start check asked at the delay measured."""
     from plant_node.realtime import Preflight
     period = 1e-3
-    good = Preflight(10)
-    for k in range(-10, 0):
+    good = Preflight(20)
+    for k in range(-20, 0):
         good.age.sampled(k, k)
         good.sent(k, k * period)
-        good.age.applied(k, k - 1 if k > -10 else None)
-        good.answered(k - 1, (k - 1) * period + 4e-4)
+        warm = k < -15
+        good.age.applied(k, None if warm or k == -15 else k - 1)
+        if not warm:
+            good.answered(k - 1, (k - 1) * period + 4e-4)
     s = good.summary(period, unstable_at=lambda periods: pytest.fail('age 1: nothing to check'))
-    assert s['age_one_fraction'] == 1.0 and s['shortfall'] is None
+    assert s['warm_up_periods'] == 5 and s['age_one_fraction'] == 1.0 and s['shortfall'] is None
     assert s['rate_held_hz'] == pytest.approx(2500.0)
-    late = Preflight(10)
+    late = Preflight(12)
     asked = []
-    for k in range(-10, 0):
+    for k in range(-12, 0):
         late.age.sampled(k, k)
         late.sent(k, k * period)
-        late.age.applied(k, k - 2 if k > -9 else None)
+        late.age.applied(k, k - 2 if k > -11 else None)
         late.answered(k - 2, (k - 2) * period + 1.5e-3)
     s = late.summary(period, unstable_at=lambda periods: asked.append(periods) or 'unstable')
     assert s['age_one_fraction'] == 0.0 and asked == [2]
-    assert s['shortfall'].startswith("the previous sample's command in 0.0 % of 10 periods at "
+    assert s['shortfall'].startswith("the previous sample's command in 0.0 % of 7 periods at "
                                      '1,000 Hz')
     assert 'about 667 Hz' in s['shortfall']
     assert s['shortfall'].endswith('at the delay measured (2 periods, p99) unstable')

@@ -458,8 +458,11 @@ class TestbenchRun:
                 next_graph_check = now + GRAPH_CHECK_S
             count = len(raw[MOTOR_TORQUE_COMMAND.topic])
             if count and not last_count:
+                # on the wall clock the run's step 0 comes after the preflight
+                preflight_s = 0.0 if self.sim_time else self.config.node(PLANT)['preflight_s']
                 self.progress('the loop is closed: the first motor_torque_command came '
-                              f'{(now - self._t_run) * 1e3:.0f} ms after the start')
+                              f'{(now - self._t_run - preflight_s) * 1e3:.0f} ms after '
+                              + ('step 0 (after the preflight)' if preflight_s else 'the start'))
             if self.status.get('state') == 'held' and self.scheduler.due(self.status['step']):
                 self._apply_retunes(self.status['step'])
                 self.status['state'] = 'resuming'
