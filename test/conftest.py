@@ -58,6 +58,7 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 import textwrap  # noqa: E402
 import time  # noqa: E402
+import weakref  # noqa: E402
 
 #: Domains a run that chooses its own takes first (DomainClaim: the lowest free one); the tests'
 #: own domains lie above them.
@@ -165,22 +166,40 @@ def spawn(ros_env, tmp_path_factory):
     s.stop_all()
 
 
+#: Per pipe (its file object): what wait_for_line read past the line it waited for, and its
+#: decoder (not per fd: a closed pipe's fd number is reused by the next).
+_UNREAD: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def wait_for_line(stream, needle, timeout):
-    """Read ``stream`` until a line contains ``needle``; return everything read."""
+    """Read ``stream`` (a child's pipe) until a line contains ``needle``; return everything read.
+
+    Reads the pipe itself (``os.read``), not the file object's ``readline``: that one buffers
+    whatever came with the line, and ``select`` then waited on an empty pipe for a line already
+    in the buffer (two lines written together: the preflight's, then 'the loop is closed').
+    What came after the line is kept for the next call on the same pipe."""
+    import codecs
     import selectors
+    fd = stream.fileno()
+    seen, decoder = _UNREAD.pop(stream, ('', codecs.getincrementaldecoder('utf-8')('replace')))
     sel = selectors.DefaultSelector()
-    sel.register(stream, selectors.EVENT_READ)
-    seen = ''
+    sel.register(fd, selectors.EVENT_READ)
     deadline = time.monotonic() + timeout
-    while needle not in seen:
-        left = deadline - time.monotonic()
-        if left <= 0 or not sel.select(left):
-            raise AssertionError(f'no {needle!r} within {timeout} s; got:\n{seen[-2000:]}')
-        line = stream.readline()
-        if not line:
-            raise AssertionError(f'stream closed before {needle!r}; got:\n{seen[-2000:]}')
-        seen += line
-    return seen
+    try:
+        while needle not in seen:
+            left = deadline - time.monotonic()
+            if left <= 0 or not sel.select(left):
+                raise AssertionError(f'no {needle!r} within {timeout} s; got:\n{seen[-2000:]}')
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                raise AssertionError(f'stream closed before {needle!r}; got:\n{seen[-2000:]}')
+            seen += decoder.decode(chunk)
+    finally:
+        sel.close()
+    end = seen.find('\n', seen.index(needle))
+    end = len(seen) if end < 0 else end + 1
+    _UNREAD[stream] = (seen[end:], decoder)
+    return seen[:end]
 
 
 def children_of(pid):
