@@ -19,8 +19,14 @@ _UINT32 = struct.Struct('<I')
 _FLOAT64 = struct.Struct('<d')
 
 
+def _padding(at: int, alignment: int) -> int:
+    """Bytes from offset ``at`` of a payload to the next ``alignment`` (counted after the
+    encapsulation header)."""
+    return -(at - len(_HEADER)) % alignment
+
+
 def _pad(out: bytearray, alignment: int) -> None:
-    out += bytes(-(len(out) - len(_HEADER)) % alignment)
+    out += bytes(_padding(len(out), alignment))
 
 
 def _string(out: bytearray, text: str) -> None:
@@ -96,7 +102,7 @@ MAX_ENTRIES = 4096
 
 
 def _count(data: bytes, at: int) -> tuple[int, int]:
-    at += -(at - len(_HEADER)) % 4
+    at += _padding(at, 4)
     if at + 4 > len(data):
         raise ValueError(f'cut short at byte {at} of {len(data)}')
     (n,) = _UINT32.unpack_from(data, at)
@@ -117,7 +123,7 @@ def _read_float64s(data: bytes, at: int) -> tuple[tuple[float, ...], int]:
     n, at = _count(data, at)
     if not n:
         return (), at
-    at += -(at - len(_HEADER)) % 8
+    at += _padding(at, 8)
     if at + 8 * n > len(data):
         raise ValueError(f'{n} float64 at byte {at} of {len(data)}')
     return struct.unpack_from(f'<{n}d', data, at), at + 8 * n
