@@ -13,7 +13,6 @@ import pytest
 from backlash_control.tools.bag import read_bag
 from conftest import (
     CONFIG,
-    assert_watchdog_bit_in_time,
     bin_path,
     children_of,
     cmdline,
@@ -50,38 +49,6 @@ def test_a_run_whose_bridge_tripped_says_so_first_and_exits_3(spawn):
     first = out.splitlines()[0]
     assert first.startswith('FAULT in fig16: the bridge tripped at step ') and 'watchdog' in first
     assert f'backlash-testbench: {first}' in err and 'Traceback' not in err
-
-
-def test_kill_9_of_the_compensator_trips_the_watchdog(spawn, tmp_path):
-    bag = tmp_path / 'bag'
-    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--set',
-                            'plant.backend=sim_realtime',
-                            '--set', 'plant.scenario.duration=20.0', *AT_1KHZ,
-                            '--set', f'plant.watchdog_periods={KILL_WATCHDOG_PERIODS}',
-                            '--bag-dir', str(bag)])
-    wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)    # commands arrive
-    time.sleep(0.5)
-    (victim,) = [p for p in children_of(launcher.pid) if 'gear_torque_compensator' in cmdline(p)]
-    os.kill(victim, signal.SIGKILL)
-    try:
-        _, err = launcher.communicate(timeout=60)
-    except Exception:
-        pytest.fail('the launcher hung after the compensator was killed')
-    assert launcher.returncode != 0
-    assert 'node gear_torque_compensator was killed by SIGKILL during the run' in err
-    assert 'the bridge tripped at step' in err and 'watchdog' in err
-    run = read_bag(bag, topics=['joint_states', 'diagnostics'])
-    faulted = [s for d in run.topics['diagnostics'] for s in d.status if s.level == 2]
-    assert faulted and faulted[0].message.startswith('watchdog')
-    assert_watchdog_bit_in_time(faulted[0].message, limit_ms=KILL_WATCHDOG_PERIODS * 1.0)
-    # the first period at zero torque (reported once the loop has applied it)
-    fault_step = int(next(v.value for s in faulted for v in s.values
-                          if v.key == 'fault_step' and v.value != 'None'))
-    applied = np.array([m.effort[0] for m in run.topics['joint_states']])
-    # effort[k] is the torque applied over the period before sample k
-    assert np.all(applied[fault_step + 1:] == 0.0)
-    assert np.any(applied[:fault_step] != 0.0)
-    assert len(applied) > fault_step + 5                     # recorded past the trip
 
 
 BRIDGE_CLIENT = textwrap.dedent('''
@@ -235,8 +202,7 @@ def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus
     command, in the bridge's process (python-can's virtual bus) or in a process of its own
     (UDP on the loopback). Only CiA 402 quantization differs (torque in 0.01 N*m, 2^20 counts per
     revolution), so the metrics agree within 5 %; the gear side is not measured, its metrics are
-    None. The PDO frames' two paths (struct codecs, canopen's own) give the same run, and the
-    drive is named in the bridge's /diagnostics hardware id, as recorded."""
+    None. The drive is named in the bridge's /diagnostics hardware id, as recorded."""
     from backlash_control.core.metrics import run_metrics
     from backlash_control.params import PLANT
     from backlash_control.params.scenarios import case_config
@@ -261,11 +227,7 @@ def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus
                 'backlash_vib_speed', 'backlash_vib_torque', 'shaft_vib'):
         assert m[key] == pytest.approx(offline[key], rel=0.05), key
     assert m['tooth_impacts'] is None and m['gap_time_fraction'] is None
-    if bus == ('plant.can.interface=virtual',):
-        # canopen's own PDO path carries the same integers: the same run, exactly
-        slow = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true', *bus,
-                    'plant.can.pdo_codec=canopen')
-        assert slow['metrics'] == m
+    # canopen's own PDO path carries the same integers: test_safety, on the backend itself
     # the drive process went with the bridge (this run's: on its ROS domain; another worker's
     # drive-process run may be up meanwhile)
     assert not [p for p in os.listdir('/proc') if p.isdigit()

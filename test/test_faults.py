@@ -25,7 +25,7 @@ from plant_node.realtime import Watchdog
 from plant_node.safety import SafetySupervisor
 
 EXE = bin_path('backlash-testbench')
-#: As test_bridge's kill test: a watchdog (periods at 1 kHz) that only the kill trips.
+#: A watchdog (periods at 1 kHz) that only the kill trips.
 KILL_WATCHDOG_PERIODS = 50
 WALL_CLOCK_1KHZ = ['--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.001',
                    '--set', 'gear_torque_observer.bandwidth=1800.0',
@@ -119,13 +119,15 @@ def test_a_finalized_bag_cut_short_is_repaired_and_random_bytes_are_not(tmp_path
 
 # ------------------------------------------------------------------ over processes
 def test_kill_9_of_the_compensator_trips_the_watchdog_every_time(spawn, tmp_path):
-    """The hostile user's run, three times: fig17 on the wall clock at 1 kHz, the compensator
-    killed. Every try trips at the watchdog's first check past the limit, applies zero torque from
-    the fault on, and keeps publishing (the wall-clock latency is `make faults`' figure: twenty
-    tries held to 10 ms + one period + 5 ms)."""
-    for attempt in range(3):
+    """The hostile user's run, twice: fig17 on the wall clock at 1 kHz, the compensator killed,
+    the bridge at a real-time priority and then as any process. Each try trips at the watchdog's
+    first check past the limit, applies zero torque from the fault on, keeps publishing, and the
+    launcher names the killed node (the wall-clock latency is `make faults`' figure: twenty tries
+    held to 10 ms + one period + 5 ms)."""
+    for attempt, priority in enumerate((50, 0)):
         bag = tmp_path / f'bag{attempt}'
         launcher = spawn.popen([EXE, 'run', '--scenario', 'fig17', *WALL_CLOCK_1KHZ,
+                                '--set', f'plant.rt_priority={priority}',
                                 '--set', 'plant.scenario.duration=5.0',
                                 '--set', f'plant.watchdog_periods={KILL_WATCHDOG_PERIODS}',
                                 '--bag-dir', str(bag)])
@@ -142,6 +144,8 @@ def test_kill_9_of_the_compensator_trips_the_watchdog_every_time(spawn, tmp_path
         (victim,) = victims
         os.kill(victim, signal.SIGKILL)
         _, err = launcher.communicate(timeout=60)
+        assert launcher.returncode != 0
+        assert 'node gear_torque_compensator was killed by SIGKILL during the run' in err, err
         assert 'the bridge tripped at step' in err and 'watchdog' in err, err[-2000:]
         run = read_bag(bag, topics=['joint_states', 'diagnostics'])
         faulted = [s for d in run.topics['diagnostics'] for s in d.status if s.level == 2]

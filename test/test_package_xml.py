@@ -3,6 +3,7 @@ import a test_depend (as rosdep keys for Jazzy), and nothing is declared that no
 the real rosdep resolves every key against the rosdistro snapshot where it is available."""
 import ast
 import os
+import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -73,7 +74,11 @@ def test_test_imports_are_test_depends():
 
 
 @pytest.mark.skipif(not ROSDEP_CHECK.exists(), reason='no rosdep-check (../shared/tools) here')
-def test_rosdep_resolves_every_key():
-    res = subprocess.run([str(ROSDEP_CHECK), str(ROOT)], capture_output=True, text=True,
+def test_rosdep_resolves_every_key(tmp_path):
+    # package.xml alone: from the clone, rosdep would also crawl the 70 package.xml of .venv/'s
+    # ROS wheels, and skip every key one of them provides (--ignore-src), rclpy's among them
+    (tmp_path / 'backlash_control').mkdir()
+    shutil.copy(ROOT / 'package.xml', tmp_path / 'backlash_control')
+    res = subprocess.run([str(ROSDEP_CHECK), str(tmp_path)], capture_output=True, text=True,
                          timeout=600)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]

@@ -1,6 +1,7 @@
 """The bridge's safety supervisor and the CiA 402 drive against the emulated drive (no ROS)."""
 import math
 
+import numpy as np
 import pytest
 
 from plant_node.safety import SafetySupervisor
@@ -153,6 +154,31 @@ def test_cia402_fault_quick_stop_and_reset(drive):
     assert drive.emulator.plant.applied_torque == 0.0
     drive.reset()
     assert drive.state == 'OPERATION ENABLED'
+
+
+def test_both_pdo_paths_carry_the_same_integers(model):
+    """canopen's own per-variable PDO path and the struct codecs, each stepping its emulated drive
+    in lockstep (one SYNC per write, read after its answer) through the same torque sequence,
+    read the same measurements, exactly (the run over DDS differs only by its PDO path)."""
+    from plant_node.cia402 import Cia402Backend
+    torques = 0.8 * np.sin(np.arange(300) * 0.05) + 0.3
+    reads = {}
+    for codec in ('struct', 'canopen'):
+        drive = Cia402Backend(model, 1e-3, channel=f'test_same_integers_{codec}',
+                              pdo_codec=codec, lockstep=True)
+        try:
+            drive.enable()
+            out = []
+            for tau in torques:
+                drive.write(float(tau), 0.1)
+                m = drive.read()
+                out.append((*m.positions, *m.velocities, *m.efforts))
+            reads[codec] = np.array(out)
+        finally:
+            drive.close()
+    assert reads['struct'].shape == (300, 9)
+    assert np.abs(np.diff(reads['struct'][:, 3])).max() > 0        # the motor moved
+    np.testing.assert_array_equal(reads['struct'], reads['canopen'])
 
 
 def test_cia402_a_tpdo_that_does_not_fit_the_mapping_is_named(model):

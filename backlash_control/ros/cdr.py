@@ -1,5 +1,5 @@
 """The loop's two message types as a DDS payload (CDR, little-endian, XCDR1): encoded in the
-loop's thread for :mod:`.loop_record`, and a JointState read by the loop nodes' inputs.
+loop's thread for :mod:`.loop_record`, and read by the loop nodes' inputs and the launcher.
 
 Why not rclpy's ``serialize_message``: its buffer is as long as rmw_fastrtps's *estimate* of the
 size, so it ends in a few bytes of whatever memory held (a JointState of one joint: 68 bytes, 8
@@ -149,6 +149,28 @@ def read_joint_state(data: bytes) -> JointStateView:
     effort, at = _read_float64s(data, at)
     return JointStateView(Header(Stamp(sec, nanosec), frame_id), names, position, velocity,
                           effort, bytes(data))
+
+
+class Float64View(NamedTuple):
+    """A ``std_msgs/Float64`` as rclpy's message names it; ``raw``: the message as it came."""
+
+    data: float
+    raw: bytes
+
+
+def read_float64(data: bytes) -> Float64View:
+    """A ``std_msgs/Float64`` as published; ``ValueError`` for one that is not."""
+    if data[:2] != _HEADER[:2] or len(data) < 12:
+        raise ValueError(f'not a CDR little-endian Float64: {len(data)} bytes, encapsulation '
+                         f'{bytes(data[:2]).hex()}')
+    return Float64View(_FLOAT64.unpack_from(data, 4)[0], bytes(data))
+
+
+#: The reader of each message type the loop publishes (:data:`ENCODERS`' inverse).
+READERS: dict[str, Callable[[bytes], Any]] = {
+    'sensor_msgs/msg/JointState': read_joint_state,
+    'std_msgs/msg/Float64': read_float64,
+}
 
 
 def stamp_ns(data: bytes) -> int:

@@ -29,6 +29,7 @@ from ..errors import ConfigError
 from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..params.specs import is_lockstep
 from ..params.wiring import start_refusal
+from ..ros import cdr
 from ..ros.clocks import steady_timer
 from ..ros.dds import dds_environment
 from ..ros.executable import LIFELINE_ENV
@@ -40,7 +41,6 @@ from ..ros.interfaces import (
     MOTOR_TORQUE_COMMAND,
     NODE_TABLE,
     REFUSED_COMMANDS,
-    message_class,
 )
 from ..ros.readiness import publisher_names, reported_matches, unready_loop_topics
 from .bag_tap import BagTap
@@ -149,7 +149,6 @@ class TestbenchRun:
 
     def _run(self) -> RunResult:
         import rclpy
-        from rclpy.serialization import deserialize_message
         from rclpy.signals import SignalHandlerOptions
 
         t_start = time.perf_counter()
@@ -221,8 +220,9 @@ class TestbenchRun:
         if failed:
             raise LaunchError('the run completed but ' + ', '.join(
                 f'node {n} {describe_exit(c)} on shutdown' for n, c in failed.items()))
-        topics = {i.topic: [deserialize_message(b, message_class(i.type))
-                            for b in self.tap.raw[i.topic]] for i in LOOP}
+        # read by struct, not rclpy: a tenth of the time for the tens of thousands of a run
+        topics = {i.topic: [cdr.READERS[i.type](b) for b in self.tap.raw[i.topic]]
+                  for i in LOOP}
         result = RunResult(topics, self.steps, time.perf_counter() - t_start, loop_wall,
                            exit_codes=codes, executables=self.executables,
                            retunes=self.scheduler.results,
