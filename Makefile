@@ -5,10 +5,12 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-# uv installs the same resolution as pip in a tenth of its time (15 s against 90-110 s on a fresh
-# clone here); pip alone where uv cannot be had.
+# uv installs the same resolution as pip in a fraction of its time (30 s against 90-110 s on a
+# fresh clone here); pip alone where uv cannot be had. Bytecode is compiled at install, the
+# package's own too: this machine sets PYTHONDONTWRITEBYTECODE, so without it every process
+# (hundreds in the suite) would compile numpy, scipy, rclpy and ours again.
 PIP    := $(PY) -m pip --disable-pip-version-check
-UV     := $(PY) -m uv pip install --quiet --python $(PY)
+UV     := $(PY) -m uv pip install --quiet --compile-bytecode --python $(PY)
 
 .PHONY: install demo test test-fast test-loaded bench faults docs docs-reference docs-html \
   reference-bags clean
@@ -19,6 +21,7 @@ $(STAMP): requirements.txt requirements-test.txt setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet uv && $(UV) -r requirements-test.txt && $(UV) --no-deps -e . \
 	  || { $(PIP) install --quiet -r requirements-test.txt && $(PIP) install --quiet --no-deps -e .; }
+	$(PY) -m compileall -q backlash_control plant_node
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from backlash_control.ros.interfaces import LOOP
 from backlash_control.tools.bag import read_bag
 from conftest import (
     CONFIG,
@@ -212,6 +213,10 @@ def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus
     can = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true', *bus,
                bag=tmp_path / 'cia402')
     assert can['steps'] == 3000 and can['bridge']['fault'] is None
+    # in lockstep every loop topic and /clock carry one message a step, all of them recorded
+    for topic in [i.topic for i in LOOP] + ['/clock']:
+        c = can['recording'][topic]
+        assert c['published'] == c['received'] == c['written'] == 3000, (topic, c)
     diagnostics = read_bag(tmp_path / 'cia402', topics=['diagnostics']).topics['diagnostics']
     ids = list(dict.fromkeys(s.hardware_id for d in diagnostics for s in d.status
                              if s.name == 'plant: safety'))

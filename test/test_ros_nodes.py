@@ -83,8 +83,8 @@ def test_sigint_to_one_node_ends_the_run_cleanly(spawn, tmp_path):
     long = tmp_path / 'long.yaml'
     long.write_text(CONFIG.read_text().replace('duration: 0.3 ', 'duration: 30.0 '))
     launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--params', str(long)])
-    wait_for_line(launcher.stderr, 'all nodes up and matched', timeout=90)
-    time.sleep(1.0)                     # the loop is running
+    # the loop is running (a starved machine can take seconds from matched to the first step)
+    wait_for_line(launcher.stderr, 'the loop is closed', timeout=90)
     victims = [p for p in children_of(launcher.pid) if 'gear_torque_compensator' in cmdline(p)]
     assert len(victims) == 1
     nodes = children_of(launcher.pid)

@@ -98,24 +98,25 @@ class TestbenchRun:
         config = config.managed()
         self.config = config.with_overrides({PLANT: {'hold_steps': holds}}) if holds else config
         self.composed = composed
+        #: the plant waits for each command (the simulation, or a CiA 402 drive stepped by one
+        #: SYNC per command): /clock exists, the nodes run on simulation time, every loop topic
+        #: carries one message per step
+        self.lockstep = is_lockstep(plant)
         #: composed on the wall clock: the four nodes in a process of their own whose bridge loop
         #: owns the period (:mod:`..ros.container`); the recorder stays here, out of its way
-        self.owning = composed and not is_lockstep(plant)
+        self.owning = composed and not self.lockstep
         self.work_dir = Path(work_dir or tempfile.mkdtemp(prefix='backlash_run_'))
         #: a folder of its own (not a bag's logs/): removed after a good run unless ``keep_logs``
         self._own_work_dir = work_dir is None
         self.keep_logs = keep_logs
         self.recorder = recorder
         self.steps = run_steps(plant)
-        self.lockstep = plant['backend'] == 'sim'
-        #: /clock exists (lockstep, also CiA 402's): the nodes run on simulation time
-        self.sim_time = is_lockstep(plant)
         # how long a wall-clock run keeps recording after a controller died, for the bridge's
         # reaction (which should come after the watchdog time; a late one is still recorded)
         self.grace_s = 0.0 if self.lockstep else min(
             5.0, 2.0 + plant['watchdog_periods'] * plant['control_period'])
         self.tap = BagTap(recorder, period_ns(plant['control_period']), self._on_status,
-                          self._on_diagnostics, live=live, lockstep=is_lockstep(plant),
+                          self._on_diagnostics, live=live, lockstep=self.lockstep,
                           fed=self.owning)
         self.processes = ProcessSet(self.work_dir)
         self.executables: dict[str, str] = {}
@@ -164,7 +165,7 @@ class TestbenchRun:
         os.environ.update(env)
         os.environ.pop(LIFELINE_ENV)
         ros_args = ['--ros-args', '--params-file', str(params_file)]
-        if self.sim_time:       # the simulation owns time: the nodes take theirs from /clock
+        if self.lockstep:       # the simulation owns time: the nodes take theirs from /clock
             ros_args += ['-p', 'use_sim_time:=true']
         self.context = rclpy.Context()
         # Python's own SIGINT handling: Ctrl-C raises KeyboardInterrupt here, and the finally
@@ -305,7 +306,7 @@ class TestbenchRun:
             return
         if self.composed:       # the same node classes, loaded by name as a component container
             from rclpy.parameter import Parameter
-            sim_time = [Parameter('use_sim_time', value=True)] if self.sim_time else []
+            sim_time = [Parameter('use_sim_time', value=True)] if self.lockstep else []
             self.nodes = [entry.load()(context=self.context, parameter_overrides=sim_time)
                           for entry in NODE_TABLE]
             for n in self.nodes:
@@ -459,7 +460,7 @@ class TestbenchRun:
             count = len(raw[MOTOR_TORQUE_COMMAND.topic])
             if count and not last_count:
                 # on the wall clock the run's step 0 comes after the preflight
-                preflight_s = 0.0 if self.sim_time else self.config.node(PLANT)['preflight_s']
+                preflight_s = 0.0 if self.lockstep else self.config.node(PLANT)['preflight_s']
                 self.progress('the loop is closed: the first motor_torque_command came '
                               f'{(now - self._t_run - preflight_s) * 1e3:.0f} ms after '
                               + ('step 0 (after the preflight)' if preflight_s else 'the start'))

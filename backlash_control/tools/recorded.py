@@ -10,6 +10,7 @@ import numpy as np
 from ..core.loop import COLUMNS, LoopTrace, Trajectory
 from ..core.timebase import period_ns
 from ..params import PLANT, load_config
+from ..params.specs import is_lockstep
 from ..ros.interfaces import (
     GEAR_TORQUE_ESTIMATE,
     JOINT_NAMES,
@@ -150,7 +151,7 @@ def load_recorded_run(bag: str, params: str | None = None):
                        'give the parameter file of the run with --params FILE')
     try:
         traj = trajectory_from_topics(run.topics, cc.control_period,
-                                      lockstep=cc.node(PLANT)['backend'] == 'sim')
+                                      lockstep=is_lockstep(cc.node(PLANT)))
     except (ValueError, AttributeError, TypeError) as exc:
         raise BagError(f'{bag}: the loop messages do not make a run: {exc}') from None
     return run, cc, traj

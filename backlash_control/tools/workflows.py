@@ -24,6 +24,7 @@ from ..core.timebase import run_steps
 from ..errors import BacklashControlError
 from ..params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, TestbenchConfig
 from ..params.scenarios import CASE_NAMES, CASES, at_rate, case_config, get_case
+from ..params.specs import is_lockstep
 from ..params.wiring import (
     command_delay_periods,
     sampled_loop,
@@ -161,7 +162,7 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                               progress=warnings_only if quiet else progress, live=live,
                               keep_logs=keep_logs)
         traj = trajectory_from_topics(result.topics, cc.control_period,
-                                      lockstep=cc.node(PLANT)['backend'] == 'sim')
+                                      lockstep=is_lockstep(cc.node(PLANT)))
         loop_wall = result.loop_wall_s
         extra = {'executables': result.executables, 'exit_codes': result.exit_codes,
                  'bridge': result.bridge, 'retunes': result.retunes,
