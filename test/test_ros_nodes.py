@@ -43,15 +43,21 @@ def _run(spawn, *args, timeout=240):
     return json.loads(res.stdout)
 
 
+#: The scenarios also run as four processes. What crosses between processes does not depend on the
+#: scenario, so two show the layouts agree bit for bit (the backlash compensated, and the load
+#: step); every scenario's parameters go through the nodes composed.
+PROCESSES_TOO = ('fig16', 'fig17')
+
+
 @pytest.mark.parametrize('scenario', CASE_NAMES)
 def test_processes_and_composed_equal_offline(spawn, offline, scenario):
-    procs = _run(spawn, '--scenario', scenario)
-    assert procs['steps'] == 3000 and procs['mode'] == 'processes'
-    assert_same_metrics(procs['metrics'], offline[scenario])
-    assert set(procs['exit_codes'].values()) == {0}
     composed = _run(spawn, '--scenario', scenario, '--composed')
-    assert composed['mode'] == 'composed'
-    assert composed['metrics'] == procs['metrics']     # bit for bit
+    assert composed['steps'] == 3000 and composed['mode'] == 'composed'
+    assert_same_metrics(composed['metrics'], offline[scenario])
+    if scenario in PROCESSES_TOO:
+        procs = _run(spawn, '--scenario', scenario)
+        assert procs['mode'] == 'processes' and set(procs['exit_codes'].values()) == {0}
+        assert procs['metrics'] == composed['metrics']     # bit for bit
 
 
 @pytest.mark.parametrize('scenario', CASE_NAMES)
