@@ -82,12 +82,15 @@ def cia402_cycle(codec, periods=3000):
 
 
 def twin_runs(tries=5):
-    """Issue 13, point 4: fig17 over wall-clock CiA 402 at 1 kHz (the drive as a process, the
-    four nodes as processes, the bridge under SCHED_FIFO on a core of its own), each run against
-    its lockstep twin (``run --twin``)."""
+    """Issue 24, point 4: fig17 over wall-clock CiA 402 at 1 kHz in the layout that owns the
+    period (the drive as a process; the loop thread under SCHED_FIFO on the last CPU alone),
+    each run against its lockstep twin (``run --twin``: the recorded ages, the drive's
+    resolution)."""
     within = 0
     for i in range(tries):
-        r, err = run(1000, 50, None, BACKENDS['cia402, drive process'], PINNED, args=('--twin',))
+        r, err = run(1000, 50, None, BACKENDS['cia402, drive process'],
+                     (f'plant.loop_cpu={max(os.sched_getaffinity(0))}',), composed=True,
+                     args=('--twin',))
         if r is None:
             print(f'twin run {i + 1}: failed: {err}')
             continue

@@ -80,6 +80,9 @@ plant:
       encoder_counts_load: 0        # counts/rev
       speed_noise: 0.0              # rad/s, std of white noise on each measured speed
       noise_seed: 0
+    drive:                          # a digital drive's resolution (0: exact); a CiA 402 run's
+      torque_steps: 0               # twin has 1000 (torque in per mille of the limit) and
+      counts_per_rev: 0             # 2^20 counts/rev (angles and speeds)
     # live (before ~/start only: a run under way keeps its scenario)
     scenario:
       speed_reference: 20.0         # rad/s, step height

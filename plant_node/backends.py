@@ -20,11 +20,14 @@ class Measurement:
     ``positions`` and ``velocities`` are (motor, gear, load) in rad and rad/s. ``efforts`` are
     (applied motor torque Tm held over the period that ended at this sample, gear mesh torque Tg,
     shaft torque Ts), N*m; a real drive that cannot measure Tg or Ts reports NaN for them.
+    ``age`` is how many periods older than the period it is read in the sample is: 0, unless the
+    drive had not yet answered the last SYNCs (the bridge then reads what it answered before).
     """
 
     positions: tuple[float, float, float]
     velocities: tuple[float, float, float]
     efforts: tuple[float, float, float]
+    age: int = 0
 
 
 @runtime_checkable

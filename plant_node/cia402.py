@@ -27,6 +27,7 @@ from .drive_dictionary import (
     COUNTS_PER_RAD,
     CST_MODE,
     EMULATED_LOAD_TORQUE,
+    RESOLUTION,
     UDP_INTERFACE,
     drive_object_dictionary,
 )
@@ -39,6 +40,11 @@ class DriveError(BacklashControlError):
 
 #: How long the bridge waits for the drive's answer to an SDO request (s).
 SDO_TIMEOUT_S = 2.0
+
+
+#: On the wall clock, how long (a fraction of the period) :meth:`Cia402Backend.read` waits for the
+#: drive's answer to the last SYNC before it reads the answer before.
+ANSWER_WAIT = 0.25
 
 
 class Cia402Backend:
@@ -84,6 +90,7 @@ class Cia402Backend:
         self._subscribed: list[tuple[int, object]] = []
         self._answered = threading.Condition()    # the drive's answer (its last TPDO) to a SYNC
         self._answer = False
+        self._syncs = self._answers = 0           # cyclic SYNCs sent, and answered
         self._malformed: str | None = None
         self._awaiting = False
         self.rated = model.torque_limit
@@ -255,6 +262,8 @@ class Cia402Backend:
     def _on_answer(self, can_id, data, timestamp) -> None:
         with self._answered:
             self._answer = True
+            # in order, one per SYNC (answers to the bring-up's SYNCs are not counted)
+            self._answers = min(self._answers + 1, self._syncs)
             self._answered.notify_all()
 
     @property
@@ -295,8 +304,9 @@ class Cia402Backend:
 
     # -------------------------------------------------------------- cyclic exchange
     def _send(self, controlword: int, torque: float, load: float) -> None:
-        per_mille = max(-1000, min(1000, int(round(torque * 1000.0 / self.rated))))
-        load_per_mille = max(-32768, min(32767, int(round(load * 1000.0 / self.rated))))
+        steps = RESOLUTION.torque_steps
+        per_mille = max(-steps, min(steps, RESOLUTION.torque_count(torque, self.rated)))
+        load_per_mille = max(-32768, min(32767, RESOLUTION.torque_count(load, self.rated)))
         if self._rpdo is not None:
             self.network.send_message(self._rpdo.cob_id, self._rpdo.pack(
                 {0x6040: controlword, 0x6071: per_mille, EMULATED_LOAD_TORQUE: load_per_mille}))
@@ -320,6 +330,8 @@ class Cia402Backend:
         with self._answered:
             self._answer = False               # the answer to this SYNC is the next last TPDO
         self._send(cw, motor_torque if enabled else 0.0, load_torque)
+        with self._answered:
+            self._syncs += 1                   # before SYNC: its answer may come at once
         self.network.sync.transmit()
         self._awaiting = True
 
@@ -331,26 +343,37 @@ class Cia402Backend:
     def read(self) -> Measurement:
         """Motor and load encoders and the torque actual; the gear side is not measured (NaN).
 
-        In lockstep, waits for the drive's answer to the last SYNC (its last TPDO).
+        In lockstep, waits for the drive's answer to the last SYNC (its last TPDO). On the wall
+        clock, waits for it at most :data:`ANSWER_WAIT` of a period (what a CANopen master
+        allows its drive after SYNC; the wait also hands the GIL to the thread that takes the
+        frames in), then reads what the drive answered last: ``age`` is how many SYNCs it has not
+        answered yet.
 
         Raises
         ------
         DriveError
             No answer within 1 s in lockstep, or a TPDO that does not fit the drive's mapping.
         """
+        age = 0
         if self.lockstep and self._awaiting:
             with self._answered:
                 if not self._answered.wait_for(lambda: self._answer, timeout=1.0):
                     raise DriveError('CiA 402: no TPDO from the drive within 1 s of SYNC')
             self._awaiting = False
+        elif self._awaiting:
+            with self._answered:
+                # what the drive answered last: as many periods behind as SYNCs it has not
+                self._answered.wait_for(lambda: self._answers >= self._syncs,
+                                        timeout=ANSWER_WAIT * self.period)
+                age = self._syncs - self._answers
         if self._malformed is not None:
             raise DriveError(f'CiA 402: {self._malformed}: does the drive use the mapping it '
                              'reported?')
         v = self.drive.tpdo_values
-        tm = v.get(0x6077, 0) * self.rated / 1000.0
+        tm = v.get(0x6077, 0) * self.rated / float(RESOLUTION.torque_steps)
         pos = (v.get(0x6064, 0) / COUNTS_PER_RAD, math.nan, v.get(0x2000, 0) / COUNTS_PER_RAD)
         vel = (v.get(0x606C, 0) / COUNTS_PER_RAD, math.nan, v.get(0x2001, 0) / COUNTS_PER_RAD)
-        return Measurement(pos, vel, (tm, math.nan, math.nan))
+        return Measurement(pos, vel, (tm, math.nan, math.nan), age)
 
     def faulted(self) -> bool:
         return self.drive.state == 'FAULT'

@@ -14,8 +14,6 @@ Units: torques in per mille of the rated torque 0x6076 (mN*m); positions in incr
 """
 from __future__ import annotations
 
-import math
-
 import canopen
 from canopen.objectdictionary import (
     INTEGER8,
@@ -28,14 +26,19 @@ from canopen.objectdictionary import (
     ODVariable,
 )
 
+from backlash_control.core.imperfections import CIA402_RESOLUTION
+
 #: ``can.interface`` of the two-process bus (:mod:`plant_node.udp_can`): with ``emulate``, the
 #: emulated drive runs as a process of its own.
 UDP_INTERFACE = 'backlash_udp'
 #: The emulated drive's own object: the load torque (per mille of rated) the bench applies.
 EMULATED_LOAD_TORQUE = 0x2002
 
-COUNTS_PER_REV = 2 ** 20
-COUNTS_PER_RAD = COUNTS_PER_REV / (2.0 * math.pi)
+#: The units of the torque, position and velocity objects (per mille of rated; 2^20 counts per
+#: revolution), written once in the core: the twin of a CiA 402 run has the same resolution.
+RESOLUTION = CIA402_RESOLUTION
+COUNTS_PER_REV = RESOLUTION.counts_per_rev
+COUNTS_PER_RAD = RESOLUTION.counts_per_rad
 CST_MODE = 10      # modes of operation: cyclic synchronous torque
 
 
@@ -101,4 +104,4 @@ def drive_object_dictionary(node_id: int, rated_torque: float) -> canopen.Object
 
 
 def counts(rad: float) -> int:
-    return max(-2 ** 31, min(2 ** 31 - 1, int(round(rad * COUNTS_PER_RAD))))
+    return max(-2 ** 31, min(2 ** 31 - 1, RESOLUTION.count(rad)))

@@ -21,7 +21,13 @@ from backlash_control.core.model import PlantModel
 from backlash_control.core.plant import ThreeInertiaPlant
 from backlash_control.params.specs import PDO_CODECS
 
-from .drive_dictionary import CST_MODE, EMULATED_LOAD_TORQUE, counts, drive_object_dictionary
+from .drive_dictionary import (
+    CST_MODE,
+    EMULATED_LOAD_TORQUE,
+    RESOLUTION,
+    counts,
+    drive_object_dictionary,
+)
 from .pdo_codec import PdoCodec
 from .udp_can import UdpLoopbackBus
 
@@ -137,12 +143,13 @@ class EmulatedDrive:
     def _on_sync(self, can_id, data, timestamp) -> None:
         with self._lock:
             enabled = self.state == 'OPERATION ENABLED' and self.mode == CST_MODE
-            torque = self.target * self.rated / 1000.0 if enabled else 0.0
-            load = self.load * self.rated / 1000.0
+            steps = float(RESOLUTION.torque_steps)
+            torque = self.target * self.rated / steps if enabled else 0.0
+            load = self.load * self.rated / steps
             self.plant.advance(torque, load, self.period)
             s = self.plant.measurement()
             tx = self.tx
-            tx[0x6077] = int(round(self.plant.applied_torque * 1000.0 / self.rated))
+            tx[0x6077] = RESOLUTION.torque_count(self.plant.applied_torque, self.rated)
             tx[0x6061] = self.mode
             tx[0x6064], tx[0x606C] = counts(s.theta_motor), counts(s.omega_motor)
             tx[0x2000], tx[0x2001] = counts(s.theta_load), counts(s.omega_load)

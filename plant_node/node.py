@@ -553,7 +553,7 @@ class PlantNode(LifecycleNode):
             self.pub_clock.publish(clock)
         self._speeds = m.velocities
         if not self.lockstep:
-            (self._command_age if k >= 0 else self._preflight.age).sampled(stamp, k)
+            (self._command_age if k >= 0 else self._preflight.age).sampled(stamp, k, m.age)
 
     def _apply(self, command: float | None) -> None:
         """One period: the supervisor's torque (or none, in a fault) to the backend."""

@@ -152,9 +152,12 @@ class CommandAge:
         self.ages: list[int] = []
         self._first: int | None = None         # the period of the first age
         self.unknown = 0                       # fresh commands for no sample of this run
+        self.sample_ages: list[int] = []       # per sample: periods older than its period
 
-    def sampled(self, stamp_ns: int, step: int) -> None:
-        """Sample ``step`` went out stamped ``stamp_ns``."""
+    def sampled(self, stamp_ns: int, step: int, sample_age: int = 0) -> None:
+        """Sample ``step`` went out stamped ``stamp_ns``, ``sample_age`` periods older than its
+        period (a drive that had not answered the last SYNCs yet)."""
+        self.sample_ages.append(sample_age)
         self._steps[stamp_ns] = step
         if len(self._steps) > self._remember:
             del self._steps[next(iter(self._steps))]
@@ -180,19 +183,27 @@ class CommandAge:
         if not self.ages:
             return {}
         ages = sorted(self.ages)
-        runs: list[list[int]] = []
-        for a in self.ages:
-            if runs and runs[-1][0] == a:
-                runs[-1][1] += 1
-            else:
-                runs.append([a, 1])
         return {'command_age_p50_periods': _quantile(ages, 0.5),
                 'command_age_p99_periods': _quantile(ages, 0.99),
                 'command_age_max_periods': ages[-1],
                 'command_age_one_fraction': sum(1 for a in ages if a == 1) / len(ages),
                 'commands_for_unknown_samples': self.unknown,
                 'command_age_first_period': self._first,
-                'command_age_runs': runs}
+                'command_age_runs': run_lengths(self.ages),
+                # samples the drive had not answered in time, each period's from the first sample
+                'stale_samples': sum(1 for a in self.sample_ages if a),
+                'sample_age_runs': run_lengths(self.sample_ages)}
+
+
+def run_lengths(values: list[int]) -> list[list[int]]:
+    """``values`` run-length encoded: ``[[value, count], ...]``."""
+    runs: list[list[int]] = []
+    for a in values:
+        if runs and runs[-1][0] == a:
+            runs[-1][1] += 1
+        else:
+            runs.append([a, 1])
+    return runs
 
 
 #: The preflight's bar: the previous sample's command in at least this fraction of its periods.

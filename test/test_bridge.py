@@ -201,15 +201,19 @@ def _run(spawn, *settings, bag=None):
 def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus, tmp_path):
     """The CAN path alone, without wall-clock noise: the emulated drive stepped by one SYNC per
     command, in the bridge's process (python-can's virtual bus) or in a process of its own
-    (UDP on the loopback). Only CiA 402 quantization differs (torque in 0.01 N*m, 2^20 counts per
-    revolution), so the metrics agree within 5 %; the gear side is not measured, its metrics are
-    None. The drive is named in the bridge's /diagnostics hardware id, as recorded."""
+    (UDP on the loopback). The run is its twin to rounding: the simulation with the drive's
+    resolution (torque in per mille of the limit, 2^20 counts per revolution); the gear side is
+    not measured, its metrics are None. The drive is named in the bridge's /diagnostics hardware
+    id, as recorded."""
     from backlash_control.core.metrics import run_metrics
     from backlash_control.params import PLANT
     from backlash_control.params.scenarios import case_config
-    from backlash_control.params.wiring import simulate
+    from backlash_control.params.wiring import simulate, twin_config
     cc = case_config('fig17', config)
-    offline = run_metrics(simulate(cc), cc.node(PLANT))
+    exact = run_metrics(simulate(cc), cc.node(PLANT))
+    twin_cc = twin_config(cc.with_overrides({PLANT: {'backend': 'cia402',
+                                                     'can.lockstep': True}}))
+    twin = run_metrics(simulate(twin_cc), twin_cc.node(PLANT))
     can = _run(spawn, 'plant.backend=cia402', 'plant.can.lockstep=true', *bus,
                bag=tmp_path / 'cia402')
     assert can['steps'] == 3000 and can['bridge']['fault'] is None
@@ -230,7 +234,9 @@ def test_fig17_over_cia402_in_lockstep_matches_the_simulation(spawn, config, bus
     m = can['metrics']
     for key in ('overshoot_pct', 'settling_time_s', 'disturbance_dip', 'recovery_time_s',
                 'backlash_vib_speed', 'backlash_vib_torque', 'shaft_vib'):
-        assert m[key] == pytest.approx(offline[key], rel=0.05), key
+        assert m[key] == pytest.approx(twin[key], rel=1e-9, abs=1e-12), key
+    # ... and the drive's resolution is what the twin adds: without it, 0.1-1 % off
+    assert abs(m['disturbance_dip'] / exact['disturbance_dip'] - 1) > 1e-3
     assert m['tooth_impacts'] is None and m['gap_time_fraction'] is None
     # canopen's own PDO path carries the same integers: test_safety, on the backend itself
     # the drive process went with the bridge (this run's: on its ROS domain; another worker's
@@ -275,6 +281,9 @@ def test_cia402_on_the_wall_clock_closes_the_loop(spawn):
     # every period's age is in the run's record (issue 24), and the report says if the rate held
     assert sum(n for _, n in t['command_age_runs']) + t['command_age_first_period'] \
         == t['periods']
+    # ... and how many periods behind each sample was (the drive's answer to the last SYNC late)
+    assert sum(n for _, n in t['sample_age_runs']) == t['periods']
+    assert t['stale_samples'] == sum(n for a, n in t['sample_age_runs'] if a)
     assert 'command age (periods from a sample' in res.stderr
     assert out['rate_held'] == ('the loop did not hold' not in res.stderr)
     # the twin: the run that happened (each period's recorded age, each block's skipped samples)

@@ -86,6 +86,29 @@ def test_plant_saturates_and_rejects_bad_input(model):
     assert plant.state() == before
 
 
+def test_a_drive_s_resolution_puts_torques_and_readings_on_its_grid(model):
+    """CiA 402's units: torque in per mille of the limit, angles and speeds in 2^20 counts/rev."""
+    from backlash_control.core.imperfections import CIA402_RESOLUTION, DriveResolution
+    from backlash_control.errors import ConfigError
+    r, lim = CIA402_RESOLUTION, model.torque_limit
+    step, count = lim / 1000, 2 * math.pi / 2 ** 20
+    assert r.torque(0.123 * lim + 0.3 * step, lim) == pytest.approx(0.123 * lim)
+    assert r.torque_count(-0.5 * lim, lim) == -500
+    assert DriveResolution().torque(0.1237, lim) == 0.1237
+    plant, exact = ThreeInertiaPlant(model, resolution=r), ThreeInertiaPlant(model)
+    for p in (plant, exact):
+        p.advance(0.1237 * lim, 0.0, Tc)
+        p.advance(0.1237 * lim, 0.0, Tc)
+    assert plant.applied_torque == pytest.approx(0.124 * lim) and exact.applied_torque != \
+        plant.applied_torque
+    s = plant.measurement()
+    for x in (s.theta_motor, s.omega_motor, s.theta_load, s.omega_load):
+        assert x / count == pytest.approx(round(x / count), abs=1e-6)
+    assert s.omega_motor != exact.measurement().omega_motor
+    with pytest.raises(ConfigError, match='exact drive'):
+        ThreeInertiaPlant(model, batch=3, resolution=r)
+
+
 # ------------------------------------------------------------------ observer
 def _observe_ramp(Jm_true, Jm_nominal, g, discretization, Tg=0.7, steps=300, wobble=1.0):
     """Motor alone, Jm dw/dt = Tm - Tg with Tg constant and Tm held per period."""

@@ -155,6 +155,18 @@ def test_a_trace_of_a_drive_is_the_one_period_twin(config):
     skipped = simulate_trace(cc, LoopTrace.from_ages(steps, 1, [[1, steps - 1]], skipping))
     assert np.isnan(skipped['torque_reference'][1]) and not np.array_equal(
         skipped['omega_motor'], traced['omega_motor'])
+    # a sample the drive had not answered in time is the bench of the period before; all fresh
+    # is the trace without sample ages
+    fresh = LoopTrace.from_ages(steps, 1, [[1, steps - 1]], every, [[0, steps]])
+    assert np.array_equal(simulate_trace(cc, fresh)['omega_motor'], traced['omega_motor'])
+    late = LoopTrace.from_ages(steps, 1, [[1, steps - 1]], every,
+                               [[0, 200], [1, 1], [0, 100], [2, 1], [0, steps - 302]])
+    held = simulate_trace(cc, late)
+    for k, behind in ((200, 1), (301, 2)):
+        assert held['omega_motor'][k] == held['omega_motor'][k - behind] != \
+            traced['omega_motor'][k], k
+    assert np.array_equal(held['omega_motor'][:200], traced['omega_motor'][:200])
+    assert not np.array_equal(held['omega_motor'][202:], traced['omega_motor'][202:])
 
 
 #: Waits until the plant's status says it runs, 100 periods in (it publishes the status twice a

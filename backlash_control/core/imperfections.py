@@ -25,6 +25,13 @@ backward difference of the quantised angle over one control period (what a drive
 estimator reports); the first sample reports 0 rad/s (every run starts at rest). White noise of
 standard deviation ``speed_noise`` (rad/s, seeded by ``noise_seed``) is added to both measured
 speeds. The gear side is the simulation's truth (a bench has no sensor there).
+
+Drive resolution (:class:`DriveResolution`): what a digital drive's objects can carry. The torque
+command and the load torque are applied in steps of ``torque_limit / torque_steps`` (CiA 402:
+per mille of the rated torque), and the angles and speeds are reported rounded to
+``2 pi / counts_per_rev`` rad and rad/s (its position and velocity actual values, in counts). The
+twin of a run over a CiA 402 drive has its resolution (:data:`CIA402_RESOLUTION`); with it, a
+lockstep simulation is the CiA 402 run to rounding.
 """
 from __future__ import annotations
 
@@ -157,3 +164,48 @@ class SensorModel:
             out[1] = out[1] + n_m
             out[3] = out[3] + n_l
         return out[0], out[1], out[2], out[3]
+
+
+@dataclass(frozen=True)
+class DriveResolution:
+    """Torque steps over the torque limit and counts per revolution of a drive's objects (0:
+    exact)."""
+
+    torque_steps: int = 0
+    counts_per_rev: int = 0
+
+    @classmethod
+    def from_params(cls, p: Mapping[str, Any]) -> 'DriveResolution':
+        """From validated ``plant`` parameters (``drive.*``)."""
+        return cls(p['drive.torque_steps'], p['drive.counts_per_rev'])
+
+    @property
+    def exact(self) -> bool:
+        return not (self.torque_steps or self.counts_per_rev)
+
+    def torque_count(self, torque: float, limit: float) -> int:
+        """``torque`` (N*m) in the drive's steps of ``limit / torque_steps``, rounded."""
+        return int(round(torque * float(self.torque_steps) / limit))
+
+    def torque(self, torque: float, limit: float) -> float:
+        """``torque`` (N*m) as the drive applies it: on its grid of steps (exact: itself)."""
+        if not self.torque_steps:
+            return torque
+        return self.torque_count(torque, limit) * limit / float(self.torque_steps)
+
+    @property
+    def counts_per_rad(self) -> float:
+        return self.counts_per_rev / (2.0 * math.pi)
+
+    def count(self, angle: float) -> int:
+        """An angle (rad) or a speed (rad/s) in the drive's counts (counts/s), rounded."""
+        return int(round(angle * self.counts_per_rad))
+
+    def measured(self, angle: float) -> float:
+        """An angle (rad) or a speed (rad/s) as the drive reports it (exact: itself)."""
+        return self.count(angle) / self.counts_per_rad if self.counts_per_rev else angle
+
+
+#: A CiA 402 drive as the bridge speaks to it: torque in per mille of the rated torque (0x6071,
+#: 0x6077; rated = ``model.torque_limit``), angles and speeds in 2^20 counts per revolution.
+CIA402_RESOLUTION = DriveResolution(torque_steps=1000, counts_per_rev=2 ** 20)

@@ -89,28 +89,43 @@ class LoopTrace:
     """What a wall-clock run did, period by period, as recorded: ``sources[k]`` is the sample
     whose command the bridge applied in period k (-1: none yet; the age is k - sources[k]), and
     ``answered[block][k]`` whether that block (``observer``, ``controller``, ``compensator``)
-    answered sample k (it skipped the others, newer ones having come)."""
+    answered sample k (it skipped the others, newer ones having come). ``sample_ages[k]``: how
+    many periods older than period k the sample the bridge read in it was (a drive that had not
+    answered the last SYNCs yet; None: every sample fresh)."""
 
     sources: np.ndarray
     answered: Mapping[str, np.ndarray]
+    sample_ages: np.ndarray | None = None
 
     @classmethod
     def from_ages(cls, steps: int, first_period: int | None, age_runs,
-                  answered: Mapping[str, np.ndarray]) -> 'LoopTrace':
+                  answered: Mapping[str, np.ndarray], sample_age_runs=None) -> 'LoopTrace':
         """From the bridge's run-length encoded ages (``[[age, periods], ...]`` from
-        ``first_period`` on) and the samples each block answered."""
-        ages = np.repeat([a for a, _ in age_runs], [n for _, n in age_runs]).astype(np.int64)
+        ``first_period`` on), the samples each block answered, and the run-length encoded
+        sample ages (from period 0; None: every sample fresh)."""
+        ages = _expand(age_runs)
         sources = np.full(steps, -1, dtype=np.int64)
         if first_period is not None:
             k = np.arange(first_period, min(steps, first_period + len(ages)))
             sources[k] = k - ages[:len(k)]
-        return cls(sources, {b: np.asarray(a, dtype=bool)[:steps] for b, a in answered.items()})
+        sample_ages = None
+        if sample_age_runs:
+            sample_ages = np.zeros(steps, dtype=np.int64)
+            held = _expand(sample_age_runs)[:steps]
+            sample_ages[:len(held)] = held
+        return cls(sources, {b: np.asarray(a, dtype=bool)[:steps] for b, a in answered.items()},
+                   sample_ages)
 
     @property
     def ages(self) -> np.ndarray:
         """Periods from the sample to the period its command was applied in (-1: none yet)."""
         k = np.arange(len(self.sources))
         return np.where(self.sources >= 0, k - self.sources, -1)
+
+
+def _expand(runs) -> np.ndarray:
+    """``[[value, count], ...]`` back to the values."""
+    return np.repeat([a for a, _ in runs], [n for _, n in runs]).astype(np.int64)
 
 
 #: Columns of a recorded run, one value per step, SI units.
@@ -180,8 +195,9 @@ def run_trace(plant: ThreeInertiaPlant, observer: GearTorqueObserver, pid: TwoDo
     samples ``trace`` says it answered (integrating the interval since the one before, as the
     nodes do), and in period k the plant gets the command of sample ``trace.sources[k]``, with
     that period's excitation and clipped at ``torque_limit`` (N*m) as the bridge applies it; a
-    period without a fresh command holds the torque of the one before. Columns of samples a
-    block skipped hold NaN."""
+    period without a fresh command holds the torque of the one before. A sample ``trace`` says
+    was read late (``sample_ages``) is the bench as it was that many periods before (what the
+    drive had answered). Columns of samples a block skipped hold NaN."""
     Tc = signals.period
     rec = TrajectoryRecorder()
     steps = min(signals.steps, len(trace.sources))
@@ -195,9 +211,15 @@ def run_trace(plant: ThreeInertiaPlant, observer: GearTorqueObserver, pid: TwoDo
         return None if previous is None else update_interval(k - previous, Tc)
     nan = float('nan')
     tg_hat = tm_star = nan
+    held = trace.sample_ages
+    seen: list[tuple[Any, float]] = []          # the bench's sample of each period, as read
     for k in range(steps):
         s = plant.measurement()
         tm_prev = plant.applied_torque
+        if held is not None:
+            seen.append((s, tm_prev))
+            if held[k]:
+                s, tm_prev = seen[max(0, k - int(held[k]))]
         ref, dist = signals.at(k)
         tg_k = tm_star_k = tm_k = nan
         if answered[0][k]:

@@ -29,7 +29,13 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, InputError, SimulationError
-from .imperfections import Friction, SensorModel, Sensors, check_friction_step
+from .imperfections import (
+    DriveResolution,
+    Friction,
+    SensorModel,
+    Sensors,
+    check_friction_step,
+)
 from .inputs import InputBounds
 from .model import PlantModel
 
@@ -92,12 +98,15 @@ class ThreeInertiaPlant:
     sensors : Sensors or None
         Encoders and speed noise of :meth:`measurement`; None: exact (one run only: a batch of
         realistic benches runs in :mod:`~backlash_control.core.batch`).
+    resolution : DriveResolution or None
+        The drive's torque steps and counts (applied torques, :meth:`measurement`); None: exact
+        (one run only).
     """
 
     def __init__(self, model: PlantModel, substeps: int = 10, rigid_gear: bool = False,
                  batch: int | None = None, bounds: InputBounds = InputBounds(),
                  friction: Friction | None = None, current_loop_bandwidth: float = 0.0,
-                 sensors: Sensors | None = None):
+                 sensors: Sensors | None = None, resolution: DriveResolution | None = None):
         if substeps < 1:
             raise ConfigError(f'substeps must be >= 1, got {substeps}')
         self.model = model
@@ -105,9 +114,13 @@ class ThreeInertiaPlant:
         self.current_loop_bandwidth = float(current_loop_bandwidth)
         self._lag = self.current_loop_bandwidth > 0.0
         self.sensors = sensors if sensors is not None and not sensors.ideal else None
+        self.resolution = (resolution if resolution is not None and not resolution.exact
+                           else None)
         if batch is not None and self.sensors is not None:
             raise ConfigError('a batch plant has exact sensors (populations of realistic benches '
                               'run in core/batch.py)')
+        if batch is not None and self.resolution is not None:
+            raise ConfigError('a batch plant has an exact drive (plant drive.* at 0)')
         #: beyond these speeds or internal torques the simulation has diverged (no bench does
         #: that), and :meth:`advance` says so before any block is handed such a sample
         self.bounds = bounds
@@ -138,6 +151,11 @@ class ThreeInertiaPlant:
                                                     s.omega_load, dt)
             s = PlantState(thm, wm, s.theta_gear, s.omega_gear, thl, wl, s.gear_torque,
                            s.shaft_torque)
+        r = self.resolution
+        if r is not None and r.counts_per_rev:
+            s = PlantState(r.measured(s.theta_motor), r.measured(s.omega_motor), s.theta_gear,
+                           s.omega_gear, r.measured(s.theta_load), r.measured(s.omega_load),
+                           s.gear_torque, s.shaft_torque)
         self._measured = s
 
     def measurement(self) -> PlantState:
@@ -191,6 +209,11 @@ class ThreeInertiaPlant:
             if not finite:
                 raise InputError(f'plant {name} must be finite, got {value!r}')
         Tm = self.saturate(torque_command)
+        if self.resolution is not None:
+            # what the drive's objects carry: the (saturated) command and the load on its grid
+            lim = self.model.torque_limit
+            Tm = self.resolution.torque(Tm, lim)
+            load_torque = self.resolution.torque(load_torque, lim)
         if self.friction is not None and dt != self._friction_checked:
             check_friction_step(self.friction, self.model.J_1 if self.rigid_gear
                                 else self.model.J_motor, self.model.J_load, dt / self.substeps)

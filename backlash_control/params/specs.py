@@ -238,6 +238,15 @@ PLANT_SPECS = (
               'measured speed', 'rad/s', low=0.0, high=1.0e3, default=0.0, read_only=True),
     ParamSpec('sensor.noise_seed', 'integer', 'seed of the speed noise (a run is repeatable)',
               low=0, high=2**63 - 1, default=0, read_only=True),
+    ParamSpec('drive.torque_steps', 'integer', 'simulated bench: the torque command and the '
+              'load torque applied in steps of model.torque_limit / torque_steps, as a digital '
+              "drive's objects carry them (CiA 402: 1000, per mille of the rated torque; 0: "
+              'exact); a CiA 402 run\'s twin sets it', low=0, high=2**31 - 1, default=0,
+              read_only=True),
+    ParamSpec('drive.counts_per_rev', 'integer', 'simulated bench: angles and speeds reported '
+              "rounded to 2 pi / counts_per_rev rad and rad/s, as a drive's position and "
+              'velocity objects carry them (the CiA 402 bridge: 2^20; 0: exact)', 'counts/rev',
+              low=0, high=2**40, default=0, read_only=True),
     ParamSpec('command_delay_periods', 'integer', 'lockstep: periods from the sample a command is '
               'computed from to the period it is applied in (0: the same period; 1: the next, '
               'as a drive does: the twin of a wall-clock bench)', low=0, high=100, default=0,

@@ -11,7 +11,7 @@ from typing import Any, Mapping
 
 from ..core.compensator import GearTorqueCompensator, ideal_gear_torque_ratio
 from ..core.design import ControllerDesign, check_stable, speed_controller_design
-from ..core.imperfections import Friction, Sensors
+from ..core.imperfections import CIA402_RESOLUTION, DriveResolution, Friction, Sensors
 from ..core.inputs import InputBounds
 from ..core.loop import LoopTrace, ScenarioSignals, Trajectory, run_loop, run_trace
 from ..core.model import PlantModel
@@ -29,7 +29,8 @@ def build_plant(p: Mapping[str, Any]) -> ThreeInertiaPlant:
                              rigid_gear=p['rigid_gear'], bounds=InputBounds.from_params(p),
                              friction=Friction.from_params(p),
                              current_loop_bandwidth=p['current_loop_bandwidth'],
-                             sensors=Sensors.from_params(p))
+                             sensors=Sensors.from_params(p),
+                             resolution=DriveResolution.from_params(p))
 
 
 def build_observer(p: Mapping[str, Any]) -> GearTorqueObserver:
@@ -79,11 +80,16 @@ def command_delay_periods(plant: Mapping[str, Any]) -> int:
 def twin_config(config: TestbenchConfig) -> TestbenchConfig:
     """The lockstep twin of ``config``'s run: the simulated bench (``sim``) with the run's delay
     from a sample to the period its command is applied in (:func:`command_delay_periods`: one
-    period for a wall-clock bridge). A lockstep ``sim`` run is its own twin; a CiA 402 run's twin
-    does not quantize torque and angles as the drive does."""
+    period for a wall-clock bridge) and, for a CiA 402 run, the drive's resolution
+    (:data:`~backlash_control.core.imperfections.CIA402_RESOLUTION`: without it the twin's shaft
+    vibration at 1 kHz is 7-8 % off the run's). A lockstep ``sim`` run is its own twin."""
     plant = config.node(PLANT)
-    return config.with_overrides({PLANT: {'backend': 'sim',
-                                          'command_delay_periods': command_delay_periods(plant)}})
+    twin: dict[str, Any] = {'backend': 'sim',
+                            'command_delay_periods': command_delay_periods(plant)}
+    if plant['backend'] == 'cia402':
+        twin.update({'drive.torque_steps': CIA402_RESOLUTION.torque_steps,
+                     'drive.counts_per_rev': CIA402_RESOLUTION.counts_per_rev})
+    return config.with_overrides({PLANT: twin})
 
 
 def sampled_loop(observer: Mapping[str, Any], controller: Mapping[str, Any],

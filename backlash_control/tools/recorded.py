@@ -112,14 +112,16 @@ def loop_trace(topics: Mapping[str, list], timing: Mapping[str, Any], period: fl
             mask[k] = True
         answered[block] = mask
     trace = LoopTrace.from_ages(steps, timing['command_age_first_period'],
-                                timing['command_age_runs'], answered)
+                                timing['command_age_runs'], answered,
+                                timing.get('sample_age_runs'))
     # On the wall clock the launcher may miss the last moments of a run (it says so): the twin
     # replays the periods whose commands it holds.
     src = trace.sources
     missing = np.flatnonzero((src >= 0) & ~answered['compensator'][np.maximum(src, 0)])
     if len(missing):
         end = int(missing[0])
-        trace = LoopTrace(src[:end], {b: a[:end] for b, a in trace.answered.items()})
+        trace = LoopTrace(src[:end], {b: a[:end] for b, a in trace.answered.items()},
+                          None if trace.sample_ages is None else trace.sample_ages[:end])
     return trace
 
 
