@@ -46,6 +46,7 @@ plant:
     speed_limit: 1000.0             # rad/s, a faster joint trips the bridge's fault
     watchdog_periods: 10            # wall-clock backends: no fresh command for this long -> fault
     first_command_timeout: 5.0      # s; wall-clock backends: no command at all after the start -> fault
+    freeze_timeout_s: 5.0           # s; wall-clock: the whole process stopped -> tracebacks, exit
     preflight_s: 0.0                # s; wall-clock: zero-torque loop timed before step 0 (run: 1 s)
     preflight_strict: false         # true: a preflight below 99 % at age 1 refuses the run
     rt_priority: 0                  # wall-clock backends: SCHED_FIFO priority of the bridge (0: off)

@@ -98,6 +98,7 @@ from backlash_control.ros.readiness import (
 from .backends import PlantBackend
 from .realtime import (
     CommandAge,
+    FreezeGuard,
     PeriodClock,
     Preflight,
     Watchdog,
@@ -679,9 +680,11 @@ class PlantNode(LifecycleNode):
         self._t0_ns = self._system_clock.now().nanoseconds + preflight * self.period_ns
         self.t0_ns = self._t0_ns
         self.publish_status()           # says t0_ns: what is older is the preflight's
+        guard = FreezeGuard(self.params['freeze_timeout_s'])
         try:
             while self.step < self.signals.steps and not self._stop.is_set():
                 began = clock.wait(self.step)
+                guard.alive(began)
                 if self._stop.is_set():
                     break
                 with self._lock:
@@ -708,6 +711,8 @@ class PlantNode(LifecycleNode):
             if not self.context.ok():
                 return            # shutting down (SIGINT/SIGTERM): nothing left to publish to
             self.safety.trip(f'bridge error: {type(exc).__name__}: {exc}')
+        finally:
+            guard.stop()
         self.timing = {**clock.summary(), **self._command_age.summary(), 'levers': levers}
         if self._watchdog is not None:
             self._watchdog.stop()

@@ -4,10 +4,12 @@ Plain Python (no ROS): :class:`PeriodClock` sleeps to each deadline k*Tc after t
 records when each period began and how long its work took; :func:`timing_summary` turns that into
 the figures ``testbench_status`` and the bench report (achieved rate, jitter, missed deadlines);
 :class:`CommandAge` counts how many periods old the torque applied each period is (what the
-lockstep twin assumes: one); :class:`Watchdog` checks the command age on a thread of its own.
+lockstep twin assumes: one); :class:`Watchdog` checks the command age on a thread of its own;
+:class:`FreezeGuard` ends a process that stopped altogether.
 """
 from __future__ import annotations
 
+import faulthandler
 import math
 import os
 import statistics
@@ -267,6 +269,31 @@ class Preflight:
                 why.append(f'at the delay measured ({delay} periods, p99) {refusal}')
         out['shortfall'] = '; '.join(why) or None
         return out
+
+
+class FreezeGuard:
+    """The last resort when the whole bridge process stops: a native call that never returns
+    while it holds the GIL (a lock-order deadlock inside the middleware, a hung C extension)
+    stops every Python thread, :class:`Watchdog`'s too. faulthandler's timer is a native thread
+    that needs no GIL: unless the loop re-arms it (:meth:`alive`) within ``timeout_s``, it writes
+    every thread's traceback to stderr (the node's log) and exits the process, so the run fails
+    saying where it hung and the drive loses its bridge (SYNC and heartbeat stop: a drive's own
+    reaction takes the torque off; the emulated drive exits). ``timeout_s`` 0: off."""
+
+    def __init__(self, timeout_s: float, rearm_every_s: float = 0.1):
+        self.timeout_s = float(timeout_s)
+        self._every = min(rearm_every_s, self.timeout_s / 4)
+        self._armed = -math.inf
+
+    def alive(self, now: float) -> None:
+        """The loop is alive at ``now`` (``time.perf_counter``); cheap when called each period."""
+        if self.timeout_s > 0.0 and now - self._armed >= self._every:
+            faulthandler.dump_traceback_later(self.timeout_s, exit=True)
+            self._armed = now
+
+    def stop(self) -> None:
+        if self.timeout_s > 0.0:
+            faulthandler.cancel_dump_traceback_later()
 
 
 class Watchdog:

@@ -6,7 +6,12 @@ periods in every update, so the chain answers at most one sample in that many. P
 the command age of every period the bridge applied a command in and each block's counts.
 
     python slow_chain.py PARAMS_FILE SLEEP_PERIODS
+
+SLEEP_PERIODS ``hold-gil``: instead, the compensator's 300th update calls C's ``sleep(30)``
+through ``ctypes.PyDLL``, which keeps the GIL (as a native deadlock would): every Python thread
+of the process stops.
 """
+import ctypes
 import json
 import sys
 import time
@@ -23,10 +28,17 @@ from backlash_control.ros.observer_node import GearTorqueObserverNode
 from plant_node.node import PlantNode
 
 
-def main(params_file: str, sleep_periods: int) -> dict:
+def main(params_file: str, sleep_periods: int | str) -> dict:
     class SlowCompensator(GearTorqueCompensatorNode):
+        updates = 0
+
         def on_step(self, stamp, reference, estimate):
-            time.sleep(sleep_periods * self.params['control_period'])
+            if sleep_periods == 'hold-gil':
+                self.updates += 1
+                if self.updates == 300:
+                    ctypes.PyDLL(None).sleep(30)
+            else:
+                time.sleep(int(sleep_periods) * self.params['control_period'])
             super().on_step(stamp, reference, estimate)
 
     apply_dds_environment()
@@ -64,4 +76,4 @@ def main(params_file: str, sleep_periods: int) -> dict:
 
 
 if __name__ == '__main__':
-    print(json.dumps(main(sys.argv[1], int(sys.argv[2]))))
+    print(json.dumps(main(sys.argv[1], sys.argv[2])))

@@ -25,9 +25,9 @@ PERIOD, SLEEP_PERIODS, SECONDS = 0.002, 4, 3.0
 
 def wall_clock_params(path: Path, seconds: float = SECONDS, **plant) -> Path:
     overrides = {n: {'control_period': PERIOD} for n in NODES}
-    overrides[PLANT].update({'backend': 'sim_realtime', 'scenario.duration': seconds, **plant,
+    overrides[PLANT].update({'backend': 'sim_realtime', 'scenario.duration': seconds,
                              'watchdog_periods': 1_000_000, 'scenario.speed_reference': 0.0,
-                             'scenario.disturbance_torque': 0.0})
+                             'scenario.disturbance_torque': 0.0, **plant})
     overrides[OBSERVER]['bandwidth'] = 900.0
     return write_params_file(load_config(CONFIG).with_overrides(overrides), path)
 
@@ -54,6 +54,21 @@ def test_a_slow_block_skips_samples_and_the_command_age_stays_bounded(spawn, tmp
     # the machine stalled the chain for most of the last 0.75 s).
     late = statistics.median(ages[3 * len(ages) // 4:])
     assert late < steps / 4, (late, max(ages))
+
+
+def test_a_bridge_process_stopped_with_the_gil_held_ends_saying_where(spawn, tmp_path):
+    """A native call that never returns and keeps the GIL (as the middleware's lock-order
+    deadlock would) stops every Python thread, the watchdog's too: the freeze guard's native
+    timer writes every thread's traceback and exits the process within freeze_timeout_s, long
+    before the 30 s call would have returned."""
+    import time
+    params = wall_clock_params(tmp_path / 'params.yaml', seconds=60.0, freeze_timeout_s=1.0)
+    began = time.monotonic()
+    res = spawn.run([sys.executable, str(HERE / 'slow_chain.py'), str(params), 'hold-gil'],
+                    timeout=120)
+    assert res.returncode != 0 and time.monotonic() - began < 25, res.stderr[-3000:]
+    assert 'Timeout (0:00:01)!' in res.stderr, res.stderr[-3000:]
+    assert 'in on_step' in res.stderr and 'slow_chain.py' in res.stderr     # where it hung
 
 
 @pytest.mark.parametrize('layout', ['processes', 'composed'])

@@ -170,6 +170,11 @@ PLANT_SPECS = (
     ParamSpec('watchdog_periods', 'integer', 'wall-clock backends: watchdog_periods x '
               'control_period of wall time without a fresh finite command (after the first one) '
               'trips the watchdog fault', low=1, high=1000000, default=10, read_only=True),
+    ParamSpec('freeze_timeout_s', 'double', 'wall-clock backends: the bridge process stopped '
+              'altogether this long (a native call that holds the GIL and never returns stops '
+              'the watchdog thread too) makes it write every thread\'s traceback to its log and '
+              'exit, so the run fails saying where it hung and the drive loses its bridge '
+              '(0: off)', 's', low=0.0, high=3600.0, default=5.0, read_only=True),
     ParamSpec('first_command_timeout', 'double', 'wall-clock backends: no finite '
               'motor_torque_command at all this long after the start trips the watchdog fault '
               '(a controller that never connected)', 's', low=0.0, low_open=True, high=3600.0,
