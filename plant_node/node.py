@@ -712,10 +712,12 @@ class PlantNode(LifecycleNode):
                 return            # shutting down (SIGINT/SIGTERM): nothing left to publish to
             self.safety.trip(f'bridge error: {type(exc).__name__}: {exc}')
         finally:
+            # before the summaries: over a long run they hold the GIL for a tenth of a second
+            # and more, which the watchdog, still armed, took for a chain that had stopped
+            if self._watchdog is not None:
+                self._watchdog.stop()
             guard.stop()
         self.timing = {**clock.summary(), **self._command_age.summary(), 'levers': levers}
-        if self._watchdog is not None:
-            self._watchdog.stop()
         self._loop_ended = True   # the executor reports the end (_report_from_loop)
 
     def _end_preflight(self, clock: PeriodClock) -> bool:
