@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from backlash_control.core.metrics import run_metrics
-from backlash_control.params import PLANT
+from backlash_control.params import PLANT, load_config
 from backlash_control.params.scenarios import CASE_NAMES, case_config
 from backlash_control.params.wiring import simulate
 from backlash_control.tools.bag import read_bag
@@ -292,9 +292,16 @@ def test_signal_to_the_launcher_leaves_a_valid_bag(spawn, tmp_path, sig):
     run = read_bag(bag)
     n = len(run.topics['joint_states'])
     assert 100 < n < 300000
-    # each topic is a prefix of the run; across topics delivery order is not guaranteed, so the
-    # cut may leave one step more on one topic than on another
-    assert abs(len(run.topics['motor_torque_command']) - n) <= 2
+    # each topic is a gap-free prefix of the run: its samples are steps 0, 1, 2 ... in order.
+    # Where each ends is what had arrived at the cut: a reader holding samples back for a lost
+    # datagram's repair (the writer's next heartbeat, up to 3 s) loses them when the nodes stop,
+    # so one topic may end that much before another (140 steps seen on a fresh clone)
+    period_ns = round(load_config(CONFIG).control_period * 1e9)
+    for topic in ('joint_states', 'motor_torque_command'):
+        steps = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) // period_ns
+                 for m in run.topics[topic]]
+        assert steps == list(range(len(steps))), topic
+    assert len(run.topics['motor_torque_command']) > 100
     time.sleep(0.5)
     assert not [p for p in nodes if os.path.exists(f'/proc/{p}')
                 and open(f'/proc/{p}/stat').read().split()[2] != 'Z']
