@@ -43,6 +43,10 @@ RECOVERY_FILE = 'recovery.yaml'
 #: How often (s of wall time) the recorder puts what it holds into the file: a writer killed
 #: with SIGKILL loses at most this much.
 CHECKPOINT_S = 0.5
+#: ... or once the pending chunk holds this many bytes: a disk that fills keeps all but one
+#: small chunk (at 0.5 s alone a lockstep run's chunk grew past a small disk's free space, and
+#: the bag kept nothing).
+CHECKPOINT_BYTES = 64 * 1024
 
 #: What a bag needs to be turned into a run: the loop's topics, topic -> message type.
 REQUIRED_TOPICS = {i.key: i.type for i in LOOP}
@@ -158,22 +162,25 @@ class BagRecorder:
         return self.failed
 
     def checkpoint(self, force: bool = False) -> None:
-        """Put the messages held in memory into the file (a chunk) and flush it, at most every
-        :data:`CHECKPOINT_S` unless ``force``: a recorder killed with SIGKILL then loses only
-        the last moments, and :func:`repair_bag` rebuilds the rest.
+        """Put the messages held in memory into the file (a chunk) and flush it, every
+        :data:`CHECKPOINT_S` or :data:`CHECKPOINT_BYTES`, whichever comes first, or at once with
+        ``force``: a recorder killed with SIGKILL then loses only the last moments, and
+        :func:`repair_bag` rebuilds the rest.
 
         rosbags keeps up to 1 MiB of messages in memory before it writes a chunk; this closes the
         pending chunk early through its MCAP storage (``storage.close_chunk``), when it has one.
         """
         now = time.monotonic()
-        if self.closed or self.failed is not None or (
-                not force and now - self._last_checkpoint < CHECKPOINT_S):
+        if self.closed or self.failed is not None:
             return
-        self._last_checkpoint = now
         storage = getattr(self._writer, 'storage', None)
         chunk = getattr(storage, 'chunk', None)
         if chunk is None or not hasattr(storage, 'close_chunk'):
             return
+        if not force and now - self._last_checkpoint < CHECKPOINT_S \
+                and chunk.bio.tell() < CHECKPOINT_BYTES:
+            return
+        self._last_checkpoint = now
         with interrupts.atomic():
             try:
                 if chunk.bio.tell():

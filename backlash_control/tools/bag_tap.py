@@ -147,6 +147,10 @@ class BagTap:
             offered = [QosSpec.from_profile(i.qos_profile).to_rosbags()
                        for i in node.get_publishers_info_by_topic(iface.topic)]
             self.recorder.add_topic(iface.topic, iface.type, offered)
+        if self.recorder is not None:
+            # the schemas and channels on disk before any message: a disk that fills during the
+            # run leaves a file that bag repair can rebuild
+            self.recorder.checkpoint(force=True)
         early, self._early = self._early or [], None
         for topic, t_ns, data in early:
             self._write(topic, t_ns, data)
