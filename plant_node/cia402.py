@@ -89,7 +89,6 @@ class Cia402Backend:
         self._last_cob: int | None = None         # the TPDO that answers a SYNC last
         self._subscribed: list[tuple[int, object]] = []
         self._answered = threading.Condition()    # the drive's answer (its last TPDO) to a SYNC
-        self._answer = False
         self._syncs = self._answers = 0           # cyclic SYNCs sent, and answered
         self._malformed: str | None = None
         self._awaiting = False
@@ -261,10 +260,13 @@ class Cia402Backend:
 
     def _on_answer(self, can_id, data, timestamp) -> None:
         with self._answered:
-            self._answer = True
             # in order, one per SYNC (answers to the bring-up's SYNCs are not counted)
             self._answers = min(self._answers + 1, self._syncs)
             self._answered.notify_all()
+
+    def _all_answered(self) -> bool:
+        """The drive has answered every SYNC sent (under ``_answered``)."""
+        return self._answers >= self._syncs
 
     @property
     def state(self) -> str:
@@ -327,8 +329,6 @@ class Cia402Backend:
         ENABLED for QUICK STOP ACTIVE and applies no torque until :meth:`reset`.
         """
         cw = State402.CW_OPERATION_ENABLED if enabled else State402.CW_QUICK_STOP
-        with self._answered:
-            self._answer = False               # the answer to this SYNC is the next last TPDO
         self._send(cw, motor_torque if enabled else 0.0, load_torque)
         with self._answered:
             self._syncs += 1                   # before SYNC: its answer may come at once
@@ -357,20 +357,19 @@ class Cia402Backend:
         age = 0
         if self.lockstep and self._awaiting:
             with self._answered:
-                if not self._answered.wait_for(lambda: self._answer, timeout=1.0):
+                if not self._answered.wait_for(self._all_answered, timeout=1.0):
                     raise DriveError('CiA 402: no TPDO from the drive within 1 s of SYNC')
             self._awaiting = False
         elif self._awaiting:
             with self._answered:
                 # what the drive answered last: as many periods behind as SYNCs it has not
-                self._answered.wait_for(lambda: self._answers >= self._syncs,
-                                        timeout=ANSWER_WAIT * self.period)
+                self._answered.wait_for(self._all_answered, timeout=ANSWER_WAIT * self.period)
                 age = self._syncs - self._answers
         if self._malformed is not None:
             raise DriveError(f'CiA 402: {self._malformed}: does the drive use the mapping it '
                              'reported?')
         v = self.drive.tpdo_values
-        tm = v.get(0x6077, 0) * self.rated / float(RESOLUTION.torque_steps)
+        tm = RESOLUTION.torque_of(v.get(0x6077, 0), self.rated)
         pos = (v.get(0x6064, 0) / COUNTS_PER_RAD, math.nan, v.get(0x2000, 0) / COUNTS_PER_RAD)
         vel = (v.get(0x606C, 0) / COUNTS_PER_RAD, math.nan, v.get(0x2001, 0) / COUNTS_PER_RAD)
         return Measurement(pos, vel, (tm, math.nan, math.nan), age)

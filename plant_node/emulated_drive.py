@@ -143,9 +143,8 @@ class EmulatedDrive:
     def _on_sync(self, can_id, data, timestamp) -> None:
         with self._lock:
             enabled = self.state == 'OPERATION ENABLED' and self.mode == CST_MODE
-            steps = float(RESOLUTION.torque_steps)
-            torque = self.target * self.rated / steps if enabled else 0.0
-            load = self.load * self.rated / steps
+            torque = RESOLUTION.torque_of(self.target, self.rated) if enabled else 0.0
+            load = RESOLUTION.torque_of(self.load, self.rated)
             self.plant.advance(torque, load, self.period)
             s = self.plant.measurement()
             tx = self.tx

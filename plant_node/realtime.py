@@ -16,6 +16,7 @@ import statistics
 import threading
 import time
 
+from backlash_control.core.loop import run_lengths
 from backlash_control.ros.affinity import move_threads
 
 
@@ -195,17 +196,6 @@ class CommandAge:
                 # samples the drive had not answered in time, each period's from the first sample
                 'stale_samples': sum(1 for a in self.sample_ages if a),
                 'sample_age_runs': run_lengths(self.sample_ages)}
-
-
-def run_lengths(values: list[int]) -> list[list[int]]:
-    """``values`` run-length encoded: ``[[value, count], ...]``."""
-    runs: list[list[int]] = []
-    for a in values:
-        if runs and runs[-1][0] == a:
-            runs[-1][1] += 1
-        else:
-            runs.append([a, 1])
-    return runs
 
 
 #: The preflight's bar: the previous sample's command in at least this fraction of its periods.

@@ -187,11 +187,15 @@ class DriveResolution:
         """``torque`` (N*m) in the drive's steps of ``limit / torque_steps``, rounded."""
         return int(round(torque * float(self.torque_steps) / limit))
 
+    def torque_of(self, count: int, limit: float) -> float:
+        """The torque (N*m) of ``count`` steps of ``limit / torque_steps``."""
+        return count * limit / float(self.torque_steps)
+
     def torque(self, torque: float, limit: float) -> float:
         """``torque`` (N*m) as the drive applies it: on its grid of steps (exact: itself)."""
         if not self.torque_steps:
             return torque
-        return self.torque_count(torque, limit) * limit / float(self.torque_steps)
+        return self.torque_of(self.torque_count(torque, limit), limit)
 
     @property
     def counts_per_rad(self) -> float:

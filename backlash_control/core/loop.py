@@ -103,7 +103,7 @@ class LoopTrace:
         """From the bridge's run-length encoded ages (``[[age, periods], ...]`` from
         ``first_period`` on), the samples each block answered, and the run-length encoded
         sample ages (from period 0; None: every sample fresh)."""
-        ages = _expand(age_runs)
+        ages = expand_runs(age_runs)
         sources = np.full(steps, -1, dtype=np.int64)
         if first_period is not None:
             k = np.arange(first_period, min(steps, first_period + len(ages)))
@@ -111,7 +111,7 @@ class LoopTrace:
         sample_ages = None
         if sample_age_runs:
             sample_ages = np.zeros(steps, dtype=np.int64)
-            held = _expand(sample_age_runs)[:steps]
+            held = expand_runs(sample_age_runs)[:steps]
             sample_ages[:len(held)] = held
         return cls(sources, {b: np.asarray(a, dtype=bool)[:steps] for b, a in answered.items()},
                    sample_ages)
@@ -123,7 +123,19 @@ class LoopTrace:
         return np.where(self.sources >= 0, k - self.sources, -1)
 
 
-def _expand(runs) -> np.ndarray:
+def run_lengths(values) -> list[list[int]]:
+    """``values`` run-length encoded: ``[[value, count], ...]`` (how the bridge records each
+    period's ages; :func:`expand_runs` undoes it)."""
+    runs: list[list[int]] = []
+    for a in values:
+        if runs and runs[-1][0] == a:
+            runs[-1][1] += 1
+        else:
+            runs.append([a, 1])
+    return runs
+
+
+def expand_runs(runs) -> np.ndarray:
     """``[[value, count], ...]`` back to the values."""
     return np.repeat([a for a, _ in runs], [n for _, n in runs]).astype(np.int64)
 
