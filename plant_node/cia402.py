@@ -90,6 +90,7 @@ class Cia402Backend:
         self._subscribed: list[tuple[int, object]] = []
         self._answered = threading.Condition()    # the drive's answer (its last TPDO) to a SYNC
         self._syncs = self._answers = 0           # cyclic SYNCs sent, and answered
+        self._answer_values: dict[int, int] = {}  # the TPDO values of the last whole answer
         self._malformed: str | None = None
         self._awaiting = False
         self.rated = model.torque_limit
@@ -262,6 +263,9 @@ class Cia402Backend:
         with self._answered:
             # in order, one per SYNC (answers to the bring-up's SYNCs are not counted)
             self._answers = min(self._answers + 1, self._syncs)
+            # one SYNC's values together: a read between this answer's TPDOs takes the last
+            # whole answer, not a mix of two periods
+            self._answer_values = dict(self.drive.tpdo_values)
             self._answered.notify_all()
 
     def _all_answered(self) -> bool:
@@ -368,7 +372,7 @@ class Cia402Backend:
         if self._malformed is not None:
             raise DriveError(f'CiA 402: {self._malformed}: does the drive use the mapping it '
                              'reported?')
-        v = self.drive.tpdo_values
+        v = self._answer_values if self._awaiting or self._answers else self.drive.tpdo_values
         tm = RESOLUTION.torque_of(v.get(0x6077, 0), self.rated)
         pos = (v.get(0x6064, 0) / COUNTS_PER_RAD, math.nan, v.get(0x2000, 0) / COUNTS_PER_RAD)
         vel = (v.get(0x606C, 0) / COUNTS_PER_RAD, math.nan, v.get(0x2001, 0) / COUNTS_PER_RAD)
