@@ -33,7 +33,10 @@ def test_a_wall_clock_run_is_stamped_and_logged_in_wall_time(spawn, tmp_path):
     assert 0.5e-3 < (stamps[-1] - stamps[0]) / (len(stamps) - 1) * 1e-9 < 5e-3
     logs = run.log_times['joint_states']
     assert before < logs[0] and logs[-1] < after     # logged when it arrived, wall time
-    assert all(0 <= log - s < 1_000_000_000 for log, s in zip(logs, stamps))
+    # a stamp is its period's place on the schedule (k Tc from the start), so periods the loop
+    # skipped when the machine held it up put later samples that much behind the wall clock
+    skipped_ns = json.loads(res.stdout)['bridge']['timing'].get('skipped_periods', 0) * 1_000_000
+    assert all(0 <= log - s < 1_000_000_000 + skipped_ns for log, s in zip(logs, stamps))
 
 
 def test_a_lockstep_run_keeps_simulation_time_and_its_clock():
