@@ -3,9 +3,14 @@ motor_torque_command, stamped like the sample, with rclpy's default QoS — as a
 a test script or a second testbench's compensator would. ``make faults`` and the tests start it
 next to a run; the bridge must apply none of its torque.
 
-    python bench/rogue.py [TORQUE]
+    python bench/rogue.py [TORQUE] [--join-after N]
+
+``--join-after N``: listen first and create the publisher only after N samples — a rogue started
+before the run joins it while it runs, with discovery of its process long done (started after the
+loop had closed, a loaded machine let a short run end before the rogue's first command came).
+Prints ``rogue: listening`` once its subscription exists.
 """
-import sys
+import argparse
 
 import rclpy
 from sensor_msgs.msg import JointState
@@ -17,18 +22,34 @@ TORQUE = 5.0
 
 
 def main(argv=None) -> None:
-    torque = float((argv or sys.argv[1:] or [TORQUE])[0])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('torque', nargs='?', type=float, default=TORQUE, help='N*m')
+    ap.add_argument('--join-after', type=int, default=0, metavar='N',
+                    help='samples to hear before publishing (0: publish from the start)')
+    args = ap.parse_args(argv)
     rclpy.init()
     node = rclpy.create_node('rogue')
-    pub = node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.topic, 10)
+    pubs = []
+    heard = 0
+
+    def join():
+        pubs.append(node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.topic, 10))
 
     def on_sample(m):
-        c = JointState()
-        c.header.stamp = m.header.stamp
-        c.name = ['motor']
-        c.effort = [torque]
-        pub.publish(c)
+        nonlocal heard
+        heard += 1
+        if not pubs and heard >= args.join_after:
+            join()
+        if pubs:
+            c = JointState()
+            c.header.stamp = m.header.stamp
+            c.name = ['motor']
+            c.effort = [args.torque]
+            pubs[0].publish(c)
+    if args.join_after <= 0:
+        join()
     node.create_subscription(JointState, JOINT_STATES.topic, on_sample, 10)
+    print('rogue: listening', flush=True)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):

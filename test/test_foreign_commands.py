@@ -25,13 +25,21 @@ ROGUE_TORQUE = 5.0     # bench/rogue.py's
 ROGUE = ROOT / 'bench' / 'rogue.py'
 
 
-def _run_with_a_rogue(spawn, tmp_path, *sets):
-    """A recorded run that a rogue joins once the loop is closed; (stderr, exit code, bag)."""
+def _run_with_a_rogue(spawn, tmp_path, *sets, join_after=None):
+    """A recorded run that a rogue joins; (stderr, exit code, bag). The rogue starts once the
+    loop is closed, or (``join_after``) before the run, listening, and publishes after that many
+    samples: discovery done, it joins a short lockstep run for sure (started late, a loaded
+    machine let 0.8 s of lockstep end before its first command came)."""
     bag = tmp_path / 'bag'
+    rogue = [sys.executable, str(ROGUE), str(ROGUE_TORQUE)]
+    if join_after is not None:
+        early = spawn.popen([*rogue, '--join-after', str(join_after)])
+        wait_for_line(early.stdout, 'rogue: listening', timeout=60)
     run = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--composed', '--bag-dir', str(bag),
                        *[a for kv in sets for a in ('--set', kv)]])
     seen = wait_for_line(run.stderr, 'the loop is closed', timeout=120)
-    spawn.popen([sys.executable, str(ROGUE), str(ROGUE_TORQUE)])
+    if join_after is None:
+        spawn.popen(rogue)
     _, err = run.communicate(timeout=240)
     return seen + err, run.returncode, read_bag(bag)
 
@@ -73,7 +81,8 @@ def test_a_rogue_on_the_wall_clock_trips_the_bridge_and_moves_nothing(spawn, tmp
 
 
 def test_a_rogue_in_lockstep_is_dropped_and_the_run_is_the_simulation(spawn, tmp_path, config):
-    err, code, rec = _run_with_a_rogue(spawn, tmp_path, 'plant.scenario.duration=0.8')
+    err, code, rec = _run_with_a_rogue(spawn, tmp_path, 'plant.scenario.duration=0.8',
+                                       join_after=100)
     status = _check_the_record(err, code, rec)
     assert status['fault'] is None and status['state'] == 'done'
     assert status['foreign_commands'] > 0          # lockstep: refused one by one, no trip
