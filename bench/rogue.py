@@ -3,12 +3,13 @@ motor_torque_command, stamped like the sample, with rclpy's default QoS — as a
 a test script or a second testbench's compensator would. ``make faults`` and the tests start it
 next to a run; the bridge must apply none of its torque.
 
-    python bench/rogue.py [TORQUE] [--join-after N]
+    python bench/rogue.py [TORQUE] [--join-after S]
 
-``--join-after N``: listen first and create the publisher only after N samples — a rogue started
-before the run joins it while it runs, with discovery of its process long done (started after the
-loop had closed, a loaded machine let a short run end before the rogue's first command came).
-Prints ``rogue: listening`` once its subscription exists.
+``--join-after S``: listen first, and create the publisher at the first sample stamped S seconds
+or more after the first sample heard (the run's own time: sim time in lockstep, the schedule on
+the wall clock) — a rogue started before the run joins it while it runs, discovery of its process
+long done (started after the loop had closed, a loaded machine let a short run end before the
+rogue's first command came). Prints ``rogue: listening`` once its subscription exists.
 """
 import argparse
 
@@ -24,21 +25,23 @@ TORQUE = 5.0
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('torque', nargs='?', type=float, default=TORQUE, help='N*m')
-    ap.add_argument('--join-after', type=int, default=0, metavar='N',
-                    help='samples to hear before publishing (0: publish from the start)')
+    ap.add_argument('--join-after', type=float, default=None, metavar='S',
+                    help='publish from the first sample stamped S s after the first heard '
+                         '(default: publish from the start)')
     args = ap.parse_args(argv)
     rclpy.init()
     node = rclpy.create_node('rogue')
     pubs = []
-    heard = 0
+    first_ns = None
 
     def join():
         pubs.append(node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.topic, 10))
 
     def on_sample(m):
-        nonlocal heard
-        heard += 1
-        if not pubs and heard >= args.join_after:
+        nonlocal first_ns
+        stamp_ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+        first_ns = stamp_ns if first_ns is None else first_ns
+        if not pubs and stamp_ns - first_ns >= args.join_after * 1e9:
             join()
         if pubs:
             c = JointState()
@@ -46,7 +49,7 @@ def main(argv=None) -> None:
             c.name = ['motor']
             c.effort = [args.torque]
             pubs[0].publish(c)
-    if args.join_after <= 0:
+    if args.join_after is None:
         join()
     node.create_subscription(JointState, JOINT_STATES.topic, on_sample, 10)
     print('rogue: listening', flush=True)

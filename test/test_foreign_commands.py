@@ -25,21 +25,19 @@ ROGUE_TORQUE = 5.0     # bench/rogue.py's
 ROGUE = ROOT / 'bench' / 'rogue.py'
 
 
-def _run_with_a_rogue(spawn, tmp_path, *sets, join_after=None):
-    """A recorded run that a rogue joins; (stderr, exit code, bag). The rogue starts once the
-    loop is closed, or (``join_after``) before the run, listening, and publishes after that many
-    samples: discovery done, it joins a short lockstep run for sure (started late, a loaded
-    machine let 0.8 s of lockstep end before its first command came)."""
+def _run_with_a_rogue(spawn, tmp_path, *sets, join_after):
+    """A recorded run that a rogue joins while it runs; (stderr, exit code, bag). The rogue
+    starts before the run, listening, and publishes from the first sample stamped ``join_after``
+    seconds after the first it heard: its discovery is done by then, so it joins a short run for
+    sure (started once the loop had closed, a loaded machine let 0.8 s of lockstep end before its
+    first command came, and took 3.5 s to join a wall-clock run)."""
     bag = tmp_path / 'bag'
-    rogue = [sys.executable, str(ROGUE), str(ROGUE_TORQUE)]
-    if join_after is not None:
-        early = spawn.popen([*rogue, '--join-after', str(join_after)])
-        wait_for_line(early.stdout, 'rogue: listening', timeout=60)
+    rogue = spawn.popen([sys.executable, str(ROGUE), str(ROGUE_TORQUE),
+                         '--join-after', str(join_after)])
+    wait_for_line(rogue.stdout, 'rogue: listening', timeout=60)
     run = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--composed', '--bag-dir', str(bag),
                        *[a for kv in sets for a in ('--set', kv)]])
     seen = wait_for_line(run.stderr, 'the loop is closed', timeout=120)
-    if join_after is None:
-        spawn.popen(rogue)
     _, err = run.communicate(timeout=240)
     return seen + err, run.returncode, read_bag(bag)
 
@@ -68,7 +66,7 @@ def test_a_rogue_on_the_wall_clock_trips_the_bridge_and_moves_nothing(spawn, tmp
     err, code, rec = _run_with_a_rogue(
         spawn, tmp_path, 'plant.backend=sim_realtime', '*.control_period=0.001',
         'gear_torque_observer.bandwidth=2000.0', 'plant.watchdog_periods=1000',
-        'plant.scenario.duration=8.0')         # the rogue took 3.5 s to join a loaded CI run
+        'plant.scenario.duration=4.0', join_after=1.5)   # 0.5 s after the 1 s preflight
     status = _check_the_record(err, code, rec)
     assert status['fault'].startswith('foreign '), status      # publisher matched, or command
     assert 'the bridge tripped: foreign ' in err
@@ -82,7 +80,7 @@ def test_a_rogue_on_the_wall_clock_trips_the_bridge_and_moves_nothing(spawn, tmp
 
 def test_a_rogue_in_lockstep_is_dropped_and_the_run_is_the_simulation(spawn, tmp_path, config):
     err, code, rec = _run_with_a_rogue(spawn, tmp_path, 'plant.scenario.duration=0.8',
-                                       join_after=100)
+                                       join_after=0.01)   # at step 100
     status = _check_the_record(err, code, rec)
     assert status['fault'] is None and status['state'] == 'done'
     assert status['foreign_commands'] > 0          # lockstep: refused one by one, no trip
