@@ -7,9 +7,8 @@ next to a run; the bridge must apply none of its torque.
 
 ``--join-after S``: listen first, and create the publisher at the first sample stamped S seconds
 or more after the first sample heard (the run's own time: sim time in lockstep, the schedule on
-the wall clock) — a rogue started before the run joins it while it runs, discovery of its process
-long done (started after the loop had closed, a loaded machine let a short run end before the
-rogue's first command came). Prints ``rogue: listening`` once its subscription exists.
+the wall clock), so a rogue started before the run joins it at a known point however slowly it
+started. Prints ``rogue: listening`` once its subscription exists.
 """
 import argparse
 

@@ -227,7 +227,8 @@ def test_without_a_domain_concurrent_runs_take_different_ones(spawn):
 def test_a_foreign_publisher_is_refused_with_one_line(spawn):
     """A plant left running on the domain (not a run of ours, so it holds no claim)."""
     spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(CONFIG)])
-    time.sleep(2.0)
+    up = spawn.run([EXE, 'param', 'get', 'plant', 'backend'], timeout=60)   # it is up: answers
+    assert up.returncode == 0, up.stderr
     res = spawn.run([EXE, 'run', '--scenario', 'fig16', '--no-record'], timeout=120)
     assert res.returncode == 2, res.stderr[-2000:]
     assert 'another publisher on ROS_DOMAIN_ID=' in res.stderr and '/plant' in res.stderr

@@ -28,9 +28,8 @@ ROGUE = ROOT / 'bench' / 'rogue.py'
 def _run_with_a_rogue(spawn, tmp_path, *sets, join_after):
     """A recorded run that a rogue joins while it runs; (stderr, exit code, bag). The rogue
     starts before the run, listening, and publishes from the first sample stamped ``join_after``
-    seconds after the first it heard: its discovery is done by then, so it joins a short run for
-    sure (started once the loop had closed, a loaded machine let 0.8 s of lockstep end before its
-    first command came, and took 3.5 s to join a wall-clock run)."""
+    seconds after the first it heard: it joins at a point of the run, not of the wall clock, so
+    however slowly a loaded machine starts it, it joins a short run."""
     bag = tmp_path / 'bag'
     rogue = spawn.popen([sys.executable, str(ROGUE), str(ROGUE_TORQUE),
                          '--join-after', str(join_after)])

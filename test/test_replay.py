@@ -13,7 +13,7 @@ import pytest
 from backlash_control.ros.executable import SHUTDOWN_GRACE_S
 from backlash_control.tools.bag import read_bag
 from backlash_control.tools.replay import SubscriberSeen, TopicAccount
-from conftest import ROOT, bin_path, topic_values, wait_for_line
+from conftest import ROOT, assert_json_keys, bin_path, topic_values, wait_for_line
 
 EXE = bin_path('backlash-testbench')
 BAG = ROOT / 'bags' / 'reference' / 'fig16'
@@ -96,11 +96,16 @@ def test_the_readme_replay_loses_nothing(spawn, tmp_path, recorded, rate):
     run, n = recorded
     observer, collector, out = _observer_and_collector(spawn, tmp_path, recorded)
     res = spawn.run([EXE, 'replay', str(BAG), '--topics', 'joint_states', '--wait', '30',
-                     '--rate', str(rate)], timeout=180)
+                     '--rate', str(rate), '--json'], timeout=180)
     assert res.returncode == 0, res.stderr
     assert f'/joint_states: {n} published, every one acknowledged by /gear_torque_observer' \
         in res.stderr, res.stderr
     assert 'LOST' not in res.stderr
+    account = json.loads(res.stdout)               # the same account, as data
+    assert_json_keys('replay', account)
+    (topic,) = account['topics'].values()
+    assert (topic['published'], topic['acknowledged'], account['losses']) == (n, True, [])
+    assert '/gear_torque_observer' in [s['name'] for s in topic['subscribers'] if s['reliable']]
     collector.wait(timeout=150)
     assert json.loads(out.read_text()) == topic_values(run, 'gear_torque_estimate')
     assert observer.poll() is None
@@ -172,9 +177,14 @@ def test_ctrl_c_ends_a_loop_with_its_account(spawn, tmp_path, recorded):
 def test_lockstep_replay_equals_the_recorded_run(spawn, tmp_path, recorded):
     run, n = recorded
     observer, collector, out = _observer_and_collector(spawn, tmp_path, recorded)
-    res = spawn.run([EXE, 'replay', str(BAG), '--lockstep', 'gear_torque_observer'], timeout=180)
+    res = spawn.run([EXE, 'replay', str(BAG), '--lockstep', 'gear_torque_observer', '--json'],
+                    timeout=180)
     assert res.returncode == 0, res.stderr
     assert f'lockstep: {n} samples' in res.stderr and f'gear_torque_estimate {n}' in res.stderr
+    account = json.loads(res.stdout)
+    assert_json_keys('replay --lockstep', account)
+    assert (account['samples'], account['incomplete']) == (n, 0)
+    assert set(account['answers'].values()) == {n}
     collector.wait(timeout=150)
     assert json.loads(out.read_text()) == topic_values(run, 'gear_torque_estimate')
 

@@ -62,6 +62,8 @@ def cmd_replay(args) -> int:
                                        f'sample per answer: {", ".join(given)} does not apply')
         run = replay_lockstep(args.bag, args.lockstep, wait=args.wait or 30.0,
                               answer_timeout=args.ack_timeout, progress=progress)
+        if args.json:
+            print_json(run.as_dict())
         outputs = ', '.join(f'{k} {len(a)}' for k, a in run.answers.items())
         progress(f'lockstep: {len(run.samples)} samples of {args.bag} into {args.lockstep} in '
                  f'{run.wall_s:.2f} s, every one answered ({outputs})'
@@ -71,6 +73,8 @@ def cmd_replay(args) -> int:
     result = replay(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
                     start_offset=args.start_offset, clock=args.clock, wait=args.wait,
                     ack_timeout=args.ack_timeout, progress=progress)
+    if args.json:
+        print_json(result.as_dict())
     return print_replay(result, args.bag, args.allow_loss)
 
 
@@ -138,7 +142,8 @@ def register(sub, parents) -> None:
     p.add_argument('--plot', metavar='FILE', help='draw the response into FILE (PNG)')
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser('replay', help='republish a recorded run with its recorded timing')
+    p = sub.add_parser('replay', parents=[parents['json']],
+                       help='republish a recorded run with its recorded timing')
     p.add_argument('bag', metavar='BAG', help='the bag folder')
     p.add_argument('--rate', type=float, default=1.0, metavar='FACTOR',
                    help='speed factor (default 1)')

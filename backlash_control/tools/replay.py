@@ -22,9 +22,9 @@ speed and as fast as the node can go.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from rosbags.rosbag2 import Reader
 
@@ -167,6 +167,18 @@ class ReplayResult:
     @property
     def achieved_rate(self) -> float:
         return self.bag_span_s / self.wall_s if self.wall_s > 0 else float('inf')
+
+    def as_dict(self) -> dict[str, Any]:
+        """The account for ``replay --json``: per topic what went out and who took it."""
+        return {'bag_span_s': self.bag_span_s, 'wall_s': self.wall_s, 'rate': self.rate,
+                'achieved_rate': self.achieved_rate, 'interrupted': self.interrupted,
+                'losses': self.losses,
+                'topics': {t: {'to_publish': a.to_publish, 'published': a.published,
+                               'acknowledged': a.acknowledged,
+                               'unacknowledged_by': a.unacknowledged_by,
+                               'waited_s': a.waited_s,
+                               'subscribers': [asdict(s) for s in a.subscribers.values()]}
+                           for t, a in self.topics.items()}}
 
 
 # --------------------------------------------------------------------------- reading
@@ -348,6 +360,15 @@ class LockstepRun:
     answer_log_ns: dict[int, int]
     incomplete: int
     wall_s: float
+
+    def as_dict(self) -> dict[str, Any]:
+        """What ``replay --lockstep --json`` prints: counts per topic (named as in the bag),
+        not the messages themselves."""
+        def name(topic: str) -> str:
+            return '/' + topic.lstrip('/')
+        return {'node': self.node, 'samples': len(self.samples), 'incomplete': self.incomplete,
+                'wall_s': self.wall_s, 'sent': {name(t): len(m) for t, m in self.sent.items()},
+                'answers': {name(t): len(a) for t, a in self.answers.items()}}
 
 
 def recorded_samples(bag, node: str) -> tuple[list[tuple[int, int, dict[str, bytes]]], int]:
