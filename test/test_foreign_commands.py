@@ -53,7 +53,7 @@ def _check_the_record(err, code, rec):
     assert 'Traceback' not in err
     refused, status = _refused_and_status(rec)
     # every command the bridge refused is in the bag, as it came (none, when the wall-clock
-    # bridge tripped as the rogue matched, before the rogue had matched joint_states itself)
+    # bridge tripped as the rogue's publisher matched, before its first command came)
     assert status['foreign_commands'] <= len(refused), (status, len(refused))
     assert status['foreign_commands'] or (status['fault'] or '').startswith('foreign publisher')
     assert all(list(m.name) == ['motor'] and list(m.effort) == [ROGUE_TORQUE] and
