@@ -15,7 +15,7 @@ import argparse
 import rclpy
 from sensor_msgs.msg import JointState
 
-from backlash_control.ros.interfaces import JOINT_STATES, MOTOR_TORQUE_COMMAND
+from backlash_control.ros.interfaces import JOINT_STATES, MOTOR_TORQUE_COMMAND, stamp_ns
 
 #: What the rogue commands (N*m) unless told.
 TORQUE = 5.0
@@ -38,9 +38,8 @@ def main(argv=None) -> None:
 
     def on_sample(m):
         nonlocal first_ns
-        stamp_ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
-        first_ns = stamp_ns if first_ns is None else first_ns
-        if not pubs and stamp_ns - first_ns >= args.join_after * 1e9:
+        first_ns = stamp_ns(m) if first_ns is None else first_ns
+        if not pubs and stamp_ns(m) - first_ns >= args.join_after * 1e9:
             join()
         if pubs:
             c = JointState()
