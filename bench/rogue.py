@@ -30,25 +30,21 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     rclpy.init()
     node = rclpy.create_node('rogue')
-    pubs = []
+    pub = None if args.join_after is not None else node.create_publisher(
+        JointState, MOTOR_TORQUE_COMMAND.topic, 10)
     first_ns = None
 
-    def join():
-        pubs.append(node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.topic, 10))
-
     def on_sample(m):
-        nonlocal first_ns
+        nonlocal pub, first_ns
         first_ns = stamp_ns(m) if first_ns is None else first_ns
-        if not pubs and stamp_ns(m) - first_ns >= args.join_after * 1e9:
-            join()
-        if pubs:
+        if pub is None and stamp_ns(m) - first_ns >= args.join_after * 1e9:
+            pub = node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.topic, 10)
+        if pub is not None:
             c = JointState()
             c.header.stamp = m.header.stamp
             c.name = ['motor']
             c.effort = [args.torque]
-            pubs[0].publish(c)
-    if args.join_after is None:
-        join()
+            pub.publish(c)
     node.create_subscription(JointState, JOINT_STATES.topic, on_sample, 10)
     print('rogue: listening', flush=True)
     try:

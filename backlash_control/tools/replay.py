@@ -362,13 +362,11 @@ class LockstepRun:
     wall_s: float
 
     def as_dict(self) -> dict[str, Any]:
-        """What ``replay --lockstep --json`` prints: counts per topic (named as in the bag),
-        not the messages themselves."""
-        def name(topic: str) -> str:
-            return '/' + topic.lstrip('/')
+        """What ``replay --lockstep --json`` prints: counts per topic, each named as in the bag
+        (``sent`` is keyed so already, ``answers`` by the interface's key), not the messages."""
         return {'node': self.node, 'samples': len(self.samples), 'incomplete': self.incomplete,
-                'wall_s': self.wall_s, 'sent': {name(t): len(m) for t, m in self.sent.items()},
-                'answers': {name(t): len(a) for t, a in self.answers.items()}}
+                'wall_s': self.wall_s, 'sent': {t: len(m) for t, m in self.sent.items()},
+                'answers': {'/' + k: len(a) for k, a in self.answers.items()}}
 
 
 def recorded_samples(bag, node: str) -> tuple[list[tuple[int, int, dict[str, bytes]]], int]:
