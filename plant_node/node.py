@@ -757,8 +757,8 @@ class PlantNode(LifecycleNode):
         self.publish_status()
         self.publish_diagnostics()
         extra = ''
-        if self.timing:
-            t = self.timing
+        t = self.timing
+        if 'achieved_rate_hz' in t:       # none when no period ran (a strict preflight refused)
             extra = (f'; achieved {t["achieved_rate_hz"]:.1f} Hz, period p50 '
                      f'{t["period_p50_s"] * 1e6:.0f} us, jitter p99 {t["jitter_p99_s"] * 1e6:.0f} '
                      f'us, max {t["jitter_max_s"] * 1e6:.0f} us, missed deadlines '

@@ -213,14 +213,14 @@ class TestbenchRun:
             self.invalid = 'another publisher on motor_torque_command'
             raise InvalidRunError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}'
                                   + self._refused_text() + '. The run is not valid.')
-        refused = (self.status.get('preflight') or {}).get('refused')
-        if refused:
-            raise LaunchError(f'preflight: {refused}; the run was not started (--strict, '
-                              'plant.preflight_strict)')
         failed = {n: c for n, c in codes.items() if c not in (0, None)}
         if failed:
             raise LaunchError('the run completed but ' + ', '.join(
                 f'node {n} {describe_exit(c)} on shutdown' for n, c in failed.items()))
+        refused = (self.status.get('preflight') or {}).get('refused')
+        if refused:
+            raise LaunchError(f'preflight: {refused}; the run was not started (--strict, '
+                              'plant.preflight_strict)')
         # read by struct, not rclpy: a tenth of the time for the tens of thousands of a run
         topics = {i.topic: [cdr.READERS[i.type](b) for b in self.tap.raw[i.topic]]
                   for i in LOOP}
