@@ -147,6 +147,20 @@ def test_a_preflight_below_the_bar_refuses_a_strict_run(spawn):
     assert 'the run was not started (--strict' in res.stderr and 'Traceback' not in res.stderr
 
 
+def test_a_one_period_wall_clock_run_ends_without_period_figures(spawn):
+    """One period has no period to measure: the run ends, exit 0, with the levers and no rate
+    figures (the bridge's end-of-run line and the launcher's summary both asked for them)."""
+    sets = ['plant.backend=sim_realtime', '*.control_period=0.001',
+            'gear_torque_observer.bandwidth=1800.0', 'plant.scenario.duration=0.001']
+    res = spawn.run([bin_path('backlash-testbench'), 'run', '--scenario', 'fig16', '--composed',
+                     '--no-record', '--json', *[a for kv in sets for a in ('--set', kv)]],
+                    timeout=300)
+    assert res.returncode == 0 and 'Traceback' not in res.stderr, res.stderr[-3000:]
+    timing = json.loads(res.stdout)['bridge']['timing']
+    assert 'levers' in timing and 'achieved_rate_hz' not in timing, timing
+    assert 'wall clock:' not in res.stderr and 'loop: ' in res.stderr
+
+
 def test_a_trace_of_a_drive_is_the_one_period_twin(config):
     """A trace where every block answered every sample and every period applied the previous
     sample's command (a drive) replays exactly as the lockstep twin with one period of delay, bit

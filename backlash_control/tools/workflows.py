@@ -179,12 +179,15 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
         progress(f'{name} ({mode}): {traj.steps} steps in {loop_wall:.2f} s '
                   f'({traj.steps / loop_wall:,.0f} steps/s), {wall:.2f} s in all')
     timing = extra.get('bridge', {}).get('timing')
-    if timing and not quiet:
+    # the period figures need two periods at least: a one-period run has only the levers
+    timed = bool(timing) and 'achieved_rate_hz' in timing
+    if timed and not quiet:
         progress(f'  wall clock: {timing["achieved_rate_hz"]:.1f} Hz achieved (target '
                   f'{1 / timing["period_target_s"]:g} Hz), period p50 '
                   f'{timing["period_p50_s"] * 1e6:.0f} us, jitter p99 '
                   f'{timing["jitter_p99_s"] * 1e6:.0f} us, max {timing["jitter_max_s"] * 1e6:.0f} '
                   f'us, missed deadlines {timing["missed_deadlines"]}')
+    if timing and not quiet:
         if 'command_age_p50_periods' in timing:
             progress(f'  command age (periods from a sample to the torque applied for it; a drive '
                      f'and the twin: 1): p50 {timing["command_age_p50_periods"]}, p99 '
@@ -193,7 +196,7 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                      f'{timing["command_age_one_fraction"] * 100:.1f} % of the periods')
         if 'levers' in timing:
             progress(f'  loop: {levers_text(timing["levers"])}')
-    if timing:
+    if timed:
         verdict = rate_not_held(timing)
         extra['rate_held'] = not verdict
         if verdict:
