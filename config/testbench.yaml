@@ -51,8 +51,8 @@ plant:
     preflight_strict: false         # true: a preflight below 99 % at age 1 refuses the run
     rt_priority: 0                  # wall-clock backends: SCHED_FIFO priority of the bridge (0: off)
     loop_cpu: -1                    # wall-clock backends: a CPU for the bridge's loop alone (-1: any)
-    command_token: ''               # '' (nodes started by hand): any compensator's command is
-                                    # applied; the launcher and the launch file draw one per run
+    command_token: ''               # the run's: the loop's seals are keyed by it and the host's
+                                    # key; '' for nodes started by hand, one per run by the launcher
     # hold_steps: left out (none); the launcher sets it for scheduled retunes
     can:                            # backend cia402 (CANopen CiA 402, cyclic synchronous torque)
       interface: virtual            # python-can interface: socketcan on a bench
@@ -123,7 +123,7 @@ speed_controller:
     torque_reference_limit: 10.0    # N*m, output saturation of the torque reference Tm*
 
 # gear_torque_compensator: nothing to set here. Its command_token follows the plant's (stated, it
-# must agree). Its one live parameter, Kpf (0: off .. 1: full), is left out, so the compensator
+# must agree), as every block's does. Its one live parameter, Kpf (0: off .. 1: full), is left out, so the compensator
 # starts at Kpf* computed from the model (eq. 15); the scenarios set it, and a number overrides it:
 # gear_torque_compensator:
 #   ros__parameters:

@@ -88,7 +88,10 @@ class Unconfigured:
     def enable(self) -> None:
         raise RuntimeError('the bridge is not configured (lifecycle configure first)')
 
-    read = write = connect = enable
+    read = connect = enable
+
+    def write(self, motor_torque: float, load_torque: float, enabled: bool = True) -> None:
+        self.enable()
 
     def halt(self) -> None:
         pass

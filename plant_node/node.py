@@ -22,9 +22,11 @@ unchecked, with a warning. Before each step listed in
 ``hold_steps`` a lockstep plant holds (status ``held``) until ``~/start`` is called again: the
 launcher changes parameters there, so a scheduled retune takes effect exactly at that step.
 
-Only the run's compensator commands the motor: a command without the run's ``command_token`` is
-refused (counted, recorded on ``plant/refused_commands``; on the wall clock the bridge trips on it,
-and on a second publisher matching the topic).
+Only the run's compensator commands the motor: a command that is not sealed as the run's, that
+another publisher sealed than the one the bridge follows, or that is stamped off the run's
+schedule (:mod:`backlash_control.ros.seal`) is refused (counted, recorded on
+``plant/refused_commands``); on the wall clock the bridge trips on it, and on a second publisher
+on any loop topic.
 
 Safety (``plant_node.safety``): torque limit, speed limit, command watchdog, NaN rejection; a fault
 is published on ``/diagnostics`` and in ``testbench_status``, and only ``~/reset_fault`` clears it.
@@ -46,7 +48,7 @@ import time
 from rclpy.clock import Clock as SystemClock
 from rclpy.clock import ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
@@ -61,6 +63,8 @@ from backlash_control.ros import diagnostics
 from backlash_control.ros.block_node import (
     ScalarPublisher,
     declare_and_validate,
+    loop_gate,
+    loop_key,
     loop_publisher,
     publisher,
     read_loop_message,
@@ -76,12 +80,12 @@ from backlash_control.ros.interfaces import (
     JOINT_NAMES,
     JOINT_STATES,
     LOAD_TORQUE,
+    LOOP,
     MOTOR_TORQUE_COMMAND,
     NEWEST_INPUT_QOS,
     REFUSED_COMMANDS,
     RUN_STATUS,
     SPEED_REFERENCE,
-    command_token,
     scalar_value,
     stamp_ns,
 )
@@ -94,8 +98,10 @@ from backlash_control.ros.readiness import (
     reported_matches,
     unready_loop_topics,
 )
+from backlash_control.ros.seal import Sealer
 
 from .backends import PlantBackend
+from .guarded import GuardedNode
 from .realtime import (
     CommandAge,
     FreezeGuard,
@@ -128,7 +134,7 @@ def make_backend(p) -> PlantBackend:
     return BACKENDS[p['backend']](p)
 
 
-class PlantNode(LifecycleNode):
+class PlantNode(GuardedNode):
     """The ROS adapter of the bench: samples out, commands in, the scenario played, safety kept.
 
     Parameters are validated like the other nodes', live too: the model, the backend and the
@@ -181,7 +187,9 @@ class PlantNode(LifecycleNode):
         self._watchdog: Watchdog | None = None
         self._loop_ended = False
         self.pub_clock = publisher(self, CLOCK) if self.lockstep else None
-        self.pub_ref = ScalarPublisher(self, SPEED_REFERENCE)
+        self.sealer = Sealer(loop_key(self))
+        self._command_gate = loop_gate(self, MOTOR_TORQUE_COMMAND, self.lockstep)
+        self.pub_ref = ScalarPublisher(self, SPEED_REFERENCE, self.sealer)
         self.pub_load = loop_publisher(self, LOAD_TORQUE)
         self.pub_js = loop_publisher(self, JOINT_STATES)
         self._sample_msgs = (JointState(name=list(JOINT_NAMES)), Float64(), Clock())
@@ -218,6 +226,7 @@ class PlantNode(LifecycleNode):
         self.publish_status()
         self.publish_diagnostics()
         MatchWatch(self, self.publish_diagnostics)
+        self.guard_services()
         self._come_up(p['initial_state'])
         self.get_logger().info(f'backend {p["backend"]}: {self.signals.steps} steps of '
                                f'{self.period:g} s, {p["initial_state"]}' + (
@@ -290,7 +299,11 @@ class PlantNode(LifecycleNode):
             self.publish_status()
 
     def _report_from_loop(self) -> None:
-        """Executor side of the wall-clock loop: its fault, and its end."""
+        """Executor side of the wall-clock loop: a stranger on the loop, its fault, its end."""
+        if self.state == 'running' and self.safety.fault is None:
+            crowded = self._crowded_loop_topics()
+            if crowded:
+                self.safety.trip(f'foreign publisher: {crowded}; the run has one on each')
         self._report_fault()
         if self._loop_ended and self.state == 'running':
             self._finish()
@@ -299,6 +312,19 @@ class PlantNode(LifecycleNode):
         """The watchdog tripped (its own thread): zero torque now, not at the next period."""
         with self._backend_lock:
             self.backend.halt()
+
+    def callback_failed(self, where: str, exc: Exception) -> None:
+        """A callback raised (:class:`~.guarded.GuardedNode`): a latched fault, zero torque now,
+        one line; the process stays up and answers."""
+        reason = f'bridge error in the {where}: {type(exc).__name__}: {exc}'
+        first = self.safety.fault is None
+        self.safety.trip(reason)
+        try:
+            self._halt()
+        except Exception as halt_exc:  # noqa: BLE001 - the fault is latched; say both
+            reason += f' (and halting the backend: {type(halt_exc).__name__}: {halt_exc})'
+        if first:
+            self.get_logger().error(f'{reason}; zero torque until ~/reset_fault')
 
     # ------------------------------------------------------------------ services
     def _on_diagnostics(self, msg) -> None:
@@ -360,10 +386,22 @@ class PlantNode(LifecycleNode):
         response.message = f'running from step {self.step} of {self.signals.steps}'
         return response
 
+    def _crowded_loop_topics(self) -> str:
+        """The loop topics with more than one publisher, named with their publishers ('' if
+        none): each has one, the run's; a second is somebody else's (a stray node, a second copy
+        of one of the run's), whose messages the gates refuse."""
+        crowded = [i.topic for i in LOOP if self.count_publishers(i.topic) > 1]
+        return '; '.join(f'{self.count_publishers(t)} publishers on {t} '
+                         f'({", ".join(publisher_names(self, [t]))})' for t in crowded)
+
     def _start_refusal(self) -> str | None:
-        """Why the run must not start (its sampled loop unstable, or the blocks' parameters not
-        known yet: :data:`~backlash_control.ros.loop_view.UNCHECKED`), or None. A bridge with none
-        of the three blocks on the graph starts unchecked, with a warning."""
+        """Why the run must not start (a loop topic with a second publisher; its sampled loop
+        unstable, or the blocks' parameters not known yet:
+        :data:`~backlash_control.ros.loop_view.UNCHECKED`), or None. A bridge with none of the
+        three blocks on the graph starts unchecked, with a warning."""
+        crowded = self._crowded_loop_topics()
+        if crowded:
+            return f'{crowded}: the run has one on each (stop the others first)'
         if self.loop_view is None:
             return None
         ns = self.get_namespace()
@@ -542,6 +580,9 @@ class PlantNode(LifecycleNode):
         js, load, clock = self._sample_msgs
         js.header.stamp.sec, js.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
         js.position, js.velocity, js.effort = m.positions, m.velocities, m.efforts
+        js.header.frame_id = self.sealer.frame_id(JOINT_STATES.key, *divmod(stamp, 1_000_000_000),
+                                                  JOINT_NAMES, m.positions, m.velocities,
+                                                  m.efforts)
         load.data = dist
         # What the loop waits for goes out first; load_torque is for the record, and /clock
         # exists where the simulation owns time (lockstep) only.
@@ -594,13 +635,12 @@ class PlantNode(LifecycleNode):
         else:
             self.safety.trip(f'foreign publisher: {what}')
 
-    def _refuse(self, msg) -> None:
-        """A command without the run's token: recorded as it came, counted, never applied."""
-        what = (f'a {MOTOR_TORQUE_COMMAND.topic} without this run\'s command token (header.'
-                f'frame_id {command_token(msg)!r}): from another publisher')
-        self.safety.foreign_command(what, trip=not self.lockstep)
+    def _refuse(self, msg, why: str) -> None:
+        """A command the gate refused: recorded as it came, counted, never applied; on the wall
+        clock a trip."""
+        self.safety.foreign_command(f'{why}: refused', trip=not self.lockstep)
         self.pub_refused.publish(msg.raw)             # as it came
-        self.get_logger().error(f'{what}: refused ({self.safety.counters.foreign} so far)',
+        self.get_logger().error(f'{why}: refused ({self.safety.counters.foreign} so far)',
                                 throttle_duration_sec=1.0)
 
     def _malformed(self, exc: ValueError) -> None:
@@ -612,9 +652,9 @@ class PlantNode(LifecycleNode):
     def on_command(self, msg) -> None:
         """A motor_torque_command (as :func:`~backlash_control.ros.block_node.read_loop_message`
         reads it)."""
-        token = self.params['command_token']
-        if token and command_token(msg) != token:
-            self._refuse(msg)
+        refusal = self._command_gate.admit(msg)
+        if refusal is not None:
+            self._refuse(msg, refusal.text)
             return
         try:
             value = scalar_value(MOTOR_TORQUE_COMMAND, msg)
@@ -635,8 +675,10 @@ class PlantNode(LifecycleNode):
             if not preflight:
                 self.safety.arrived(value, time.perf_counter())
             return
-        if self.state != 'running':
-            self.get_logger().warning(f'motor_torque_command while {self.state}: ignored')
+        if self.state != 'running' or not self._active:
+            self.get_logger().warning(f'motor_torque_command while {self.state}'
+                                      f'{"" if self._active else " (not active)"}: ignored',
+                                      throttle_duration_sec=1.0)
             return
         expected = self.step * self.period_ns
         if stamp_ns(msg) != expected:

@@ -40,3 +40,48 @@ def update_interval(periods: int, period_s: float) -> float | None:
     the blocks' own), else ``periods`` x Tc. The nodes and the twin of a wall-clock run
     (:func:`~.loop.run_trace`) take it from here."""
     return None if periods == 1 else periods * period_s
+
+
+class SampleSchedule:
+    """Which stamps (integer ns) belong to a run's schedule, for one loop input: sample k is
+    stamped k Tc after the run's origin — 0 in lockstep, the bridge's start on the wall clock
+    (learnt from the first sample taken: every later one is whole periods from it).
+
+    A stamp is off the schedule when it is not a whole number of periods from the origin, when
+    it is not newer than the last sample taken, before the run (lockstep: negative), or ahead by
+    more than one period (lockstep: of the sample taken last; on the wall clock: of the system
+    time, which the bridge's stamps come from, with ``clock_slack_ns`` more for two clocks that
+    disagree a little: a slewing NTP, a bridge on another host).
+    """
+
+    def __init__(self, period_ns: int, lockstep: bool, clock_slack_ns: int = 0):
+        self.period_ns = int(period_ns)
+        self.lockstep = lockstep
+        self.clock_slack_ns = int(clock_slack_ns)
+        self.origin: int | None = 0 if lockstep else None
+        self.last: int | None = None
+
+    def refusal(self, stamp: int, now_ns: int) -> str | None:
+        """Why ``stamp`` is off the schedule (a phrase: "stamped ... s, ..."), or None."""
+        at = f'stamped {stamp * 1e-9:.9f} s'
+        if self.origin is not None and (stamp - self.origin) % self.period_ns:
+            return (f'{at}: not a whole number of periods ({self.period_ns} ns) from the run\'s '
+                    f'origin ({self.origin * 1e-9:.9f} s)')
+        if self.lockstep and stamp < 0:
+            return f'{at}: before the run'
+        if self.last is not None and stamp <= self.last:
+            return f'{at}: not newer than the sample taken last ({self.last * 1e-9:.9f} s)'
+        if self.lockstep:
+            ahead, limit, of = (None if self.last is None else stamp - self.last,
+                                self.period_ns, 'the sample taken last')
+        else:
+            ahead, limit, of = stamp - now_ns, self.period_ns + self.clock_slack_ns, 'now'
+        if ahead is not None and ahead > limit:
+            return f'{at}: {ahead * 1e-9:.6f} s ahead of {of} (at most {limit * 1e-9:.6f} s)'
+        return None
+
+    def taken(self, stamp: int) -> None:
+        """The input took the sample stamped ``stamp``."""
+        if self.origin is None:
+            self.origin = stamp
+        self.last = stamp

@@ -357,20 +357,21 @@ BLOCK_SPECS = (
               'backend unless stated', default=False, read_only=True),
 )
 
-#: Who may command the motor: the plant and the compensator share it (the compensator's follows
-#: the plant's, :func:`follow_the_plant`).
+#: The run's token: every loop node has it (a block's follows the plant's,
+#: :func:`follow_the_plant`).
 COMMAND_TOKEN_SPECS = (
-    ParamSpec('command_token', 'string', 'the run\'s command token: the compensator writes it '
-              'into the header.frame_id of every motor_torque_command and the plant applies only '
-              'commands that carry it; any other is dropped, counted, recorded on '
-              'plant/refused_commands and, on the wall clock, trips the bridge. The launcher and '
-              'the launch file draw a fresh one for every run (a replayed bag, a left-over or a '
-              'second testbench\'s compensator carries another); \'\' (nodes started by hand): '
-              'no check. It keeps an unintended publisher off the motor, not an attacker who '
-              'reads the topic (that takes SROS2 access control)', default='', read_only=True),
+    ParamSpec('command_token', 'string', 'the run\'s token: every loop message is sealed '
+              '(header.frame_id) with a key made of it and this host\'s loop key file, and a '
+              'loop input takes only messages whose seal holds, from the one publisher it '
+              'follows, stamped on the run\'s schedule; any other is dropped, counted, recorded '
+              'on <node>/refused_inputs (the plant\'s on plant/refused_commands) and, on the '
+              'wall clock, trips the bridge. The launcher and the launch file draw a fresh one '
+              'for every run (a left-over node of another run cannot seal for this one); nodes '
+              'started by hand share \'\'. It keeps every node but the run\'s own off the loop, '
+              'not a process of the same user on the same host (which can read the key file)',
+              default='', read_only=True),
 )
 
-#: What every node has, each its own value.
 NODE_STATUS_SPECS = (
     ParamSpec('diagnostics_period', 'double', 'period of the node\'s /diagnostics status', 's',
               low=0.0, low_open=True, high=60.0, default=1.0, read_only=True),
@@ -382,8 +383,10 @@ NODE_STATUS_SPECS = (
 
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
     PLANT: SHARED_SPECS + PLANT_SPECS + COMMAND_TOKEN_SPECS + NODE_STATUS_SPECS,
-    OBSERVER: SHARED_SPECS + OBSERVER_SPECS + BLOCK_SPECS + NODE_STATUS_SPECS,
-    CONTROLLER: SHARED_SPECS + CONTROLLER_SPECS + BLOCK_SPECS + NODE_STATUS_SPECS,
+    OBSERVER: (SHARED_SPECS + OBSERVER_SPECS + BLOCK_SPECS + COMMAND_TOKEN_SPECS
+               + NODE_STATUS_SPECS),
+    CONTROLLER: (SHARED_SPECS + CONTROLLER_SPECS + BLOCK_SPECS + COMMAND_TOKEN_SPECS
+                 + NODE_STATUS_SPECS),
     COMPENSATOR: (SHARED_SPECS + COMPENSATOR_SPECS + BLOCK_SPECS + COMMAND_TOKEN_SPECS
                   + NODE_STATUS_SPECS),
 }

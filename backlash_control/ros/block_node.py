@@ -26,7 +26,7 @@ from rclpy.qos import QoSPolicyKind
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from ..core.linear import prepare_zero_order_hold
-from ..core.timebase import period_ns, update_interval
+from ..core.timebase import SampleSchedule, period_ns, update_interval
 from ..errors import ConfigError, RenamedParameterWarning
 from ..params.specs import (
     NODE_SPECS,
@@ -42,6 +42,7 @@ from .interfaces import (
     DIAGNOSTICS,
     JOINT_STATE,
     NEWEST_INPUT_QOS,
+    REFUSED_INPUTS,
     Interface,
     QosSpec,
     message_class,
@@ -51,6 +52,7 @@ from .interfaces import (
 )
 from .loop_view import LoopView, plain
 from .readiness import MatchWatch, matched_values
+from .seal import LoopGate, Refusal, Sealer, run_key
 
 _ROS_TYPES = {
     'double': ParameterType.PARAMETER_DOUBLE,
@@ -195,8 +197,13 @@ class BlockNode(Node):
         self._retune = retune
         self._pending: dict[str, Any] | None = None
         self.loop = LoopView(self, kind, self.params)
-        #: outputs, malformed_dropped, rejected_parameter_changes
+        #: outputs, malformed_dropped, refused_inputs, rejected_parameter_changes
         self.counts: Counter = Counter()
+        #: what this node publishes on the loop is sealed with the run's key (:mod:`.seal`)
+        self.sealer = Sealer(loop_key(self))
+        self.gates: dict[str, LoopGate] = {}
+        self._pub_refused = publisher(self, REFUSED_INPUTS[kind])
+        self._said: set[tuple[str, str]] = set()
         self.last_sample_ns: int | None = None
         self._reported: dict[str, int] = {}
         checked = validating_callback(kind, self.params, self._accept)
@@ -241,10 +248,32 @@ class BlockNode(Node):
     def loop_input(self, iface: Interface, callback: Callable) -> None:
         """Subscribe to a loop input: every sample queued in lockstep, only the newest on the
         wall clock (:data:`~.interfaces.NEWEST_INPUT_QOS`); ``callback`` gets each message as
-        :func:`read_loop_message` reads it (one that cannot be read is reported and dropped)."""
-        subscription(self, iface, read_loop_message(iface, callback, lambda exc: (
+        :func:`read_loop_message` reads it that its gate takes (:class:`~.seal.LoopGate`: the
+        run's seal, the one publisher followed, the schedule). One that cannot be read is
+        reported and dropped; one the gate refuses is counted, said and recorded
+        (:meth:`refused_input`), and changes nothing of the block."""
+        gate = self.gates[iface.topic] = loop_gate(self, iface, not self.wall_clock)
+
+        def take(msg) -> None:
+            refusal = gate.admit(msg)
+            if refusal is None:
+                callback(msg)
+            else:
+                self.refused_input(iface, refusal, msg.raw)
+        subscription(self, iface, read_loop_message(iface, take, lambda exc: (
             self.dropped_malformed(f'malformed {iface.topic} dropped: {exc}'))),
             raw=True, qos=NEWEST_INPUT_QOS if self.wall_clock else None, overridable=True)
+
+    def refused_input(self, iface: Interface, refusal: Refusal, raw: bytes) -> None:
+        """A loop message the gate refused: counted, recorded as it came on
+        ``<node>/refused_inputs``, and said once for each topic and kind of refusal."""
+        self.counts['refused_inputs'] += 1
+        self._pub_refused.publish(raw)
+        if (iface.topic, refusal.kind) not in self._said:
+            self._said.add((iface.topic, refusal.kind))
+            self.get_logger().error(f'refused: {refusal.text}; dropped, the block unchanged '
+                                    f'(recorded on {REFUSED_INPUTS[self.get_name()].topic}; '
+                                    'the count is in /diagnostics)')
 
     def dropped_malformed(self, text: str) -> None:
         """A malformed input, reported and dropped."""
@@ -255,6 +284,7 @@ class BlockNode(Node):
     def publish_diagnostics(self) -> None:
         pairing = getattr(self, 'pairing', None)
         troubles = {'malformed_dropped': self.counts['malformed_dropped'],
+                    'refused_inputs': self.counts['refused_inputs'],
                     'unpaired_dropped': pairing.mismatches if pairing else 0,
                     'rejected_parameter_changes': self.counts['rejected_parameter_changes']}
         grew = [k for k, v in troubles.items() if v > self._reported.get(k, 0)]
@@ -323,26 +353,52 @@ def loop_publisher(node: Node, iface: Interface):
 
 class ScalarPublisher:
     """The publisher of a loop signal that is one number (:class:`~.interfaces.Scalar`), writing
-    each sample's stamp and value into one message it keeps: built anew for every sample, a
-    message (JointState, Header, Time, each through rosidl's checking setters) cost about 10 us
-    with warm caches and more between periods, a few per cent of a pass. rclpy serializes a
-    message before ``publish`` returns, so the next sample may overwrite it. ``token``: the
-    header's frame_id (a command's token)."""
+    each sample's stamp, value and seal (:class:`~.seal.Sealer`) into one message it keeps: a
+    message built anew for every sample costs more than the rest of the publish. rclpy
+    serializes a message before ``publish`` returns, so the next sample may overwrite it."""
 
-    def __init__(self, node: Node, iface: Interface, token: str = ''):
+    def __init__(self, node: Node, iface: Interface, sealer: Sealer):
         self.publisher = loop_publisher(node, iface)
-        self._msg = scalar_message(iface, 0.0, Time(), token)
+        self._msg = scalar_message(iface, 0.0, Time())
         self._values = getattr(self._msg, iface.scalar.field)
         self._stamp = self._msg.header.stamp
+        self._header = self._msg.header
+        self._sealer = sealer
+        self._topic = iface.key
+        self._names = (iface.scalar.joint,)
+        self._field = iface.scalar.field
 
     def get_subscription_count(self) -> int:
         return self.publisher.get_subscription_count()
 
     def publish(self, value: float, stamp: int) -> None:
         """``value`` for the sample stamped ``stamp`` (integer ns)."""
-        self._stamp.sec, self._stamp.nanosec = divmod(stamp, 1_000_000_000)
+        sec, nanosec = divmod(stamp, 1_000_000_000)
+        self._stamp.sec, self._stamp.nanosec = sec, nanosec
         self._values[0] = value
+        fields = {self._field: (self._values[0],)}
+        self._header.frame_id = self._sealer.frame_id(self._topic, sec, nanosec, self._names,
+                                                      **fields)
         self.publisher.publish(self._msg)
+
+
+def loop_key(node: Node) -> bytes:
+    """The key ``node``'s loop messages are sealed with: the host's key and the run's
+    ``command_token`` (:func:`~.seal.run_key`)."""
+    return run_key(node.get_parameter('command_token').value)
+
+
+def loop_gate(node: Node, iface: Interface, lockstep: bool) -> LoopGate:
+    """The gate of ``node``'s input ``iface`` (:class:`~.seal.LoopGate`), for the node's period
+    and the run's key."""
+    schedule = SampleSchedule(period_ns(node.get_parameter('control_period').value), lockstep,
+                              CLOCK_SLACK_NS)
+    return LoopGate(iface.key, loop_key(node), schedule)
+
+
+#: How far two system clocks may disagree before a wall-clock sample counts as stamped in the
+#: future (:class:`~backlash_control.core.timebase.SampleSchedule`), ns.
+CLOCK_SLACK_NS = 20_000_000
 
 
 def read_loop_message(iface: Interface, callback: Callable[[Any], None],

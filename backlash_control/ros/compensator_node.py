@@ -2,8 +2,9 @@
 ``motor_torque_command``, Tm = Tm* + Kpf (T_hat_g - Kb Tm*).
 
 The two inputs are paired by the sample they were computed from (their header stamps), and the
-command carries that stamp on, and the run's ``command_token`` (the plant applies no command
-without it). ``Kpf`` may be changed while running; the change takes effect at the next step.
+command carries that stamp on, sealed as the run's (the plant applies no other:
+:mod:`~backlash_control.ros.seal`). ``Kpf`` may be changed while running; the change takes
+effect at the next step.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ class GearTorqueCompensatorNode(BlockNode):
         self.compensator = build_compensator(self.params)
         self.pairing = Pairing(('reference', 'estimate'), self.on_step, self.report_mismatch,
                                newest=self.wall_clock)
-        self.pub = ScalarPublisher(self, MOTOR_TORQUE_COMMAND, self.params['command_token'])
+        self.pub = ScalarPublisher(self, MOTOR_TORQUE_COMMAND, self.sealer)
         self.pair_scalar(TORQUE_REFERENCE, 'reference')
         self.pair_scalar(GEAR_TORQUE_ESTIMATE, 'estimate')
 

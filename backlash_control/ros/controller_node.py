@@ -31,7 +31,7 @@ class SpeedControllerNode(BlockNode):
                                           '(19)' if design.Kd_adjusted else ''))
         self.pairing = Pairing(('state', 'reference'), self.on_step, self.report_mismatch,
                                newest=self.wall_clock)
-        self.pub = ScalarPublisher(self, TORQUE_REFERENCE)
+        self.pub = ScalarPublisher(self, TORQUE_REFERENCE, self.sealer)
         self.loop_input(JOINT_STATES, lambda m: self.pairing.put('state', stamp_ns(m), m))
         self.pair_scalar(SPEED_REFERENCE, 'reference')
 

@@ -170,10 +170,16 @@ TORQUE_REFERENCE = Interface('torque_reference', JOINT_STATE, LOOP_QOS, CONTROLL
 MOTOR_TORQUE_COMMAND = Interface('motor_torque_command', JOINT_STATE, LOOP_QOS, COMPENSATOR,
                                  (PLANT,), Scalar('motor', 'effort'), (FLOAT64,),
                                  LOOP_INPUT_QOS)
-#: Every motor_torque_command the plant did not apply because it did not carry the run's
-#: ``command_token`` (another publisher's), as it arrived: the bag holds what the bridge refused
-#: whatever QoS its sender used (the recorder's own reader matches this run's publishers only).
+#: What each loop node did not take of its inputs (:class:`~.seal.LoopGate`: no seal of this
+#: run's, another publisher's seal, a stamp off the schedule), as it arrived: the bag holds what
+#: was refused whatever QoS its sender used (the recorder's own reader matches this run's
+#: publishers only). The plant's are the motor_torque_commands it did not apply.
 REFUSED_COMMANDS = Interface('plant/refused_commands', JOINT_STATE, LOOP_QOS, PLANT)
+REFUSED_INPUTS = {
+    PLANT: REFUSED_COMMANDS,
+    **{node: Interface(f'{node}/refused_inputs', JOINT_STATE, LOOP_QOS, node)
+       for node in (OBSERVER, CONTROLLER, COMPENSATOR)},
+}
 #: The loop: in lockstep, exactly one message per topic and step, the i-th belonging to step i.
 LOOP = (JOINT_STATES, SPEED_REFERENCE, LOAD_TORQUE, GEAR_TORQUE_ESTIMATE, TORQUE_REFERENCE,
         MOTOR_TORQUE_COMMAND)
@@ -186,7 +192,7 @@ PARAMETER_EVENTS = Interface('/parameter_events', 'rcl_interfaces/msg/ParameterE
                              PARAMETER_EVENTS_QOS, None)
 ROSOUT = Interface('/rosout', 'rcl_interfaces/msg/Log', ROSOUT_QOS, None)
 #: Recorded besides the loop.
-EXTRA = (CLOCK, RUN_STATUS, PARAMETER_EVENTS, ROSOUT, DIAGNOSTICS, REFUSED_COMMANDS)
+EXTRA = (CLOCK, RUN_STATUS, PARAMETER_EVENTS, ROSOUT, DIAGNOSTICS, *REFUSED_INPUTS.values())
 #: Every topic a run records, in the bag's order.
 RECORDED = LOOP + EXTRA
 #: The loop's messages in batches for a recorder in another process, from ``testbench_container``
@@ -271,12 +277,6 @@ def joint_sample(msg: Any, joint: str = 'motor') -> tuple[float, float]:
     return float(msg.velocity[i]), float(msg.effort[i])
 
 
-def command_token(msg: Any) -> str:
-    """The ``command_token`` a motor_torque_command carries (its header's frame_id, which a
-    JointState of one scalar does not otherwise use)."""
-    return str(msg.header.frame_id)
-
-
 def scalar_value(iface: Interface, msg: Any) -> float:
     """The number ``msg`` of topic ``iface`` carries (rclpy's and rosbags' messages alike).
 
@@ -294,15 +294,15 @@ def scalar_value(iface: Interface, msg: Any) -> float:
     return float(values[0])
 
 
-def scalar_message(iface: Interface, value: float, stamp: Any, token: str = '') -> Any:
+def scalar_message(iface: Interface, value: float, stamp: Any, frame_id: str = '') -> Any:
     """The message carrying ``value`` on ``iface``, stamped ``stamp`` (a builtin_interfaces Time
-    of rclpy); ``token`` in its header's frame_id (:func:`command_token`)."""
+    of rclpy), ``frame_id`` in its header (where the loop's seal goes: :mod:`.seal`)."""
     msg = message_class(iface.type)()
     if iface.scalar is None:
         msg.data = float(value)
         return msg
     msg.header.stamp = stamp
-    msg.header.frame_id = token
+    msg.header.frame_id = frame_id
     msg.name = [iface.scalar.joint]
     setattr(msg, iface.scalar.field, [float(value)])
     return msg

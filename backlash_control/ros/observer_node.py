@@ -23,7 +23,7 @@ class GearTorqueObserverNode(BlockNode):
     def __init__(self, **kwargs):
         super().__init__(OBSERVER, retune_observer, **kwargs)
         self.observer = build_observer(self.params)
-        self.pub = ScalarPublisher(self, GEAR_TORQUE_ESTIMATE)
+        self.pub = ScalarPublisher(self, GEAR_TORQUE_ESTIMATE, self.sealer)
         self.loop_input(JOINT_STATES, self.on_joint_states)
 
     def on_joint_states(self, msg) -> None:

@@ -1,0 +1,94 @@
+"""The bridge's callbacks never end the process that holds the drive.
+
+rclpy's executors let an exception out of a callback end ``spin``, and with it the bridge: a
+wrong lifecycle call (``activate`` before ``configure``) or a bug in one callback would leave the
+drive without the process that commands it. :class:`GuardedNode` wraps every callback the node
+creates (subscriptions, services, timers, and the services rclpy and its lifecycle create for
+it): an exception becomes a latched fault (zero torque, one line, the process up), and a
+lifecycle transition the state machine does not allow is refused with its reason and changes
+nothing.
+"""
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable
+
+from rclpy.lifecycle import LifecycleNode
+
+
+class GuardedNode(LifecycleNode):
+    """A lifecycle node whose callbacks fail into :meth:`callback_failed` instead of out of the
+    executor. Subclasses implement :meth:`callback_failed` (trip, zero torque, say it)."""
+
+    def callback_failed(self, where: str, exc: Exception) -> None:
+        raise NotImplementedError
+
+    def _guard(self, where: str, fn: Callable) -> Callable:
+        @functools.wraps(fn)        # rclpy reads the callback's signature (message info or not)
+        def call(*args: Any) -> Any:
+            try:
+                return fn(*args)
+            except Exception as exc:  # noqa: BLE001 - every exception: the drive's process stays
+                if not hasattr(self, 'safety'):
+                    raise               # still being built: the executable reports it
+                self.callback_failed(where, exc)
+                return _failed_response(args)
+        return call
+
+    def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
+        return super().create_subscription(msg_type, topic,
+                                           self._guard(f'{topic} subscription', callback),
+                                           *args, **kwargs)
+
+    def create_service(self, srv_type, srv_name, callback, *args, **kwargs):
+        return super().create_service(srv_type, srv_name,
+                                      self._guard(f'{srv_name} service', callback),
+                                      *args, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        name = getattr(callback, '__name__', 'timer')
+        return super().create_timer(timer_period_sec, self._guard(f'timer {name}', callback),
+                                    *args, **kwargs)
+
+    def guard_services(self) -> None:
+        """Guard the services rclpy created before this class could (parameters, lifecycle);
+        ``change_state`` refuses a transition the current state does not have, with its
+        reason, before rclpy's state machine raises on it."""
+        change_state = getattr(self, '_service_change_state', None)
+        for service in self.services:
+            if getattr(service, '_guarded', False):
+                continue
+            callback = service.callback
+            if service is change_state:
+                callback = self._refusing_unknown_transitions(callback)
+            service.callback = self._guard(f'{service.srv_name} service', callback)
+            service._guarded = True
+
+    def _refusing_unknown_transitions(self, change_state: Callable) -> Callable:
+        def call(request, response):
+            state = self._state_machine.current_state[1]
+            allowed = {t[1]: t[0] for t in self._state_machine.available_transitions}
+            wanted = request.transition.label or next(
+                (label for label, tid in allowed.items() if tid == request.transition.id), None)
+            if wanted not in allowed:
+                what = request.transition.label or f'transition id {request.transition.id}'
+                self.get_logger().warning(
+                    f'lifecycle: {what!r} is not a transition from {state!r} (allowed: '
+                    f'{", ".join(sorted(allowed)) or "none"}): refused, nothing changed')
+                response.success = False
+                return response
+            return change_state(request, response)
+        return call
+
+
+def _failed_response(args: tuple) -> Any:
+    """A service's response after its callback failed: ``success`` false where it has one, and
+    ``message`` saying so; a subscription's or timer's: None."""
+    if len(args) != 2:
+        return None
+    response = args[1]
+    if hasattr(response, 'success'):
+        response.success = False
+    if hasattr(response, 'message'):
+        response.message = 'the bridge failed on this call (a latched fault; see its log)'
+    return response
