@@ -51,7 +51,7 @@ class GuardedNode(LifecycleNode):
                                     *args, **kwargs)
 
     def guard_services(self) -> None:
-        """Guard the services rclpy created before this class could (parameters, lifecycle);
+        """Guard the services rclpy creates in the node's own construction (parameters, lifecycle);
         ``change_state`` refuses a transition the current state does not have, with its
         reason, before rclpy's state machine raises on it."""
         change_state = getattr(self, '_service_change_state', None)

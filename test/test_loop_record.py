@@ -16,7 +16,6 @@ from backlash_control.ros import cdr, loop_record
 from backlash_control.ros.interfaces import (
     LOOP,
     MOTOR_TORQUE_COMMAND,
-    command_token,
     scalar_message,
     stamp_ns,
 )
@@ -92,7 +91,7 @@ def test_a_joint_state_is_read_as_rclpy_reads_it(msg):
     assert view.name == list(msg.name) and view.raw == data
     for field in ('position', 'velocity', 'effort'):
         np.testing.assert_array_equal(getattr(view, field), getattr(msg, field))
-    assert stamp_ns(view) == stamp_ns(msg) and command_token(view) == command_token(msg)
+    assert stamp_ns(view) == stamp_ns(msg) and view.header.frame_id == msg.header.frame_id
 
 
 def test_a_joint_state_that_does_not_hold_together_is_refused_saying_where():
