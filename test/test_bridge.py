@@ -57,19 +57,23 @@ BRIDGE_CLIENT = textwrap.dedent('''
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
-    from builtin_interfaces.msg import Time
     from std_srvs.srv import Trigger
     from backlash_control.ros.executable import make_executor
     from std_msgs.msg import String
     from backlash_control.ros.interfaces import (LOOP_QOS, MOTOR_TORQUE_COMMAND, RUN_STATUS,
-                                                 STATUS_QOS, scalar_message)
+                                                 STATUS_QOS, scalar_message, stamp_ns)
+    from backlash_control.ros.seal import Sealer, run_key
     rclpy.init()
     node = rclpy.create_node('reactions')
     ex = make_executor()
     ex.add_node(node)
     applied, diags = [], []
-    node.create_subscription(JointState, 'joint_states', lambda m: applied.append(m.effort[0]),
-                             LOOP_QOS.to_rclpy())
+    newest, answered = [None], [None]         # the newest sample's stamp, and the last answered
+    def on_sample(m):
+        applied.append(m.effort[0])
+        newest[0] = m.header.stamp
+    node.create_subscription(JointState, 'joint_states', on_sample, LOOP_QOS.to_rclpy())
+    sealer = Sealer(run_key(''))              # as the run's compensator, started by hand
     node.create_subscription(DiagnosticArray, '/diagnostics',
                              lambda m: diags.append(m.status[0]), STATUS_QOS.to_rclpy())
     status = [{}]
@@ -83,6 +87,17 @@ BRIDGE_CLIENT = textwrap.dedent('''
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             ex.spin_once(timeout_sec=0.002)
+    def command(value):
+        # as the run's compensator answers: once for each new sample, stamped like it, sealed
+        give_up = time.monotonic() + 5
+        while newest[0] is None or stamp_ns(newest[0]) == answered[0]:
+            if time.monotonic() > give_up:
+                sys.exit(f'no new joint_states for 5 s; plant status {status[0]}')
+            spin(0.0005)
+        msg = scalar_message(MOTOR_TORQUE_COMMAND, value, newest[0])
+        sealer.seal(MOTOR_TORQUE_COMMAND.key, msg)
+        pub.publish(msg)
+        answered[0] = stamp_ns(newest[0])
     def call(client):
         while not client.service_is_ready():
             spin(0.05)
@@ -99,15 +114,14 @@ REACTIONS = BRIDGE_CLIENT + textwrap.dedent('''
     def feed(value, seconds):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            pub.publish(scalar_message(MOTOR_TORQUE_COMMAND, value, Time()))
-            spin(0.002)
+            command(value)
     out = {}
     feed(2.0, 0.3); out['normal'] = applied[-1]
     # A NaN is kept as the newest command for a few periods, then a good one (so the watchdog
     # never sees silence), until the plant's status counts a rejection: a NaN fed for a fixed
     # time was replaced by the next good one before a starved plant had read it.
     def publish_and_wait(value, samples=3):
-        pub.publish(scalar_message(MOTOR_TORQUE_COMMAND, value, Time()))
+        command(value)
         seen, give_up = len(applied), time.monotonic() + 10
         while len(applied) < seen + samples:
             if time.monotonic() > give_up:

@@ -19,6 +19,14 @@ PROBE = textwrap.dedent('''
     from backlash_control.ros.block_node import ros_time
     from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import DIAGNOSTICS, GEAR_TORQUE_ESTIMATE, JOINT_STATES
+    from backlash_control.ros.seal import Sealer, run_key
+    sealer, step = Sealer(run_key('')), [0]     # the run's own plant (by hand)
+    def sample(**fields):
+        msg = JointState(**fields)
+        msg.header.stamp = ros_time(step[0] * 100_000)
+        step[0] += 1
+        sealer.seal(JOINT_STATES.key, msg)
+        return msg
     rclpy.init()
     node = rclpy.create_node('probe')
     heard = []
@@ -39,22 +47,24 @@ PROBE = textwrap.dedent('''
     answers = []
     node.create_subscription(JointState, GEAR_TORQUE_ESTIMATE.topic, answers.append,
                              GEAR_TORQUE_ESTIMATE.qos.to_rclpy())
-    warm = JointState(name=['motor', 'gear', 'load'], position=[0.0] * 3, velocity=[0.0] * 3,
-                      effort=[0.0] * 3)
     while not answers:
-        pub.publish(warm)
+        pub.publish(sample(name=['motor', 'gear', 'load'], position=[0.0] * 3,
+                           velocity=[0.0] * 3, effort=[0.0] * 3))
         spin(0.1)
     spin(0.5)                     # every warm-up sample sent is answered by now
     warmed = len(answers)
     for k in range(5):
-        pub.publish(JointState(name=['motor', 'gear', 'load'], position=[0.0] * 3,
-                               velocity=[0.1 * k] * 3, effort=[0.0] * 3))
-    pub.publish(JointState(name=['elbow'], velocity=[1.0], effort=[0.0]))   # no motor joint
+        pub.publish(sample(name=['motor', 'gear', 'load'], position=[0.0] * 3,
+                           velocity=[0.1 * k] * 3, effort=[0.0] * 3))
+    last_good_s = (step[0] - 1) * 100_000 * 1e-9
+    pub.publish(sample(name=['elbow'], velocity=[1.0], effort=[0.0]))   # no motor joint
+    pub.publish(JointState(name=['motor', 'gear', 'load'], position=[0.0] * 3,
+                           velocity=[9.0] * 3, effort=[0.0] * 3))        # not the run's: no seal
     future = client.call_async(SetParameters.Request(parameters=[
         Parameter('bandwidth', value=-1.0).to_parameter_msg()]))
     spin(1.5)
     print(json.dumps({'refused': not future.result().results[0].successful,
-                      'warm_up_answers': warmed}), flush=True)
+                      'warm_up_answers': warmed, 'last_good_s': last_good_s}), flush=True)
     for s in heard:
         print(json.dumps({'name': s.name, 'level': int.from_bytes(s.level, 'little')
                           if isinstance(s.level, bytes) else int(s.level),
@@ -79,8 +89,8 @@ def test_a_node_reports_what_it_did_dropped_and_refused(spawn, tmp_path):
     assert all(s['hardware_id'] for s in ours)
     last = ours[-1]['values']
     assert last['outputs'] == str(warm + 5) and last['malformed_dropped'] == '1'
-    assert last['rejected_parameter_changes'] == '1'
-    assert float(last['last_sample_s']) == 0.0        # the probe's samples carry no stamp
+    assert last['rejected_parameter_changes'] == '1' and last['refused_inputs'] == '1'
+    assert abs(float(last['last_sample_s']) - lines[0]['last_good_s']) < 1e-9
     warned = [s for s in ours if s['level'] == 1]
     assert warned and 'malformed_dropped' in warned[0]['message']
     assert ours[-1]['level'] == 0            # back to OK once nothing more went wrong

@@ -279,6 +279,12 @@ FEED_COMPENSATOR = textwrap.dedent('''
     from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import (GEAR_TORQUE_ESTIMATE, LOOP_QOS,
         MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE, scalar_message, scalar_value, stamp_ns)
+    from backlash_control.ros.seal import Sealer, run_key
+    sealer = Sealer(run_key(''))     # the run's own observer and PID (by hand)
+    def sealed(iface, value, k):
+        msg = scalar_message(iface, value, ros_time(k * 100_000))
+        sealer.seal(iface.key, msg)
+        return msg
     rclpy.init()
     node = rclpy.create_node('feed_compensator')
     ref = node.create_publisher(JointState, TORQUE_REFERENCE.topic, LOOP_QOS.to_rclpy())
@@ -295,11 +301,10 @@ FEED_COMPENSATOR = textwrap.dedent('''
     while ref.get_subscription_count() < 1 or est.get_subscription_count() < 1:
         spin(0.05)
     spin(0.5)
-    for k in range(10):
-        ref.publish(scalar_message(TORQUE_REFERENCE, 1.0 + k, ros_time(k * 1000)))
-        if k == 3:      # a stranger: a torque reference of a sample nobody estimated
-            ref.publish(scalar_message(TORQUE_REFERENCE, 99.0, ros_time(3500)))
-        est.publish(scalar_message(GEAR_TORQUE_ESTIMATE, 0.1 * k, ros_time(k * 1000)))
+    for k in range(11):
+        ref.publish(sealed(TORQUE_REFERENCE, 1.0 + k, k))
+        if k != 4:      # the reference of sample 4 never gets its estimate
+            est.publish(sealed(GEAR_TORQUE_ESTIMATE, 0.1 * k, k))
         spin(0.02)
     end = time.monotonic() + 30
     while len(got) < 10 and time.monotonic() < end:
@@ -324,10 +329,10 @@ def test_an_unpaired_torque_reference_shifts_nothing(spawn, config, tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     got = [tuple(x) for x in json.loads(res.stdout.strip().splitlines()[-1])]
     comp = build_compensator({**config.node(COMPENSATOR), 'Kpf': 0.8})
-    assert got == [(k * 1000, comp.update(1.0 + k, 0.1 * k)) for k in range(10)]
+    assert got == [(k * 100_000, comp.update(1.0 + k, 0.1 * k)) for k in range(11) if k != 4]
     node.send_signal(signal.SIGINT)
     err = node.communicate(timeout=30)[1]
-    assert ('unpaired input: reference for the sample at 0.000003500 s never got estimate'
+    assert ('unpaired input: reference for the sample at 0.000400000 s never got estimate'
             in err), err
 
 
@@ -517,6 +522,8 @@ FLOOD = textwrap.dedent('''
     from sensor_msgs.msg import JointState
     from backlash_control.ros.block_node import ros_time
     from backlash_control.ros.interfaces import JOINT_STATES, LOOP_QOS
+    from backlash_control.ros.seal import Sealer, run_key
+    sealer = Sealer(run_key(''))     # the run's own plant (by hand), gone wrong
     rclpy.init()
     node = rclpy.create_node('flood')
     pub = node.create_publisher(JointState, JOINT_STATES.topic, LOOP_QOS.to_rclpy())
@@ -526,6 +533,7 @@ FLOOD = textwrap.dedent('''
     for k in range(500):     # three names, one velocity
         m = JointState(name=['motor', 'gear', 'load'], velocity=[1.0], effort=[0.0, 0.0, 0.0])
         m.header.stamp = ros_time(k * 100_000)
+        sealer.seal(JOINT_STATES.key, m)
         pub.publish(m)
     time.sleep(2.0)
 ''')

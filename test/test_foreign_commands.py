@@ -9,10 +9,15 @@ import numpy as np
 import pytest
 
 from backlash_control.errors import ConfigError
-from backlash_control.params import COMPENSATOR, PLANT, load_config
+from backlash_control.params import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, load_config
 from backlash_control.params.scenarios import case_config
 from backlash_control.params.wiring import simulate
-from backlash_control.ros.interfaces import JOINT_STATES, REFUSED_COMMANDS, RUN_STATUS
+from backlash_control.ros.interfaces import (
+    JOINT_STATES,
+    REFUSED_COMMANDS,
+    REFUSED_INPUTS,
+    RUN_STATUS,
+)
 from backlash_control.ros.launch_plan import launch_plan
 from backlash_control.tools.bag import read_bag
 from backlash_control.tools.recorded import trajectory_from_topics
@@ -25,15 +30,17 @@ ROGUE_TORQUE = 5.0     # bench/rogue.py's
 ROGUE = ROOT / 'bench' / 'rogue.py'
 
 
-def _run_with_a_rogue(spawn, tmp_path, *sets, join_after):
+def _run_with_a_rogue(spawn, tmp_path, *sets, join_after, modes=((),)):
     """A recorded run that a rogue joins while it runs; (stderr, exit code, bag). The rogue
     starts before the run, listening, and publishes from the first sample stamped ``join_after``
     seconds after the first it heard: it joins at a point of the run, not of the wall clock, so
-    however slowly a loaded machine starts it, it joins a short run."""
+    however slowly a loaded machine starts it, it joins a short run. ``modes``: one rogue for
+    each, with these options of bench/rogue.py (``--copy-seal``, ``--stray TOPIC``)."""
     bag = tmp_path / 'bag'
-    rogue = spawn.popen([sys.executable, str(ROGUE), str(ROGUE_TORQUE),
-                         '--join-after', str(join_after)])
-    wait_for_line(rogue.stdout, 'rogue: listening', timeout=60)
+    for mode in modes:
+        rogue = spawn.popen([sys.executable, str(ROGUE), str(ROGUE_TORQUE),
+                             '--join-after', str(join_after), *mode])
+        wait_for_line(rogue.stdout, 'rogue: listening', timeout=60)
     run = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--composed', '--bag-dir', str(bag),
                        *[a for kv in sets for a in ('--set', kv)]])
     seen = wait_for_line(run.stderr, 'the loop is closed', timeout=120)
@@ -47,7 +54,7 @@ def _refused_and_status(rec):
     return refused, status
 
 
-def _check_the_record(err, code, rec):
+def _check_the_record(err, code, rec, copied=False):
     assert code == 4, err[-3000:]              # the run is not valid
     assert 'another publisher on ROS_DOMAIN_ID=' in err and '/rogue' in err, err[-3000:]
     assert 'Traceback' not in err
@@ -57,8 +64,19 @@ def _check_the_record(err, code, rec):
     assert status['foreign_commands'] <= len(refused), (status, len(refused))
     assert status['foreign_commands'] or (status['fault'] or '').startswith('foreign publisher')
     assert all(list(m.name) == ['motor'] and list(m.effort) == [ROGUE_TORQUE] and
-               m.header.frame_id == '' for m in refused)
+               (m.header.frame_id != '') == copied for m in refused)
     return status
+
+
+def _is_the_simulation(rec, config, duration):
+    """The recorded lockstep fig16 run of ``duration`` s is the offline simulation of it: not
+    one of its motor commands moved."""
+    cc = case_config('fig16', config).with_overrides({PLANT: {'scenario.duration': duration}})
+    run = trajectory_from_topics(rec.topics, cc.control_period)
+    ref = simulate(cc)
+    assert run.steps == ref.steps
+    for column in ('omega_motor', 'omega_load', 'motor_torque_command'):
+        np.testing.assert_allclose(run[column], ref[column], rtol=1e-9, atol=1e-12)
 
 
 def test_a_rogue_on_the_wall_clock_trips_the_bridge_and_moves_nothing(spawn, tmp_path):
@@ -84,12 +102,33 @@ def test_a_rogue_in_lockstep_is_dropped_and_the_run_is_the_simulation(spawn, tmp
     assert status['fault'] is None and status['state'] == 'done'
     assert status['foreign_commands'] > 0          # lockstep: refused one by one, no trip
     # zero foreign torque: the recorded run is the offline simulation of the scenario
-    cc = case_config('fig16', config).with_overrides({PLANT: {'scenario.duration': 0.8}})
-    run = trajectory_from_topics(rec.topics, cc.control_period)
-    ref = simulate(cc)
-    assert run.steps == ref.steps
-    for column in ('omega_motor', 'omega_load', 'motor_torque_command'):
-        np.testing.assert_allclose(run[column], ref[column], rtol=1e-9, atol=1e-12)
+    _is_the_simulation(rec, config, 0.8)
+
+
+def test_a_rogue_that_copies_the_run_s_seal_moves_nothing(spawn, tmp_path, config):
+    """The seal it copies is of a command already taken: each of its commands is refused (it
+    carries another value, or a stamp done), every one in the bag with the copied seal."""
+    err, code, rec = _run_with_a_rogue(spawn, tmp_path, 'plant.scenario.duration=0.8',
+                                       join_after=0.01, modes=(('--copy-seal',),))
+    status = _check_the_record(err, code, rec, copied=True)
+    assert status['fault'] is None and status['foreign_commands'] > 0
+    _is_the_simulation(rec, config, 0.8)
+
+
+def test_one_stray_sample_on_each_loop_input_changes_no_command(spawn, tmp_path, config):
+    """Issue 34's first two rows: one joint_states and one speed_reference stamped with the wall
+    clock, as any ROS node stamps, into a lockstep fig16 run (3,000 steps): the observer's state
+    and the PID's pairing never see them, not one command differs from the simulation, the run
+    does not stall, and each stray is in the bag on the refusing node's refused_inputs."""
+    err, code, rec = _run_with_a_rogue(
+        spawn, tmp_path, join_after=0.01,
+        modes=(('--stray', 'joint_states'), ('--stray', 'speed_reference')))
+    assert code == 4 and '/rogue' in err and 'stalled' not in err, err[-3000:]
+    _is_the_simulation(rec, config, case_config('fig16', config).node(PLANT)['scenario.duration'])
+    refused = {node: rec.topics.get(REFUSED_INPUTS[node].key, [])
+               for node in (OBSERVER, CONTROLLER)}
+    assert [list(m.velocity) for m in refused[OBSERVER]] == [[1.0] * 3], refused
+    assert sorted(len(m.name) for m in refused[CONTROLLER]) == [1, 3], refused
 
 
 def test_each_launch_draws_its_token_and_the_compensator_follows_the_plant(tmp_path):

@@ -89,3 +89,97 @@ def test_the_bridge_is_a_lifecycle_node_driven_by_the_standard_services(spawn, t
     assert after['fault'] == 'deactivated (lifecycle): quick stop' and after['step'] >= 100
     assert out['cleanup'] and out['after_cleanup'] == 'unconfigured'
     assert plant.poll() is None                  # still up, unconfigured, for another configure
+
+
+ABUSE = textwrap.dedent('''
+    import json, time
+    import rclpy
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+    from backlash_control.ros.interfaces import MOTOR_TORQUE_COMMAND, RUN_STATUS
+    from backlash_control.ros.seal import Sealer, run_key
+    rclpy.init()
+    node = rclpy.create_node('lifecycle_abuse')
+    status = {}
+    node.create_subscription(String, RUN_STATUS.topic,
+                             lambda m: status.update(json.loads(m.data)),
+                             RUN_STATUS.qos.to_rclpy())
+    change = node.create_client(ChangeState, '/plant/change_state')
+    get = node.create_client(GetState, '/plant/get_state')
+    start = node.create_client(Trigger, '/plant/start')
+    command = node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.topic, 10)
+    sealer = Sealer(run_key(''))          # the run's own compensator, as a hand-started one
+
+    def call(client, request):
+        assert client.wait_for_service(timeout_sec=60.0), client.srv_name
+        future = client.call_async(request)
+        rclpy.spin_until_future_complete(node, future, timeout_sec=30.0)
+        assert future.done(), client.srv_name
+        return future.result()
+
+    def state():
+        return call(get, GetState.Request()).current_state.label
+
+    def transition(name):
+        return call(change, ChangeState.Request(
+            transition=Transition(id=getattr(Transition, 'TRANSITION_' + name.upper())))).success
+
+    def send(step):
+        msg = JointState(name=['motor'], effort=[0.1])
+        msg.header.stamp.nanosec = step * 1_000_000
+        sealer.seal(MOTOR_TORQUE_COMMAND.key, msg)
+        command.publish(msg)
+
+    def wait(check):
+        end = time.monotonic() + 30.0
+        while not check():
+            rclpy.spin_once(node, timeout_sec=0.05)
+            assert time.monotonic() < end, status
+
+    out = {'activate_first': transition('activate'), 'after': state()}
+    out['configure'] = transition('configure')
+    out['configure_again'] = transition('configure')
+    out['after_configure'] = state()
+    out['activate'] = transition('activate')
+    out['start'] = call(start, Trigger.Request()).success
+    wait(lambda: command.get_subscription_count() > 0 and status.get('state') == 'running')
+    send(0)
+    wait(lambda: status.get('step') == 1)
+    out['shutdown'] = transition('active_shutdown')
+    send(1)                                  # the next command, to a bridge shut down
+    time.sleep(0.5)
+    out['after_shutdown'] = state()
+    wait(lambda: status.get('fault') is not None)
+    out['status'] = {k: status.get(k) for k in ('state', 'fault', 'step')}
+    print(json.dumps(out), flush=True)
+''')
+
+
+def test_a_transition_the_bridge_does_not_have_is_refused_and_it_stays_up(spawn, tmp_path):
+    """Issue 34, item 2: activate before configure, configure twice — refused with the reason,
+    nothing changed; shutdown from active in a run is a quick stop, and a command arriving
+    afterwards is ignored. The process holding the drive stays up and answers throughout."""
+    overrides = {PLANT: {'initial_state': 'unconfigured', 'scenario.duration': 60.0,
+                         'control_period': 0.001}}
+    params = write_params_file(load_config(CONFIG).with_overrides(overrides),
+                               tmp_path / 'params.yaml')
+    plant = spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(params)])
+    wait_for_line(plant.stderr, 'waiting for /plant/change_state', timeout=60)
+    res = spawn.run([sys.executable, '-c', ABUSE], timeout=180)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout.splitlines()[-1])
+    assert out['activate_first'] is False and out['after'] == 'unconfigured', out
+    assert out['configure'] and out['configure_again'] is False, out
+    assert out['after_configure'] == 'inactive' and out['activate'] and out['start'], out
+    assert out['shutdown'] and out['after_shutdown'] == 'finalized', out
+    assert out['status']['fault'] == 'deactivated (lifecycle): quick stop', out
+    assert out['status']['step'] == 1, out              # the command after it was not applied
+    assert plant.poll() is None
+    plant.terminate()
+    _, err = plant.communicate(timeout=30)
+    assert "'activate' is not a transition from 'unconfigured'" in err or \
+        "transition id 3 is not a transition from 'unconfigured'" in err, err[-3000:]
+    assert 'Traceback' not in err and 'FATAL' not in err, err[-3000:]

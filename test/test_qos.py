@@ -65,8 +65,10 @@ DEFAULT_PUBLISHER = textwrap.dedent('''
     from backlash_control.ros.executable import make_executor
     from backlash_control.ros.interfaces import (JOINT_STATES, LOOP_RECORDER_QOS, message_class,
                                                  scalar_message, stamp_ns)
+    from backlash_control.ros.seal import Sealer, run_key
     from backlash_control.tools.replay import node_inputs, node_outputs
     target, wait_s, n = sys.argv[1], float(sys.argv[2]), 20
+    sealer = Sealer(run_key(''))        # what a node started by hand takes
     rclpy.init()
     node = rclpy.create_node('default_qos_publisher')
     ex = make_executor()
@@ -81,13 +83,17 @@ DEFAULT_PUBLISHER = textwrap.dedent('''
             msg = JointState(name=['motor', 'gear', 'load'], position=[0.0] * 3,
                              velocity=[0.01 * k] * 3, effort=[0.0] * 3)
             msg.header.stamp = stamp
-            return msg
-        return scalar_message(iface, 0.01 * k, stamp)
+        else:
+            msg = scalar_message(iface, 0.01 * k, stamp)
+        sealer.seal(iface.key, msg)
+        return msg
     def on_answer(msg):
         got.append(msg)
         if target == 'plant' and len(got) <= n:     # the command for the sample just received
             (pub,) = pubs.values()
-            cmd = scalar_message(next(iter(node_inputs(target))), 0.0, msg.header.stamp)
+            iface = next(iter(node_inputs(target)))
+            cmd = scalar_message(iface, 0.0, msg.header.stamp)
+            sealer.seal(iface.key, cmd)
             pub.publish(cmd)
     answers = node.create_subscription(message_class(answer.type), answer.topic, on_answer,
                                        LOOP_RECORDER_QOS.to_rclpy())

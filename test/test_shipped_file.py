@@ -55,8 +55,9 @@ def test_every_declared_parameter_is_in_the_file_and_marked():
         own = sections.get(node, {})
         for spec in NODE_SPECS[node]:
             where = own.get(spec.name, shared.get(spec.name))
-            if spec.name == 'Kpf' or spec.name == 'command_token' and node != PLANT:
-                # no compensator section (it would be empty); the token follows the plant's: comments
+            follows = spec.name == 'command_token' and node != PLANT
+            if spec.name == 'Kpf' or follows:
+                # no compensator section; a block's token follows the plant's: comments name both
                 assert re.search(rf'#.*\b{spec.name}\b', CONFIG.read_text()), spec.name
                 continue
             assert where is not None, f'{node}.{spec.name} is neither in the file nor named there'

@@ -61,7 +61,8 @@ def cmd_replay(args) -> int:
             raise BacklashControlError(f'--lockstep sends {args.lockstep}\'s own inputs, one '
                                        f'sample per answer: {", ".join(given)} does not apply')
         run = replay_lockstep(args.bag, args.lockstep, wait=args.wait or 30.0,
-                              answer_timeout=args.ack_timeout, progress=progress)
+                              answer_timeout=args.ack_timeout, progress=progress,
+                              token=args.command_token)
         if args.json:
             print_json(run.as_dict())
         outputs = ', '.join(f'{k} {len(a)}' for k, a in run.answers.items())
@@ -72,7 +73,7 @@ def cmd_replay(args) -> int:
         return 0
     result = replay(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
                     start_offset=args.start_offset, clock=args.clock, wait=args.wait,
-                    ack_timeout=args.ack_timeout, progress=progress)
+                    ack_timeout=args.ack_timeout, progress=progress, token=args.command_token)
     if args.json:
         print_json(result.as_dict())
     return print_replay(result, args.bag, args.allow_loss)
@@ -165,6 +166,9 @@ def register(sub, parents) -> None:
                    help='send NODE\'s recorded inputs one sample at a time, each when NODE has '
                    'answered the previous one: deterministic at any speed '
                    f'({", ".join(LOCKSTEP_NODES)})')
+    p.add_argument('--command-token', default='', metavar='TOKEN',
+                   help='the run token of the nodes that take the replay: its loop samples go '
+                   'out sealed for them (default \'\', as nodes started by hand have)')
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser('whatif', parents=[parents['json'], parents['set']],

@@ -42,6 +42,14 @@ def update_interval(periods: int, period_s: float) -> float | None:
     return None if periods == 1 else periods * period_s
 
 
+class NewestSample:
+    """The newest sample (stamp, integer ns) that any input of one node has taken: in lockstep,
+    where the simulation owns time, the node's "now" (:class:`SampleSchedule`)."""
+
+    def __init__(self) -> None:
+        self.stamp: int | None = None
+
+
 class SampleSchedule:
     """Which stamps (integer ns) belong to a run's schedule, for one loop input: sample k is
     stamped k Tc after the run's origin — 0 in lockstep, the bridge's start on the wall clock
@@ -49,15 +57,19 @@ class SampleSchedule:
 
     A stamp is off the schedule when it is not a whole number of periods from the origin, when
     it is not newer than the last sample taken, before the run (lockstep: negative), or ahead by
-    more than one period (lockstep: of the sample taken last; on the wall clock: of the system
-    time, which the bridge's stamps come from, with ``clock_slack_ns`` more for two clocks that
-    disagree a little: a slewing NTP, a bridge on another host).
+    more than one period. Ahead of what: in lockstep, of the newest sample any input of the node
+    has taken (``newest``, shared by a node's inputs, so that a sample one input never got — an
+    observer that skipped a malformed one — leaves the other inputs on time); on the wall clock,
+    of the system time, which the bridge's stamps come from, with ``clock_slack_ns`` more for two
+    clocks that disagree a little (a slewing NTP, a bridge on another host).
     """
 
-    def __init__(self, period_ns: int, lockstep: bool, clock_slack_ns: int = 0):
+    def __init__(self, period_ns: int, lockstep: bool, clock_slack_ns: int = 0,
+                 newest: NewestSample | None = None):
         self.period_ns = int(period_ns)
         self.lockstep = lockstep
         self.clock_slack_ns = int(clock_slack_ns)
+        self.newest = newest or NewestSample()
         self.origin: int | None = 0 if lockstep else None
         self.last: int | None = None
 
@@ -72,8 +84,9 @@ class SampleSchedule:
         if self.last is not None and stamp <= self.last:
             return f'{at}: not newer than the sample taken last ({self.last * 1e-9:.9f} s)'
         if self.lockstep:
-            ahead, limit, of = (None if self.last is None else stamp - self.last,
-                                self.period_ns, 'the sample taken last')
+            now = self.newest.stamp
+            ahead, limit, of = (None if now is None else stamp - now, self.period_ns,
+                                'the newest sample taken')
         else:
             ahead, limit, of = stamp - now_ns, self.period_ns + self.clock_slack_ns, 'now'
         if ahead is not None and ahead > limit:
@@ -85,3 +98,5 @@ class SampleSchedule:
         if self.origin is None:
             self.origin = stamp
         self.last = stamp
+        if self.newest.stamp is None or stamp > self.newest.stamp:
+            self.newest.stamp = stamp

@@ -26,7 +26,7 @@ from rclpy.qos import QoSPolicyKind
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from ..core.linear import prepare_zero_order_hold
-from ..core.timebase import SampleSchedule, period_ns, update_interval
+from ..core.timebase import NewestSample, SampleSchedule, period_ns, update_interval
 from ..errors import ConfigError, RenamedParameterWarning
 from ..params.specs import (
     NODE_SPECS,
@@ -202,6 +202,7 @@ class BlockNode(Node):
         #: what this node publishes on the loop is sealed with the run's key (:mod:`.seal`)
         self.sealer = Sealer(loop_key(self))
         self.gates: dict[str, LoopGate] = {}
+        self._newest = NewestSample()
         self._pub_refused = publisher(self, REFUSED_INPUTS[kind])
         self._said: set[tuple[str, str]] = set()
         self.last_sample_ns: int | None = None
@@ -252,7 +253,8 @@ class BlockNode(Node):
         run's seal, the one publisher followed, the schedule). One that cannot be read is
         reported and dropped; one the gate refuses is counted, said and recorded
         (:meth:`refused_input`), and changes nothing of the block."""
-        gate = self.gates[iface.topic] = loop_gate(self, iface, not self.wall_clock)
+        gate = self.gates[iface.topic] = loop_gate(self, iface, not self.wall_clock,
+                                                   self._newest)
 
         def take(msg) -> None:
             refusal = gate.admit(msg)
@@ -388,11 +390,12 @@ def loop_key(node: Node) -> bytes:
     return run_key(node.get_parameter('command_token').value)
 
 
-def loop_gate(node: Node, iface: Interface, lockstep: bool) -> LoopGate:
+def loop_gate(node: Node, iface: Interface, lockstep: bool,
+              newest: NewestSample | None = None) -> LoopGate:
     """The gate of ``node``'s input ``iface`` (:class:`~.seal.LoopGate`), for the node's period
-    and the run's key."""
+    and the run's key; ``newest``: shared by the node's inputs (lockstep's "now")."""
     schedule = SampleSchedule(period_ns(node.get_parameter('control_period').value), lockstep,
-                              CLOCK_SLACK_NS)
+                              CLOCK_SLACK_NS, newest)
     return LoopGate(iface.key, loop_key(node), schedule)
 
 

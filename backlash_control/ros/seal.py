@@ -36,6 +36,8 @@ from typing import Any, Sequence
 
 from ..core.timebase import SampleSchedule
 from ..errors import ConfigError
+from . import cdr
+from .interfaces import JOINT_STATE, LOOP
 
 #: Where the host's loop key is kept unless ``BACKLASH_CONTROL_LOOP_KEY`` names a file: beside
 #: ROS's own per-user files (``$ROS_HOME``, default ``~/.ros``).
@@ -196,3 +198,19 @@ class LoopGate:
     def refused_total(self) -> int:
         return sum(self.refused.values())
 
+
+
+#: The loop topics whose messages carry a seal: its JointStates (``load_torque``, a Float64 for
+#: the record, has no header).
+SEALED_TOPICS = frozenset(i.key for i in LOOP if i.type == JOINT_STATE)
+
+
+def resealed(sealer: Sealer, topic: str, data: bytes) -> bytes:
+    """A recorded loop message of ``topic`` (a key of :data:`SEALED_TOPICS`, CDR as published)
+    sealed anew by ``sealer``: a replay stands in for the recorded run's publishers, for nodes
+    that take only the run's seal. Raises ``ValueError`` for bytes that are no JointState."""
+    view = cdr.read_joint_state(data)
+    stamp = view.header.stamp
+    frame_id = sealer.frame_id(topic, stamp.sec, stamp.nanosec, view.name, view.position,
+                               view.velocity, view.effort)
+    return cdr.joint_state(view._replace(header=cdr.Header(stamp, frame_id)))

@@ -355,7 +355,7 @@ class TestbenchRun:
         nodes = publisher_names(self.launcher, extra)
         where = f'{", ".join(extra)} (publishers: {", ".join(nodes)})'
         if self._started:
-            # The bridge keeps the stranger off the motor (command_token); the run goes on to its
+            # The loop's gates keep the stranger out (ros.seal); the run goes on to its
             # end, so that the bag holds all that happened, and fails then (run()).
             if self.invalid is None:
                 self.progress(f'warning: another publisher on ROS_DOMAIN_ID='
@@ -486,8 +486,8 @@ class TestbenchRun:
         refused = self.status.get('foreign_commands') or 0
         kept = (f' (the bag holds them on {REFUSED_COMMANDS.topic})' if self.recorder is not None
                 else '')
-        text = (f'; the bridge refused {refused} {MOTOR_TORQUE_COMMAND.topic} message(s) without '
-                f'this run\'s command token and applied none{kept}' if refused else '')
+        text = (f'; the bridge refused {refused} {MOTOR_TORQUE_COMMAND.topic} message(s) that '
+                f'were not this run\'s compensator\'s and applied none{kept}' if refused else '')
         fault = self.status.get('fault')
         return text + (f'; the bridge tripped: {fault}' if fault else '')
 

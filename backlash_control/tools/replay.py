@@ -30,7 +30,16 @@ from rosbags.rosbag2 import Reader
 
 from ..errors import BacklashControlError
 from ..params.specs import NODES, PLANT
-from ..ros.interfaces import LOOP, LOOP_RECORDER_QOS, Interface, QosSpec, message_class, stamp_ns
+from ..ros.interfaces import (
+    JOINT_STATE,
+    LOOP,
+    LOOP_RECORDER_QOS,
+    Interface,
+    QosSpec,
+    message_class,
+    stamp_ns,
+)
+from ..ros.seal import SEALED_TOPICS, Sealer, resealed, run_key
 from .bag import TYPESTORE, BagError, read_bag
 
 #: How often (s) the replay looks at the graph for subscribers that came or went.
@@ -202,13 +211,31 @@ def _read_messages(bag, wanted: set[str] | None, skip: set[str] = frozenset()):
         return conns, messages, reader.start_time
 
 
+def sealed_for(token: str, types: dict[str, str]) -> Callable[[str, bytes], bytes]:
+    """``(topic, raw) -> raw`` sealing each recorded loop sample anew for nodes of the run
+    ``token`` (:func:`~backlash_control.ros.seal.resealed`: the nodes take only the run's seal,
+    and a replay stands in for the recorded publishers); other messages as recorded."""
+    sealer = Sealer(run_key(token))
+
+    def reseal(topic: str, data: bytes) -> bytes:
+        key = topic.lstrip('/')
+        if key not in SEALED_TOPICS or types.get(topic) != JOINT_STATE:
+            return data
+        try:
+            return resealed(sealer, key, data)
+        except ValueError:
+            return data                     # not a JointState of ours: as it was recorded
+    return reseal
+
+
 # --------------------------------------------------------------------------- paced replay
 def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
            start_offset: float = 0.0, clock: bool = False, wait: float = 0.0,
-           ack_timeout: float = 10.0, progress=None) -> ReplayResult:
+           ack_timeout: float = 10.0, progress=None, token: str = '') -> ReplayResult:
     """Publish the bag's messages in log-time order, paced by ``rate``; return what each topic's
     subscribers got (:attr:`ReplayResult.losses` names every message a subscriber missed).
-    Ctrl-C ends the publishing and returns the account so far (``interrupted``)."""
+    Ctrl-C ends the publishing and returns the account so far (``interrupted``). The loop's
+    samples go out sealed for nodes of the run ``token`` (:func:`sealed_for`)."""
     from .session import tool_session
 
     progress = progress or (lambda msg: None)
@@ -224,7 +251,9 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
         raise BagError(f'{bag}: --start-offset {start_offset:g} s is outside the bag '
                        f'(0 .. {(messages[-1][1] - start_ns) * 1e-9:.6g} s)')
     offset_ns = round(start_offset * 1e9)
-    messages = [m for m in messages if m[1] - start_ns >= offset_ns]
+    reseal = sealed_for(token, {c.topic: c.msgtype for c in conns})
+    messages = [(t, ns, reseal(t, data)) for t, ns, data in messages
+                if ns - start_ns >= offset_ns]
     with tool_session('testbench_replay') as (node, executor):
         return _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeout,
                         progress)
@@ -396,12 +425,13 @@ def recorded_samples(bag, node: str) -> tuple[list[tuple[int, int, dict[str, byt
 def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 10.0,
                     progress: Callable[[str], None] | None = None,
                     before_sample: Callable[[int, int], None] | None = None,
-                    stamps: set[int] | None = None) -> LockstepRun:
+                    stamps: set[int] | None = None, token: str = '') -> LockstepRun:
     """Feed ``node`` (running on this domain) its recorded inputs, one sample at a time, each when
     it has answered the previous one on every output; return what it answered. With ``stamps``,
     only the samples so stamped (those a wall-clock block answered: fed the same samples, it
     integrates the same intervals).
 
+    The samples go out sealed for a node of the run ``token`` (:func:`sealed_for`).
     ``before_sample(index, log_ns)`` is called before each sample is sent. Raises
     :class:`BacklashControlError` naming the node when it does not appear within ``wait`` s or
     does not answer a sample within ``answer_timeout`` s.
@@ -421,6 +451,7 @@ def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 
         raise BagError(f'{bag}: no sample holds every input of {node} '
                        f'({", ".join(i.key for i in node_inputs(node))})')
     inputs, outputs = node_inputs(node), node_outputs(node)
+    reseal = sealed_for(token, {'/' + i.key: i.type for i in inputs})
     with tool_session('testbench_replay') as (tool, executor):
         pubs = {'/' + i.key: tool.create_publisher(message_class(i.type), i.topic,
                                                    QosSpec(keep_all=True, transient_local=True,
@@ -457,6 +488,7 @@ def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 
             if before_sample is not None:
                 before_sample(index, log_ns)
             for topic, raw in raws.items():
+                raw = reseal(topic, raw)
                 pubs[topic].publish(raw)
                 sent[topic].append((log_ns, raw))
             give_up = time.monotonic() + answer_timeout

@@ -180,7 +180,7 @@ def whatif(bag: str | Path, node: str, overrides: dict | None = None, params: st
                                   f'{exited[2]}')
         try:
             run = replay_lockstep(bag, node, progress=progress, before_sample=alive,
-                                  stamps=answered)
+                                  stamps=answered, token=config.node(node)['command_token'])
         except BacklashControlError as exc:
             exited = procs.first_exit()
             if exited is not None and not isinstance(exc, LaunchError):
