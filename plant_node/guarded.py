@@ -13,7 +13,12 @@ from __future__ import annotations
 import functools
 from typing import Any, Callable
 
+from lifecycle_msgs.msg import Transition
 from rclpy.lifecycle import LifecycleNode
+
+#: lifecycle_msgs/Transition ids by name (``activate``, ``unconfigured_shutdown``, ...).
+_TRANSITIONS = {getattr(Transition, n): n[len('TRANSITION_'):].lower() for n in dir(Transition)
+                if n.startswith('TRANSITION_') and n.isupper()}
 
 
 class GuardedNode(LifecycleNode):
@@ -71,7 +76,8 @@ class GuardedNode(LifecycleNode):
             wanted = request.transition.label or next(
                 (label for label, tid in allowed.items() if tid == request.transition.id), None)
             if wanted not in allowed:
-                what = request.transition.label or f'transition id {request.transition.id}'
+                what = request.transition.label or _TRANSITIONS.get(
+                    request.transition.id, f'transition id {request.transition.id}')
                 self.get_logger().warning(
                     f'lifecycle: {what!r} is not a transition from {state!r} (allowed: '
                     f'{", ".join(sorted(allowed)) or "none"}): refused, nothing changed')

@@ -506,6 +506,8 @@ class PlantNode(GuardedNode):
         self._active = False
         if self.state in ('running', 'held'):
             self.safety.trip('deactivated (lifecycle): quick stop')
+            if self.lockstep:
+                self.state = 'done'     # the run ends here (the wall-clock loop ends itself)
             self._report_fault()
         with self._backend_lock:
             self.backend.halt()

@@ -71,7 +71,7 @@ BRIDGE_CLIENT = textwrap.dedent('''
     newest, answered = [None], [None]         # the newest sample's stamp, and the last answered
     def on_sample(m):
         applied.append(m.effort[0])
-        newest[0] = m.header.stamp
+        newest[0] = m
     node.create_subscription(JointState, 'joint_states', on_sample, LOOP_QOS.to_rclpy())
     sealer = Sealer(run_key(''))              # as the run's compensator, started by hand
     node.create_subscription(DiagnosticArray, '/diagnostics',
@@ -94,7 +94,7 @@ BRIDGE_CLIENT = textwrap.dedent('''
             if time.monotonic() > give_up:
                 sys.exit(f'no new joint_states for 5 s; plant status {status[0]}')
             spin(0.0005)
-        msg = scalar_message(MOTOR_TORQUE_COMMAND, value, newest[0])
+        msg = scalar_message(MOTOR_TORQUE_COMMAND, value, newest[0].header.stamp)
         sealer.seal(MOTOR_TORQUE_COMMAND.key, msg)
         pub.publish(msg)
         answered[0] = stamp_ns(newest[0])

@@ -99,7 +99,7 @@ ABUSE = textwrap.dedent('''
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
-    from backlash_control.ros.interfaces import MOTOR_TORQUE_COMMAND, RUN_STATUS
+    from backlash_control.ros.interfaces import JOINT_STATES, MOTOR_TORQUE_COMMAND, RUN_STATUS
     from backlash_control.ros.seal import Sealer, run_key
     rclpy.init()
     node = rclpy.create_node('lifecycle_abuse')
@@ -111,6 +111,10 @@ ABUSE = textwrap.dedent('''
     get = node.create_client(GetState, '/plant/get_state')
     start = node.create_client(Trigger, '/plant/start')
     command = node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.topic, 10)
+    samples = []
+    node.create_subscription(JointState, JOINT_STATES.topic,
+                             lambda m: samples.append(m.header.stamp.nanosec),
+                             JOINT_STATES.qos.to_rclpy())
     sealer = Sealer(run_key(''))          # the run's own compensator, as a hand-started one
 
     def call(client, request):
@@ -146,12 +150,18 @@ ABUSE = textwrap.dedent('''
     out['activate'] = transition('activate')
     out['start'] = call(start, Trigger.Request()).success
     wait(lambda: command.get_subscription_count() > 0 and status.get('state') == 'running')
+    end = time.monotonic() + 0.5           # the bridge's volatile reader matches us too
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
     send(0)
-    wait(lambda: status.get('step') == 1)
+    wait(lambda: 1_000_000 in samples)     # command 0 applied: the bridge sampled step 1
     out['shutdown'] = transition('active_shutdown')
     send(1)                                  # the next command, to a bridge shut down
-    time.sleep(0.5)
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
     out['after_shutdown'] = state()
+    out['samples'] = sorted(samples)
     wait(lambda: status.get('fault') is not None)
     out['status'] = {k: status.get(k) for k in ('state', 'fault', 'step')}
     print(json.dumps(out), flush=True)
@@ -176,10 +186,44 @@ def test_a_transition_the_bridge_does_not_have_is_refused_and_it_stays_up(spawn,
     assert out['after_configure'] == 'inactive' and out['activate'] and out['start'], out
     assert out['shutdown'] and out['after_shutdown'] == 'finalized', out
     assert out['status']['fault'] == 'deactivated (lifecycle): quick stop', out
-    assert out['status']['step'] == 1, out              # the command after it was not applied
+    assert out['samples'] == [0, 1_000_000], out    # the command after it was not applied
+    assert out['status']['step'] == 1 and out['status']['state'] == 'done', out
     assert plant.poll() is None
     plant.terminate()
     _, err = plant.communicate(timeout=30)
-    assert "'activate' is not a transition from 'unconfigured'" in err or \
-        "transition id 3 is not a transition from 'unconfigured'" in err, err[-3000:]
+    assert "lifecycle: 'activate' is not a transition from 'unconfigured' (allowed: configure, " \
+        "shutdown): refused, nothing changed" in err, err[-3000:]
+    assert "lifecycle: 'configure' is not a transition from 'inactive'" in err, err[-3000:]
     assert 'Traceback' not in err and 'FATAL' not in err, err[-3000:]
+
+
+RAISING = textwrap.dedent('''
+    import json, sys, time
+    import rclpy
+    from backlash_control.ros.executable import make_executor
+    from plant_node.node import PlantNode
+    rclpy.init(args=['--ros-args', '--params-file', sys.argv[1]])
+    plant = PlantNode()
+    def broken():
+        raise ZeroDivisionError('a bug in a callback')
+    plant.create_timer(0.05, broken)           # as any of the bridge's own would be made
+    ex = make_executor()
+    ex.add_node(plant)
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+    print(json.dumps({'fault': plant.safety.fault}), flush=True)
+''')
+
+
+def test_an_exception_in_a_bridge_callback_is_a_latched_fault_not_the_end(spawn, tmp_path):
+    """Issue 34, item 2: whatever raises in one of the bridge's callbacks latches a fault (zero
+    torque, one line) and the executor goes on: the process that holds the drive stays up."""
+    params = write_params_file(load_config(CONFIG), tmp_path / 'params.yaml')
+    res = spawn.run([sys.executable, '-c', RAISING, str(params)], timeout=120)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout.splitlines()[-1])
+    assert out['fault'] == ('bridge error in the timer broken: ZeroDivisionError: a bug in a '
+                            'callback'), out
+    assert res.stderr.count('bridge error in the timer broken') == 1, res.stderr[-3000:]
+    assert 'Traceback' not in res.stderr

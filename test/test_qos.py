@@ -78,7 +78,7 @@ DEFAULT_PUBLISHER = textwrap.dedent('''
     answer = next(o for o in node_outputs(target) if o.subscribers)
     got = []
     def sample(iface, k):
-        stamp = ros_time(k * 1_000_000)
+        stamp = ros_time(k * 100_000)      # the shipped file's period: each sample in turn
         if iface is JOINT_STATES:
             msg = JointState(name=['motor', 'gear', 'load'], position=[0.0] * 3,
                              velocity=[0.01 * k] * 3, effort=[0.0] * 3)

@@ -29,6 +29,7 @@ from ..ros.interfaces import (
     PARAMETER_EVENTS,
     RECORDED,
     REFUSED_COMMANDS,
+    REFUSED_INPUTS,
     ROSOUT,
     RUN_STATUS,
     QosSpec,
@@ -65,8 +66,10 @@ class BagTap:
         self.raw: dict[str, list[bytes]] = {i.topic: [] for i in LOOP}
         self.clock_count = 0
         self.parameter_events = 0
-        #: commands the bridge refused (another publisher's), received on REFUSED_COMMANDS
+        #: commands the bridge refused (not the run's compensator's), received on REFUSED_COMMANDS
         self.refused = 0
+        #: what each loop node refused (its REFUSED_INPUTS topic -> messages received)
+        self.refused_inputs: Counter = Counter()
         self.hold_step: int | None = None
         self._early: list | None = []
         #: Loop messages that cannot be this run's: they came before the run's topics were
@@ -94,7 +97,9 @@ class BagTap:
         if self.relaying:
             subscription(node, PARAMETER_EVENTS, self._on_parameter_event, raw=True)
             subscription(node, ROSOUT, lambda d: self.record_now(ROSOUT.topic, d), raw=True)
-            subscription(node, REFUSED_COMMANDS, self._on_refused, raw=True)
+            for iface in REFUSED_INPUTS.values():
+                subscription(node, iface, lambda data, topic=iface.topic: self._on_refused(
+                    topic, data), raw=True)
 
     def _on_loop(self, topic: str, data: bytes, published_ns: int | None = None) -> None:
         """A loop message (serialized), published at ``published_ns`` if known (else now)."""
@@ -184,9 +189,11 @@ class BagTap:
         self.parameter_events += 1
         self.record_now(PARAMETER_EVENTS.topic, data)
 
-    def _on_refused(self, data: bytes) -> None:
-        self.refused += 1
-        self.record_now(REFUSED_COMMANDS.topic, data)
+    def _on_refused(self, topic: str, data: bytes) -> None:
+        if topic == REFUSED_COMMANDS.topic:
+            self.refused += 1
+        self.refused_inputs[topic] += 1
+        self.record_now(topic, data)
 
     def _on_clock(self, data: bytes) -> None:
         self._write(CLOCK.topic, self.clock_count * self.period_ns, data)
