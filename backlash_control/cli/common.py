@@ -11,7 +11,7 @@ from typing import Any, Sequence
 from ..params import TestbenchConfig, load_config, parse_setting
 from ..params.scenarios import CASE_NAMES, at_rate, get_case
 from ..tools.live_view import DEFAULT_HOST, DEFAULT_PORT
-from ..tools.processes import InvalidRunError
+from ..tools.processes import InvalidRunError, TrippedRunError
 
 
 def jsonable(value: Any) -> Any:
@@ -64,14 +64,14 @@ def live_view(args):
         yield view
 
 
-EXIT_TRIPPED = 3
+EXIT_TRIPPED = TrippedRunError.exit_code
 #: What the command line's exit status means (every subcommand; ``--help`` lists them).
 EXIT_CODES = (
     (0, 'done'),
     (1, 'a check failed: a replay lost messages, a node rejected a parameter'),
     (2, 'bad input (a parameter, a file, a bag) or a run that failed; one line says which'),
     (EXIT_TRIPPED, 'the bench tripped: the bridge latched a fault during the run (zero torque '
-     'from then on)'),
+     'from then on), whether the run went on to its end or stopped there'),
     (InvalidRunError.exit_code, 'the run is not valid: another publisher\'s messages reached its '
      'topics'),
     (130, 'interrupted (Ctrl-C, SIGTERM); what was recorded is kept'),

@@ -74,24 +74,27 @@ class SampleSchedule:
         self.last: int | None = None
 
     def refusal(self, stamp: int, now_ns: int) -> str | None:
-        """Why ``stamp`` is off the schedule (a phrase: "stamped ... s, ..."), or None."""
-        at = f'stamped {stamp * 1e-9:.9f} s'
+        """Why ``stamp`` is off the schedule (a phrase: "stamped ... s: ..."), or None."""
         if self.origin is not None and (stamp - self.origin) % self.period_ns:
-            return (f'{at}: not a whole number of periods ({self.period_ns} ns) from the run\'s '
-                    f'origin ({self.origin * 1e-9:.9f} s)')
+            return (f'{_at(stamp)}: not a whole number of periods ({self.period_ns} ns) from the '
+                    f'run\'s origin ({self.origin * 1e-9:.9f} s)')
         if self.lockstep and stamp < 0:
-            return f'{at}: before the run'
+            return f'{_at(stamp)}: before the run'
         if self.last is not None and stamp <= self.last:
-            return f'{at}: not newer than the sample taken last ({self.last * 1e-9:.9f} s)'
+            return (f'{_at(stamp)}: not newer than the sample taken last '
+                    f'({self.last * 1e-9:.9f} s)')
         if self.lockstep:
-            now = self.newest.stamp
-            ahead, limit, of = (None if now is None else stamp - now, self.period_ns,
-                                'the newest sample taken')
-        else:
-            ahead, limit, of = stamp - now_ns, self.period_ns + self.clock_slack_ns, 'now'
-        if ahead is not None and ahead > limit:
-            return f'{at}: {ahead * 1e-9:.6f} s ahead of {of} (at most {limit * 1e-9:.6f} s)'
+            if self.newest.stamp is not None and stamp - self.newest.stamp > self.period_ns:
+                return self._ahead(stamp, self.newest.stamp, self.period_ns,
+                                   'the newest sample taken')
+        elif stamp - now_ns > self.period_ns + self.clock_slack_ns:
+            return self._ahead(stamp, now_ns, self.period_ns + self.clock_slack_ns, 'now')
         return None
+
+    @staticmethod
+    def _ahead(stamp: int, of_ns: int, limit: int, of: str) -> str:
+        return (f'{_at(stamp)}: {(stamp - of_ns) * 1e-9:.6f} s ahead of {of} (at most '
+                f'{limit * 1e-9:.6f} s)')
 
     def taken(self, stamp: int) -> None:
         """The input took the sample stamped ``stamp``."""
@@ -100,3 +103,7 @@ class SampleSchedule:
         self.last = stamp
         if self.newest.stamp is None or stamp > self.newest.stamp:
             self.newest.stamp = stamp
+
+
+def _at(stamp: int) -> str:
+    return f'stamped {stamp * 1e-9:.9f} s'

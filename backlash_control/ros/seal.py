@@ -25,6 +25,7 @@ Plain Python (hashlib, struct): no rclpy, tested without DDS.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import secrets
@@ -94,14 +95,32 @@ def run_key(token: str, key: bytes | None = None) -> bytes:
                            digest_size=KEY_BYTES).digest()
 
 
-def _tag(key: bytes, topic: str, instance: str, sec: int, nanosec: int,
-         names: Sequence[str], position: Sequence[float], velocity: Sequence[float],
-         effort: Sequence[float]) -> str:
-    text = '\0'.join((topic, instance, *names)).encode()
-    body = _COUNTS.pack(sec, nanosec, len(names), len(position), len(velocity), len(effort))
-    values = (*position, *velocity, *effort)
-    floats = struct.pack(f'<{len(values)}d', *values)
-    return hashlib.blake2b(body + floats + text, key=key, digest_size=_TAG_BYTES).hexdigest()
+@functools.lru_cache(maxsize=64)
+def _body(values: int) -> struct.Struct:
+    """The packing of a message's stamp, its counts and its ``values`` float64s."""
+    return struct.Struct(f'<iIIIII{values}d')
+
+
+def _prefix(topic: str, instance: str, names: Sequence[str]) -> bytes:
+    return '\0'.join((topic, instance, *names)).encode()
+
+
+class _Mac:
+    """Keyed BLAKE2b of a loop message's content (the key's setup done once, copied per tag)."""
+
+    def __init__(self, key: bytes):
+        self._keyed = hashlib.blake2b(key=key, digest_size=_TAG_BYTES)
+
+    def tag(self, prefix: bytes, sec: int, nanosec: int, names: int,
+            position: Sequence[float], velocity: Sequence[float],
+            effort: Sequence[float]) -> str:
+        body = _body(len(position) + len(velocity) + len(effort)).pack(
+            sec, nanosec, names, len(position), len(velocity), len(effort),
+            *position, *velocity, *effort)
+        h = self._keyed.copy()
+        h.update(prefix)
+        h.update(body)
+        return h.hexdigest()
 
 
 class Sealer:
@@ -109,15 +128,20 @@ class Sealer:
     message of ``topic`` with these fields (as :func:`~.cdr.read_joint_state` reads them)."""
 
     def __init__(self, key: bytes, instance: str | None = None):
-        self.key = key
+        self._mac = _Mac(key)
         #: this publisher's identity on every topic it seals
         self.instance = instance or secrets.token_hex(4)
+        self._prefixes: dict[tuple, bytes] = {}
 
     def frame_id(self, topic: str, sec: int, nanosec: int, names: Sequence[str],
                  position: Sequence[float] = (), velocity: Sequence[float] = (),
                  effort: Sequence[float] = ()) -> str:
-        return f'{self.instance}.' + _tag(self.key, topic, self.instance, sec, nanosec, names,
-                                          position, velocity, effort)
+        names = tuple(names)
+        prefix = self._prefixes.get((topic, names))
+        if prefix is None:
+            prefix = self._prefixes[topic, names] = _prefix(topic, self.instance, names)
+        return f'{self.instance}.' + self._mac.tag(prefix, sec, nanosec, len(names), position,
+                                                   velocity, effort)
 
     def seal(self, topic: str, msg: Any) -> None:
         """Write the seal into ``msg`` (an rclpy JointState) for ``topic``."""
@@ -129,16 +153,31 @@ class Sealer:
 def opened(key: bytes, topic: str, msg: Any) -> str | None:
     """The instance whose seal ``msg`` (a JointState as read) carries on ``topic``, or None if it
     carries none that holds under ``key``."""
-    instance, _, tag = str(msg.header.frame_id).partition('.')
-    if len(instance) != 8 or len(tag) != 2 * _TAG_BYTES:
-        return None
-    stamp = msg.header.stamp
-    try:
-        want = _tag(key, topic, instance, stamp.sec, stamp.nanosec, msg.name, msg.position,
-                    msg.velocity, msg.effort)
-    except (struct.error, TypeError, ValueError):
-        return None
-    return instance if secrets.compare_digest(want, tag) else None
+    return _Opener(key).instance(topic, msg)
+
+
+class _Opener:
+    """Checks seals under one key, the last prefix kept (an input's messages share it)."""
+
+    def __init__(self, key: bytes):
+        self._mac = _Mac(key)
+        self._last: tuple = ()
+        self._prefix = b''
+
+    def instance(self, topic: str, msg: Any) -> str | None:
+        instance, _, tag = str(msg.header.frame_id).partition('.')
+        if len(instance) != 8 or len(tag) != 2 * _TAG_BYTES:
+            return None
+        names = tuple(msg.name)
+        if self._last != (topic, instance, names):
+            self._last, self._prefix = (topic, instance, names), _prefix(topic, instance, names)
+        stamp = msg.header.stamp
+        try:
+            want = self._mac.tag(self._prefix, stamp.sec, stamp.nanosec, len(names),
+                                 msg.position, msg.velocity, msg.effort)
+        except (struct.error, TypeError, ValueError):
+            return None
+        return instance if secrets.compare_digest(want, tag) else None
 
 
 @dataclass
@@ -170,11 +209,14 @@ class LoopGate:
     instance: str | None = None
     refused: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REFUSAL_KINDS, 0))
 
+    def __post_init__(self) -> None:
+        self._opener = _Opener(self.key)
+
     def admit(self, msg: Any, now_ns: int | None = None) -> Refusal | None:
         """Whether to take ``msg`` (its fields as :func:`~.cdr.read_joint_state` reads them);
         ``now_ns``: the system time (the wall clock's schedule refuses stamps ahead of it)."""
-        instance = opened(self.key, self.topic, msg)
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        instance = self._opener.instance(self.topic, msg)
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if instance is None:
             return self._refuse('unsealed', f'a {self.topic} without this run\'s seal '
                                 f'(header.frame_id {str(msg.header.frame_id)[:40]!r}): '

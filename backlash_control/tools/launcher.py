@@ -45,13 +45,14 @@ from ..ros.interfaces import (
 from ..ros.readiness import publisher_names, reported_matches, unready_loop_topics
 from .bag_tap import BagTap
 from .lifecycle import bring_up
-from .processes import InvalidRunError, LaunchError, ProcessSet, describe_exit
+from .processes import InvalidRunError, LaunchError, ProcessSet, TrippedRunError, describe_exit
 from .retune import Retune, RetuneScheduler
 from .session import DomainClaim
 
 __all__ = ['LaunchError', 'Retune', 'RunResult', 'TestbenchRun', 'run_nodes', 'run_recorded']
 
 START_TIMEOUT_S = 60.0      # processes up and matched
+TRIPPED_QUIET_S = 2.0       # a tripped wall-clock run without a new command: it stopped there
 START_ANSWER_S = 10.0       # the plant's answer to ~/start
 STALL_TIMEOUT_S = 20.0      # no new sample in the run
 GRAPH_CHECK_S = 1.0         # how often the run looks for publishers that are not its own
@@ -473,9 +474,30 @@ class TestbenchRun:
             if self.processes.first_exit() is not None:
                 self._check_processes(f'during the run, at step {count} of {steps} (received: '
                                       f'{self._received()})')
-            if now - last_change > STALL_TIMEOUT_S:
-                raise LaunchError(f'the run stalled at step {count} of {steps}: no message for '
-                                  f'{STALL_TIMEOUT_S:g} s (received: {self._received()})')
+            # a tripped wall-clock chain may answer nothing more: its fault is said sooner
+            tripped = self.status.get('fault') and not self.lockstep
+            if now - last_change > (TRIPPED_QUIET_S if tripped else STALL_TIMEOUT_S):
+                raise self._stopped_verdict(count)
+
+    def _stopped_verdict(self, count: int) -> LaunchError:
+        """Why a run stopped before its end, first cause first: another publisher on its topics
+        (exit 4), the bridge's fault (exit 3; a tripped wall-clock chain may answer nothing
+        more), and only when neither explains it, a stall (exit 2)."""
+        steps = self.steps
+        fault = self.status.get('fault')
+        if self.invalid is not None or (fault or '').startswith('foreign '):
+            what = self.invalid or 'another publisher on the loop topics'
+            return InvalidRunError(f'{what} (ROS_DOMAIN_ID={self.domain.domain}); the run '
+                                   f'stopped at step {count} of {steps}' + self._refused_text()
+                                   + '. The run is not valid.')
+        if fault:
+            at = self.status.get('fault_step')
+            return TrippedRunError('the bridge tripped' + (f' at step {at}' if at is not None
+                                                            else '')
+                                   + f': {fault}; zero torque from then on, and the run stopped '
+                                   f'at step {count} of {steps} (received: {self._received()})')
+        return LaunchError(f'the run stalled at step {count} of {steps}: no message for '
+                           f'{STALL_TIMEOUT_S:g} s (received: {self._received()})')
 
     def _received(self) -> str:
         """How many messages of each loop topic the launcher has, for an error message."""

@@ -28,6 +28,13 @@ class InvalidRunError(LaunchError):
     exit_code = 4
 
 
+class TrippedRunError(LaunchError):
+    """The run ended early because the bridge latched a fault (zero torque from then on): the
+    fault, not the silence that followed it, is the verdict. The command line exits with 3."""
+
+    exit_code = 3
+
+
 def find_executable(name: str) -> Path:
     """Where ``ros2 run backlash_control NAME`` would find NAME, else the pip-installed script."""
     try:
