@@ -9,7 +9,16 @@
 - a rogue publisher (bench/rogue.py: 5 N*m on motor_torque_command, the sample's stamp) joins a
   lockstep and a wall-clock run: none of its torque applied, every refused command in the bag, the
   run invalid (exit 4), the wall-clock bridge tripped;
-- two runs at once: on one domain the second is refused; without a domain both run, apart.
+- two runs at once: on one domain the second is refused; without a domain both run, apart;
+- the loop hears only its own: one wall-stamped joint_states and one speed_reference into a
+  lockstep fig16 run (not one command differs from the undisturbed run; no stall), the same
+  joint_states into a wall-clock run (the bridge trips), a rogue that copies the run's seal (none
+  of its torque applied, its commands in the bag), a rogue joining during a 10 kHz preflight (the
+  verdict is the foreign publisher, exit 4, not a stall);
+- lifecycle abuse of a bridge started by hand (bench/lifecycle_abuse.py): every refused
+  transition leaves it up and answering, shutdown from active is a quick stop;
+- a parameter flood (bench/flood.py) during a wall-clock run in the layout that owns the period
+  (1 kHz, the levers), A/B/A: the loop's age-1 fraction with the flood against without it.
 
 Bounded: every run has a timeout and stops by itself; everything stays on this host (loopback,
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST). Exit 1 if any try failed.
@@ -35,6 +44,8 @@ WALL = ['--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.001'
 #: it 3 of 20 tries tripped late or not at all while this machine was busy). --no-rt leaves it out.
 RT = ['--set', 'plant.rt_priority=50']
 ROGUE = Path(__file__).with_name('rogue.py')
+FLOOD = Path(__file__).with_name('flood.py')
+ABUSE = Path(__file__).with_name('lifecycle_abuse.py')
 ROGUE_TORQUE = 5.0
 LIMIT_MS = 10.0 + 1.0 + 5.0      # watchdog 10 periods + one period + 5 ms lateness
 NODES = ('plant', 'gear_torque_observer', 'speed_controller', 'gear_torque_compensator')
@@ -237,6 +248,150 @@ class Campaign:
                         f'rogue torque applied {int(np.sum(applied == ROGUE_TORQUE))} times, '
                         f'fault: {status["fault"]}')
 
+    def rogue_process(self, *args) -> subprocess.Popen:
+        """bench/rogue.py with ``args``, started before a run and listening when this returns."""
+        rogue = subprocess.Popen([sys.executable, str(ROGUE), str(ROGUE_TORQUE), *args],
+                                 env=self.env, start_new_session=True, stdout=subprocess.PIPE,
+                                 stderr=subprocess.DEVNULL, text=True)
+        rogue.stdout.readline()                     # "rogue: listening"
+        return rogue
+
+    def strays(self) -> None:
+        """One stray sample on each loop input (the issue's first two rows), the rogue that
+        copies the run's seal, and a rogue joining a 10 kHz wall-clock run's preflight."""
+        import json
+
+        import numpy as np
+
+        from backlash_control.params import load_config
+        from backlash_control.params.scenarios import case_config
+        from backlash_control.params.wiring import simulate
+        from backlash_control.tools.bag import read_bag
+        from backlash_control.tools.recorded import trajectory_from_topics
+        config = case_config('fig16', load_config(Path(__file__).parents[1] / 'config' /
+                                                  'testbench.yaml'))
+        reference = simulate(config)['motor_torque_command']
+        cases = (('stray joint_states + speed_reference (lockstep)', [],
+                  (('--stray', 'joint_states'), ('--stray', 'speed_reference'))),
+                 ('rogue copying the seal (lockstep)', [], (('--copy-seal',),)),
+                 ('stray joint_states (wall clock)',
+                  WALL + ['--set', 'plant.watchdog_periods=1000'], (('--stray', 'joint_states'),)))
+        for label, args, modes in cases:
+            bag = self.bag()
+            join = '1.5' if args else '0.01'         # wall clock: 0.5 s after the preflight
+            rogues = [self.rogue_process('--join-after', join, *m) for m in modes]
+            p = self.start('--scenario', 'fig16', '--composed', '--bag-dir', str(bag), *args)
+            rc, err = self.finish(p, timeout=240)
+            for r in rogues:
+                os.killpg(r.pid, signal.SIGKILL)
+                r.wait()
+            try:
+                run = read_bag(bag)
+                status = json.loads(run.topics['testbench_status'][-1].data)
+                refused = {t: len(m) for t, m in run.topics.items() if 'refused' in t and m}
+                commands = trajectory_from_topics(run.topics, config.control_period)[
+                    'motor_torque_command']
+            except Exception as exc:  # noqa: BLE001 - a row of the table, not a crash
+                self.record(label, False, f'bag unreadable: {exc}')
+                continue
+            if args:    # wall clock: the bridge trips on the stranger (the inputs keep only the
+                # newest sample: a stray the next sample overwrote was never taken, nor counted)
+                ok = rc == 4 and (status['fault'] or '').startswith('foreign ')
+                detail = f'rc {rc}, fault: {status["fault"]}, refused {refused}'
+            else:
+                differ = int(np.sum(~np.isclose(commands, reference, rtol=1e-9, atol=1e-12)))
+                ok = (rc == 4 and len(commands) == len(reference) and differ == 0
+                      and 'stalled' not in err and bool(refused) and status['fault'] is None)
+                detail = (f'rc {rc}, {differ} of {len(reference)} commands differ, refused '
+                          f'{refused}')
+            self.record(label, ok, detail)
+        p = self.start('--scenario', 'fig16', '--composed', '--no-record',
+                       '--set', 'plant.backend=sim_realtime',
+                       '--set', 'gear_torque_observer.bandwidth=8000.0', '--preflight', '2')
+        self.wait_line(p, 'all nodes up and matched')
+        rogue = subprocess.Popen([sys.executable, str(ROGUE), str(ROGUE_TORQUE)], env=self.env,
+                                 start_new_session=True, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL)
+        rc, err = self.finish(p, timeout=120)
+        os.killpg(rogue.pid, signal.SIGKILL)
+        rogue.wait()
+        last = err.strip().splitlines()[-1] if err.strip() else ''
+        self.record('rogue in a 10 kHz preflight', rc == 4 and 'stalled' not in err
+                    and '/rogue' in err, f'rc {rc}: {last[:90]}')
+
+    def lifecycle_abuse(self) -> None:
+        """bench/lifecycle_abuse.py against a bridge started by hand: refused transitions, a
+        shutdown from active in a run, a command after it; the bridge up and answering."""
+        import json
+
+        from backlash_control.params import PLANT, load_config
+        from backlash_control.params.files import write_params_file
+        params = write_params_file(load_config(Path(__file__).parents[1] / 'config' /
+                                               'testbench.yaml').with_overrides(
+            {PLANT: {'initial_state': 'unconfigured', 'scenario.duration': 60.0,
+                     'control_period': 0.001}}), self.root / 'abuse.yaml')
+        plant = subprocess.Popen([str(Path(EXE).with_name('plant_node')), '--ros-args',
+                                  '--params-file', str(params)], env=self.env,
+                                 start_new_session=True, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.PIPE, text=True)
+        self.wait_line(plant, 'waiting for /plant/change_state', timeout=60)
+        res = subprocess.run([sys.executable, str(ABUSE)], env=self.env, capture_output=True,
+                             text=True, timeout=180)
+        up = plant.poll() is None
+        os.killpg(plant.pid, signal.SIGINT)
+        self.finish(plant, timeout=30)
+        try:
+            out = json.loads(res.stdout.splitlines()[-1])
+        except (IndexError, ValueError):
+            self.record('lifecycle abuse', False, f'rc {res.returncode}: '
+                        f'{res.stderr.strip()[-90:]}')
+            return
+        ok = (up and out['activate_first'] is False and out['configure_again'] is False
+              and out['shutdown'] and out['after_shutdown'] == 'finalized'
+              and out['samples'] == [0, 1_000_000]
+              and out['status']['fault'] == 'deactivated (lifecycle): quick stop')
+        self.record('lifecycle abuse', ok, f'activate first {out["activate_first"]}, configure '
+                    f'twice {out["configure_again"]}, after shutdown {out["after_shutdown"]}, '
+                    f'bridge up {up}')
+
+    def flood(self, runs: int = 3) -> None:
+        """A/B/A...: the owning layout at 1 kHz with the levers, without and with a parameter
+        flood on the compensator (bench/flood.py), ``runs`` of each interleaved; the age-1
+        fractions' medians within 0.02, or within the spread of the runs without it (this
+        machine's noise)."""
+        import json
+        import statistics
+        args = ['--scenario', 'fig17', '--composed', '--no-record', '--json', *WALL, *RT,
+                '--set', 'plant.loop_cpu=1', '--set', 'gear_torque_compensator.Kpf=0.6']
+        fractions: dict[str, list[float]] = {'quiet': [], 'flood': []}
+        rounds = []
+        for i in range(2 * runs + 1):
+            mode = 'quiet' if i % 2 == 0 else 'flood'
+            p = self.start(*args)
+            flood = None
+            if mode == 'flood':
+                self.wait_line(p, 'preflight:')
+                flood = subprocess.Popen([sys.executable, str(FLOOD), '--seconds', '3.0',
+                                          '--values', '0.6', '0.61'], env=self.env,
+                                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                         text=True, start_new_session=True)
+            out, _ = p.communicate(timeout=240)
+            if flood is not None:
+                rounds.append(flood.communicate(timeout=60)[0].strip().splitlines()[-1:])
+            try:
+                fractions[mode].append(json.loads(out)['bridge']['timing'][
+                    'command_age_one_fraction'])
+            except (ValueError, KeyError, TypeError):
+                self.record('parameter flood (owning, 1 kHz)', False, f'a {mode} run failed')
+                return
+        quiet, flooded = (statistics.median(fractions[m]) for m in ('quiet', 'flood'))
+        noise = max(fractions['quiet']) - min(fractions['quiet'])
+        ok = abs(quiet - flooded) <= max(0.02, noise)
+        self.record('parameter flood (owning, 1 kHz)', ok,
+                    f'age 1: without {", ".join(f"{f:.3f}" for f in fractions["quiet"])}, with '
+                    f'{", ".join(f"{f:.3f}" for f in fractions["flood"])} (medians {quiet:.3f} '
+                    f'/ {flooded:.3f}); {"; ".join(r[0] for r in rounds if r)}')
+
     def concurrent(self) -> None:
         first = self.start('--scenario', 'fig16', '--composed', '--no-record',
                            '--set', 'plant.scenario.duration=3.0')     # long enough to overlap
@@ -276,6 +431,9 @@ def main() -> int:
     c.kill_launcher()
     c.rogue()
     c.concurrent()
+    c.strays()
+    c.lifecycle_abuse()
+    c.flood()
     failed = [r for r in c.rows if not r[1]]
     print()
     print(f'{"what":<46} {"tries":>5} {"passed":>6}')

@@ -28,7 +28,9 @@ class GuardedNode(LifecycleNode):
     def callback_failed(self, where: str, exc: Exception) -> None:
         raise NotImplementedError
 
-    def _guard(self, where: str, fn: Callable) -> Callable:
+    def guarded_callback(self, where: str, fn: Callable) -> Callable:
+        """``fn`` as a callback of this node: an exception goes to :meth:`callback_failed`
+        (and a service answers with its response marked failed)."""
         @functools.wraps(fn)        # rclpy reads the callback's signature (message info or not)
         def call(*args: Any) -> Any:
             try:
@@ -41,19 +43,16 @@ class GuardedNode(LifecycleNode):
         return call
 
     def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
-        return super().create_subscription(msg_type, topic,
-                                           self._guard(f'{topic} subscription', callback),
-                                           *args, **kwargs)
+        guarded = self.guarded_callback(f'{topic} subscription', callback)
+        return super().create_subscription(msg_type, topic, guarded, *args, **kwargs)
 
     def create_service(self, srv_type, srv_name, callback, *args, **kwargs):
-        return super().create_service(srv_type, srv_name,
-                                      self._guard(f'{srv_name} service', callback),
-                                      *args, **kwargs)
+        guarded = self.guarded_callback(f'{srv_name} service', callback)
+        return super().create_service(srv_type, srv_name, guarded, *args, **kwargs)
 
     def create_timer(self, timer_period_sec, callback, *args, **kwargs):
-        name = getattr(callback, '__name__', 'timer')
-        return super().create_timer(timer_period_sec, self._guard(f'timer {name}', callback),
-                                    *args, **kwargs)
+        guarded = self.guarded_callback(f'timer {getattr(callback, "__name__", "")}', callback)
+        return super().create_timer(timer_period_sec, guarded, *args, **kwargs)
 
     def guard_services(self) -> None:
         """Guard the services rclpy creates in the node's own construction (parameters, lifecycle);
@@ -66,7 +65,7 @@ class GuardedNode(LifecycleNode):
             callback = service.callback
             if service is change_state:
                 callback = self._refusing_unknown_transitions(callback)
-            service.callback = self._guard(f'{service.srv_name} service', callback)
+            service.callback = self.guarded_callback(f'{service.srv_name} service', callback)
             service._guarded = True
 
     def _refusing_unknown_transitions(self, change_state: Callable) -> Callable:

@@ -113,6 +113,10 @@ def test_a_rogue_that_copies_the_run_s_seal_moves_nothing(spawn, tmp_path, confi
     status = _check_the_record(err, code, rec, copied=True)
     assert status['fault'] is None and status['foreign_commands'] > 0
     _is_the_simulation(rec, config, 0.8)
+    report = spawn.run([EXE, 'report', str(tmp_path / 'bag')], timeout=120)
+    refused = len(rec.topics[REFUSED_COMMANDS.key])
+    assert report.returncode == 2 and '/rogue' in report.stderr, report.stderr
+    assert f'{REFUSED_COMMANDS.key} {refused}' in report.stderr, report.stderr
 
 
 def test_one_stray_sample_on_each_loop_input_changes_no_command(spawn, tmp_path, config):
@@ -127,8 +131,11 @@ def test_one_stray_sample_on_each_loop_input_changes_no_command(spawn, tmp_path,
     _is_the_simulation(rec, config, case_config('fig16', config).node(PLANT)['scenario.duration'])
     refused = {node: rec.topics.get(REFUSED_INPUTS[node].key, [])
                for node in (OBSERVER, CONTROLLER)}
-    assert [list(m.velocity) for m in refused[OBSERVER]] == [[1.0] * 3], refused
-    assert sorted(len(m.name) for m in refused[CONTROLLER]) == [1, 3], refused
+    # each stray that reached a node is in the bag, as it came (a volatile reader that had not
+    # matched the stray's writer yet when it sent its one message never got it)
+    assert refused[OBSERVER] or refused[CONTROLLER], refused
+    assert all(list(m.velocity) == [1.0] * len(m.name) and m.header.frame_id == ''
+               for m in refused[OBSERVER] + refused[CONTROLLER]), refused
 
 
 def test_each_launch_draws_its_token_and_the_compensator_follows_the_plant(tmp_path):

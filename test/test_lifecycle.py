@@ -9,7 +9,7 @@ import textwrap
 from backlash_control.params import load_config
 from backlash_control.params.files import write_params_file
 from backlash_control.params.specs import NODES, OBSERVER, PLANT
-from conftest import CONFIG, bin_path, wait_for_line
+from conftest import CONFIG, ROOT, bin_path, wait_for_line
 
 CLIENT = textwrap.dedent('''
     import json, sys, time
@@ -91,81 +91,8 @@ def test_the_bridge_is_a_lifecycle_node_driven_by_the_standard_services(spawn, t
     assert plant.poll() is None                  # still up, unconfigured, for another configure
 
 
-ABUSE = textwrap.dedent('''
-    import json, time
-    import rclpy
-    from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState, GetState
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import String
-    from std_srvs.srv import Trigger
-    from backlash_control.ros.interfaces import JOINT_STATES, MOTOR_TORQUE_COMMAND, RUN_STATUS
-    from backlash_control.ros.seal import Sealer, run_key
-    rclpy.init()
-    node = rclpy.create_node('lifecycle_abuse')
-    status = {}
-    node.create_subscription(String, RUN_STATUS.topic,
-                             lambda m: status.update(json.loads(m.data)),
-                             RUN_STATUS.qos.to_rclpy())
-    change = node.create_client(ChangeState, '/plant/change_state')
-    get = node.create_client(GetState, '/plant/get_state')
-    start = node.create_client(Trigger, '/plant/start')
-    command = node.create_publisher(JointState, MOTOR_TORQUE_COMMAND.topic, 10)
-    samples = []
-    node.create_subscription(JointState, JOINT_STATES.topic,
-                             lambda m: samples.append(m.header.stamp.nanosec),
-                             JOINT_STATES.qos.to_rclpy())
-    sealer = Sealer(run_key(''))          # the run's own compensator, as a hand-started one
-
-    def call(client, request):
-        assert client.wait_for_service(timeout_sec=60.0), client.srv_name
-        future = client.call_async(request)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=30.0)
-        assert future.done(), client.srv_name
-        return future.result()
-
-    def state():
-        return call(get, GetState.Request()).current_state.label
-
-    def transition(name):
-        return call(change, ChangeState.Request(
-            transition=Transition(id=getattr(Transition, 'TRANSITION_' + name.upper())))).success
-
-    def send(step):
-        msg = JointState(name=['motor'], effort=[0.1])
-        msg.header.stamp.nanosec = step * 1_000_000
-        sealer.seal(MOTOR_TORQUE_COMMAND.key, msg)
-        command.publish(msg)
-
-    def wait(check):
-        end = time.monotonic() + 30.0
-        while not check():
-            rclpy.spin_once(node, timeout_sec=0.05)
-            assert time.monotonic() < end, status
-
-    out = {'activate_first': transition('activate'), 'after': state()}
-    out['configure'] = transition('configure')
-    out['configure_again'] = transition('configure')
-    out['after_configure'] = state()
-    out['activate'] = transition('activate')
-    out['start'] = call(start, Trigger.Request()).success
-    wait(lambda: command.get_subscription_count() > 0 and status.get('state') == 'running')
-    end = time.monotonic() + 0.5           # the bridge's volatile reader matches us too
-    while time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=0.05)
-    send(0)
-    wait(lambda: 1_000_000 in samples)     # command 0 applied: the bridge sampled step 1
-    out['shutdown'] = transition('active_shutdown')
-    send(1)                                  # the next command, to a bridge shut down
-    end = time.monotonic() + 1.0
-    while time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=0.05)
-    out['after_shutdown'] = state()
-    out['samples'] = sorted(samples)
-    wait(lambda: status.get('fault') is not None)
-    out['status'] = {k: status.get(k) for k in ('state', 'fault', 'step')}
-    print(json.dumps(out), flush=True)
-''')
+#: The abuse (bench/lifecycle_abuse.py), which ``make faults`` runs too.
+ABUSE = ROOT / 'bench' / 'lifecycle_abuse.py'
 
 
 def test_a_transition_the_bridge_does_not_have_is_refused_and_it_stays_up(spawn, tmp_path):
@@ -178,7 +105,7 @@ def test_a_transition_the_bridge_does_not_have_is_refused_and_it_stays_up(spawn,
                                tmp_path / 'params.yaml')
     plant = spawn.popen([bin_path('plant_node'), '--ros-args', '--params-file', str(params)])
     wait_for_line(plant.stderr, 'waiting for /plant/change_state', timeout=60)
-    res = spawn.run([sys.executable, '-c', ABUSE], timeout=180)
+    res = spawn.run([sys.executable, str(ABUSE)], timeout=180)
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout.splitlines()[-1])
     assert out['activate_first'] is False and out['after'] == 'unconfigured', out

@@ -7,6 +7,7 @@ move numbers between messages and that object.
 """
 from __future__ import annotations
 
+import threading
 import warnings
 from collections import Counter
 from typing import Any, Callable, Iterable
@@ -196,6 +197,9 @@ class BlockNode(Node):
             prepare_zero_order_hold()
         self._retune = retune
         self._pending: dict[str, Any] | None = None
+        # a change accepted on the parameter services' thread (testbench_container) and taken
+        # at a step boundary in the loop's
+        self._pending_lock = threading.Lock()
         self.loop = LoopView(self, kind, self.params)
         #: outputs, malformed_dropped, refused_inputs, rejected_parameter_changes
         self.counts: Counter = Counter()
@@ -222,7 +226,8 @@ class BlockNode(Node):
 
     def _accept(self, params: dict[str, Any]) -> None:
         self.loop.check(params)
-        self._pending = params
+        with self._pending_lock:
+            self._pending = params
 
     def count_output(self, stamp: int) -> None:
         """One output published for the sample stamped ``stamp`` (ns): the block answered it, and
@@ -323,8 +328,9 @@ class BlockNode(Node):
     def apply_pending(self, block: Any) -> None:
         """Call at the start of a step: the latest accepted change takes effect now."""
         if self._pending is not None:
-            self._retune(block, self._pending)
-            self._pending = None
+            with self._pending_lock:
+                pending, self._pending = self._pending, None
+            self._retune(block, pending)
 
 
 #: What a user may override per topic of a node (rclpy's ``qos_overrides.<topic>.<publisher|

@@ -12,7 +12,9 @@ in another process in batches (:mod:`.loop_record`), so that no loop publish wai
 lockstep the process spins as any node's does.
 
 The nodes keep their own names and take their parameters from the same file (``--params-file``:
-one section per node); the process's CPU affinity is the plant's ``cpu_affinity``.
+one section per node); the process's CPU affinity is the plant's ``cpu_affinity``. Their
+parameter services run on a thread of their own (:mod:`.service_host`), so that a client's calls
+take no time from the period.
 """
 from __future__ import annotations
 
@@ -24,16 +26,18 @@ import rclpy
 from . import loop_record
 from .executable import make_executor, node_main, spin_nodes, stopping
 from .interfaces import CONTAINER, NODE_TABLE
+from .service_host import ServiceHost
 
 
 def compose() -> list:
     """The node table's nodes, the plant first, their loop recorded in this process
-    (:func:`.loop_record.install`); those already made are destroyed if one fails."""
+    (:func:`.loop_record.install`), their parameter services left to :class:`.ServiceHost`;
+    those already made are destroyed if one fails."""
     loop_record.install()
     nodes = []
     try:
         for entry in NODE_TABLE:
-            nodes.append(entry.load()())
+            nodes.append(entry.load()(start_parameter_services=False))
     except BaseException:
         for node in reversed(nodes):
             node.destroy_node()
@@ -58,11 +62,14 @@ def spin_owning(nodes: list) -> None:
             plant.stop_loop()
     plant.own_the_period(idle)
     batches = loop_record.BatchSender(plant, loop_record.installed())
+    services = ServiceHost(nodes)
+    services.start()
     try:
         spin_nodes(nodes, executor, between=plant.run_owned_loop)
     finally:
         if rclpy.ok():      # what the last batch had not sent (a run stopped by a signal)
             batches.send()
+        services.stop()
 
 
 def main(args=None):

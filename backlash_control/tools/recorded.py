@@ -18,6 +18,7 @@ from ..ros.interfaces import (
     LOAD_TORQUE,
     LOOP,
     MOTOR_TORQUE_COMMAND,
+    REFUSED_INPUTS,
     RUN_STATUS,
     SPEED_REFERENCE,
     TORQUE_REFERENCE,
@@ -135,6 +136,15 @@ def recorded_trace(run, period: float) -> LoopTrace:
     return loop_trace(run.topics, timing, period)
 
 
+def refused_text(bag: str) -> str:
+    """What the run's nodes refused, per refusing node's topic, as the bag counts it (its
+    record), for a sentence: ``'; refused ...: plant/refused_commands 12'``."""
+    topics = read_bag(bag, topics=[i.key for i in REFUSED_INPUTS.values()]).topics
+    refused = {i.key: len(topics[i.key]) for i in REFUSED_INPUTS.values() if topics.get(i.key)}
+    return ('; refused by the loop\'s nodes and recorded as they came: '
+            + ', '.join(f'{t} {n}' for t, n in refused.items())) if refused else ''
+
+
 def load_recorded_run(bag: str, params: str | None = None):
     """A bag read back: (RecordedRun, the run's configuration, its trajectory).
 
@@ -143,7 +153,8 @@ def load_recorded_run(bag: str, params: str | None = None):
     run = read_bag(bag, topics=list(REQUIRED_TOPICS) + ['parameter_events'])
     check_run_topics(run)
     if run.invalid:
-        raise BagError(f'{bag}: not a valid run: the recording holds {run.invalid}')
+        raise BagError(f'{bag}: not a valid run: the recording holds {run.invalid}'
+                       + refused_text(bag))
     if run.params_yaml:
         cc = load_config(f'{bag} (recorded parameters)', text=run.params_yaml)
     elif params:
