@@ -153,11 +153,12 @@ class Sealer:
 def opened(key: bytes, topic: str, msg: Any) -> str | None:
     """The instance whose seal ``msg`` (a JointState as read) carries on ``topic``, or None if it
     carries none that holds under ``key``."""
-    return _Opener(key).instance(topic, msg)
+    return Opener(key).instance(topic, msg)
 
 
-class _Opener:
-    """Checks seals under one key, the last prefix kept (an input's messages share it)."""
+class Opener:
+    """Checks seals under one key: :meth:`instance` of a message, or None where its seal does
+    not hold (the last prefix kept: an input's messages share it)."""
 
     def __init__(self, key: bytes):
         self._mac = _Mac(key)
@@ -210,7 +211,7 @@ class LoopGate:
     refused: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REFUSAL_KINDS, 0))
 
     def __post_init__(self) -> None:
-        self._opener = _Opener(self.key)
+        self._opener = Opener(self.key)
 
     def admit(self, msg: Any, now_ns: int | None = None) -> Refusal | None:
         """Whether to take ``msg`` (its fields as :func:`~.cdr.read_joint_state` reads them);

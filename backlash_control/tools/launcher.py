@@ -43,6 +43,7 @@ from ..ros.interfaces import (
     REFUSED_COMMANDS,
 )
 from ..ros.readiness import publisher_names, reported_matches, unready_loop_topics
+from ..ros.seal import run_key
 from .bag_tap import BagTap
 from .lifecycle import bring_up
 from .processes import InvalidRunError, LaunchError, ProcessSet, TrippedRunError, describe_exit
@@ -93,7 +94,7 @@ class TestbenchRun:
         self.scheduler = RetuneScheduler(retunes, plant['control_period'], self.progress,
                                          run_steps(plant))
         holds = self.scheduler.hold_steps()
-        config = config.with_command_token()      # only this run's compensator commands the motor
+        config = config.with_command_token()      # the run's own key: only its nodes feed the loop
         # the launcher manages the bridge: it configures and activates it (lifecycle) once the
         # graph is matched, just before the run
         config = config.managed()
@@ -118,7 +119,8 @@ class TestbenchRun:
             5.0, 2.0 + plant['watchdog_periods'] * plant['control_period'])
         self.tap = BagTap(recorder, period_ns(plant['control_period']), self._on_status,
                           self._on_diagnostics, live=live, lockstep=self.lockstep,
-                          fed=self.owning)
+                          fed=self.owning,
+                          seal_key=run_key(self.config.node(PLANT)['command_token']))
         self.processes = ProcessSet(self.work_dir)
         self.executables: dict[str, str] = {}
         self.nodes: list = []
