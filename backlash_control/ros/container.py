@@ -31,7 +31,8 @@ from .service_host import ServiceHost
 
 def compose() -> list:
     """The node table's nodes, the plant first, their loop recorded in this process
-    (:func:`.loop_record.install`), their parameter services left to :class:`.ServiceHost`;
+    (:func:`.loop_record.install`), their parameter services left to
+    :class:`~.service_host.ServiceHost`;
     those already made are destroyed if one fails."""
     loop_record.install()
     nodes = []

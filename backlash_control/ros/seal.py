@@ -33,7 +33,7 @@ import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from ..core.timebase import SampleSchedule
 from ..errors import ConfigError
@@ -257,3 +257,20 @@ def resealed(sealer: Sealer, topic: str, data: bytes) -> bytes:
     frame_id = sealer.frame_id(topic, stamp.sec, stamp.nanosec, view.name, view.position,
                                view.velocity, view.effort)
     return cdr.joint_state(view._replace(header=cdr.Header(stamp, frame_id)))
+
+
+def sealed_for(token: str, types: dict[str, str]) -> Callable[[str, bytes], bytes]:
+    """``(topic, raw) -> raw`` sealing each recorded loop sample anew for nodes of the run
+    ``token`` (:func:`resealed`), for a replay of the topics whose types ``types`` names; other
+    messages, and loop messages that are not a JointState of ours, as recorded."""
+    sealer = Sealer(run_key(token))
+
+    def reseal(topic: str, data: bytes) -> bytes:
+        key = topic.lstrip('/')
+        if key not in SEALED_TOPICS or types.get(topic) != JOINT_STATE:
+            return data
+        try:
+            return resealed(sealer, key, data)
+        except ValueError:
+            return data
+    return reseal

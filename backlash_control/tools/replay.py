@@ -31,7 +31,6 @@ from rosbags.rosbag2 import Reader
 from ..errors import BacklashControlError
 from ..params.specs import NODES, PLANT
 from ..ros.interfaces import (
-    JOINT_STATE,
     LOOP,
     LOOP_RECORDER_QOS,
     Interface,
@@ -39,7 +38,7 @@ from ..ros.interfaces import (
     message_class,
     stamp_ns,
 )
-from ..ros.seal import SEALED_TOPICS, Sealer, resealed, run_key
+from ..ros.seal import sealed_for
 from .bag import TYPESTORE, BagError, read_bag
 
 #: How often (s) the replay looks at the graph for subscribers that came or went.
@@ -211,23 +210,6 @@ def _read_messages(bag, wanted: set[str] | None, skip: set[str] = frozenset()):
         return conns, messages, reader.start_time
 
 
-def sealed_for(token: str, types: dict[str, str]) -> Callable[[str, bytes], bytes]:
-    """``(topic, raw) -> raw`` sealing each recorded loop sample anew for nodes of the run
-    ``token`` (:func:`~backlash_control.ros.seal.resealed`: the nodes take only the run's seal,
-    and a replay stands in for the recorded publishers); other messages as recorded."""
-    sealer = Sealer(run_key(token))
-
-    def reseal(topic: str, data: bytes) -> bytes:
-        key = topic.lstrip('/')
-        if key not in SEALED_TOPICS or types.get(topic) != JOINT_STATE:
-            return data
-        try:
-            return resealed(sealer, key, data)
-        except ValueError:
-            return data                     # not a JointState of ours: as it was recorded
-    return reseal
-
-
 # --------------------------------------------------------------------------- paced replay
 def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
            start_offset: float = 0.0, clock: bool = False, wait: float = 0.0,
@@ -235,7 +217,8 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
     """Publish the bag's messages in log-time order, paced by ``rate``; return what each topic's
     subscribers got (:attr:`ReplayResult.losses` names every message a subscriber missed).
     Ctrl-C ends the publishing and returns the account so far (``interrupted``). The loop's
-    samples go out sealed for nodes of the run ``token`` (:func:`sealed_for`)."""
+    samples go out sealed for nodes of the run ``token``
+    (:func:`~backlash_control.ros.seal.sealed_for`)."""
     from .session import tool_session
 
     progress = progress or (lambda msg: None)
@@ -431,7 +414,8 @@ def replay_lockstep(bag, node: str, wait: float = 30.0, answer_timeout: float = 
     only the samples so stamped (those a wall-clock block answered: fed the same samples, it
     integrates the same intervals).
 
-    The samples go out sealed for a node of the run ``token`` (:func:`sealed_for`).
+    The samples go out sealed for a node of the run ``token``
+    (:func:`~backlash_control.ros.seal.sealed_for`).
     ``before_sample(index, log_ns)`` is called before each sample is sent. Raises
     :class:`BacklashControlError` naming the node when it does not appear within ``wait`` s or
     does not answer a sample within ``answer_timeout`` s.
