@@ -23,7 +23,11 @@ _TRANSITIONS = {getattr(Transition, n): n[len('TRANSITION_'):].lower() for n in 
 
 class GuardedNode(LifecycleNode):
     """A lifecycle node whose callbacks fail into :meth:`callback_failed` instead of out of the
-    executor. Subclasses implement :meth:`callback_failed` (trip, zero torque, say it)."""
+    executor, once :meth:`guard_services` has been called at the end of the subclass's
+    construction (before that, an exception is the construction's: the executable reports it).
+    Subclasses implement :meth:`callback_failed` (trip, zero torque, say it)."""
+
+    _guarding = False
 
     def callback_failed(self, where: str, exc: Exception) -> None:
         raise NotImplementedError
@@ -36,7 +40,7 @@ class GuardedNode(LifecycleNode):
             try:
                 return fn(*args)
             except Exception as exc:  # noqa: BLE001 - every exception: the drive's process stays
-                if not hasattr(self, 'safety'):
+                if not self._guarding:
                     raise               # still being built: the executable reports it
                 self.callback_failed(where, exc)
                 return _failed_response(args)
@@ -48,7 +52,9 @@ class GuardedNode(LifecycleNode):
 
     def create_service(self, srv_type, srv_name, callback, *args, **kwargs):
         guarded = self.guarded_callback(f'{srv_name} service', callback)
-        return super().create_service(srv_type, srv_name, guarded, *args, **kwargs)
+        service = super().create_service(srv_type, srv_name, guarded, *args, **kwargs)
+        service._guarded = True
+        return service
 
     def create_timer(self, timer_period_sec, callback, *args, **kwargs):
         guarded = self.guarded_callback(f'timer {getattr(callback, "__name__", "")}', callback)
@@ -58,6 +64,7 @@ class GuardedNode(LifecycleNode):
         """Guard the services rclpy creates in the node's own construction (parameters, lifecycle);
         ``change_state`` refuses a transition the current state does not have, with its
         reason, before rclpy's state machine raises on it."""
+        self._guarding = True
         change_state = getattr(self, '_service_change_state', None)
         for service in self.services:
             if getattr(service, '_guarded', False):
