@@ -142,8 +142,9 @@ class Campaign:
             bag = self.bag()
             p = self.start('--scenario', 'fig17', *WALL, *(RT if realtime else []),
                            '--bag-dir', str(bag))
-            seen = self.wait_line(p, 'all nodes up and matched')
-            time.sleep(1.0 + 0.1 * (i % 10))
+            # from the run's first command on (after the preflight), at ten points of a second
+            seen = self.wait_line(p, 'the loop is closed')
+            time.sleep(0.1 * (i % 10))
             victims = [c for c in children(p.pid) if 'gear_torque_compensator' in cmdline(c)]
             for v in victims:
                 os.kill(v, signal.SIGKILL)
