@@ -318,7 +318,7 @@ class Campaign:
         rogue.wait()
         last = err.strip().splitlines()[-1] if err.strip() else ''
         self.record('rogue in a 10 kHz preflight', rc == 4 and 'stalled' not in err
-                    and '/rogue' in err, f'rc {rc}: {last[:90]}')
+                    and '/rogue' in err, f'rc {rc}: {last[-160:]}')
 
     def lifecycle_abuse(self) -> None:
         """bench/lifecycle_abuse.py against a bridge started by hand: refused transitions, a

@@ -487,6 +487,8 @@ class TestbenchRun:
         more), and only when neither explains it, a stall (exit 2)."""
         steps = self.steps
         fault = self.status.get('fault')
+        if (fault or '').startswith('foreign '):
+            self._check_graph()            # the stranger by name, where the graph knows it now
         if self.invalid is not None or (fault or '').startswith('foreign '):
             what = self.invalid or 'another publisher on the loop topics'
             return InvalidRunError(f'{what} (ROS_DOMAIN_ID={self.domain.domain}); the run '
