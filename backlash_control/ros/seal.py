@@ -45,7 +45,6 @@ from .interfaces import JOINT_STATE, LOOP
 KEY_ENV = 'BACKLASH_CONTROL_LOOP_KEY'
 KEY_BYTES = 32
 _TAG_BYTES = 8
-_COUNTS = struct.Struct('<iIIIII')
 
 
 def key_path() -> Path:
@@ -148,12 +147,6 @@ class Sealer:
         stamp = msg.header.stamp
         msg.header.frame_id = self.frame_id(topic, stamp.sec, stamp.nanosec, msg.name,
                                             msg.position, msg.velocity, msg.effort)
-
-
-def opened(key: bytes, topic: str, msg: Any) -> str | None:
-    """The instance whose seal ``msg`` (a JointState as read) carries on ``topic``, or None if it
-    carries none that holds under ``key``."""
-    return Opener(key).instance(topic, msg)
 
 
 class Opener:
