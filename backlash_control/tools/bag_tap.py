@@ -69,7 +69,8 @@ class BagTap:
         self.on_status = on_status
         self.on_diagnostics = on_diagnostics
         self.raw: dict[str, list[bytes]] = {i.topic: [] for i in LOOP}
-        self._opener = Opener(seal_key) if seal_key is not None else None
+        # the container's batches are its own loop's publishes: checked where they were taken
+        self._opener = Opener(seal_key) if seal_key is not None and not fed else None
         self.clock_count = 0
         self.parameter_events = 0
         #: commands the bridge refused (not the run's compensator's), received on REFUSED_COMMANDS
@@ -191,6 +192,11 @@ class BagTap:
     def received(self) -> int:
         """Loop messages received so far (all topics)."""
         return sum(len(v) for v in self.raw.values())
+
+    def heard(self) -> int:
+        """Loop messages heard so far, the run's and the preflight's, placed or waiting for the
+        run's start: what says the loop is alive."""
+        return self.received() + sum(self.preflight.values()) + len(self._unplaced)
 
     def _on_status(self, data: bytes) -> None:
         self.on_status(data)

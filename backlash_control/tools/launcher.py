@@ -432,7 +432,7 @@ class TestbenchRun:
     def _watch(self) -> None:
         steps = self.steps
         raw = self.tap.raw
-        last_count, last_change = 0, time.monotonic()
+        last_count, last_heard, last_change = 0, 0, time.monotonic()
         next_graph_check = time.monotonic() + GRAPH_CHECK_S
         while True:
             self._spin_housekeeping()
@@ -471,8 +471,9 @@ class TestbenchRun:
                 self._apply_retunes(self.status['step'])
                 self.status['state'] = 'resuming'
                 self._start_plant()
-            if count != last_count:
-                last_count, last_change = count, now
+            heard = self.tap.heard()       # the preflight's samples too: the loop is alive
+            if count != last_count or heard != last_heard:
+                last_count, last_heard, last_change = count, heard, now
             if self.processes.first_exit() is not None:
                 self._check_processes(f'during the run, at step {count} of {steps} (received: '
                                       f'{self._received()})')
