@@ -63,8 +63,10 @@ def _check_the_record(err, code, rec, copied=False):
     # bridge tripped as the rogue's publisher matched, before its first command came)
     assert status['foreign_commands'] <= len(refused), (status, len(refused))
     assert status['foreign_commands'] or (status['fault'] or '').startswith('foreign publisher')
-    assert all(list(m.name) == ['motor'] and list(m.effort) == [ROGUE_TORQUE] and
-               (m.header.frame_id != '') == copied for m in refused)
+    assert all(list(m.name) == ['motor'] and list(m.effort) == [ROGUE_TORQUE] for m in refused)
+    # a copier's commands carry the run's seal from the first it heard (before: none)
+    sealed = [m.header.frame_id != '' for m in refused]
+    assert any(sealed) if copied else not any(sealed), sealed[:20]
     return status
 
 
@@ -105,29 +107,19 @@ def test_a_rogue_in_lockstep_is_dropped_and_the_run_is_the_simulation(spawn, tmp
     _is_the_simulation(rec, config, 0.8)
 
 
-def test_a_rogue_that_copies_the_run_s_seal_moves_nothing(spawn, tmp_path, config):
-    """The seal it copies is of a command already taken: each of its commands is refused (it
-    carries another value, or a stamp done), every one in the bag with the copied seal."""
-    err, code, rec = _run_with_a_rogue(spawn, tmp_path, 'plant.scenario.duration=0.8',
-                                       join_after=0.01, modes=(('--copy-seal',),))
-    status = _check_the_record(err, code, rec, copied=True)
-    assert status['fault'] is None and status['foreign_commands'] > 0
-    _is_the_simulation(rec, config, 0.8)
-    report = spawn.run([EXE, 'report', str(tmp_path / 'bag')], timeout=120)
-    refused = len(rec.topics[REFUSED_COMMANDS.key])
-    assert report.returncode == 2 and '/rogue' in report.stderr, report.stderr
-    assert f'{REFUSED_COMMANDS.key} {refused}' in report.stderr, report.stderr
-
-
-def test_one_stray_sample_on_each_loop_input_changes_no_command(spawn, tmp_path, config):
-    """Issue 34's first two rows: one joint_states and one speed_reference stamped with the wall
-    clock, as any ROS node stamps, into a lockstep fig16 run (3,000 steps): the observer's state
-    and the PID's pairing never see them, not one command differs from the simulation, the run
-    does not stall, and each stray is in the bag on the refusing node's refused_inputs."""
+def test_strays_on_each_loop_input_and_a_seal_copier_change_no_command(spawn, tmp_path, config):
+    """Issue 34's first rows in one lockstep fig16 run (3,000 steps): one joint_states and one
+    speed_reference stamped with the wall clock, as any ROS node stamps, and a rogue that copies
+    the run's seal into its commands. The observer's state and the PID's pairing never see the
+    strays and the bridge applies none of the copier's commands (each carries a seal of another
+    value, or of a stamp already taken): not one command differs from the simulation, the run
+    does not stall, and what was refused is in the bag as it came and in ``report``."""
     err, code, rec = _run_with_a_rogue(
         spawn, tmp_path, join_after=0.01,
-        modes=(('--stray', 'joint_states'), ('--stray', 'speed_reference')))
-    assert code == 4 and '/rogue' in err and 'stalled' not in err, err[-3000:]
+        modes=(('--stray', 'joint_states'), ('--stray', 'speed_reference'), ('--copy-seal',)))
+    assert 'stalled' not in err, err[-3000:]
+    status = _check_the_record(err, code, rec, copied=True)
+    assert status['fault'] is None and status['foreign_commands'] > 0
     _is_the_simulation(rec, config, case_config('fig16', config).node(PLANT)['scenario.duration'])
     refused = {node: rec.topics.get(REFUSED_INPUTS[node].key, [])
                for node in (OBSERVER, CONTROLLER)}
@@ -136,6 +128,10 @@ def test_one_stray_sample_on_each_loop_input_changes_no_command(spawn, tmp_path,
     assert refused[OBSERVER] or refused[CONTROLLER], refused
     assert all(list(m.velocity) == [1.0] * len(m.name) and m.header.frame_id == ''
                for m in refused[OBSERVER] + refused[CONTROLLER]), refused
+    report = spawn.run([EXE, 'report', str(tmp_path / 'bag')], timeout=120)
+    commands = len(rec.topics[REFUSED_COMMANDS.key])
+    assert report.returncode == 2 and '/rogue' in report.stderr, report.stderr
+    assert f'{REFUSED_COMMANDS.key} {commands}' in report.stderr, report.stderr
 
 
 def test_each_launch_draws_its_token_and_the_compensator_follows_the_plant(tmp_path):
