@@ -187,8 +187,9 @@ class PlantNode(GuardedNode):
         self._watchdog: Watchdog | None = None
         self._loop_ended = False
         self.pub_clock = publisher(self, CLOCK) if self.lockstep else None
-        self.sealer = Sealer(loop_key(self))
-        self._command_gate = loop_gate(self, MOTOR_TORQUE_COMMAND, self.lockstep)
+        key = loop_key(self)
+        self.sealer = Sealer(key)
+        self._command_gate = loop_gate(self, MOTOR_TORQUE_COMMAND, self.lockstep, key)
         self.pub_ref = ScalarPublisher(self, SPEED_REFERENCE, self.sealer)
         self.pub_load = loop_publisher(self, LOAD_TORQUE)
         self.pub_js = loop_publisher(self, JOINT_STATES)

@@ -114,15 +114,25 @@ DEFAULT_PUBLISHER = textwrap.dedent('''
         while not start.service_is_ready():
             ex.spin_once(timeout_sec=0.05)
         start.call_async(Trigger.Request())
-    elif matched:
-        for k in range(n):
+    warm = 0
+    if matched and target != 'plant':
+        # one sample after another until the node answers one (its side has matched ours too),
+        # then the n counted ones: each the next sample, as the run's plant sends them
+        k = 0
+        while not got and time.monotonic() < end:
             for iface in node_inputs(target):
                 pubs[iface.topic].publish(sample(iface, k))
+            k += 1
+            ex.spin_once(timeout_sec=0.1)
+        warm = len(got)
+        for j in range(k, k + n):
+            for iface in node_inputs(target):
+                pubs[iface.topic].publish(sample(iface, j))
             ex.spin_once(timeout_sec=0.005)
     end = time.monotonic() + 20
-    while matched and time.monotonic() < end and len(got) < n:
+    while matched and time.monotonic() < end and len(got) < warm + n:
         ex.spin_once(timeout_sec=0.05)
-    print(json.dumps({'matched': matched, 'answers': len(got)}), flush=True)
+    print(json.dumps({'matched': matched, 'answers': len(got) - warm}), flush=True)
 ''')
 
 

@@ -204,8 +204,8 @@ class BlockNode(Node):
         #: outputs, malformed_dropped, refused_inputs, rejected_parameter_changes
         self.counts: Counter = Counter()
         #: what this node publishes on the loop is sealed with the run's key (:mod:`.seal`)
-        self.sealer = Sealer(loop_key(self))
-        self.gates: dict[str, LoopGate] = {}
+        self._loop_key = loop_key(self)
+        self.sealer = Sealer(self._loop_key)
         self._newest = NewestSample()
         self._pub_refused = publisher(self, REFUSED_INPUTS[kind])
         self._said: set[tuple[str, str]] = set()
@@ -258,8 +258,7 @@ class BlockNode(Node):
         run's seal, the one publisher followed, the schedule). One that cannot be read is
         reported and dropped; one the gate refuses is counted, said and recorded
         (:meth:`refused_input`), and changes nothing of the block."""
-        gate = self.gates[iface.topic] = loop_gate(self, iface, not self.wall_clock,
-                                                   self._newest)
+        gate = loop_gate(self, iface, not self.wall_clock, self._loop_key, self._newest)
 
         def take(msg) -> None:
             refusal = gate.admit(msg)
@@ -374,7 +373,7 @@ class ScalarPublisher:
         self._sealer = sealer
         self._topic = iface.key
         self._names = (iface.scalar.joint,)
-        self._field = iface.scalar.field
+        self._is_velocity = iface.scalar.field == 'velocity'
 
     def get_subscription_count(self) -> int:
         return self.publisher.get_subscription_count()
@@ -384,9 +383,10 @@ class ScalarPublisher:
         sec, nanosec = divmod(stamp, 1_000_000_000)
         self._stamp.sec, self._stamp.nanosec = sec, nanosec
         self._values[0] = value
-        fields = {self._field: (self._values[0],)}
-        self._header.frame_id = self._sealer.frame_id(self._topic, sec, nanosec, self._names,
-                                                      **fields)
+        value = (self._values[0],)           # as the message holds it (a float64)
+        velocity, effort = (value, ()) if self._is_velocity else ((), value)
+        self._header.frame_id = self._sealer.frame_id(self._topic, sec, nanosec, self._names, (),
+                                                      velocity, effort)
         self.publisher.publish(self._msg)
 
 
@@ -396,13 +396,14 @@ def loop_key(node: Node) -> bytes:
     return run_key(node.get_parameter('command_token').value)
 
 
-def loop_gate(node: Node, iface: Interface, lockstep: bool,
+def loop_gate(node: Node, iface: Interface, lockstep: bool, key: bytes,
               newest: NewestSample | None = None) -> LoopGate:
     """The gate of ``node``'s input ``iface`` (:class:`~.seal.LoopGate`), for the node's period
-    and the run's key; ``newest``: shared by the node's inputs (lockstep's "now")."""
+    and the run's ``key`` (:func:`loop_key`); ``newest``: shared by the node's inputs (lockstep's
+    "now")."""
     schedule = SampleSchedule(period_ns(node.get_parameter('control_period').value), lockstep,
                               CLOCK_SLACK_NS, newest)
-    return LoopGate(iface.key, loop_key(node), schedule)
+    return LoopGate(iface.key, key, schedule)
 
 
 #: How far two system clocks may disagree before a wall-clock sample counts as stamped in the
