@@ -144,23 +144,3 @@ def test_the_key_file_can_be_named(tmp_path, monkeypatch):
     monkeypatch.setenv('ROS_HOME', str(tmp_path))
     assert seal.key_path() == tmp_path / 'backlash_control' / 'loop.key'
 
-
-def test_the_recorder_takes_only_the_run_s_loop_messages():
-    """The launcher's tap reads the loop topics with a transient-local reader, which a
-    transient-local stray matches too: what is not sealed as the run's is counted as foreign
-    (the run is then not valid), never taken into the record the metrics come from."""
-    from sensor_msgs.msg import JointState
-
-    from backlash_control.ros.interfaces import JOINT_STATES
-    from backlash_control.tools.bag_tap import BagTap
-    tap = BagTap(None, PERIOD_NS, lambda data: None, lockstep=True, seal_key=KEY)
-    tap.declare(None)                     # no recorder: nothing to declare, the run begins
-    own, stranger = Sealer(KEY), Sealer(bytes(32))
-    for sealer in (own, stranger, None):
-        msg = JointState(name=list(JOINT_NAMES), position=[0.0] * 3, velocity=[1.0] * 3,
-                         effort=[0.0] * 3)
-        if sealer is not None:
-            sealer.seal(JOINT_STATES.key, msg)
-        tap._on_loop(JOINT_STATES.topic, cdr.joint_state(msg))
-    assert len(tap.raw[JOINT_STATES.topic]) == 1
-    assert tap.foreign_messages() == {JOINT_STATES.topic: 2}

@@ -35,7 +35,6 @@ from ..ros.interfaces import (
     QosSpec,
 )
 from ..ros.loop_record import frames
-from ..ros.seal import Opener
 
 #: The loop topics whose messages carry their sample's stamp (all but the load torque, which
 #: the preflight does not publish).
@@ -49,14 +48,10 @@ class BagTap:
     ``on_status(data)`` receives every serialized ``testbench_status`` message. ``fed``: the loop's
     messages come in the batches of the loop nodes' process (``testbench_container``), not from
     subscriptions to the loop topics, whose writers then have no reader outside that process.
-    ``seal_key``: the run's key (:mod:`~backlash_control.ros.seal`); a loop message read from a
-    loop topic whose seal does not hold under it is another publisher's (counted as foreign,
-    never taken for the run's).
     """
 
     def __init__(self, recorder, period_ns: int, on_status: Callable[[bytes], None],
                  on_diagnostics: Callable[[bytes], None] = lambda data: None, live=None,
-                 seal_key: bytes | None = None,
                  lockstep: bool = True, fed: bool = False):
         self.recorder = recorder
         self.fed = fed
@@ -69,8 +64,6 @@ class BagTap:
         self.on_status = on_status
         self.on_diagnostics = on_diagnostics
         self.raw: dict[str, list[bytes]] = {i.topic: [] for i in LOOP}
-        # the container's batches are its own loop's publishes: checked where they were taken
-        self._opener = Opener(seal_key) if seal_key is not None and not fed else None
         self.clock_count = 0
         self.parameter_events = 0
         #: commands the bridge refused (not the run's compensator's), received on REFUSED_COMMANDS
@@ -125,20 +118,11 @@ class BagTap:
             if stamp < self.t0_ns:
                 self.preflight[topic] += 1
                 return
-        if self._opener is not None and topic in STAMPED and not self._sealed(topic, data):
-            self.foreign[topic] += 1          # a publisher that is not the run's
-            return
         store = self.raw[topic]
         if self.relaying:
             self._write(topic, len(store) * self.period_ns if self.lockstep
                         else published_ns or time.time_ns(), data)
         store.append(data)
-
-    def _sealed(self, topic: str, data: bytes) -> bool:
-        try:
-            return self._opener.instance(topic, cdr.read_joint_state(data)) is not None
-        except ValueError:
-            return False
 
     def start_at(self, t0_ns: int) -> None:
         """The wall-clock run's step 0 is stamped ``t0_ns`` (the plant's status): the loop

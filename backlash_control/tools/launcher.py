@@ -43,7 +43,6 @@ from ..ros.interfaces import (
     REFUSED_COMMANDS,
 )
 from ..ros.readiness import publisher_names, reported_matches, unready_loop_topics
-from ..ros.seal import run_key
 from .bag_tap import BagTap
 from .lifecycle import bring_up
 from .processes import InvalidRunError, LaunchError, ProcessSet, TrippedRunError, describe_exit
@@ -119,8 +118,7 @@ class TestbenchRun:
             5.0, 2.0 + plant['watchdog_periods'] * plant['control_period'])
         self.tap = BagTap(recorder, period_ns(plant['control_period']), self._on_status,
                           self._on_diagnostics, live=live, lockstep=self.lockstep,
-                          fed=self.owning,
-                          seal_key=run_key(self.config.node(PLANT)['command_token']))
+                          fed=self.owning)
         self.processes = ProcessSet(self.work_dir)
         self.executables: dict[str, str] = {}
         self.nodes: list = []
