@@ -68,8 +68,6 @@ class BagTap:
         self.parameter_events = 0
         #: commands the bridge refused (not the run's compensator's), received on REFUSED_COMMANDS
         self.refused = 0
-        #: what each loop node refused (its REFUSED_INPUTS topic -> messages received)
-        self.refused_inputs: Counter = Counter()
         self.hold_step: int | None = None
         self._early: list | None = []
         #: Loop messages that cannot be this run's: they came before the run's topics were
@@ -197,7 +195,6 @@ class BagTap:
     def _on_refused(self, topic: str, data: bytes) -> None:
         if topic == REFUSED_COMMANDS.topic:
             self.refused += 1
-        self.refused_inputs[topic] += 1
         self.record_now(topic, data)
 
     def _on_clock(self, data: bytes) -> None:
