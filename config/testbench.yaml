@@ -106,7 +106,9 @@ gear_torque_observer:
     discretization: momentum        # momentum: exact for a held torque; zoh: the held-wm form,
                                     # biased by (g Tc/(1 - exp(-g Tc)) - 1) Jmn alpha
     # live
-    bandwidth: 8000.0               # rad/s, observer bandwidth g (nominal Jm from model.J_motor)
+    # bandwidth: left out: derived from the period, min(8000 rad/s, 0.6 pi/control_period) (rad/s,
+    # observer bandwidth g, nominal Jm from model.J_motor): method.md's 8000 at 10 kHz, 1885 at
+    # 1 kHz. A number here overrides it; one at or above Nyquist (pi/control_period) is an error.
 
 speed_controller:
   ros__parameters:

@@ -26,8 +26,12 @@ def _write(tmp_path, text, name='bad.yaml'):
     return path
 
 
-#: The shipped file leaves the compensator out (Kpf* from the model): a file that states it.
-WITH_KPF = CONFIG.read_text() + 'gear_torque_compensator:\n  ros__parameters:\n    Kpf: 0.5 \n'
+#: The shipped file leaves the compensator's Kpf and the observer's bandwidth out (derived): a
+#: file that states them.
+WITH_KPF = CONFIG.read_text().replace(
+    '    # bandwidth: left out', '    bandwidth: 8000.0               # rad/s\n'
+    '    # bandwidth: left out', 1) \
+    + 'gear_torque_compensator:\n  ros__parameters:\n    Kpf: 0.5 \n'
 
 
 def _edit(tmp_path, old, new):
@@ -211,8 +215,79 @@ def test_the_blocks_wall_clock_follows_the_plant(tmp_path, config):
     assert [back.node(n)['wall_clock'] for n in blocks] == [False] * 3
     assert 'wall_clock' not in config.node(PLANT)
     bad = tmp_path / 'bad.yaml'
-    bad.write_text(CONFIG.read_text().replace('    bandwidth: 8000.0',
-                                              '    wall_clock: true\n    bandwidth: 8000.0'))
+    bad.write_text(CONFIG.read_text().replace(
+        '    discretization: momentum', '    wall_clock: true\n    discretization: momentum'))
+    assert 'wall_clock: true' in bad.read_text()
     with pytest.raises(ConfigError, match=r"gear_torque_observer.wall_clock: True, but the "
                                           r"plant's backend 'sim' runs in lockstep"):
         load_config(bad)
+
+
+def test_the_observer_bandwidth_follows_the_period_where_a_file_leaves_it_out(config, tmp_path):
+    """Issue 35: the shipped file leaves the bandwidth out, so at another period it is derived
+    again (min(8000, 0.6 pi/Tc)); one a file states stays, and above Nyquist stays an error."""
+    import math
+    every = {n: {'control_period': 1e-3} for n in NODES}
+    assert config.is_derived(OBSERVER, 'bandwidth')
+    assert config.with_overrides(every).node(OBSERVER)['bandwidth'] == \
+        pytest.approx(0.6 * math.pi / 1e-3)
+    assert config.with_overrides({**every, OBSERVER: {'control_period': 1e-3,
+                                                      'bandwidth': 900.0}}
+                                 ).node(OBSERVER)['bandwidth'] == 900.0
+    stated = load_config(_edit(tmp_path, 'Kpf: 0.5 ', 'Kpf: 0.5 '))
+    assert not stated.is_derived(OBSERVER, 'bandwidth')
+    with pytest.raises(ConfigError, match='bandwidth: 8000.0 rad/s must be below the Nyquist'):
+        stated.with_overrides(every)
+
+
+def test_the_bench_profile_is_layered_over_the_main_file(config):
+    """config/bench.yaml names its base (`# layered over:`): 1 kHz, the levers, the bandwidth
+    derived, everything else the main file's; socketcan.yaml layers over it in turn."""
+    from backlash_control.params.files import params_layers
+    bench_file = CONFIG.parent / 'bench.yaml'
+    assert params_layers(bench_file) == [CONFIG.parent / 'testbench.yaml', bench_file]
+    bench = load_config(bench_file)
+    assert bench.control_period == 1e-3 and bench.node(PLANT)['backend'] == 'sim_realtime'
+    assert bench.node(PLANT)['rt_priority'] == 50 and bench.node(PLANT)['loop_cpu'] == 1
+    assert bench.node(OBSERVER)['bandwidth'] < 0.61 * 3141.6
+    assert bench.model == config.model and 'bench.yaml over' in bench.source
+    can = load_config(CONFIG.parent / 'socketcan.yaml')
+    assert can.control_period == 1e-3 and can.node(PLANT)['backend'] == 'cia402'
+    assert can.node(PLANT)['can.interface'] == 'socketcan'
+
+
+def test_a_broken_chain_of_layers_is_named(tmp_path):
+    top = _write(tmp_path, """\
+        # layered over: missing.yaml
+        plant:
+          ros__parameters:
+            rt_priority: 10
+        """, 'top.yaml')
+    with pytest.raises(ConfigError, match=r'top.yaml: layered over .*missing.yaml, which is not'):
+        load_config(top)
+    _write(tmp_path, """\
+        # layered over: b.yaml
+        plant:
+          ros__parameters:
+            rt_priority: 10
+        """, 'a.yaml')
+    _write(tmp_path, '# layered over: a.yaml\n', 'b.yaml')
+    with pytest.raises(ConfigError, match='which is layered over it'):
+        load_config(tmp_path / 'a.yaml')
+
+
+def test_advice_names_only_the_levers_not_in_force():
+    """A run that did not hold its rate is told what may hold it, never a lever it had."""
+    from backlash_control.tools.workflows import rate_not_held
+    timing = {'period_target_s': 1e-3, 'achieved_rate_hz': 1000.0,
+              'command_age_one_fraction': 0.5, 'command_age_p50_periods': 1,
+              'command_age_max_periods': 3}
+    bare = rate_not_held(timing)
+    assert bare.startswith('the loop did not hold 1,000 Hz') and bare.endswith('may hold it')
+    assert all(w in bare for w in ('--composed', 'plant.loop_cpu', 'plant.rt_priority'))
+    timing['levers'] = {'layout': 'owns the executor', 'loop_cpu': 1, 'sched_fifo_priority': 50}
+    full = rate_not_held(timing)
+    assert '--composed' not in full and 'plant.loop_cpu' not in full and 'rt_priority' not in full
+    assert 'every lever was in force' in full and '--control-period 0.002' in full
+    timing['levers']['refused'] = {'sched_fifo': 'Operation not permitted'}
+    assert 'plant.rt_priority' in rate_not_held(timing)

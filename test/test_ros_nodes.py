@@ -76,7 +76,8 @@ def test_a_delayed_command_in_lockstep_equals_simulate(spawn, config, offline, s
 def test_a_node_without_the_setting_runs_the_momentum_observer(spawn, tmp_path):
     """Issue 17: the observer node's own default, with a parameter file that does not say."""
     bare = tmp_path / 'bare.yaml'
-    text = CONFIG.read_text().replace('discretization: momentum', '')
+    # (rcl refuses a section with no parameter at all: the bandwidth stands in for it)
+    text = CONFIG.read_text().replace('discretization: momentum', 'bandwidth: 8000.0')
     observer = text.split('gear_torque_observer:')[1].split('speed_controller')[0]
     assert 'discretization' not in observer
     bare.write_text(text)

@@ -5,7 +5,6 @@ import sys
 import warnings
 
 import pytest
-import yaml
 
 from backlash_control.core.design import optimal_Kpf
 from backlash_control.errors import ConfigError, RenamedParameterWarning
@@ -138,13 +137,10 @@ def test_a_composed_bench_whose_loop_is_unstable_is_refused_by_the_plant(spawn, 
 
 
 def test_the_socketcan_overlay_makes_a_real_bench_of_the_file():
-    """config/socketcan.yaml over the main file (later file wins, as rcl reads two
-    --params-file): a CiA 402 bridge on can0 with no emulated drive, valid as a whole."""
-    from backlash_control.params.files import read_params_file
-    base = read_params_file(CONFIG)
-    overlay = read_params_file(CONFIG.parent / 'socketcan.yaml')
-    merged = {k: {**base.get(k, {}), **overlay.get(k, {})} for k in {*base, *overlay}}
-    text = yaml.safe_dump({node: {'ros__parameters': params} for node, params in merged.items()})
-    plant = load_config(text=text).node(PLANT)
+    """config/socketcan.yaml over the bench profile over the main file (later file wins, as rcl
+    reads several --params-file): a CiA 402 bridge on can0 at 1 kHz with no emulated drive, valid
+    as a whole."""
+    plant = load_config(CONFIG.parent / 'socketcan.yaml').node(PLANT)
     assert plant['backend'] == 'cia402' and plant['can.interface'] == 'socketcan'
+    assert plant['control_period'] == 1e-3 and plant['rt_priority'] == 50
     assert plant['can.channel'] == 'can0' and not plant['can.emulate_drive']

@@ -158,22 +158,67 @@ def default_params_file() -> Path:
         return here
 
 
-def load_config(path: str | Path | None = None, text: str | None = None) -> TestbenchConfig:
-    """Read and validate the parameters of every node from one parameter file.
+#: An overlay's first comment lines may name the file it is layered over, relative to itself:
+#: ``# layered over: testbench.yaml``. rcl reads the overlay alone (a comment), so a node is given
+#: the whole chain (``--params-file testbench.yaml --params-file bench.yaml``, as
+#: :func:`params_layers` lists it); the tools follow the line themselves.
+LAYERED_OVER = re.compile(r'^#\s*layered over:\s*(\S+)\s*$')
 
-    With ``text``, parse that instead of reading the file (``path`` then only names the source).
+
+def params_layers(path: str | Path) -> list[Path]:
+    """The parameter files ``path`` stands for, the bottom layer first and ``path`` last: the
+    chain of ``# layered over:`` lines in each file's leading comment block. Raises
+    :class:`ConfigError` naming a file that is missing or a chain that loops."""
+    chain = [Path(path)]
+    while True:
+        try:
+            lines = chain[0].read_text(encoding='utf-8').splitlines()
+        except (OSError, UnicodeDecodeError):
+            break                       # read_params_file says what is wrong with it
+        base = None
+        for line in lines:
+            if not line.startswith('#'):
+                break
+            match = LAYERED_OVER.match(line)
+            if match:
+                base = chain[0].parent / match.group(1)
+                break
+        if base is None:
+            return chain
+        if not base.is_file():
+            raise ConfigError(f'{chain[0]}: layered over {base}, which is not a file')
+        if any(base.resolve() == c.resolve() for c in chain):
+            raise ConfigError(f'{chain[0]}: layered over {base}, which is layered over it')
+        chain.insert(0, base)
+    return chain
+
+
+def load_config(path: str | Path | None = None, text: str | None = None) -> TestbenchConfig:
+    """Read and validate the parameters of every node from a parameter file, layered over the
+    files its ``# layered over:`` line names (:func:`params_layers`), as rcl layers several
+    ``--params-file`` s: each later file's values win, node by node.
+
+    With ``text``, parse that instead of reading the file (``path`` then only names the source,
+    and no layer is followed).
     """
     path = Path(path) if path is not None else default_params_file()
-    file_nodes = read_params_file(path) if text is None else parse_params_text(text, path)
+    layers = ([(p, read_params_file(p)) for p in params_layers(path)] if text is None
+              else [(path, parse_params_text(text, path))])
     known = set(NODES) | {'/**', '/*', '**', '*'}
-    for pattern in file_nodes:
-        if pattern not in known and pattern.lstrip('/') not in NODES:
-            raise ConfigError(f'{path}: {pattern}: no such node (nodes: {", ".join(NODES)})')
-    plant = validate_node(PLANT, node_values(file_nodes, PLANT), str(path))
+    raw: dict[str, dict[str, Any]] = {n: {} for n in NODES}
+    for layer, file_nodes in layers:
+        for pattern in file_nodes:
+            if pattern not in known and pattern.lstrip('/') not in NODES:
+                raise ConfigError(f'{layer}: {pattern}: no such node (nodes: {", ".join(NODES)})')
+        for n in NODES:
+            raw[n].update(node_values(file_nodes, n))
+    source = ' over '.join(str(p) for p, _ in reversed(layers))
+    plant = validate_node(PLANT, raw[PLANT], source)
     nodes = {n: plant if n == PLANT else validate_node(
-        n, follow_the_plant(n, node_values(file_nodes, n), plant, str(path)), str(path))
-        for n in NODES}
-    return TestbenchConfig(str(path), nodes)
+        n, follow_the_plant(n, raw[n], plant, source), source) for n in NODES}
+    derived = {n: frozenset(s.name for s in NODE_SPECS[n] if s.derive is not None
+                            and s.name not in raw[n]) for n in NODES}
+    return TestbenchConfig(source, nodes, derived)
 
 
 def _nested(flat: Mapping[str, Any]) -> dict[str, Any]:

@@ -6,17 +6,19 @@ by eq. (19), and Kpf (a number, or ``'optimal'`` for Kpf* computed from the desi
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 from ..core.design import optimal_Kpf
 from .config import TestbenchConfig
-from .specs import COMPENSATOR, CONTROLLER, NODES, OBSERVER, PLANT
-
-#: At another control period the observer bandwidth becomes min(the file's, this x pi/Tc): a
-#: discrete observer near the Nyquist rate pi/Tc is all phase lag.
-OBSERVER_BANDWIDTH_PER_NYQUIST = 0.6
+from .specs import (
+    COMPENSATOR,
+    CONTROLLER,
+    NODES,
+    OBSERVER,
+    PLANT,
+    observer_bandwidth_at,
+)
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,10 @@ class Case:
     #: the loop this case starts is unstable, and that is what it shows
     #: (plant.allow_unstable_start)
     unstable_on_purpose: bool = False
+
+    def title_at(self, Kpf: float) -> str:
+        """The title with the Kpf that ran: ``Kpf = Kpf* = 0.741`` where the case uses Kpf*."""
+        return self.title.replace('Kpf = Kpf*', f'Kpf = Kpf* = {Kpf:.3f}')
 
 
 CASES = (
@@ -86,15 +92,17 @@ def case_config(case: Case | str, config: TestbenchConfig) -> TestbenchConfig:
 def at_rate(config: TestbenchConfig, period: float | None = None,
             command_delay_periods: int | None = None) -> TestbenchConfig:
     """The configuration at control period ``period`` (s; every node, and the observer bandwidth
-    by :data:`OBSERVER_BANDWIDTH_PER_NYQUIST`) and with the plant's command delay; ``None``
+    by :func:`~.specs.observer_bandwidth_at`) and with the plant's command delay; ``None``
     leaves either as the file has it. ``--set`` applies afterwards, so a bandwidth set there wins.
     """
     overrides: dict[str, dict[str, Any]] = {}
     if period is not None:
         overrides = {n: {'control_period': period} for n in NODES}
-        g = config.node(OBSERVER)['bandwidth']
-        overrides[OBSERVER]['bandwidth'] = min(g,
-                                               OBSERVER_BANDWIDTH_PER_NYQUIST * math.pi / period)
+        if not config.is_derived(OBSERVER, 'bandwidth'):
+            # a bandwidth the file sets is kept where the rate allows it (one it leaves out is
+            # derived again from the new period)
+            overrides[OBSERVER]['bandwidth'] = observer_bandwidth_at(
+                period, config.node(OBSERVER)['bandwidth'])
     if command_delay_periods is not None:
         overrides.setdefault(PLANT, {})['command_delay_periods'] = command_delay_periods
     return config.with_overrides(overrides) if overrides else config

@@ -30,6 +30,18 @@ CONTROLLER = 'speed_controller'
 COMPENSATOR = 'gear_torque_compensator'
 NODES = (PLANT, OBSERVER, CONTROLLER, COMPENSATOR)
 
+#: rad/s, the observer bandwidth g of method.md (well above the mesh mode near 1460 rad/s), which a
+#: file that leaves ``bandwidth`` out gets where the control period allows it.
+NOMINAL_OBSERVER_BANDWIDTH = 8000.0
+#: Otherwise the bandwidth is this x pi/Tc: a discrete observer near the Nyquist rate pi/Tc is all
+#: phase lag.
+OBSERVER_BANDWIDTH_PER_NYQUIST = 0.6
+
+
+def observer_bandwidth_at(period: float, bandwidth: float = NOMINAL_OBSERVER_BANDWIDTH) -> float:
+    """The observer bandwidth (rad/s) at control period ``period`` (s): ``bandwidth``, or
+    :data:`OBSERVER_BANDWIDTH_PER_NYQUIST` x pi/period where that is lower."""
+    return min(bandwidth, OBSERVER_BANDWIDTH_PER_NYQUIST * math.pi / period)
 
 
 @dataclass(frozen=True)
@@ -300,7 +312,10 @@ PLANT_SPECS = (
 
 OBSERVER_SPECS = (
     ParamSpec('bandwidth', 'double', 'gear torque observer bandwidth g', 'rad/s', low=0.0,
-              low_open=True),
+              low_open=True, derive=lambda p: observer_bandwidth_at(p['control_period']),
+              derived_from=f'min({NOMINAL_OBSERVER_BANDWIDTH:g} rad/s, '
+              f'{OBSERVER_BANDWIDTH_PER_NYQUIST:g} pi/control_period): method.md\'s g where the '
+              'rate allows it'),
     ParamSpec('discretization', 'string',
               'momentum: filtered momentum balance, exact for a held torque (default); zoh: '
               'method.md form, wm held over the period (biased while the motor accelerates)',

@@ -15,7 +15,7 @@ from typing import Any
 
 from ..errors import ConfigError
 from ..params import load_config
-from ..params.files import default_params_file, write_params_file
+from ..params.files import default_params_file, params_layers, write_params_file
 from ..params.scenarios import CASE_NAMES, case_overrides, get_case
 from ..params.specs import FOLLOWS_THE_PLANT, PLANT, is_lockstep
 from ..params.wiring import start_refusal
@@ -42,8 +42,8 @@ LAUNCH_ARGUMENTS = (
 @dataclass(frozen=True)
 class NodeLaunch:
     """One node to start: executable of this package, node name (None: a process of several,
-    each keeping its own), namespace, and its parameters (a file, then a dict of overrides, in
-    launch_ros's ``parameters`` order)."""
+    each keeping its own), namespace, and its parameters (the files, an overlay after its base,
+    then a dict of overrides, in launch_ros's ``parameters`` order)."""
 
     name: str | None
     executable: str
@@ -104,6 +104,7 @@ def launch_plan(params_file: str | Path = '', scenario: str = '', backend: str =
         return [NodeLaunch(None, CONTAINER.executable, namespace.strip('/'),
                            [str(effective), {'use_sim_time': sim_time}])]
     return [NodeLaunch(entry.name, entry.executable, namespace.strip('/'),
-                       [str(path), {**overrides.get(entry.name, {}), **follows.get(entry.name, {}),
-                                    'use_sim_time': sim_time}], managed=entry.name == PLANT)
+                       [*map(str, params_layers(path)),        # an overlay with its base
+                        {**overrides.get(entry.name, {}), **follows.get(entry.name, {}),
+                         'use_sim_time': sim_time}], managed=entry.name == PLANT)
             for entry in NODE_TABLE]
