@@ -23,6 +23,7 @@ from backlash_control.errors import BacklashControlError
 from backlash_control.params.specs import PDO_CODECS
 
 from .backends import Measurement, drive_id
+from .can_bus import BusLoad, bus_load
 from .drive_dictionary import (
     COUNTS_PER_RAD,
     CST_MODE,
@@ -45,6 +46,11 @@ SDO_TIMEOUT_S = 2.0
 #: On the wall clock, how long (a fraction of the period) :meth:`Cia402Backend.read` waits for the
 #: drive's answer to the last SYNC before it reads the answer before.
 ANSWER_WAIT = 0.25
+
+
+def _data_bytes(pdo_map) -> int:
+    """The data bytes of one of canopen's PDO maps (its ``length`` is in bits)."""
+    return (pdo_map.length + 7) // 8
 
 
 class Cia402Backend:
@@ -78,7 +84,11 @@ class Cia402Backend:
         if pdo_codec not in PDO_CODECS:
             raise ValueError(f'pdo_codec: {pdo_codec!r} is not one of {", ".join(PDO_CODECS)}')
         self.period = float(period)
+        self.bitrate = int(bitrate)
         self.lockstep = lockstep
+        #: the loop's share of the bus, from the mapping read (set by :meth:`enable`; None on a
+        #: lockstep bench, whose SYNC follows the command, not a rate)
+        self.bus_load: BusLoad | None = None
         self.pdo_codec = pdo_codec
         self._drive = drive_id(interface, channel, node_id)
         #: which path carries the cyclic frames, and why (set by :meth:`enable`)
@@ -226,6 +236,9 @@ class Cia402Backend:
                              'read from TPDO1-3)')
         self._tpdo_maps = {m.cob_id: m for m in tpdos}
         self._last_cob = tpdos[-1].cob_id
+        if not self.lockstep:
+            self.bus_load = bus_load(_data_bytes(d.rpdo[1]), [_data_bytes(m) for m in tpdos],
+                                     self.bitrate, 1.0 / self.period)
         self._malformed = None
         if self.pdo_codec == 'canopen':
             self.pdo_path = 'canopen (can.pdo_codec: canopen)'

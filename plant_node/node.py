@@ -58,7 +58,7 @@ from backlash_control.core.loop import CommandDelay, ScenarioSignals
 from backlash_control.core.timebase import period_ns
 from backlash_control.errors import BacklashControlError, ConfigError, InputError
 from backlash_control.params.specs import COMPENSATOR, CONTROLLER, OBSERVER, PLANT, is_lockstep
-from backlash_control.params.wiring import check_start
+from backlash_control.params.wiring import check_start, loop_refusal
 from backlash_control.ros import diagnostics
 from backlash_control.ros.block_node import (
     ScalarPublisher,
@@ -217,6 +217,7 @@ class PlantNode(GuardedNode):
             self._autostart = steady_timer(self, AUTOSTART_POLL_S, self._start_when_matched)
         self.create_service(Trigger, '~/reset_fault', self.on_reset_fault)
         self.create_service(Trigger, '~/stop', self.on_stop)
+        self.create_service(Trigger, '~/status', self.on_status)
         steady_timer(self, p['diagnostics_period'], self.publish_diagnostics)
         if not self.lockstep:
             steady_timer(self, 0.5, self._publish_periodic)
@@ -242,15 +243,26 @@ class PlantNode(GuardedNode):
         self.signals = ScenarioSignals.from_params(params)
 
     # ------------------------------------------------------------------ reporting
-    def publish_status(self) -> None:
+    def status_text(self) -> str:
+        """The run's status as JSON: what ``testbench_status`` carries and ``~/status`` answers."""
         c = self.safety.counters
-        self.pub_status.publish(String(data=json.dumps({
+        load = self._bus_load()
+        return json.dumps({
             'state': self.state, 'step': self.step, 'steps': self.signals.steps,
             'backend': self.params['backend'], 'fault': self.safety.fault,
             'rejected_commands': c.rejected_nonfinite, 'missing_commands': c.missing,
             'limited_commands': c.limited, 'foreign_commands': c.foreign,
             'fault_step': self.fault_step, 't0_ns': self.t0_ns, 'preflight': self.preflight,
-            'timing': self.timing})))
+            'timing': self.timing, 'bus_load': None if load is None else load.as_dict()})
+
+    def publish_status(self) -> None:
+        self.pub_status.publish(String(data=self.status_text()))
+
+    def on_status(self, request, response):
+        """The status now, asked (``bench status``): not the last one published, which a new
+        reader of the latched topic may get only after older ones."""
+        response.success, response.message = True, self.status_text()
+        return response
 
     def hardware_id(self) -> str:
         """What the bench is (the backend says): the simulation, or the drive (interface,
@@ -395,11 +407,21 @@ class PlantNode(GuardedNode):
         return '; '.join(f'{self.count_publishers(t)} publishers on {t} '
                          f'({", ".join(publisher_names(self, [t]))})' for t in crowded)
 
+    def _bus_load(self):
+        """The loop's share of the CAN bus (:class:`plant_node.can_bus.BusLoad`), or None (no
+        bus, a lockstep bench, or the mapping not read yet)."""
+        return getattr(self.backend, 'bus_load', None)
+
     def _start_refusal(self) -> str | None:
-        """Why the run must not start (a loop topic with a second publisher; its sampled loop
+        """Why the run must not start (the loop's frames more than the CAN bus carries; a loop
+        topic with a second publisher; a block on another period or model; its sampled loop
         unstable, or the blocks' parameters not known yet:
         :data:`~backlash_control.ros.loop_view.UNCHECKED`), or None. A bridge with none of the
         three blocks on the graph starts unchecked, with a warning."""
+        load = self._bus_load()
+        verdict = load.verdict() if load is not None else None
+        if verdict and verdict[0] == 'refuse':
+            return verdict[1]
         crowded = self._crowded_loop_topics()
         if crowded:
             return f'{crowded}: the run has one on each (stop the others first)'
@@ -415,7 +437,7 @@ class PlantNode(GuardedNode):
             loop = self.loop_view.current()
         except ConfigError as exc:
             return str(exc)
-        return check_start(self.params, loop[OBSERVER], loop[CONTROLLER], loop[COMPENSATOR])
+        return loop_refusal(self.params, loop)
 
     def on_stop(self, request, response):
         """The user's stop: zero torque now (CiA 402: quick stop), latched as the fault
@@ -486,6 +508,12 @@ class PlantNode(GuardedNode):
             self.backend.enable()
             self._stop.clear()              # a deactivation before it stopped no loop of this
             self._active = True
+            load = self._bus_load()
+            if load is not None:            # the mapping is known now: say what the loop takes
+                verdict = load.verdict()
+                log = self.get_logger()
+                (log.warning if verdict else log.info)(verdict[1] if verdict else load.text())
+            self.publish_status()
         return self._transition('activate', enable)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -767,8 +795,9 @@ class PlantNode(GuardedNode):
 
     def _end_preflight(self, clock: PeriodClock) -> bool:
         """The preflight's figures (``self.preflight``, in the status); whether the run goes on:
-        not when ``preflight_strict`` and the chain fell short or its measured delay makes the
-        loop unstable. The run's timing starts afresh at step 0."""
+        not when ``preflight_strict`` and the chain fell short, cannot hold the rate at all
+        (``cannot_hold``) or its measured delay makes the loop unstable. The run's timing starts
+        afresh at step 0."""
         delay = None
         try:
             loop = self.loop_view.current() if self.loop_view is not None \
@@ -777,8 +806,10 @@ class PlantNode(GuardedNode):
             loop = None
         if loop is not None:
             delay = lambda periods: check_start(        # noqa: E731 - one use, here
-                self.params, loop[OBSERVER], loop[CONTROLLER], loop[COMPENSATOR], periods)
-        self.preflight = self._preflight.summary(self.period, delay)
+                self.params, loop[OBSERVER], loop[CONTROLLER], loop[COMPENSATOR], periods,
+                advice=False)
+        self.preflight = self._preflight.summary(self.period, delay,
+                                                 self.params['watchdog_periods'] * self.period)
         # A preflight that ran late must not make the run catch up, period after period: step
         # 0 moves on to the next whole period from now (the stamps stay on one grid; the
         # launcher knows the preflight by stamps older than the t0 it was told first).
@@ -791,10 +822,11 @@ class PlantNode(GuardedNode):
             self.preflight['run_moved_periods'] = behind
         clock.restart()
         self.safety.start(time.perf_counter())    # the first command is due from here
-        refusal = self.preflight.get('shortfall') if self.params['preflight_strict'] else None
+        refusal = (self.preflight.get('cannot_hold') or self.preflight.get('shortfall')) \
+            if self.params['preflight_strict'] else None
         if refusal:
             self.preflight['refused'] = refusal
-            self.get_logger().error(f'preflight: {refusal}; not started (preflight_strict)')
+            self.get_logger().error(f'preflight: {refusal}; not started')
         return not refusal
 
     def _finish(self) -> None:

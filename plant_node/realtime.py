@@ -226,10 +226,15 @@ class Preflight:
         if began is not None:
             self.answer_times.append(now - began)
 
-    def summary(self, period: float, unstable_at=None) -> dict:
+    def summary(self, period: float, unstable_at=None, watchdog_s: float | None = None) -> dict:
         """The figures, and ``shortfall``: why the run should not be trusted to hold its rate
         (None if it should). ``unstable_at(periods)``: the start check at another delay (the
-        refusal, or None), for the delay measured."""
+        refusal, or None), for the delay measured. ``watchdog_s``: the command watchdog's limit;
+        a chain whose 99th-percentile answer is later (``cannot_hold``) would trip it if the run
+        met what the preflight met (a 10 kHz file on a CiA 402 bench), said in one line with the
+        rate held and the profile to use. Said, not refused (``preflight_strict`` refuses): a
+        preflight on a loaded machine can meet a chain still warming up that the run never
+        meets."""
         # The first quarter warms the chain up (first callbacks, caches, allocations), which
         # the run is spared: the figures are of the rest, what the run will meet.
         warm = self.periods // WARM_UP_FRACTION
@@ -258,6 +263,14 @@ class Preflight:
             if refusal:
                 why.append(f'at the delay measured ({delay} periods, p99) {refusal}')
         out['shortfall'] = '; '.join(why) or None
+        # how late the chain's commands came (p99): timed from each sample, else by their age
+        late = p99 or (out['age_p99_periods'] * period if out['age_p99_periods'] else None)
+        if watchdog_s is not None and late and late > watchdog_s:
+            out['cannot_hold'] = (f'this machine holds about {1.0 / late:,.0f} Hz in this '
+                                  f'layout, not {1.0 / period:,.0f} Hz (the chain\'s answer, '
+                                  'p99, is later than the watchdog allows, which the run will '
+                                  'likely trip): run at a rate it holds (config/bench.yaml: 1 '
+                                  'kHz in the layout that owns the period; or --control-period)')
         return out
 
 

@@ -289,3 +289,11 @@ def test_a_preflight_says_what_age_and_rate_the_chain_gave_and_whether_that_fall
                                      '1,000 Hz')
     assert 'about 667 Hz' in s['shortfall']
     assert s['shortfall'].endswith('at the delay measured (2 periods, p99) unstable')
+    assert 'cannot_hold' not in s
+    # answers 1.5 ms after their sample: later than a 1 ms watchdog allows, so the run would trip
+    # it; the rate held and the profile to use, in one line
+    s = late.summary(period, watchdog_s=1e-3)
+    assert s['cannot_hold'].startswith('this machine holds about 667 Hz in this layout, not '
+                                       '1,000 Hz')
+    assert 'config/bench.yaml' in s['cannot_hold']
+    assert 'cannot_hold' not in late.summary(period, watchdog_s=10e-3)

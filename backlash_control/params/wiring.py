@@ -103,14 +103,38 @@ def sampled_loop(observer: Mapping[str, Any], controller: Mapping[str, Any],
                        command_delay_periods)
 
 
+def loop_mismatch(plant: Mapping[str, Any], blocks: Mapping[str, Mapping[str, Any]]) -> str | None:
+    """Why four nodes started from different files cannot run one loop, in one line, or None:
+    a block whose control period is not the plant's (each would step on its own grid), or blocks
+    that disagree on the design model (the observer's nominal inertia, the PID's design and the
+    compensator's Kpf* from different benches). The plant's own model may differ on purpose (a
+    simulated mismatch between the bench and the design)."""
+    for name, p in blocks.items():
+        if p['control_period'] != plant['control_period']:
+            return (f'{name}.control_period is {p["control_period"]:g} s, the plant\'s '
+                    f'{plant["control_period"]:g} s: every node of the loop runs at one period '
+                    '(start them from the same parameter files)')
+    names = list(blocks)
+    for first, other in zip(names, names[1:]):
+        differ = sorted(k for k in blocks[first] if k.startswith('model.')
+                        and blocks[first][k] != blocks[other].get(k))
+        if differ:
+            k = differ[0]
+            return (f'{first}.{k} is {blocks[first][k]!r}, {other}.{k} {blocks[other].get(k)!r}: '
+                    'the blocks are designed from one model (start them from the same '
+                    'parameter files)')
+    return None
+
+
 def check_start(plant: Mapping[str, Any], observer: Mapping[str, Any],
                 controller: Mapping[str, Any], compensator: Mapping[str, Any],
-                delay_periods: int | None = None) -> str | None:
+                delay_periods: int | None = None, advice: bool = True) -> str | None:
     """Whether a run may start with these four nodes' validated parameters: ``None`` if its
     sampled loop is stable (the bench in contact, or rigid where the plant's gear is) or the
     plant allows an unstable start (``allow_unstable_start``); else the refusal, in one line.
     ``delay_periods``: the command delay measured (a wall-clock preflight), instead of the one the
-    bridge's design gives (:func:`command_delay_periods`)."""
+    bridge's design gives (:func:`command_delay_periods`). ``advice``: end the refusal with how to
+    run it on purpose (not where the run goes on regardless: a preflight's warning)."""
     delay = command_delay_periods(plant) if delay_periods is None else delay_periods
     loop = sampled_loop(observer, controller, compensator, delay)
     stability = sampled_stability(replace(loop, rigid=plant['rigid_gear']))
@@ -118,14 +142,22 @@ def check_start(plant: Mapping[str, Any], observer: Mapping[str, Any],
         return None
     return (f'the loop as configured is unstable (Kpf = {compensator["Kpf"]:.6g}, Kd = '
             f'{loop.gains.Kd:.6g} N*m*s^2/rad: spectral radius {stability.spectral_radius:.6g} '
-            f'>= 1 at {stability.dominant_hz:.4g} Hz); set plant.allow_unstable_start: true to '
-            'run it on purpose')
+            f'>= 1 at {stability.dominant_hz:.4g} Hz)'
+            + ('; set plant.allow_unstable_start: true to run it on purpose' if advice else ''))
+
+
+def loop_refusal(plant: Mapping[str, Any], blocks: Mapping[str, Mapping[str, Any]]) -> str | None:
+    """Why the plant must not start a loop with these blocks (``blocks``: each block's validated
+    parameters, by node name): :func:`loop_mismatch`, then :func:`check_start`; None if it may.
+    The one start check, of a configuration offline and of the live blocks at ``~/start``."""
+    return loop_mismatch(plant, blocks) or check_start(plant, blocks[OBSERVER], blocks[CONTROLLER],
+                                                       blocks[COMPENSATOR])
 
 
 def start_refusal(config: TestbenchConfig) -> str | None:
-    """:func:`check_start` of a whole configuration."""
-    return check_start(config.node(PLANT), config.node(OBSERVER), config.node(CONTROLLER),
-                       config.node(COMPENSATOR))
+    """:func:`loop_refusal` of a whole configuration."""
+    return loop_refusal(config.node(PLANT),
+                        {n: config.node(n) for n in (OBSERVER, CONTROLLER, COMPENSATOR)})
 
 
 def check_loop_change(node: str, p: Mapping[str, Any], loop: Mapping[str, Mapping[str, Any]],
