@@ -4,7 +4,8 @@
 - :mod:`.identification` — ``excite``, ``identify``, ``sweep``;
 - :mod:`.recorded` — ``report``, ``replay``, ``whatif``, ``bag``;
 - :mod:`.param` — ``param get|set|list``;
-- :mod:`.robust` — ``robust`` (the Kpf of a population of benches).
+- :mod:`.robust` — ``robust`` (the Kpf of a population of benches);
+- :mod:`.bench` — ``bench up|start|stop|reset|status|down`` (the bench by hand).
 
 Every subcommand reads the parameter file (``--params``, default ``config/testbench.yaml``), prints
 a readable summary, or one JSON object with ``--json``, and exits with a status of
@@ -16,11 +17,12 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import warnings
 from typing import Sequence
 
 from .. import __version__, interrupts
-from ..errors import BacklashControlError
-from . import experiments, identification, param, recorded, robust
+from ..errors import BacklashControlError, RenamedParameterWarning
+from . import bench, experiments, identification, param, recorded, robust
 from .common import exit_codes_text, parents
 
 
@@ -32,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--version', action='version', version=f'%(prog)s {__version__}')
     sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
     shared = parents()
-    for family in (experiments, identification, param, recorded, robust):
+    for family in (experiments, identification, param, recorded, robust, bench):
         family.register(sub, shared)
     # every command's --help: what it does, an example, and what its exit status means
     helps = {a.dest: a.help for a in sub._choices_actions}
@@ -63,6 +65,10 @@ EXAMPLES = {
                '--set gear_torque_observer.bandwidth=2000.0'],
     'bag': ['backlash-testbench bag info bags/reference/fig16'],
     'robust': ['backlash-testbench robust --spread config/spread.yaml --samples 200'],
+    'bench': ['backlash-testbench bench up --params config/bench.yaml',
+              'backlash-testbench bench start', 'backlash-testbench bench status',
+              'backlash-testbench bench stop', 'backlash-testbench bench reset',
+              'backlash-testbench bench down'],
 }
 
 
@@ -79,10 +85,28 @@ def show_progress() -> None:
     log.propagate = False
 
 
+def one_line_warnings(command: str) -> None:
+    """The package's own warnings (an old bag's renamed parameter) as one line each, once, named
+    by the command, not as Python's file:line and source line; every other warning as Python
+    shows it."""
+    said: set[str] = set()
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if not issubclass(category, RenamedParameterWarning):
+            default(message, category, filename, lineno, file, line)
+            return
+        if str(message) not in said:
+            said.add(str(message))
+            print(f'backlash-testbench {command}: warning: {message}', file=sys.stderr)
+    warnings.showwarning = show
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     show_progress()
+    one_line_warnings(args.command)
     interrupts.install()         # Ctrl-C and SIGTERM unwind: nodes stopped, bag finalized
     try:
         return args.func(args)

@@ -68,7 +68,8 @@ EXIT_TRIPPED = TrippedRunError.exit_code
 #: What the command line's exit status means (every subcommand; ``--help`` lists them).
 EXIT_CODES = (
     (0, 'done'),
-    (1, 'a check failed: a replay lost messages, a node rejected a parameter'),
+    (1, 'a check failed: a replay lost messages, a node rejected a parameter, the bridge '
+     'refused a bench command'),
     (2, 'bad input (a parameter, a file, a bag) or a run that failed; one line says which'),
     (EXIT_TRIPPED, 'the bench tripped: the bridge latched a fault during the run (zero torque '
      'from then on), whether the run went on to its end or stopped there'),
