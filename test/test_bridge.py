@@ -36,7 +36,7 @@ def test_a_run_whose_bridge_tripped_says_so_first_and_exits_3(spawn):
     (3) say so (issue 25: such a run used to exit 0, the trip only in --json)."""
     # 8 s: on a loaded machine the first command can come seconds into the run (4 s runs had
     # ended, and taken the observer with them, by the time the test looked for it)
-    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--no-record',
+    launcher = spawn.popen([EXE, 'run', '--scenario', 'fig16', '--no-record', '--twin',
                             '--set', 'plant.backend=sim_realtime', *AT_1KHZ,
                             '--set', 'plant.scenario.duration=8.0',
                             '--set', f'plant.watchdog_periods={KILL_WATCHDOG_PERIODS}'])
@@ -50,6 +50,10 @@ def test_a_run_whose_bridge_tripped_says_so_first_and_exits_3(spawn):
     first = out.splitlines()[0]
     assert first.startswith('FAULT in fig16: the bridge tripped at step ') and 'watchdog' in first
     assert f'backlash-testbench: {first}' in err and 'Traceback' not in err
+    # issue 35: a tripped run is never "within its twin" (its metrics are of a stopped bench)
+    assert 'against the lockstep twin: the bench tripped at step' in out
+    assert 'the run is not compared with its twin (no verdict)' in out
+    assert 'within its twin' not in out
 
 
 BRIDGE_CLIENT = textwrap.dedent('''

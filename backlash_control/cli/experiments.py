@@ -6,9 +6,9 @@ from pathlib import Path
 from typing import Sequence
 
 from ..core.metrics import METRIC_KEYS
-from ..params import TestbenchConfig, load_config
+from ..params import TestbenchConfig
 from ..params.scenarios import CASE_NAMES, get_case
-from ..params.specs import PLANT, is_lockstep
+from ..params.specs import COMPENSATOR, PLANT, is_lockstep
 from ..tools.workflows import (
     MODES,
     case_with_overrides,
@@ -122,6 +122,12 @@ def print_metrics_table(entries: Sequence[dict]) -> None:
             cells.append(f'{"-":>12}' if v is None else f'{v:>12.4g}')
         print(f'{key:<22}' + ''.join(cells))
     print(f'{"Kpf":<22}' + ''.join(f'{e["Kpf"]:>12.4g}' for e in entries))
+    # a retuned Kpf: the value in force at the end beside the one the run started with
+    final = [next((c['new'] for c in reversed(e.get('parameter_changes') or [])
+                   if (c['node'], c['name']) == (COMPENSATOR, 'Kpf')), None) for e in entries]
+    if any(v is not None for v in final):
+        print(f'{"Kpf after retuning":<22}' + ''.join(
+            f'{"-":>12}' if v is None else f'{v:>12.4g}' for v in final))
     print(f'{"Kd":<22}' + ''.join(f'{e["gains"]["Kd"]:>12.4g}' for e in entries))
     sources = {e.get('gains_source') for e in entries}
     if sources == {'cdm'}:
@@ -131,9 +137,10 @@ def print_metrics_table(entries: Sequence[dict]) -> None:
         print('gains: the parameter file\'s Kp, Ki, Kd (gains_from_design: false)')
 
 
-def _plot_runs(runs: dict, config: TestbenchConfig, path) -> None:
+def _plot_runs(runs: dict, entries, config: TestbenchConfig, path) -> None:
+    """The runs' step responses, each titled as its report entry (the Kpf that ran)."""
     from ..tools.plots import plot_responses
-    titles = {n: get_case(n).title for n in runs}
+    titles = {e['scenario']: e['title'] for e in entries}
     progress(f'wrote {plot_responses(runs, titles, path, config.plant_model.torque_limit)}')
 
 
@@ -144,7 +151,7 @@ def cmd_simulate(args) -> int:
         runs[name], entry = run_case(name, config, overrides=settings(args.set))
         entries.append(entry)
     if args.plot:
-        _plot_runs(runs, config, args.plot)
+        _plot_runs(runs, entries, config, args.plot)
     if args.json:
         print_json({'scenarios': {e['scenario']: e for e in entries}})
     else:
@@ -158,7 +165,7 @@ def cmd_reproduce(args) -> int:
     if args.sensitivity:
         report['sensitivity'] = sensitivity(config)
     if args.plot:
-        _plot_runs(runs, config, args.plot)
+        _plot_runs(runs, report['scenarios'].values(), config, args.plot)
     if args.figures:
         write_figures(config, report, runs, args.figures)
     status = report_faults(report['scenarios'].values(), text=not args.json)
@@ -187,7 +194,7 @@ def cmd_run(args) -> int:
     from ..tools.bag import default_bag_dir
     from ..tools.retune import Retune
     retunes = [Retune.parse(text) for text in args.retune]
-    config = load_config(args.params)
+    config = configured(args)
     name = get_case(args.scenario).name
     mode = 'composed' if args.composed else 'processes'
     cc = case_with_overrides(name, config, settings(args.set))
@@ -202,6 +209,11 @@ def cmd_run(args) -> int:
                                  keep_logs=args.keep_logs)
     if args.twin:
         entry['twin'] = twin_report(cc, entry['metrics'], trace=traj.info.get('trace'))
+        fault = entry.get('bridge') or {}
+        if fault.get('fault'):
+            # a stopped bench's metrics say nothing of the loop: no verdict, and never "within"
+            entry['twin'].update(within=False, tripped_at_step=fault.get('fault_step'),
+                                 steps=entry['steps'])
     status = report_faults([entry], text=not args.json)
     if args.json:
         print_json(entry)
@@ -213,7 +225,13 @@ def cmd_run(args) -> int:
 
 
 def print_twin(twin: dict) -> None:
-    """The run against its lockstep twin, one line per compared metric."""
+    """The run against its lockstep twin, one line per compared metric; a run whose bench
+    tripped, one line that says why it is not compared."""
+    if 'tripped_at_step' in twin:
+        print(f'\nagainst the lockstep twin: the bench tripped at step {twin["tripped_at_step"]} '
+              f'of {twin["steps"]} and was stopped from there on, so the run is not compared '
+              'with its twin (no verdict)')
+        return
     delay = twin['command_delay_periods']
     print('\nagainst the lockstep twin (simulated, ' + (
         f'the run\'s recorded command ages, p50 {delay["p50"]} max {delay["max"]} periods, and '
@@ -267,7 +285,7 @@ def register(sub, parents) -> None:
                    'periods and mesh damping')
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser('run', parents=common + [parents['nodes'], parents['set']],
+    p = sub.add_parser('run', parents=common + [parents['rate'], parents['nodes'], parents['set']],
                        help='run one experiment with the four ROS 2 nodes over DDS')
     p.add_argument('--scenario', required=True, choices=list(CASE_NAMES),
                    help='the experiment: fig13 (no backlash), fig14 (backlash, same PID), fig15 '

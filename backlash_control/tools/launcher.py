@@ -469,9 +469,12 @@ class TestbenchRun:
                 self._apply_retunes(self.status['step'])
                 self.status['state'] = 'resuming'
                 self._start_plant()
-            heard = self.tap.heard()       # the preflight's samples too: the loop is alive
-            if count != last_count or heard != last_heard:
-                last_count, last_heard, last_change = count, heard, now
+            # every loop message (the commands counted above, the preflight's samples too): a
+            # new one says the loop is alive
+            heard = self.tap.heard()
+            if heard != last_heard:
+                last_heard, last_change = heard, now
+            last_count = count
             if self.processes.first_exit() is not None:
                 self._check_processes(f'during the run, at step {count} of {steps} (received: '
                                       f'{self._received()})')
@@ -560,8 +563,10 @@ def preflight_text(preflight: dict, period: float) -> str:
             f'{preflight["age_p99_periods"]}, max {preflight["age_max_periods"]})'
             + (f'; the chain answered 99 % within {preflight["answer_p99_s"] * 1e3:.3g} ms '
                f'(about {held:,.0f} Hz held)' if held else ''))
-    if preflight.get('shortfall'):
-        text += f'\nwarning: preflight: {preflight["shortfall"]}'
+    said = preflight.get('cannot_hold') or preflight.get('shortfall')   # the graver first
+    if said and not preflight.get('refused'):
+        text += (f'\nwarning: preflight: {said}. The run goes on: a preflight only warns (run '
+                 '--strict, plant.preflight_strict: true, refuses)')
     return text
 
 

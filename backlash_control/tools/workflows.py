@@ -238,17 +238,38 @@ def rate_not_held(timing: dict) -> str:
     if not missed:
         return ''
     return (f'the loop did not hold {target:,.0f} Hz: {"; ".join(missed)}. This experiment ran '
-            'with a longer delay than a drive\'s one period; a lower rate, the layout that owns '
-            'the period (--composed), or its loop on a CPU of its own at SCHED_FIFO '
-            '(plant.loop_cpu, plant.rt_priority) may hold it')
+            f'with a longer delay than a drive\'s one period; {levers_advice(timing)}')
+
+
+def levers_advice(timing: dict) -> str:
+    """What may hold the rate, naming only the levers not already in force (a lever the system
+    refused counts as not in force, and says so)."""
+    levers = timing.get('levers') or {}
+    refused = levers.get('refused') or {}
+    advice = []
+    if levers.get('layout') != 'owns the executor':
+        advice.append('the layout that owns the period (--composed)')
+    if levers.get('loop_cpu', -1) < 0 or 'loop_cpu' in refused:
+        advice.append('its loop on a CPU of its own (plant.loop_cpu)')
+    if not levers.get('sched_fifo_priority', 0) or 'sched_fifo' in refused:
+        advice.append('SCHED_FIFO (plant.rt_priority)')
+    period = timing['period_target_s']
+    lower = f'a lower rate (--control-period {2 * period:g}: {0.5e-3 / period:g} kHz)'
+    if not advice:
+        return f'every lever was in force (the owning layout, its CPU, SCHED_FIFO): {lower} ' \
+            'may hold it'
+    ways = [lower, *advice]
+    return ', '.join(ways[:-1]) + ' or ' + ways[-1] + ' may hold it'
 
 
 def case_entry(name: str, cc: TestbenchConfig, mode: str, steps: int, metrics: dict) -> dict:
     """The report entry of one run (``run --json``, ``report --json``, ``simulate --json``)."""
     design = speed_controller_design(cc.model, cc.node(CONTROLLER))
     gains = design.gains
-    return {'scenario': name, 'title': get_case(name).title if name in CASE_NAMES else name,
-            'mode': mode, 'steps': steps, 'Kpf': cc.node(COMPENSATOR)['Kpf'],
+    Kpf = cc.node(COMPENSATOR)['Kpf']
+    return {'scenario': name, 'title': get_case(name).title_at(Kpf) if name in CASE_NAMES
+            else name,
+            'mode': mode, 'steps': steps, 'Kpf': Kpf,
             'gains': {'Kp': gains.Kp, 'Ki': gains.Ki, 'Kd': gains.Kd,
                       'setpoint_weight': gains.setpoint_weight},
             'gains_source': design.source, 'Kd_adjusted': design.Kd_adjusted,
@@ -429,14 +450,17 @@ def rate_table(config: TestbenchConfig, periods=RATE_TABLE_PERIODS, delays=(0, 1
 
 def write_figures(config: TestbenchConfig, report: dict, runs: dict, folder) -> None:
     """The README's images: Figs. 7-10, Fig. 9 alone, and one image per experiment."""
-    from .plots import plot_design, plot_responses, plot_tradeoff_only
+    from .plots import plot_design, plot_responses, plot_sweep, plot_tradeoff_only
     folder = Path(folder)
     d = report['design']
     written = [plot_design(config.model, d['Kpf_opt'], d['Kpf_flat_band'], folder / 'design.png'),
                plot_tradeoff_only(config.model, d['Kpf_opt'], d['Kpf_flat_band'],
-                                  folder / 'fig09.png')]
+                                  folder / 'fig09.png'),
+               # the measured Fig. 9 (the claim checks it): the Kpf sweep of Fig. 16 over Z
+               plot_sweep(report['bench_tradeoff'], COMPENSATOR + '.Kpf',
+                          folder / 'fig09_measured.png', config.model, d['Kpf_opt'])]
     for name, traj in runs.items():
-        written.append(plot_responses({name: traj}, {name: get_case(name).title},
+        written.append(plot_responses({name: traj}, {name: report['scenarios'][name]['title']},
                                       folder / f'{name}.png', config.plant_model.torque_limit))
     for p in written:
         progress(f'wrote {p}')
