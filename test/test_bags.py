@@ -49,9 +49,9 @@ def recorded(tmp_path_factory):
     return bag, json.loads(res.stdout), res.stderr
 
 
-def report(*args):
+def report(*args, env=None):
     return subprocess.run([EXE, 'report', *map(str, args)], capture_output=True, text=True,
-                          timeout=120)
+                          timeout=120, env=env)
 
 
 def test_run_reports_its_bag_and_nothing_lost(recorded):
@@ -154,9 +154,25 @@ def test_report_equals_the_live_run(recorded, tmp_path):
 def test_reference_bags_report_the_offline_metrics(scenario, config):
     cc = case_config(scenario, config)
     offline = run_metrics(simulate(cc), cc.node(PLANT))
-    res = report(REFERENCE / scenario, '--json')
-    assert res.returncode == 0, res.stderr
+    # warnings as errors: the shipped bags are what `make reference-bags` writes today (an old
+    # parameter name in them printed a Python warning on every documented example)
+    res = report(REFERENCE / scenario, '--json', env={**os.environ, 'PYTHONWARNINGS': 'error'})
+    assert res.returncode == 0 and 'warning' not in res.stderr.lower(), res.stderr
     assert_same_metrics(json.loads(res.stdout)['metrics'], offline)
+
+
+def test_an_old_parameter_name_is_one_line(tmp_path):
+    """A file (or an old bag's parameters) with a renamed parameter: one line naming it, not
+    Python's warning with its file, line and source line."""
+    old = tmp_path / 'old.yaml'
+    old.write_text(CONFIG.read_text().replace('torque_reference_limit: 10.0',
+                                              'torque_limit: 10.0'))
+    res = subprocess.run([EXE, 'design', '--params', str(old)], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stderr.splitlines() == [
+        f'backlash-testbench design: warning: {old}: speed_controller.torque_limit is now called '
+        'torque_reference_limit; the old name still reads'], res.stderr
 
 
 def test_a_bag_recorded_before_the_loop_was_stamped_still_reports(tmp_path):

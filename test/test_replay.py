@@ -177,8 +177,9 @@ def test_ctrl_c_ends_a_loop_with_its_account(spawn, tmp_path, recorded):
 def test_lockstep_replay_equals_the_recorded_run(spawn, tmp_path, recorded):
     run, n = recorded
     observer, collector, out = _observer_and_collector(spawn, tmp_path, recorded)
-    res = spawn.run([EXE, 'replay', str(BAG), '--lockstep', 'gear_torque_observer', '--json'],
-                    timeout=180)
+    replayed = tmp_path / 'replayed'
+    res = spawn.run([EXE, 'replay', str(BAG), '--lockstep', 'gear_torque_observer', '--json',
+                     '--output', str(replayed)], timeout=180)
     assert res.returncode == 0, res.stderr
     assert f'lockstep: {n} samples' in res.stderr and f'gear_torque_estimate {n}' in res.stderr
     account = json.loads(res.stdout)
@@ -187,6 +188,14 @@ def test_lockstep_replay_equals_the_recorded_run(spawn, tmp_path, recorded):
     assert set(account['answers'].values()) == {n}
     collector.wait(timeout=150)
     assert json.loads(out.read_text()) == topic_values(run, 'gear_torque_estimate')
+    # issue 35: replay, then report — the recorded replay against the recorded run
+    assert topic_values(read_bag(replayed), 'gear_torque_estimate') == \
+        topic_values(run, 'gear_torque_estimate')
+    res = spawn.run([EXE, 'report', str(replayed)], timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert f'gear_torque_estimate: identical to the recorded run ({n} samples' in res.stdout
+    res = spawn.run([EXE, 'replay', str(BAG), '--output', str(tmp_path / 'timed')], timeout=60)
+    assert res.returncode == 2 and '--output records a lockstep replay' in res.stderr
 
 
 def test_lockstep_replay_options(tmp_path):
@@ -215,6 +224,10 @@ def test_whatif_without_a_change_reproduces_the_recorded_outputs(spawn, tmp_path
     written = read_bag(out_bag)
     assert topic_values(written, output) == topic_values(run, output)     # bit for bit
     assert written.run_info['whatif'] == node
+    # issue 35: report reads the bag whatif wrote (it refused it: "not a backlash_control run")
+    res = spawn.run([EXE, 'report', str(out_bag), '--json'], timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)['outputs'][output] == cmp
 
 
 def test_whatif_with_a_changed_bandwidth_differs_and_says_by_how_much(spawn, tmp_path, recorded):

@@ -15,6 +15,12 @@ from .experiments import print_metrics_table
 
 
 def cmd_report(args) -> int:
+    from ..tools.bag import read_bag
+    if 'whatif' in read_bag(args.bag, topics=[]).run_info:     # what `whatif` wrote
+        from ..tools.whatif import whatif_report
+        result = whatif_report(args.bag)
+        print_json(result.as_dict()) if args.json else print_whatif(result)
+        return 0
     run, cc, traj = load_recorded_run(args.bag, args.params)
     if traj.steps == 0:
         from ..tools.bag import BagError
@@ -60,9 +66,17 @@ def cmd_replay(args) -> int:
         if given:
             raise BacklashControlError(f'--lockstep sends {args.lockstep}\'s own inputs, one '
                                        f'sample per answer: {", ".join(given)} does not apply')
+        if args.output is not None:
+            from ..tools.whatif import check_new_bag
+            check_new_bag(args.output)
         run = replay_lockstep(args.bag, args.lockstep, wait=args.wait or 30.0,
                               answer_timeout=args.ack_timeout, progress=progress,
                               token=args.command_token)
+        if args.output is not None:
+            from ..tools.whatif import record_replay
+            record_replay(args.output, args.bag, args.lockstep, run)
+            progress(f'recorded the replay and {args.lockstep}\'s answers in {args.output} '
+                     f'(`backlash-testbench report {args.output}`)')
         if args.json:
             print_json(run.as_dict())
         outputs = ', '.join(f'{k} {len(a)}' for k, a in run.answers.items())
@@ -71,6 +85,10 @@ def cmd_replay(args) -> int:
                  + (f'; {run.incomplete} recorded samples lacked an input and were not sent'
                     if run.incomplete else ''))
         return 0
+    if args.output is not None:
+        raise BacklashControlError('--output records a lockstep replay (--lockstep NODE: the '
+                                   'inputs sent and the node\'s answers); a timed replay '
+                                   'publishes into nodes that record nothing of their own')
     result = replay(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
                     start_offset=args.start_offset, clock=args.clock, wait=args.wait,
                     ack_timeout=args.ack_timeout, progress=progress, token=args.command_token)
@@ -166,6 +184,9 @@ def register(sub, parents) -> None:
                    help='send NODE\'s recorded inputs one sample at a time, each when NODE has '
                    'answered the previous one: deterministic at any speed '
                    f'({", ".join(LOCKSTEP_NODES)})')
+    p.add_argument('--output', metavar='DIR',
+                   help='with --lockstep: record the inputs sent and NODE\'s answers into a new '
+                   'bag DIR, which `report` compares with the recorded run')
     p.add_argument('--command-token', default='', metavar='TOKEN',
                    help='the run token of the nodes that take the replay: its loop samples go '
                    'out sealed for them (default \'\', as nodes started by hand have)')

@@ -29,6 +29,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from .. import interrupts
 from ..errors import BacklashControlError
+from ..params import TestbenchConfig, load_config
 from ..ros.interfaces import LOOP, RECORDED, QosSpec
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -276,6 +277,13 @@ class RecordedRun:
     #: Set when the recording holds messages that were not the run's own (why).
     invalid: str | None = None
     duration_ns: int = 0
+
+    def config(self) -> TestbenchConfig | None:
+        """The configuration the bag recorded (the run's effective parameter file), or None for
+        a bag without one (not recorded by backlash-testbench)."""
+        if not self.params_yaml:
+            return None
+        return load_config(f'{self.path} (recorded parameters)', text=self.params_yaml)
 
 
 def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> RecordedRun:

@@ -155,13 +155,12 @@ def load_recorded_run(bag: str, params: str | None = None):
     if run.invalid:
         raise BagError(f'{bag}: not a valid run: the recording holds {run.invalid}'
                        + refused_text(bag))
-    if run.params_yaml:
-        cc = load_config(f'{bag} (recorded parameters)', text=run.params_yaml)
-    elif params:
-        cc = load_config(params)
-    else:
+    cc = run.config()
+    if cc is None and not params:
         raise BagError(f'{bag}: no backlash_control configuration recorded in the bag; '
                        'give the parameter file of the run with --params FILE')
+    if cc is None:
+        cc = load_config(params)
     try:
         traj = trajectory_from_topics(run.topics, cc.control_period,
                                       lockstep=is_lockstep(cc.node(PLANT)))

@@ -88,9 +88,7 @@ def _config(recorded, params: str | None, overrides: dict, node: str):
     if params is None and not recorded.params_yaml:
         raise BagError(f'{recorded.path}: the bag carries no parameter file (not recorded by '
                        'backlash-testbench?): give --params FILE')
-    base = (load_config(params) if params is not None
-            else load_config(Path(recorded.path) / '(recorded parameters)',
-                             text=recorded.params_yaml))
+    base = load_config(params) if params is not None else recorded.config()
     return base, base.with_overrides(overrides)
 
 
@@ -152,9 +150,7 @@ def whatif(bag: str | Path, node: str, overrides: dict | None = None, params: st
         progress(f'the recorded run changed {node}.{c["name"]} {c["old"]} -> {c["new"]} at '
                  f't = {c["time"]:.4f} s; this what-if keeps its starting value throughout, so '
                  'the outputs differ from then on for that reason too')
-    out = Path(output) if output is not None else default_bag_dir(f'whatif_{node}')
-    if out.exists():
-        raise BagError(f'{out}: already exists; a what-if writes a new bag')
+    out = check_new_bag(output if output is not None else default_bag_dir(f'whatif_{node}'))
     entry = next(e for e in NODE_TABLE if e.name == node)
     work = Path(tempfile.mkdtemp(prefix=f'whatif_{node}_'))
     params_file = write_params_file(config, work / 'params.yaml')
@@ -192,14 +188,9 @@ def whatif(bag: str | Path, node: str, overrides: dict | None = None, params: st
         raise LaunchError(f'{node} {describe_exit(codes[node])} on shutdown (log in {work})')
     shutil.rmtree(work, ignore_errors=True)
     _record(out, recorded, run, config, node, changes, bag)
-    period = config.control_period
-    comparisons, curves = {}, {}
-    for o in outputs:
-        new = _series(o, [TYPESTORE.deserialize_cdr(run.answers[o.key][s], o.type)
-                          for s in run.samples])
-        cmp, t, rec, wif = _compare(o, _series(o, recorded.topics[o.key]), new, period)
-        comparisons[o.key] = cmp
-        curves[o.key] = (t, rec, wif, o.scalar.unit)
+    answers = {o.key: [TYPESTORE.deserialize_cdr(run.answers[o.key][s], o.type)
+                       for s in run.samples] for o in outputs}
+    comparisons, curves = _comparisons(node, recorded.topics, answers, config.control_period)
     result = WhatIfResult(str(bag), node, changes, len(run.samples), run.incomplete,
                           comparisons, str(out), during)
     if plot is not None:
@@ -211,10 +202,61 @@ def whatif(bag: str | Path, node: str, overrides: dict | None = None, params: st
     return result
 
 
-def _record(out: Path, recorded, run, config, node: str, changes, bag) -> None:
+def _comparisons(node: str, recorded: dict, answers: dict, period: float) -> tuple[dict, dict]:
+    """Each output of ``node``: the recorded messages (``recorded``, topic key -> messages)
+    against the what-if's (``answers``), and the curves to plot."""
+    comparisons, curves = {}, {}
+    for o in node_outputs(node):
+        cmp, t, rec, wif = _compare(o, _series(o, recorded[o.key]), _series(o, answers[o.key]),
+                                    period)
+        comparisons[o.key] = cmp
+        curves[o.key] = (t, rec, wif, o.scalar.unit)
+    return comparisons, curves
+
+
+def whatif_report(bag: str | Path) -> WhatIfResult:
+    """A what-if bag read back (what :func:`whatif` recorded): what it changed, and its outputs
+    against those of the bag it was run on, compared again. Raises :class:`BagError` naming the
+    bag when it is not a what-if's, or its source bag is gone."""
+    recorded = read_bag(bag)
+    info = recorded.run_info
+    if 'whatif' not in info:
+        raise BagError(f'{bag}: not a what-if bag')
+    node, source = info['whatif'], info['source_bag']
+    if not Path(source).exists():
+        raise BagError(f'{bag}: a what-if of {node} on {source}, which is no longer there to '
+                       'compare with')
+    original = read_bag(source)
+    comparisons, _ = _comparisons(node, original.topics, recorded.topics,
+                                  recorded.config().control_period)
+    return WhatIfResult(str(source), node, info.get('changes', {}), info.get('samples', 0), 0,
+                        comparisons, str(bag), open_loop=info.get('open_loop', True))
+
+
+def check_new_bag(out: str | Path) -> Path:
+    """``out`` as the folder of a new bag; :class:`BagError` if it exists."""
+    out = Path(out)
+    if out.exists():
+        raise BagError(f'{out}: already exists; a what-if or a recorded replay writes a new bag')
+    return out
+
+
+def record_replay(out: str | Path, bag: str | Path, node: str, run) -> None:
+    """A lockstep replay of ``bag`` into ``node`` (``run``: what
+    :func:`~backlash_control.tools.replay.replay_lockstep` returned) recorded as a what-if with no
+    change: the inputs sent and the node's answers, which ``report`` compares with the bag's."""
+    recorded = read_bag(bag)
+    config = recorded.config()
+    if config is None:
+        raise BagError(f'{bag}: the bag carries no parameter file to record the replay with')
+    _record(check_new_bag(out), recorded, run, config, node, {}, bag, replay=True)
+
+
+def _record(out: Path, recorded, run, config, node: str, changes, bag,
+            replay: bool = False) -> None:
     """The inputs sent and the outputs answered, at the inputs' recorded log times."""
     info = {'whatif': node, 'source_bag': str(bag), 'changes': changes, 'open_loop': True,
-            'samples': len(run.samples)}
+            'samples': len(run.samples), 'replay': replay}
     rec = BagRecorder(out, custom={META_PARAMS: params_yaml(config), META_RUN: json.dumps(info)})
     try:
         for topic in run.sent:
