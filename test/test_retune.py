@@ -129,6 +129,10 @@ def test_change_is_in_the_bag_and_the_report(retuned, tmp_path):
                     'old': pytest.approx(0.7408, abs=1e-3), 'new': 0.5}]
     assert_same_metrics(rep['metrics'], out['metrics'], rel=0)
     assert plot.exists()
+    # the table gives the Kpf in force after the retune, beside the one the run started with
+    table = subprocess.run([EXE, 'report', str(bag)], capture_output=True, text=True,
+                           timeout=120).stdout.splitlines()
+    assert next(x for x in table if x.startswith('Kpf after retuning')).split()[-1] == '0.5'
 
 
 def test_param_cli_against_a_running_node(spawn):

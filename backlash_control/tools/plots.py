@@ -55,7 +55,8 @@ def plot_tradeoff(ax, model: PlantModel, Kpf_opt: float, band: Sequence[float]) 
     ax.annotate(f'Kpf* = {Kpf_opt:.3f}', (Kpf_opt, ax.get_ylim()[1] * 0.5), ha='left',
                 xytext=(5, 0), textcoords='offset points')
     ax.set_yscale('log')
-    ax.set_xlabel('Kpf')
+    ax.set_xlabel('compensation gain Kpf (0: off, 1: full)')
+    ax.set_ylabel('Ep, Fr (Jm+Jg) wr, Z (dimensionless)')
     ax.set_title('Fig. 9  Ep, Fr and Z against Kpf')
     ax.legend(fontsize=8)
     ax.grid(True, which='both', alpha=0.3)
@@ -70,13 +71,13 @@ def plot_design(model: PlantModel, Kpf_opt: float, band: Sequence[float], path) 
     for k in KPF_FAMILY:
         ax.semilogx(w, _db(E_response(model, k, w)), label=f'Kpf = {k:g}')
     ax.set_title('Fig. 7  |E(jw)| = |(Jmn+Jgn) s wm / Tm*|')
-    ax.set_ylabel('dB')
+    ax.set_ylabel('|E| (dB)')
     ax = axes[0, 1]
     for k in KPF_FAMILY[:-1]:
         ax.semilogx(w, _db(F_response(model, k, w)), label=f'Kpf = {k:g}')
     ax.axvline(model.omega_r, color='k', ls=':', lw=1)
     ax.set_title('Fig. 8  |F(jw)| = |wm / Ts|   (dotted: wr)')
-    ax.set_ylabel('dB re 1 rad/s per N*m')
+    ax.set_ylabel('|F| (dB re 1 rad/s per N*m)')
     plot_tradeoff(axes[1, 0], model, Kpf_opt, band)
     ax = axes[1, 1]
     ax.semilogx(w, _db(E_response(model, Kpf_opt, w)), label='|E|, dB')
@@ -84,8 +85,9 @@ def plot_design(model: PlantModel, Kpf_opt: float, band: Sequence[float], path) 
                 label='|F| (Jm+Jg) wr, dB')
     ax.axvline(model.omega_r, color='k', ls=':', lw=1)
     ax.set_title(f'Fig. 10  E and F at Kpf* = {Kpf_opt:.3f}')
+    ax.set_ylabel('|E|, |F| (Jm+Jg) wr (dB)')
     for ax in (axes[0, 0], axes[0, 1], axes[1, 1]):
-        ax.set_xlabel('w (rad/s)')
+        ax.set_xlabel('angular frequency w (rad/s)')
         ax.grid(True, which='both', alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle('Choice of Kpf (ideal observer, Kl = 1)')
@@ -107,18 +109,21 @@ def _response_axes(axs, name: str, traj: Trajectory, title: str, torque_limit: f
     ax.plot(t_ms, traj['speed_reference'], 'k:', lw=1, label='w*')
     ax.plot(t_ms, traj['omega_motor'], lw=0.8, label='wm (motor)')
     ax.plot(t_ms, traj['omega_load'], lw=1.4, label='wl (load)')
-    ax.set_ylabel('rad/s')
+    ax.set_ylabel('speed (rad/s)')
     ax.set_title(f'{name}: {title}', fontsize=10)
-    ax.legend(fontsize=7, loc='lower right')
+    ax.legend(fontsize=7, loc='best')
     ax = axs[1]
     ax.plot(t_ms, np.clip(traj['motor_torque_command'], -torque_limit, torque_limit), lw=0.8,
             label='Tm applied')
     ax.plot(t_ms, traj['gear_torque'], lw=0.8, label='Tg (mesh)')
     ax.plot(t_ms, traj['gear_torque_estimate'], lw=0.8, ls='--', label='Tg estimate')
-    ax.set_ylabel('N*m')
-    ax.legend(fontsize=7, loc='lower right')
+    ax.set_ylabel('torque (N*m)')
+    ax.legend(fontsize=7, loc='best')
+    step = _load_step(traj)
     for a in axs:
         a.grid(True, alpha=0.3)
+        if step is not None:      # the load disturbance's step, as the paper marks it
+            a.axvline(step * 1e3, color='0.4', ls='-.', lw=0.8)
         for m in marks:       # parameter changes, e.g. a live Kpf retune
             a.axvline(m['time'] * 1e3, color='tab:red', ls='--', lw=1)
     for m in marks:
@@ -127,7 +132,17 @@ def _response_axes(axs, name: str, traj: Trajectory, title: str, torque_limit: f
                         xycoords=('data', 'axes fraction'), rotation=90, va='top', ha='right',
                         fontsize=7, color='tab:red',
                         bbox=dict(facecolor='white', edgecolor='none', alpha=0.8, pad=1))
-    axs[-1].set_xlabel('t (ms)')
+    if step is not None:
+        axs[1].annotate('load step', (step * 1e3, 0.02), xycoords=('data', 'axes fraction'),
+                        xytext=(3, 0), textcoords='offset points', fontsize=7, color='0.3')
+    axs[-1].set_xlabel('time (ms)')
+
+
+def _load_step(traj: Trajectory) -> float | None:
+    """When the load torque first steps (s), or None for a run without one."""
+    load = traj['load_torque']
+    moved = np.flatnonzero(load != load[0]) if len(load) else []
+    return float(traj['time'][moved[0]]) if len(moved) else None
 
 
 def plot_responses(runs: Mapping[str, Trajectory], titles: Mapping[str, str], path,
@@ -169,7 +184,8 @@ def plot_identification(result, path) -> Path:
                                 label='measured, not fitted (60 dB below the peak)')
                 ax.semilogx(f, _db(model), lw=1.5, label='fitted '
                             + ('two-inertia' if fit.rigid else 'three-inertia') + ' model')
-                ax.set_title(f'{what}  (dB re 1 rad/s per N*m)')
+                ax.set_title(what)
+                ax.set_ylabel('magnitude (dB re 1 rad/s per N*m)')
                 ax.set_xlabel('frequency (Hz)')
                 ax.grid(True, which='both', alpha=0.3)
                 ax.legend(fontsize=8)
@@ -193,7 +209,7 @@ def plot_identification(result, path) -> Path:
                      + (f'{est.value * 1e3:.3f} +/- {est.std * 1e3:.2g} mrad' if est.determined
                         else 'not determined'))
         ax.set_xlabel('time (s)')
-        ax.set_ylabel('mrad')
+        ax.set_ylabel('gap coordinate (mrad)')
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
         ax = axes[1, 1]
@@ -228,8 +244,8 @@ def plot_sweep(table: dict, parameter: str, path, model: PlantModel | None = Non
         if np.any(np.isfinite(y)):
             best = x[int(np.nanargmin(y))]
             bottom.axvline(best, color='tab:red', ls=':', lw=1)
-            bottom.annotate(f'measured best {best:g}', (best, 0.05),
-                            xycoords=('data', 'axes fraction'), xytext=(5, 0),
+            bottom.annotate(f'measured best {best:g}', (best, 0.75),   # clear of the curves
+                            xycoords=('data', 'axes fraction'), xytext=(-5, 0), ha='right',
                             textcoords='offset points', color='tab:red')
     if model is not None:
         ks = np.linspace(max(0.0, x.min()), min(0.99, x.max()), 300)
@@ -249,6 +265,9 @@ def plot_sweep(table: dict, parameter: str, path, model: PlantModel | None = Non
         bottom.grid(True, which='both', alpha=0.3)
     else:
         bottom.axis('off')
+    top.set_ylabel('vibration (rms, units as labelled)')
+    if 'measured_index' in table or model is not None:
+        bottom.set_ylabel('index relative to the first value')
     bottom.set_xlabel(parameter)
     return _save(fig, path)
 
@@ -291,7 +310,7 @@ def plot_whatif(curves: Mapping[str, tuple], path, title: str) -> Path:
         top.set_ylabel(f'{topic} ({unit})', fontsize=8)
         top.legend(fontsize=8, loc='upper right')
         bottom.plot(t, wif - rec, color='tab:blue', lw=0.8)
-        bottom.set_ylabel('what-if - recorded', fontsize=8)
+        bottom.set_ylabel(f'what-if - recorded ({unit})', fontsize=8)
         for ax in (top, bottom):
             ax.grid(True, alpha=0.3)
     axs[-1, 0].set_xlabel('time from the first sample (s)')
@@ -348,6 +367,7 @@ def plot_robust(table: dict, path, nominal_Kpf: float | None = None) -> Path:
                 ax.legend(fontsize=7, loc='lower left')
         ax.set_yscale('log')
         ax.set_title(label, fontsize=9)
+        ax.set_ylabel('rad/s rms' if key != 'measured_index' else 'index (relative)', fontsize=8)
         ax.grid(True, which='both', alpha=0.3)
     for ax in axs:
         if table.get('robust_Kpf') is not None:
@@ -373,7 +393,7 @@ def plot_robust(table: dict, path, nominal_Kpf: float | None = None) -> Path:
     share.plot(x, 100 * np.array(table['saturated_fraction']), 's-', color='tab:orange', ms=3,
                label='saturated')
     share.set_ylabel('% of benches')
-    share.set_xlabel('Kpf')
+    share.set_xlabel('compensation gain Kpf')
     share.legend(fontsize=8)
     share.grid(True, alpha=0.3)
     fig.suptitle(f'{table["benches"]} benches: the measured trade-off over the population'
