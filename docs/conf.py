@@ -14,6 +14,11 @@ root_doc = 'index'
 exclude_patterns = ['_build']
 myst_heading_anchors = 3
 html_theme = 'alabaster'
+# a page wide enough for the reference tables and the 100-column --help blocks (the rest scrolls
+# inside the page: _static/custom.css, which alabaster links by itself), a sidebar that holds the
+# project's name on one line
+html_theme_options = {'page_width': '1240px', 'sidebar_width': '250px'}
+html_static_path = ['_static']
 # numpydoc: no autosummary tables of members (autodoc lists them), no class-member cross tables
 numpydoc_show_class_members = False
 autodoc_member_order = 'bysource'

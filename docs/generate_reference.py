@@ -27,9 +27,15 @@ def _cell(text: object) -> str:
     return str(text).replace('|', '\\|').replace('\n', ' ')
 
 
+def _text(text: object) -> str:
+    """Plain text in a Markdown cell as written: a unit's ``N*m*s/rad`` or ``Kpf*`` must not turn
+    into emphasis (the HTML showed N<em>m</em>s/rad)."""
+    return str(text).replace('\\', '\\\\').replace('*', '\\*')
+
+
 def _default(spec) -> str:
     if spec.derive is not None:
-        return f'derived: {spec.derived_from}'
+        return f'derived: {_text(spec.derived_from)}'
     if spec.default is None:
         return 'required'
     if isinstance(spec.default, str):
@@ -75,8 +81,8 @@ def parameters_page() -> str:
         out.append('|---|---|---|---|---|---|---|\n')
         for spec in group:
             out.append('| ' + ' | '.join(_cell(x) for x in (
-                f'`{spec.name}`', spec.kind, _default(spec), spec.unit, _range(spec),
-                'read-only' if spec.read_only else 'live', spec.description)) + ' |\n')
+                f'`{spec.name}`', spec.kind, _default(spec), _text(spec.unit), _range(spec),
+                'read-only' if spec.read_only else 'live', _text(spec.description))) + ' |\n')
     renamed = [(node, old, new) for node, names in s.RENAMED.items()
                for old, new in names.items()]
     if renamed:
@@ -104,7 +110,7 @@ def topics_page() -> str:
            '| topic | type | publisher | subscribers | publisher QoS | subscription QoS | '
            'carries |\n|---|---|---|---|---|---|---|\n']
     for iface in (*i.RECORDED, i.LOOP_RECORD):
-        carries = (f'`{iface.scalar.joint}` {iface.scalar.field} ({iface.scalar.unit})'
+        carries = (f'`{iface.scalar.joint}` {iface.scalar.field} ({_text(iface.scalar.unit)})'
                    if iface.scalar else '')
         out.append('| ' + ' | '.join(_cell(x) for x in (
             f'`{iface.topic}`', f'`{iface.type}`', iface.publisher or 'every node',

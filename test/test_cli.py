@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from backlash_control.core.metrics import METRIC_KEYS
-from conftest import CONFIG, assert_json_keys
+from conftest import CONFIG, assert_json_keys, bin_path
 
 EXE = shutil.which('backlash-testbench',
                    path=str(Path(sys.executable).parent)) or 'backlash-testbench'
@@ -117,3 +117,15 @@ def test_the_output_says_which_gains_ran():
     assert 'gains: Kp, Ki, Kd from the CDM design' in out and 'gains_from_design=false' in out
     d = json.loads(run('simulate', '--scenario', 'fig16', '--json').stdout)
     assert d['scenarios']['fig16']['gains_source'] == 'cdm'
+
+
+@pytest.mark.parametrize('executable', ['plant_node', 'gear_torque_observer', 'speed_controller',
+                                        'gear_torque_compensator', 'testbench_container'])
+def test_every_node_executable_prints_its_help(executable):
+    """Issue 35: `plant_node --help` printed `parameter error: ROS parameters:
+    plant.control_period: missing`; it prints how to start it, and exits 0."""
+    res = subprocess.run([bin_path(executable), '--help'], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith(f'usage: {executable} [--ros-args --params-file FILE')
+    assert 'docs/reference/parameters.md' in res.stdout and 'error' not in res.stdout + res.stderr

@@ -151,6 +151,13 @@ def test_the_manual_builds_with_warnings_as_errors(tmp_path):
     assert (tmp_path / 'html' / 'reference' / 'parameters.html').is_file()
     api = (tmp_path / 'html' / 'api' / 'backlash_control.core.html').read_text()
     assert 'mesh_torque' in api                           # the docstrings are in it
+    # units as written (issue 35: six rendered as N<em>m</em>s/rad), and the page's own styles
+    # that keep the wide tables and --help blocks inside the page
+    params = (tmp_path / 'html' / 'reference' / 'parameters.html').read_text()
+    assert 'N*m*s/rad' in params and '<em>m</em>' not in params
+    assert 'Kpf*, the minimum of Z(Kpf)' in params
+    assert '_static/custom.css' in params
+    assert 'overflow-x: auto' in (tmp_path / 'html' / '_static' / 'custom.css').read_text()
 
 
 def test_every_command_says_what_it_does_with_an_example_and_every_choice_is_explained():

@@ -1,6 +1,6 @@
 """The loop hears only its own (issue 34): every loop message sealed, every loop input gated —
 the run's seal, the one publisher it follows, the run's schedule. The seal and the gate without
-DDS; the README's nodes started by hand with a second compensator beside them, over DDS."""
+DDS; docs/tuning.md's nodes started by hand with a second compensator beside them, over DDS."""
 import stat
 
 import pytest
@@ -120,7 +120,7 @@ def test_the_host_key_is_made_once_for_its_owner_only(tmp_path):
 
 @pytest.mark.ros
 def test_a_second_compensator_beside_the_readme_s_nodes_never_reaches_the_motor(spawn, tmp_path):
-    """The README's live-retuning block (nodes by hand, lockstep, autostart) with a second
+    """docs/tuning.md's live-retuning block (nodes by hand, lockstep, autostart) with a second
     compensator started from the same file once the run is under way: the bridge follows the
     compensator it started with and refuses every command of the second, naming it."""
     args = ['--ros-args', '--params-file', str(CONFIG)]

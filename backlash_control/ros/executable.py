@@ -119,6 +119,22 @@ def stopping() -> bool:
     return _STOP.is_set()
 
 
+def usage(factory: Callable, executable: str) -> str:
+    """What ``EXECUTABLE --help`` prints: how it is started, what it is (the first paragraph of
+    its node class's docstring, or of a composition's module), where its parameters are
+    described."""
+    source = factory if isinstance(factory, type) else sys.modules.get(factory.__module__)
+    doc = (getattr(source, '__doc__', None) or '').strip().split('\n\n')[0]
+    return (f'usage: {executable} [--ros-args --params-file FILE [--params-file OVERLAY ...] '
+            '[-p NAME:=VALUE ...]]\n\n'
+            + ' '.join(doc.split()) + '\n\n'
+            'A ROS 2 node of backlash_control: give it the package\'s parameter file, e.g.\n'
+            f'  {executable} --ros-args --params-file config/testbench.yaml\n'
+            '(ros2 run backlash_control ' + executable + ' --ros-args ... from a ROS install). '
+            'Every parameter: docs/reference/parameters.md; the whole bench from one command: '
+            'backlash-testbench run|bench --help.')
+
+
 def node_main(factory: Callable[[], Node | list[Node]], executable: str, args=None,
               spin: Callable[[list[Node]], None] = spin_nodes) -> int:
     """``main`` of an executable: init with the command line (``--ros-args``), build the node (or
@@ -129,6 +145,11 @@ def node_main(factory: Callable[[], Node | list[Node]], executable: str, args=No
     launcher also stops when the launcher dies (:data:`LIFELINE_ENV`), and one whose shutdown hangs
     exits after :data:`SHUTDOWN_GRACE_S`.
     """
+    argv = sys.argv if args is None else args
+    ours = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
+    if '-h' in ours or '--help' in ours:
+        print(usage(factory, executable))
+        return 0
     apply_dds_environment()
     try:
         # no rclpy signal handlers: theirs shuts the context down from another thread and then
