@@ -1,7 +1,7 @@
 """The wall-clock side of the bridge: period deadlines, real-time scheduling, timing statistics.
 
 Plain Python (no ROS): :class:`PeriodClock` sleeps to each deadline k*Tc after the start and
-records when each period began and how long its work took; :func:`timing_summary` turns that into
+records when each period began and how long its work took; :class:`PeriodTiming` turns that into
 the figures ``testbench_status`` and the bench report (achieved rate, jitter, missed deadlines);
 :class:`CommandAge` counts how many periods old the torque applied each period is (what the
 lockstep twin assumes: one); :class:`Watchdog` checks the command age on a thread of its own;
@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import faulthandler
 import math
+import mmap
 import os
-import statistics
 import threading
 import time
+from array import array
 
-from backlash_control.core.loop import run_lengths
+import numpy as np
+
 from backlash_control.ros.affinity import move_threads
 
 
@@ -61,6 +63,127 @@ def apply_levers(priority: int, cpu: int) -> dict:
     return {'sched_fifo_priority': priority, 'loop_cpu': cpu, 'refused': refused}
 
 
+#: The timing histograms: 10 ns bins (a hundredth of the microsecond the figures are printed
+#: in) up to 20 ms, coarser (1 us) above, where only a stalled period goes.
+TIMING_RESOLUTION_S = 1e-8
+TIMING_FINE_SPAN_S = 20e-3
+COARSE_RESOLUTION_S = 1e-6
+
+
+class Histogram:
+    """Counts of integer values (ages in periods), for quantiles in bounded memory: a run of any
+    length holds one count per distinct value, never the values themselves.
+
+    Quantiles are as :func:`_quantile` of the sorted values: the value at index
+    ``int(f * n)``."""
+
+    __slots__ = ('counts', 'n', 'max')
+
+    def __init__(self):
+        self.counts: dict[int, int] = {}
+        self.n = 0
+        self.max = -math.inf
+
+    def add(self, x: int) -> None:
+        self.counts[x] = self.counts.get(x, 0) + 1
+        self.n += 1
+        if x > self.max:
+            self.max = x
+
+    def __len__(self) -> int:
+        return self.n
+
+    def quantile(self, f: float):
+        """The ``f`` quantile (None when empty)."""
+        if not self.n:
+            return None
+        index = min(self.n - 1, int(f * self.n))
+        seen = 0
+        for key in sorted(self.counts):
+            seen += self.counts[key]
+            if seen > index:
+                return key
+        return self.max
+
+
+class DurationHistogram:
+    """Counts of durations (s) in fixed bins, for quantiles in bounded memory: 10 ns bins up to
+    :data:`TIMING_FINE_SPAN_S` (an array whose untouched pages the kernel never backs: a period's
+    spread of a few hundred microseconds touches a few hundred kilobytes), 1 us bins above. A
+    list of every period's figures grew by 7 MB a minute at 1 kHz. Quantiles as :func:`_quantile`
+    of the sorted values, to the bin (its lower edge); the maximum exactly."""
+
+    __slots__ = ('_map', 'fine', 'coarse', 'n', 'max')
+
+    def __init__(self):
+        bins = round(TIMING_FINE_SPAN_S / TIMING_RESOLUTION_S)
+        # anonymous memory, zero until touched; a memoryview's item costs a third of numpy's
+        self._map = mmap.mmap(-1, 8 * bins)
+        self.fine = memoryview(self._map).cast('q')
+        self.coarse: dict[int, int] = {}
+        self.n = 0
+        self.max = -math.inf
+
+    def add(self, x: float) -> None:
+        k = int(x / TIMING_RESOLUTION_S)
+        if k < len(self.fine):
+            self.fine[k] += 1
+        else:
+            c = int(x / COARSE_RESOLUTION_S)
+            self.coarse[c] = self.coarse.get(c, 0) + 1
+        self.n += 1
+        if x > self.max:
+            self.max = x
+
+    def __len__(self) -> int:
+        return self.n
+
+    def quantile(self, f: float):
+        """The ``f`` quantile (None when empty)."""
+        if not self.n:
+            return None
+        index = min(self.n - 1, int(f * self.n))
+        cumulative = np.cumsum(np.frombuffer(self._map, dtype=np.int64))
+        if index < cumulative[-1]:
+            k = int(np.searchsorted(cumulative, index, side='right'))
+            return min(self.max, k * TIMING_RESOLUTION_S)
+        seen = int(cumulative[-1])
+        for c in sorted(self.coarse):
+            seen += self.coarse[c]
+            if seen > index:
+                return min(self.max, c * COARSE_RESOLUTION_S)
+        return self.max
+
+
+class RunLengths:
+    """Values run-length encoded as they come (``[[value, count], ...]``, as
+    :func:`~backlash_control.core.loop.run_lengths` encodes a list): every period's age for the
+    bag, in 16 bytes a change of value (two machine-integer arrays), not a Python list a
+    period."""
+
+    __slots__ = ('_values', '_counts')
+
+    def __init__(self):
+        self._values = array('q')
+        self._counts = array('q')
+
+    def add(self, value: int) -> None:
+        if self._values and self._values[-1] == value:
+            self._counts[-1] += 1
+        else:
+            self._values.append(value)
+            self._counts.append(1)
+
+    @property
+    def runs(self) -> list[list[int]]:
+        """``[[value, count], ...]`` (for the status's JSON)."""
+        return [[v, n] for v, n in zip(self._values, self._counts)]
+
+    def values(self) -> list[int]:
+        """Every value again (a test's look at a short run)."""
+        return [v for v, n in zip(self._values, self._counts) for _ in range(n)]
+
+
 class PeriodClock:
     """Deadlines ``t0 + k * period`` from the moment it is made, on ``time.perf_counter``.
 
@@ -78,9 +201,7 @@ class PeriodClock:
         self._skip = skip_missed
         self.skipped = 0
         self.t0 = time.perf_counter()
-        self.ticks: list[float] = []
-        self.lateness: list[float] = []
-        self.work: list[float] = []
+        self.restart()
 
     def wait(self, k: int) -> float:
         """Sleep until the deadline of period ``k``; returns the time the period began."""
@@ -92,8 +213,17 @@ class PeriodClock:
             self.skipped += missed
             self.t0 += missed * self.period
             deadline += missed * self.period
-        self.ticks.append(now)
-        self.lateness.append(max(0.0, now - deadline))
+        timing = self.timing
+        if timing.last_tick is not None:
+            timing.periods.add(now - timing.last_tick)
+        else:
+            timing.first_tick = now
+        timing.last_tick = now
+        timing.ticks += 1
+        late = max(0.0, now - deadline)
+        timing.lateness.add(late)
+        if late > self.period:
+            timing.missed += 1
         return now
 
     def deadline(self, k: int) -> float:
@@ -102,14 +232,15 @@ class PeriodClock:
 
     def done(self, began: float) -> None:
         """The work of the period that began at ``began`` is finished."""
-        self.work.append(time.perf_counter() - began)
+        self.timing.work.add(time.perf_counter() - began)
 
     def restart(self) -> None:
         """The figures start afresh (the run after its preflight), on the same schedule."""
-        self.ticks, self.lateness, self.work, self.skipped = [], [], [], 0
+        self.timing = PeriodTiming()
+        self.skipped = 0
 
     def summary(self) -> dict:
-        summary = timing_summary(self.ticks, self.lateness, self.period, self.work)
+        summary = self.timing.summary(self.period)
         return {**summary, 'skipped_periods': self.skipped} if self._skip and summary else summary
 
 
@@ -118,23 +249,37 @@ def _quantile(xs: list, f: float):
     return xs[min(len(xs) - 1, int(f * len(xs)))]
 
 
-def timing_summary(ticks: list[float], lateness: list[float], period: float,
-                   work: list[float] = ()) -> dict:
-    """Achieved period and jitter (p50/p99/max, s), missed deadlines, and the time one period's
-    work (sample out, command in) took, of a wall-clock run."""
-    if len(ticks) < 2:
-        return {}
-    periods = sorted(b - a for a, b in zip(ticks, ticks[1:]))
-    late = sorted(lateness)
-    busy = sorted(work) or [math.nan]
-    q = _quantile
-    return {'period_target_s': period, 'period_p50_s': q(periods, 0.5),
-            'period_p99_s': q(periods, 0.99), 'period_max_s': periods[-1],
-            'jitter_p50_s': q(late, 0.5), 'jitter_p99_s': q(late, 0.99), 'jitter_max_s': late[-1],
-            'achieved_rate_hz': (len(ticks) - 1) / (ticks[-1] - ticks[0]), 'periods': len(ticks),
-            'missed_deadlines': sum(1 for x in lateness if x > period),
-            'mean_period_s': statistics.fmean(periods),
-            'work_p50_s': q(busy, 0.5), 'work_p99_s': q(busy, 0.99)}
+class PeriodTiming:
+    """A wall-clock run's period figures as they accumulate, in bounded memory (histograms):
+    when each period began, how late, how long its work took."""
+
+    __slots__ = ('ticks', 'first_tick', 'last_tick', 'periods', 'lateness', 'work', 'missed')
+
+    def __init__(self):
+        self.ticks = 0
+        self.missed = 0
+        self.first_tick: float | None = None
+        self.last_tick: float | None = None
+        self.periods = DurationHistogram()
+        self.lateness = DurationHistogram()
+        self.work = DurationHistogram()
+
+    def summary(self, period: float) -> dict:
+        """Achieved period and jitter (p50/p99/max, s), missed deadlines, and the time one
+        period's work (sample out, command in) took (p50/p99, s)."""
+        if self.ticks < 2:
+            return {}
+        periods, late, busy = self.periods, self.lateness, self.work
+        span = self.last_tick - self.first_tick
+        return {'period_target_s': period, 'period_p50_s': periods.quantile(0.5),
+                'period_p99_s': periods.quantile(0.99), 'period_max_s': periods.max,
+                'jitter_p50_s': late.quantile(0.5), 'jitter_p99_s': late.quantile(0.99),
+                'jitter_max_s': late.max,
+                'achieved_rate_hz': (self.ticks - 1) / span, 'periods': self.ticks,
+                'missed_deadlines': self.missed,
+                'mean_period_s': span / (self.ticks - 1),
+                'work_p50_s': busy.quantile(0.5) if busy.n else math.nan,
+                'work_p99_s': busy.quantile(0.99) if busy.n else math.nan}
 
 
 class CommandAge:
@@ -146,21 +291,34 @@ class CommandAge:
     commands. Fresh-command counts alone do not show the latter.
 
     ``remember`` samples are kept to look a command's stamp up (older ones count as unknown).
+    ``skip``: the first ages left out of the quantiles (a preflight's warm-up). Memory is bounded
+    whatever the run's length: the quantiles from a histogram, every period's age run-length
+    encoded as it comes.
     """
 
-    def __init__(self, remember: int = 10_000):
+    def __init__(self, remember: int = 10_000, skip: int = 0):
         self._steps: dict[int, int] = {}       # stamp -> step, oldest first (insertion order)
         self._remember = remember
         self._source: int | None = None        # the sample the applied torque was computed from
-        self.ages: list[int] = []
+        self._skip = skip
+        self._runs = RunLengths()              # every period's age
+        self.histogram = Histogram()           # of the ages after the first ``skip``
         self._first: int | None = None         # the period of the first age
         self.unknown = 0                       # fresh commands for no sample of this run
-        self.sample_ages: list[int] = []       # per sample: periods older than its period
+        self._sample_runs = RunLengths()       # per sample: periods older than its period
+        self._stale = 0
+
+    @property
+    def ages(self) -> list[int]:
+        """Every period's age, in order (a test's look at a short run)."""
+        return self._runs.values()
 
     def sampled(self, stamp_ns: int, step: int, sample_age: int = 0) -> None:
         """Sample ``step`` went out stamped ``stamp_ns``, ``sample_age`` periods older than its
         period (a drive that had not answered the last SYNCs yet)."""
-        self.sample_ages.append(sample_age)
+        self._sample_runs.add(sample_age)
+        if sample_age:
+            self._stale += 1
         self._steps[stamp_ns] = step
         if len(self._steps) > self._remember:
             del self._steps[next(iter(self._steps))]
@@ -174,28 +332,33 @@ class CommandAge:
                 self.unknown += 1
             self._source = source
         if self._source is not None:
-            if not self.ages:
+            if self._first is None:
                 self._first = step
-            self.ages.append(step - self._source)
+            age = step - self._source
+            self._runs.add(age)
+            if self._skip:
+                self._skip -= 1
+            else:
+                self.histogram.add(age)
 
     def summary(self) -> dict:
         """Age p50/p99/max (periods) and the fraction of periods at age 1, as the twin has it;
         and the age of every period, run-length encoded (``[[age, periods], ...]`` from the
         first period a command was applied in, ``command_age_first_period``): what delay the
         experiment ran with, kept in the bag with the run's final status."""
-        if not self.ages:
+        ages = self.histogram
+        if not ages.n:
             return {}
-        ages = sorted(self.ages)
-        return {'command_age_p50_periods': _quantile(ages, 0.5),
-                'command_age_p99_periods': _quantile(ages, 0.99),
-                'command_age_max_periods': ages[-1],
-                'command_age_one_fraction': sum(1 for a in ages if a == 1) / len(ages),
+        return {'command_age_p50_periods': ages.quantile(0.5),
+                'command_age_p99_periods': ages.quantile(0.99),
+                'command_age_max_periods': ages.max,
+                'command_age_one_fraction': ages.counts.get(1, 0) / ages.n,
                 'commands_for_unknown_samples': self.unknown,
                 'command_age_first_period': self._first,
-                'command_age_runs': run_lengths(self.ages),
+                'command_age_runs': self._runs.runs,
                 # samples the drive had not answered in time, each period's from the first sample
-                'stale_samples': sum(1 for a in self.sample_ages if a),
-                'sample_age_runs': run_lengths(self.sample_ages)}
+                'stale_samples': self._stale,
+                'sample_age_runs': self._sample_runs.runs}
 
 
 #: The preflight's bar: the previous sample's command in at least this fraction of its periods.
@@ -212,7 +375,9 @@ class Preflight:
 
     def __init__(self, periods: int):
         self.periods = periods
-        self.age = CommandAge()
+        # the first quarter warms the chain up (first callbacks, caches, allocations), which the
+        # run is spared: the figures are of the rest, what the run will meet
+        self.age = CommandAge(skip=periods // WARM_UP_FRACTION)
         self._began: dict[int, float] = {}     # sample stamp (ns) -> its period's start
         self.answer_times: list[float] = []
 
@@ -235,18 +400,16 @@ class Preflight:
         rate held and the profile to use. Said, not refused (``preflight_strict`` refuses): a
         preflight on a loaded machine can meet a chain still warming up that the run never
         meets."""
-        # The first quarter warms the chain up (first callbacks, caches, allocations), which
-        # the run is spared: the figures are of the rest, what the run will meet.
-        warm = self.periods // WARM_UP_FRACTION
-        ages = sorted(self.age.ages[warm:])
+        warm = self.periods // WARM_UP_FRACTION     # the warm-up, left out (as the ages are)
+        ages = self.age.histogram
         times = sorted(self.answer_times[warm:])
-        fraction = sum(1 for a in ages if a == 1) / len(ages) if ages else 0.0
+        fraction = ages.counts.get(1, 0) / ages.n if ages.n else 0.0
         p99 = _quantile(times, 0.99) if times else None
         out = {'periods': self.periods, 'seconds': self.periods * period,
                'warm_up_periods': warm, 'age_one_fraction': fraction,
-               'age_p50_periods': _quantile(ages, 0.5) if ages else None,
-               'age_p99_periods': _quantile(ages, 0.99) if ages else None,
-               'age_max_periods': ages[-1] if ages else None,
+               'age_p50_periods': ages.quantile(0.5),
+               'age_p99_periods': ages.quantile(0.99),
+               'age_max_periods': ages.max if ages.n else None,
                'answered_samples': len(times), 'answer_p99_s': p99,
                'rate_held_hz': None if not p99 else 1.0 / p99}
         why = []
