@@ -51,5 +51,5 @@ def test_bag_tap_counts_what_the_protocol_fixes():
     wall = BagTap.published_counts(42, lockstep=False)
     assert set(wall) == {'joint_states', 'speed_reference', 'load_torque'}     # no /clock
     tap = BagTap(None, 100_000, on_status=lambda d: None)
-    assert tap.received() == 0 and set(tap.raw) == {i.topic for i in LOOP}
+    assert tap.received() == 0 and set(tap.loop.counts) == {i.topic for i in LOOP}
     tap.record_now('/rosout', b'')                  # not recording: nothing kept, no error

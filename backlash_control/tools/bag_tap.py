@@ -1,6 +1,7 @@
 """The launcher's ear on the run: it receives every recorded topic as it travelled (serialized),
-keeps the loop's messages for the metrics, and writes everything into the bag with its log time
-(and relays it to the live view, when one is open).
+spools the loop's messages to a file for the metrics (:class:`LoopSpool`: memory flat whatever
+the run's length), and writes everything into the bag with its log time (and relays it to the
+live view, when one is open).
 
 In lockstep, log time is the sample time: the k-th message of a loop topic (and of ``/clock``)
 belongs to step k and is logged at k*Tc; messages without a step of their own (status,
@@ -12,9 +13,11 @@ Those that arrive before the bag's topics are declared wait in a buffer and are 
 """
 from __future__ import annotations
 
+import struct
+import tempfile
 import time
 from collections import Counter
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from ..params.specs import PLANT
 from ..ros import cdr
@@ -40,6 +43,58 @@ from ..ros.loop_record import frames
 #: the preflight does not publish).
 STAMPED = frozenset(i.topic for i in LOOP if i.type == JOINT_STATE)
 
+_LENGTH = struct.Struct('<I')
+#: How much of a spool is read at a time when the run is read back (bytes).
+READ_CHUNK = 1 << 22
+
+
+class LoopSpool:
+    """The loop's messages of one run, as they came (serialized), each topic in an anonymous
+    temporary file: the launcher's memory stays flat however long the run (a list of every
+    message grew by 74 MB a minute at 1 kHz), and a message costs one buffered write. Read back
+    once, at the end, into columns (:meth:`columns`): eight bytes a value. The files go when the
+    spool is closed, or with the process."""
+
+    def __init__(self):
+        self.counts: dict[str, int] = {i.topic: 0 for i in LOOP}
+        self._files = {i.topic: tempfile.TemporaryFile(prefix='backlash_loop_') for i in LOOP}
+
+    def append(self, topic: str, data: bytes) -> None:
+        f = self._files[topic]
+        f.write(_LENGTH.pack(len(data)))
+        f.write(data)
+        self.counts[topic] += 1
+
+    def messages(self, topic: str) -> Iterator[bytes]:
+        """The messages of ``topic`` in the order they came, read a chunk at a time."""
+        f = self._files[topic]
+        f.flush()
+        f.seek(0)
+        rest = b''                    # a message cut by the chunk's end
+        while chunk := f.read(READ_CHUNK):
+            buffer = memoryview(rest + chunk)
+            at = 0
+            while at + 4 <= len(buffer):
+                (n,) = _LENGTH.unpack_from(buffer, at)
+                if at + 4 + n > len(buffer):
+                    break
+                yield bytes(buffer[at + 4:at + 4 + n])
+                at += 4 + n
+            rest = bytes(buffer[at:])
+        f.seek(0, 2)                  # appending goes on where it was
+
+    def columns(self):
+        """The run's :class:`~.recorded.LoopColumns`, each message read by :mod:`..ros.cdr`
+        (a tenth of rclpy's time for the hundreds of thousands of a long run)."""
+        from .recorded import LoopColumns, rows_of
+        return LoopColumns({i.key: rows_of(i, (cdr.READERS[i.type](b)
+                                               for b in self.messages(i.topic)),
+                                           self.counts[i.topic]) for i in LOOP})
+
+    def close(self) -> None:
+        for f in self._files.values():
+            f.close()
+
 
 class BagTap:
     """Subscriptions of the launcher's node onto the run, feeding ``recorder`` (or None) and
@@ -63,7 +118,8 @@ class BagTap:
         self.period_ns = period_ns
         self.on_status = on_status
         self.on_diagnostics = on_diagnostics
-        self.raw: dict[str, list[bytes]] = {i.topic: [] for i in LOOP}
+        #: the run's loop messages (the preflight's and strangers' left out)
+        self.loop = LoopSpool()
         self.clock_count = 0
         self.parameter_events = 0
         #: commands the bridge refused (not the run's compensator's), received on REFUSED_COMMANDS
@@ -116,11 +172,10 @@ class BagTap:
             if stamp < self.t0_ns:
                 self.preflight[topic] += 1
                 return
-        store = self.raw[topic]
         if self.relaying:
-            self._write(topic, len(store) * self.period_ns if self.lockstep
+            self._write(topic, self.loop.counts[topic] * self.period_ns if self.lockstep
                         else published_ns or time.time_ns(), data)
-        store.append(data)
+        self.loop.append(topic, data)
 
     def start_at(self, t0_ns: int) -> None:
         """The wall-clock run's step 0 is stamped ``t0_ns`` (the plant's status): the loop
@@ -173,7 +228,7 @@ class BagTap:
 
     def received(self) -> int:
         """Loop messages received so far (all topics)."""
-        return sum(len(v) for v in self.raw.values())
+        return sum(self.loop.counts.values())
 
     def heard(self) -> int:
         """Loop messages heard so far, the run's and the preflight's, placed or waiting for the

@@ -21,7 +21,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .. import interrupts
 from ..core.timebase import period_ns, run_steps
@@ -29,7 +29,6 @@ from ..errors import ConfigError
 from ..params import PLANT, TestbenchConfig, params_yaml, write_params_file
 from ..params.specs import is_lockstep
 from ..params.wiring import start_refusal
-from ..ros import cdr
 from ..ros.clocks import steady_timer
 from ..ros.dds import dds_environment
 from ..ros.executable import LIFELINE_ENV
@@ -49,6 +48,9 @@ from .processes import InvalidRunError, LaunchError, ProcessSet, TrippedRunError
 from .retune import Retune, RetuneScheduler
 from .session import DomainClaim
 
+if TYPE_CHECKING:
+    from .recorded import LoopColumns
+
 __all__ = ['LaunchError', 'Retune', 'RunResult', 'TestbenchRun', 'run_nodes', 'run_recorded']
 
 START_TIMEOUT_S = 60.0      # processes up and matched
@@ -64,9 +66,10 @@ HOUSEKEEPING_S = 0.01       # how often the run checks its processes, the bag an
 
 @dataclass
 class RunResult:
-    """What a run produced: per-topic messages, step count, timing, node exit codes, recording."""
+    """What a run produced: the loop's messages as columns, step count, timing, node exit codes,
+    recording."""
 
-    topics: dict[str, list]
+    loop: LoopColumns
     steps: int
     wall_s: float
     loop_wall_s: float
@@ -142,6 +145,8 @@ class TestbenchRun:
             if self._own_work_dir:
                 self.progress(f'the nodes\' logs are kept in {self.work_dir}')
             raise
+        finally:
+            self.tap.loop.close()           # the spool's files (read into the result by now)
         if self._own_work_dir:
             if self.keep_logs:
                 self.progress(f'the nodes\' logs: {self.work_dir}')
@@ -222,10 +227,11 @@ class TestbenchRun:
         if refused:
             raise LaunchError(f'preflight: {refused}; the run was not started (--strict, '
                               'plant.preflight_strict)')
-        # read by struct, not rclpy: a tenth of the time for the tens of thousands of a run
-        topics = {i.topic: [cdr.READERS[i.type](b) for b in self.tap.raw[i.topic]]
-                  for i in LOOP}
-        result = RunResult(topics, self.steps, time.perf_counter() - t_start, loop_wall,
+        try:
+            loop = self.tap.loop.columns()
+        except ValueError as exc:
+            raise LaunchError(f'a loop message of this run cannot be read: {exc}') from None
+        result = RunResult(loop, self.steps, time.perf_counter() - t_start, loop_wall,
                            exit_codes=codes, executables=self.executables,
                            retunes=self.scheduler.results,
                            bridge={k: self.status.get(k) for k in (
@@ -429,13 +435,13 @@ class TestbenchRun:
 
     def _watch(self) -> None:
         steps = self.steps
-        raw = self.tap.raw
+        counts = self.tap.loop.counts
         last_count, last_heard, last_change = 0, 0, time.monotonic()
         next_graph_check = time.monotonic() + GRAPH_CHECK_S
         while True:
             self._spin_housekeeping()
             if self.status.get('state') == 'done':
-                if self.lockstep and all(len(v) >= steps for v in raw.values()):
+                if self.lockstep and all(n >= steps for n in counts.values()):
                     self._await_refused()
                     self._check_graph()      # a stranger that came late is named too
                     return
@@ -445,7 +451,7 @@ class TestbenchRun:
                     # writer's heartbeat asks, so wait for the plant's count, not for quiet;
                     # then report what did not arrive (the recording check fails then).
                     self._await_plant_samples(self.status.get('step', 0))
-                    lost = self.status.get('step', 0) - len(raw[JOINT_STATES.topic])
+                    lost = self.status.get('step', 0) - counts[JOINT_STATES.topic]
                     if lost > 0:
                         self.progress(f'warning: the launcher missed {lost} of '
                                       f'{self.status.get("step")} samples of this wall-clock '
@@ -458,7 +464,7 @@ class TestbenchRun:
             if now > next_graph_check:
                 self._check_graph()
                 next_graph_check = now + GRAPH_CHECK_S
-            count = len(raw[MOTOR_TORQUE_COMMAND.topic])
+            count = counts[MOTOR_TORQUE_COMMAND.topic]
             if count and not last_count:
                 # on the wall clock the run's step 0 comes after the preflight
                 preflight_s = 0.0 if self.lockstep else self.config.node(PLANT)['preflight_s']
@@ -507,7 +513,7 @@ class TestbenchRun:
 
     def _received(self) -> str:
         """How many messages of each loop topic the launcher has, for an error message."""
-        return ', '.join(f'{t}={len(v)}' for t, v in self.tap.raw.items())
+        return ', '.join(f'{t}={n}' for t, n in self.tap.loop.counts.items())
 
     def _refused_text(self) -> str:
         """What the bridge did about commands that were not this run's, for an error."""
@@ -524,7 +530,7 @@ class TestbenchRun:
         :data:`WALL_CLOCK_DRAIN_S`."""
         expected = BagTap.published_counts(steps_done, lockstep=False)
         end = time.monotonic() + WALL_CLOCK_DRAIN_S
-        while time.monotonic() < end and any(len(self.tap.raw[t]) < n
+        while time.monotonic() < end and any(self.tap.loop.counts[t] < n
                                              for t, n in expected.items()):
             self._spin(0.02)
         self._await_refused()

@@ -3,7 +3,8 @@
 """
 from __future__ import annotations
 
-from typing import Any, Mapping
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
@@ -27,49 +28,103 @@ from ..ros.interfaces import (
 )
 from .bag import REQUIRED_TOPICS, BagError, check_run_topics, read_bag
 
+#: One joint_states sample as the figures need it: its stamp and the three joints' values, in
+#: :data:`JOINT_NAMES` order.
+JOINT_ROW = np.dtype([('stamp_ns', '<i8'), ('position', '<f8', (3,)), ('velocity', '<f8', (3,)),
+                      ('effort', '<f8', (3,))])
+#: One number of a sample (its stamp: 0 for a std_msgs/Float64, which has none).
+SCALAR_ROW = np.dtype([('stamp_ns', '<i8'), ('value', '<f8')])
+
+
+def loop_row(iface, msg) -> tuple:
+    """The row (:data:`JOINT_ROW` or :data:`SCALAR_ROW`) of one loop message of topic ``iface``:
+    rclpy's, rosbags' and :mod:`~..ros.cdr`'s messages alike. ``ValueError`` naming the topic for
+    one that does not carry what the loop's do."""
+    if iface is JOINT_STATES:
+        order = list(msg.name)
+        try:
+            at = [order.index(j) for j in JOINT_NAMES]
+            return (stamp_ns(msg), [msg.position[i] for i in at], [msg.velocity[i] for i in at],
+                    [msg.effort[i] for i in at])
+        except (ValueError, IndexError):
+            raise ValueError(f'joint_states must name the joints motor, gear and load, each with '
+                             f'a position, velocity and effort; got {order}') from None
+    stamp = stamp_ns(msg) if hasattr(msg, 'header') else 0
+    return stamp, scalar_value(iface, msg)
+
+
+@dataclass
+class LoopColumns:
+    """A run's loop messages as columns: per loop topic (by key) an array of rows
+    (:data:`JOINT_ROW` for joint_states, :data:`SCALAR_ROW` for the rest), the i-th row being the
+    topic's i-th message. Eight bytes a value where a list of messages held hundreds a message:
+    what an hour's run is read into."""
+
+    rows: dict[str, np.ndarray]
+
+    @classmethod
+    def from_messages(cls, topics: Mapping[str, Iterable]) -> LoopColumns:
+        """The columns of message lists by topic key (a bag read back)."""
+        return cls({i.key: rows_of(i, topics.get(i.key, ())) for i in LOOP})
+
+    def __len__(self) -> int:
+        """Whole steps: the fewest messages of any topic."""
+        return min(len(r) for r in self.rows.values())
+
+
+def rows_of(iface, messages: Iterable, count: int | None = None) -> np.ndarray:
+    """The rows of ``messages`` of topic ``iface`` (``count`` of them, if known: no list kept)."""
+    dtype = JOINT_ROW if iface is JOINT_STATES else SCALAR_ROW
+    if count is None:
+        messages = list(messages)
+        count = len(messages)
+    rows = np.zeros(count, dtype=dtype)
+    for k, msg in enumerate(messages):
+        rows[k] = loop_row(iface, msg)
+    return rows
+
 
 def trajectory_from_topics(topics: Mapping[str, list], period: float,
                            info: dict[str, Any] | None = None,
                            lockstep: bool = True) -> Trajectory:
     """Rebuild the run's columns from the loop's messages, the i-th message of a topic being step
-    i.
+    i: :func:`trajectory_from_columns` of :meth:`LoopColumns.from_messages`.
 
     ``topics`` maps the loop's topic names to message lists; messages only need the fields of
     sensor_msgs/JointState (``name``, ``position``, ``velocity``, ``effort``) and std_msgs/Float64
     (``data``), so rclpy messages and messages read back from a bag serve alike; a scalar signal
-    recorded as Float64 (bags before the loop was stamped) reads as well. Only whole steps (every
+    recorded as Float64 (bags before the loop was stamped) reads as well.
+    """
+    return trajectory_from_columns(LoopColumns.from_messages(topics), period, info, lockstep)
+
+
+def trajectory_from_columns(loop: LoopColumns, period: float,
+                            info: dict[str, Any] | None = None,
+                            lockstep: bool = True) -> Trajectory:
+    """The run's :class:`~..core.loop.Trajectory` of its loop columns. Only whole steps (every
     topic present) are kept.
 
     On the wall clock (``lockstep=False``) the controllers' messages do not belong to a step, so
     the command column is the torque the bridge applied over each period (the next sample's
     motor effort) and the estimate and the torque reference are NaN.
     """
-    js = topics[JOINT_STATES.key]
     names = tuple(i.key for i in LOOP if i is not JOINT_STATES) if lockstep else (
         SPEED_REFERENCE.key, LOAD_TORQUE.key)
-    by_key = {i.key: i for i in LOOP}
-    floats = {c: topics[c] for c in names}
-    n = min([len(js)] + [len(v) for v in floats.values()])
+    n = min([len(loop.rows[JOINT_STATES.key])] + [len(loop.rows[c]) for c in names])
     if n == 0:
         return Trajectory({c: np.zeros(0) for c in COLUMNS}, info or {})
-    order = list(js[0].name)
-    try:
-        im, ig, il = (order.index(j) for j in JOINT_NAMES)
-    except ValueError:
-        raise ValueError(f'joint_states must name the joints motor, gear and load, '
-                         f'got {order}') from None
-    pos = np.array([m.position for m in js[:n]], dtype=float)
-    vel = np.array([m.velocity for m in js[:n]], dtype=float)
-    eff = np.array([m.effort for m in js[:n]], dtype=float)
+    js = loop.rows[JOINT_STATES.key][:n]
+    pos, vel, eff = js['position'], js['velocity'], js['effort']
     cols = {'time': np.arange(n) * period,
-            'theta_motor': pos[:, im], 'omega_motor': vel[:, im],
-            'theta_gear': pos[:, ig], 'omega_gear': vel[:, ig],
-            'theta_load': pos[:, il], 'omega_load': vel[:, il],
-            'applied_torque_prev': eff[:, im], 'gear_torque': eff[:, ig],
-            'shaft_torque': eff[:, il]}
-    for c, msgs in floats.items():
-        cols[c] = np.array([scalar_value(by_key[c], m) for m in msgs[:n]], dtype=float)
-    traj = Trajectory({c: cols.get(c) for c in COLUMNS}, info or {})
+            'theta_motor': pos[:, 0], 'omega_motor': vel[:, 0],
+            'theta_gear': pos[:, 1], 'omega_gear': vel[:, 1],
+            'theta_load': pos[:, 2], 'omega_load': vel[:, 2],
+            'applied_torque_prev': eff[:, 0], 'gear_torque': eff[:, 1],
+            'shaft_torque': eff[:, 2]}
+    for c in names:
+        cols[c] = loop.rows[c]['value'][:n]
+    traj = Trajectory({c: None if cols.get(c) is None else np.ascontiguousarray(cols[c])
+                       for c in COLUMNS}, info or {})
     return traj if lockstep else as_on_the_wall_clock(traj)
 
 
@@ -90,27 +145,28 @@ TRACE_OUTPUTS = {'observer': GEAR_TORQUE_ESTIMATE, 'controller': TORQUE_REFERENC
                  'compensator': MOTOR_TORQUE_COMMAND}
 
 
-def loop_trace(topics: Mapping[str, list], timing: Mapping[str, Any], period: float) -> LoopTrace:
-    """What a wall-clock run did (:class:`~..core.loop.LoopTrace`), from its loop messages (the
+def loop_trace(loop: LoopColumns, timing: Mapping[str, Any], period: float) -> LoopTrace:
+    """What a wall-clock run did (:class:`~..core.loop.LoopTrace`), from its loop columns (the
     samples each block answered, by stamp: the bridge stamps sample k at k Tc on its schedule)
     and the bridge's timing (every period's command age). Raises ValueError for a run that does
     not hold them (a lockstep run, a bag from before the ages were recorded)."""
-    js = topics[JOINT_STATES.key]
-    if not js or 'command_age_runs' not in timing:
+    js = loop.rows[JOINT_STATES.key]
+    if not len(js) or 'command_age_runs' not in timing:
         raise ValueError('the run holds no per-period command ages (a lockstep run, or recorded '
                          'before they were)')
     step_ns = period_ns(period)
-    t0 = stamp_ns(js[0])
+    t0 = int(js['stamp_ns'][0])
     steps = len(js)
     answered = {}
     for block, iface in TRACE_OUTPUTS.items():
+        stamps = loop.rows[iface.key]['stamp_ns']
+        k, rest = np.divmod(stamps - t0, step_ns)
+        bad = np.flatnonzero((rest != 0) | (k < 0) | (k >= steps))
+        if len(bad):
+            raise ValueError(f'{iface.key}: a stamp {int(stamps[bad[0]])} ns is not a sample of '
+                             'the run (stamps from before samples were stamped on the schedule)')
         mask = np.zeros(steps, dtype=bool)
-        for m in topics[iface.key]:
-            k, rest = divmod(stamp_ns(m) - t0, step_ns)
-            if rest or not 0 <= k < steps:
-                raise ValueError(f'{iface.key}: a stamp {stamp_ns(m)} ns is not a sample of the '
-                                 'run (stamps from before samples were stamped on the schedule)')
-            mask[k] = True
+        mask[k] = True
         answered[block] = mask
     trace = LoopTrace.from_ages(steps, timing['command_age_first_period'],
                                 timing['command_age_runs'], answered,
@@ -133,7 +189,7 @@ def recorded_trace(run, period: float) -> LoopTrace:
     import json
     statuses = run.topics.get(RUN_STATUS.key, [])
     timing = json.loads(statuses[-1].data).get('timing', {}) if statuses else {}
-    return loop_trace(run.topics, timing, period)
+    return loop_trace(LoopColumns.from_messages(run.topics), timing, period)
 
 
 def refused_text(bag: str) -> str:

@@ -32,7 +32,7 @@ from ..params.wiring import (
     simulate_trace,
     twin_config,
 )
-from .recorded import as_on_the_wall_clock, loop_trace, trajectory_from_topics
+from .recorded import as_on_the_wall_clock, loop_trace, trajectory_from_columns
 
 #: How a scenario runs: offline (the core loop alone) or the nodes over DDS.
 MODES = ('offline', 'processes', 'composed')
@@ -161,8 +161,8 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                               compress=compress, retunes=retunes,
                               progress=warnings_only if quiet else progress, live=live,
                               keep_logs=keep_logs)
-        traj = trajectory_from_topics(result.topics, cc.control_period,
-                                      lockstep=is_lockstep(cc.node(PLANT)))
+        traj = trajectory_from_columns(result.loop, cc.control_period,
+                                       lockstep=is_lockstep(cc.node(PLANT)))
         loop_wall = result.loop_wall_s
         extra = {'executables': result.executables, 'exit_codes': result.exit_codes,
                  'bridge': result.bridge, 'retunes': result.retunes,
@@ -172,7 +172,7 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
             extra.update(bag=result.bag, recording=result.recording)
         timing = (result.bridge or {}).get('timing') or {}
         if 'command_age_runs' in timing:      # what the wall-clock run did, for its twin
-            traj.info['trace'] = loop_trace(result.topics, timing, cc.control_period)
+            traj.info['trace'] = loop_trace(result.loop, timing, cc.control_period)
     wall = time.perf_counter() - t0
     metrics = run_metrics(traj, cc.node(PLANT))
     if not quiet:
