@@ -134,6 +134,10 @@ class Spawned:
         return subprocess.CompletedProcess(args, p.returncode, out, err)
 
     def stop_all(self):
+        from backlash_control.tools.soak import process_tree
+        # the launcher's nodes run in process groups of their own (a terminal's Ctrl-C reaches
+        # the launcher alone): every descendant, noted before anything is stopped
+        descendants = {q for p in self.procs for q in process_tree(p.pid) if q != p.pid}
         for p in self.procs:
             for sig in (signal.SIGINT, signal.SIGKILL):
                 try:
@@ -149,6 +153,11 @@ class Spawned:
         for p in self.procs:
             try:
                 os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        for q in descendants:
+            try:
+                os.kill(q, signal.SIGKILL)
             except ProcessLookupError:
                 pass
 

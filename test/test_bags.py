@@ -15,6 +15,7 @@ from backlash_control.core.metrics import run_metrics
 from backlash_control.params import PLANT, load_config
 from backlash_control.params.scenarios import CASE_NAMES, case_config
 from backlash_control.params.wiring import simulate
+from backlash_control.ros.interfaces import LOOP
 from backlash_control.tools.bag import read_bag
 from conftest import (
     CONFIG,
@@ -308,16 +309,18 @@ def test_signal_to_the_launcher_leaves_a_valid_bag(spawn, tmp_path, sig):
     run = read_bag(bag)
     n = len(run.topics['joint_states'])
     assert 100 < n < 300000
-    # each topic is a gap-free prefix of the run: its samples are steps 0, 1, 2 ... in order.
-    # Where each ends is what had arrived at the cut: a reader holding samples back for a lost
-    # datagram's repair (the writer's next heartbeat, up to 3 s) loses them when the nodes stop,
-    # so one topic may end that much before another (140 steps seen on a fresh clone)
+    # each topic is a gap-free prefix of the run: its samples are steps 0, 1, 2 ... in order,
+    # and (issue 36) every loop topic ends at the same step: the launcher deactivates the bridge
+    # first and drains with the nodes still up, so a reader holding samples back for a lost
+    # datagram's repair (the writer's next heartbeat) gets them before the nodes stop
     period_ns = round(load_config(CONFIG).control_period * 1e9)
     for topic in ('joint_states', 'motor_torque_command'):
         steps = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) // period_ns
                  for m in run.topics[topic]]
         assert steps == list(range(len(steps))), topic
-    assert len(run.topics['motor_torque_command']) > 100
+    assert {len(run.topics[i.key]) for i in LOOP} == {n}, {i.key: len(run.topics[i.key])
+                                                            for i in LOOP}
+    assert 'the run was interrupted: the bridge stopped at step' in err
     time.sleep(0.5)
     assert not [p for p in nodes if os.path.exists(f'/proc/{p}')
                 and open(f'/proc/{p}/stat').read().split()[2] != 'Z']

@@ -62,6 +62,10 @@ GRAPH_CHECK_S = 1.0         # how often the run looks for publishers that are no
 #: a few of the writers' heartbeat periods (fastdds_localhost.xml), which is when they come again.
 WALL_CLOCK_DRAIN_S = 5.0
 HOUSEKEEPING_S = 0.01       # how often the run checks its processes, the bag and the plant
+#: An interrupted run: how long the bridge's deactivation and the drain after it may take, s,
+#: and the quiet that says the drain is over (three of the writers' 0.1 s heartbeats).
+WIND_DOWN_S = 5.0
+WIND_DOWN_QUIET_S = 0.3
 
 
 @dataclass
@@ -194,6 +198,10 @@ class TestbenchRun:
             t_loop = time.perf_counter()
             self._watch()
             loop_wall = time.perf_counter() - t_loop
+        except (KeyboardInterrupt, SystemExit):
+            if self._started:
+                self._wind_down()
+            raise
         finally:
             codes = self.processes.stop()
             if self.executor is not None:
@@ -542,6 +550,32 @@ class TestbenchRun:
         while (self.tap.relaying and time.monotonic() < end
                and self.tap.refused < (self.status.get('foreign_commands') or 0)):
             self._spin(0.02)
+
+    def _wind_down(self) -> None:
+        """A run cut short by a signal to the launcher: the bridge deactivated first (it steps no
+        more), then what is in flight taken in with the nodes still up, until every loop topic
+        the protocol counts ends at the same step (a reader holding samples back for a lost
+        datagram's repair gets them at the writer's next heartbeat), for at most
+        :data:`WIND_DOWN_S`; the caller stops the nodes after. A second signal cuts it short."""
+        from .lifecycle import bring_up
+        try:
+            bring_up(self.launcher, '/plant', self._spin, transitions=('deactivate',),
+                     timeout_s=WIND_DOWN_S)
+            counted = [t for t, n in BagTap.published_counts(0, self.lockstep).items()
+                       if n is not None and t in self.tap.loop.counts]
+            end = time.monotonic() + WIND_DOWN_S
+            while time.monotonic() < end:
+                self._drain(quiet_s=WIND_DOWN_QUIET_S, limit_s=WIND_DOWN_QUIET_S * 4,
+                            always=True)
+                if len({self.tap.loop.counts[t] for t in counted}) == 1:
+                    break
+        except BaseException as exc:  # noqa: BLE001 - a second signal, a bridge that is gone
+            self.progress(f'the run was interrupted: the bridge was not wound down '
+                          f'({type(exc).__name__}{": " + str(exc) if str(exc) else ""}); the '
+                          'loop topics may end at different steps')
+            return
+        self.progress(f'the run was interrupted: the bridge stopped at step '
+                      f'{self.status.get("step", "?")}, every loop topic taken in to its end')
 
     def _drain(self, quiet_s: float = 0.1, limit_s: float = 1.0, always: bool = False) -> None:
         """Take in what is still in flight (a run cut short by a signal), until quiet."""

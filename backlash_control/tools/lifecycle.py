@@ -20,11 +20,12 @@ ANSWER_WAIT_S = 3.0
 def bring_up(node, node_name: str, spin: Callable[[float], None],
              check: Callable[[], None] = lambda: None,
              transitions: tuple[str, ...] = ('configure', 'activate'),
-             why: Callable[[], str] = lambda: '') -> None:
+             why: Callable[[], str] = lambda: '',
+             timeout_s: float = TRANSITION_TIMEOUT_S) -> None:
     """Take the lifecycle node ``node_name`` (``/plant``) through ``transitions`` with clients of
     ``node``; ``spin(timeout)`` runs the caller's executor, ``check()`` may raise (a process that
-    died), ``why()`` says what the node logged. Raises :class:`LaunchError` naming the transition
-    that failed or was not answered."""
+    died), ``why()`` says what the node logged; each transition within ``timeout_s``. Raises
+    :class:`LaunchError` naming the transition that failed or was not answered."""
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState, GetState
     change = node.create_client(ChangeState, f'{node_name}/change_state')
@@ -32,15 +33,16 @@ def bring_up(node, node_name: str, spin: Callable[[float], None],
     try:
         for label in transitions:
             goal = _goal_state(label)
-            deadline = time.monotonic() + TRANSITION_TIMEOUT_S
+            deadline = time.monotonic() + timeout_s
             while not change.service_is_ready():
-                _wait(spin, check, deadline, f'{node_name}/change_state service')
+                _wait(spin, check, deadline, f'{node_name}/change_state service', timeout_s)
             request = ChangeState.Request()
             request.transition = Transition(id=getattr(Transition, f'TRANSITION_{label.upper()}'))
             future = change.call_async(request)
             asked_at = time.monotonic()
             while not future.done():
-                _wait(spin, check, deadline, f'answer to lifecycle {label} of {node_name}')
+                _wait(spin, check, deadline, f'answer to lifecycle {label} of {node_name}',
+                      timeout_s)
                 if time.monotonic() - asked_at > ANSWER_WAIT_S and _state(ask, spin) == goal:
                     break
             if future.done() and not future.result().success:
@@ -58,11 +60,11 @@ def _goal_state(transition: str) -> str:
             'cleanup': 'unconfigured', 'shutdown': 'finalized'}[transition]
 
 
-def _wait(spin, check, deadline: float, what: str) -> None:
+def _wait(spin, check, deadline: float, what: str, timeout_s: float) -> None:
     spin(0.05)
     check()
     if time.monotonic() > deadline:
-        raise LaunchError(f'no {what} within {TRANSITION_TIMEOUT_S:g} s')
+        raise LaunchError(f'no {what} within {timeout_s:g} s')
 
 
 def _state(ask, spin) -> str:

@@ -81,8 +81,11 @@ class NodeProcess:
 
     def start(self, env: dict[str, str]) -> None:
         log = open(self.log_path, 'wb')
+        # a process group of its own: Ctrl-C at the terminal reaches the launcher alone, which
+        # winds the run down with its nodes still up and then stops them (they die with it too)
         self.proc = subprocess.Popen(self.command, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                     stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+                                     stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent,
+                                     process_group=0)
         log.close()
 
     def returncode(self) -> int | None:
