@@ -12,7 +12,7 @@ STAMP  := $(VENV)/.installed
 PIP    := $(PY) -m pip --disable-pip-version-check
 UV     := $(PY) -m uv pip install --quiet --compile-bytecode --python $(PY)
 
-.PHONY: install demo test test-fast test-loaded bench faults docs docs-reference docs-html \
+.PHONY: install demo test test-fast test-loaded bench soak faults docs docs-reference docs-html \
   reference-bags clean
 
 $(STAMP): requirements.txt requirements-test.txt setup.py setup.cfg package.xml
@@ -52,6 +52,12 @@ test-loaded: $(STAMP)
 # watchdog tried 20 times on the wall clock; prints a table, exit 1 if anything failed.
 faults: $(STAMP)
 	$(PY) bench/faults.py --tries 20
+
+# A long recorded run at the bench profile, minute by minute: memory of every process, rate,
+# age-1 fraction, the bag; exit 1 if memory grew or a figure drifted. SOAK_S=3600 for an hour.
+SOAK_S ?= 600
+soak: $(STAMP)
+	$(PY) bench/soak.py --seconds $(SOAK_S)
 
 bench: $(STAMP)
 	$(PY) bench/bench_chain.py

@@ -169,6 +169,7 @@ class PlantNode(GuardedNode):
         #: preflight's)
         self.t0_ns: int | None = None
         self._command_age = CommandAge()
+        self._period_clock: PeriodClock | None = None    # a wall-clock run's, once it runs
         self._preflight = Preflight(0 if self.lockstep else round(p['preflight_s'] / self.period))
         #: the preflight's figures once it is over (:meth:`Preflight.summary`)
         self.preflight: dict | None = None
@@ -274,7 +275,7 @@ class PlantNode(GuardedNode):
         c = s.counters
         t = self.timing
         timing = [(k, t[k]) for k in ('achieved_rate_hz', 'jitter_p99_s', 'jitter_max_s',
-                                      'missed_deadlines') if k in t]
+                                      'missed_deadlines') if k in t] + self._live_counts()
         status = diagnostics.status(
             'plant', 'safety', self.hardware_id(),
             diagnostics.ERROR if s.fault else diagnostics.OK,
@@ -286,6 +287,17 @@ class PlantNode(GuardedNode):
              ('foreign_commands', c.foreign), ('malformed_commands', c.malformed),
              ('faults', '; '.join(c.faults)), *timing, *matched_values(self)))
         self.pub_diag.publish(diagnostics.message([status], self._stamp()))
+
+    def _live_counts(self) -> list[tuple[str, object]]:
+        """A wall-clock run's counts so far (periods run, loop seconds, periods whose command
+        age is known and those at age 1): a listener takes differences for any window (``make
+        soak``'s minute by minute) without the bridge keeping one."""
+        clock = self._period_clock
+        if clock is None or not clock.timing.ticks or self.step < 0:
+            return []
+        timing, ages = clock.timing, self._command_age.histogram
+        return [('periods', timing.ticks), ('loop_s', timing.last_tick - timing.first_tick),
+                ('age_known_periods', ages.n), ('age_one_periods', ages.counts.get(1, 0))]
 
     def _report_fault(self) -> None:
         """Log, publish and put in the status a fault the first time it is seen, and publish
@@ -745,6 +757,7 @@ class PlantNode(GuardedNode):
             self.get_logger().warning(f'{name}: refused ({reason}); running without it')
         clock = PeriodClock(self.period, self._idle or sleep_until,
                             skip_missed=self._idle is not None)
+        self._period_clock = clock
         # The preflight's periods come first, k = -P .. -1, on the run's own schedule: the blocks
         # see one unbroken sequence of samples, and step 0 is due P periods from now.
         preflight = self._preflight.periods
