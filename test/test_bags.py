@@ -5,18 +5,21 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
+import textwrap
 import time
 from pathlib import Path
 
 import pytest
 import yaml
+from mcap.reader import make_reader
 
 from backlash_control.core.metrics import run_metrics
 from backlash_control.params import PLANT, load_config
 from backlash_control.params.scenarios import CASE_NAMES, case_config
 from backlash_control.params.wiring import simulate
 from backlash_control.ros.interfaces import LOOP
-from backlash_control.tools.bag import read_bag
+from backlash_control.tools.bag import BagError, read_bag, repair_bag
 from conftest import (
     CONFIG,
     ROOT,
@@ -149,6 +152,64 @@ def test_report_equals_the_live_run(recorded, tmp_path):
     assert_same_metrics(rep['metrics'], out['metrics'], rel=0)
     assert rep['complete'] is True
     assert plot.read_bytes()[:4] == b'\x89PNG'
+
+
+def test_a_split_bag_reads_back_as_one_run(recorded, tmp_path):
+    """Issue 36: `--max-bag-size` goes on in a new file as rosbag2 does (`<bag>_0.mcap`, ...,
+    each finalized as it closes, metadata.yaml listing them); `report` and `bag info` read the
+    files as one run, with the unsplit bag's figures."""
+    bag, out, _ = recorded
+    split = tmp_path / 'split'
+    res = subprocess.run([EXE, 'run', '--scenario', 'fig17', '--bag-dir', str(split), '--json',
+                          '--max-bag-size', '400000'], capture_output=True, text=True,
+                         env=isolated_env(), timeout=240, start_new_session=True)
+    assert res.returncode == 0, res.stderr[-3000:]
+    files = sorted(p.name for p in split.glob('*.mcap'))
+    assert len(files) >= 3 and 'split_0.mcap' in files, files
+    meta = yaml.safe_load((split / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['relative_file_paths'] == [f'split_{i}.mcap' for i in range(len(files))]
+    assert [f['path'] for f in meta['files']] == meta['relative_file_paths']
+    assert sum(f['message_count'] for f in meta['files']) == meta['message_count']
+    for path in split.glob('*.mcap'):           # each file whole on its own (a summary)
+        with path.open('rb') as f:
+            assert make_reader(f).get_summary() is not None, path
+    whole, parts = (json.loads(report(b, '--json').stdout) for b in (bag, split))
+    assert parts['complete'] is True
+    assert_same_metrics(parts['metrics'], whole['metrics'], rel=0)
+    info = subprocess.run([EXE, 'bag', 'info', str(split), '--json'], capture_output=True,
+                          text=True, timeout=60)
+    assert json.loads(info.stdout)['files'] == meta['relative_file_paths']
+    assert json.loads(info.stdout)['messages']['joint_states'] == 3000
+
+
+KILL_A_SPLIT_RECORDER = textwrap.dedent('''
+    import os, signal, sys
+    from backlash_control.tools.bag import BagRecorder, BagSplit
+    rec = BagRecorder(sys.argv[1], {'backlash_control.run': '{"scenario": "test"}'},
+                      split=BagSplit(max_bytes=30000))
+    rec.add_topic('load_torque', 'std_msgs/msg/Float64')
+    for k in range(5000):
+        rec.write('load_torque', k * 100000, b'\\x00\\x01\\x00\\x00' + bytes(8))
+        rec.checkpoint()
+    rec.checkpoint(force=True)
+    os.kill(os.getpid(), signal.SIGKILL)
+''')
+
+
+def test_a_split_bag_whose_recorder_was_killed_loses_only_what_it_held(tmp_path):
+    """The closed files are whole; the open one keeps what reached the disk; repair rebuilds
+    the bag, split as it was, from all of them in order."""
+    bag = tmp_path / 'bag'
+    res = subprocess.run([sys.executable, '-c', KILL_A_SPLIT_RECORDER, str(bag)])
+    assert res.returncode == -signal.SIGKILL
+    assert len(list(bag.glob('bag_*.mcap'))) >= 3
+    with pytest.raises(BagError, match='bag repair'):
+        read_bag(bag)
+    assert repair_bag(bag) == {'load_torque': 5000}
+    run = read_bag(bag)
+    assert [m.data for m in run.topics['load_torque']] == [0.0] * 5000
+    assert run.run_info == {'scenario': 'test'} and len(run.files) >= 3
+    assert (bag / f'bag_{len(run.files) - 1}.mcap.unfinalized').is_file()
 
 
 @pytest.mark.parametrize('scenario', CASE_NAMES)

@@ -133,6 +133,12 @@ def parents() -> dict[str, argparse.ArgumentParser]:
     nodes.add_argument('--keep-logs', action='store_true',
                        help='keep the nodes\' logs of a run that is not recorded (a recorded run '
                        'keeps them in its bag, a failed one always; default: removed)')
+    nodes.add_argument('--max-bag-size', type=int, default=0, metavar='BYTES',
+                       help='go on in a new file of the bag once the open one holds this many '
+                       'bytes, as rosbag2 records (default 0: one file)')
+    nodes.add_argument('--max-bag-duration', type=float, default=0.0, metavar='S',
+                       help='go on in a new file of the bag once the open one spans this many '
+                       'seconds of log time (default 0: no limit)')
     nodes.add_argument('--foxglove', nargs='?', type=int, const=DEFAULT_PORT, metavar='PORT',
                        help='serve the run\'s topics live to the Foxglove app (WebSocket, '
                        f'default port {DEFAULT_PORT}; 0: any free port)')
@@ -152,3 +158,9 @@ def parents() -> dict[str, argparse.ArgumentParser]:
                       help='periods from a sample to the period its command is applied in '
                       '(plant.command_delay_periods; 1: as a drive)')
     return {'params': params, 'json': json_, 'nodes': nodes, 'set': set_, 'rate': rate}
+
+
+def bag_split(args):
+    """The split of the bags a command records (``--max-bag-size``, ``--max-bag-duration``)."""
+    from ..tools.bag import BagSplit
+    return BagSplit(getattr(args, 'max_bag_size', 0), getattr(args, 'max_bag_duration', 0.0))

@@ -22,7 +22,15 @@ from ..tools.workflows import (
     twin_report,
     write_figures,
 )
-from .common import configured, live_view, names, print_json, report_faults, settings
+from .common import (
+    bag_split,
+    configured,
+    live_view,
+    names,
+    print_json,
+    report_faults,
+    settings,
+)
 
 #: What ``run`` times before a wall-clock run (s), unless ``--preflight`` says otherwise.
 PREFLIGHT_S = 1.0
@@ -206,7 +214,7 @@ def cmd_run(args) -> int:
              + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
     with live_view(args) as live:
         traj, entry = run_config(name, cc, mode, bag_dir, args.compress, retunes, live=live,
-                                 keep_logs=args.keep_logs)
+                                 keep_logs=args.keep_logs, split=bag_split(args))
     if args.twin:
         entry['twin'] = twin_report(cc, entry['metrics'], trace=traj.info.get('trace'))
         fault = entry.get('bridge') or {}

@@ -24,7 +24,7 @@ from ..params.scenarios import CASE_NAMES, case_config, get_case
 from ..params.wiring import start_refusal
 from ..tools.recorded import load_recorded_run
 from ..tools.workflows import design_report, progress, run_config
-from .common import jsonable, live_view, print_json, report_faults, settings
+from .common import bag_split, jsonable, live_view, print_json, report_faults, settings
 from .experiments import print_design
 
 
@@ -78,7 +78,8 @@ def cmd_excite(args) -> int:
               f'DDS ({mode})' + (f', recording to {bag_dir}' if bag_dir else ', not recorded'))
     cc = case_config(args.scenario, config).with_overrides(overrides)
     with live_view(args) as live:
-        traj, entry = run_config(label, cc, mode, bag_dir, live=live, keep_logs=args.keep_logs)
+        traj, entry = run_config(label, cc, mode, bag_dir, live=live, keep_logs=args.keep_logs,
+                                 split=bag_split(args))
     p = cc.node(PLANT)
     exc = Excitation.from_params(p)
     summary = {'kind': args.kind, 'bag': entry.get('bag'), 'steps': traj.steps,
@@ -274,7 +275,7 @@ def cmd_sweep(args) -> int:
                 bar.set_postfix_str(f'{pname}={v:g}')
                 bag = None if args.no_record else folder / f'{i:02d}_{pname}_{v:g}'
                 _, entry = run_config(f'{name}_{pname}_{v:g}', cc, mode, bag, quiet=True,
-                                      live=live, keep_logs=args.keep_logs)
+                                      live=live, keep_logs=args.keep_logs, split=bag_split(args))
                 entry['value'] = v
                 entries.append(entry)
                 bar.update(1)

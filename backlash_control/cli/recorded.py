@@ -137,14 +137,17 @@ def cmd_bag(args) -> int:
         if args.json:
             print_json({'bag': str(args.bag), 'messages': counts})
         return 0
-    run = read_bag(args.bag)
+    run = read_bag(args.bag, topics=[])     # the counts are the metadata's: no message read
     info = {'bag': str(run.path), 'duration_s': run.duration_ns * 1e-9,
-            'messages': {t: len(m) for t, m in run.topics.items()}, 'types': run.types,
+            'messages': {t: run.message_counts.get(t, 0) for t in run.types},
+            'types': run.types, 'files': run.files,
             'run': run.run_info, 'valid': run.invalid is None, 'invalid': run.invalid}
     if args.json:
         print_json(info)
         return 0
     print(f'{run.path}: {info["duration_s"]:.4f} s, {sum(info["messages"].values())} messages'
+          + (f' in {len(run.files)} files ({", ".join(run.files)})' if len(run.files) > 1
+             else '')
           + ('' if run.invalid is None else f'; NOT A VALID RUN: {run.invalid}'))
     for t, n in info['messages'].items():
         print(f'  /{t:<24} {n:>8}  {run.types[t]}')

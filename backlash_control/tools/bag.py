@@ -70,6 +70,27 @@ def default_bag_dir(scenario: str, root: str | Path = 'bags') -> Path:
     return path
 
 
+@dataclass(frozen=True)
+class BagSplit:
+    """When a bag goes on in a new file, as rosbag2 records with ``--max-bag-size`` and
+    ``--max-bag-duration``: once the open file holds ``max_bytes`` (0: no limit) or spans
+    ``max_duration_s`` of log time (0: no limit). The files are ``<bag>_0.mcap``,
+    ``<bag>_1.mcap`` ... each finalized as it closes; ``metadata.yaml`` lists them all, and
+    every reader takes them as one run."""
+
+    max_bytes: int = 0
+    max_duration_s: float = 0.0
+
+    def __post_init__(self):
+        for name in ('max_bytes', 'max_duration_s'):
+            value = getattr(self, name)
+            if not (value >= 0 and value < float('inf')):
+                raise BagError(f'{name}: {value!r} must be a finite number >= 0 (0: no limit)')
+
+    def __bool__(self) -> bool:
+        return bool(self.max_bytes or self.max_duration_s)
+
+
 class BagRecorder:
     """Streams serialized messages into a new bag; :meth:`close` finalizes index and metadata.
 
@@ -79,10 +100,14 @@ class BagRecorder:
         The bag directory; must not exist, its parent must be writable.
     custom : dict
         Custom metadata (string keys and values).
+    compress : bool
+        zstd-compressed MCAP chunks.
+    split : BagSplit
+        Go on in a new file at a size or a duration (default: one file).
     """
 
     def __init__(self, path: str | Path, custom: dict[str, str] | None = None,
-                 compress: bool = False):
+                 compress: bool = False, split: BagSplit | None = None):
         self.path = Path(path)
         if self.path.exists():
             raise BagError(f'{self.path}: exists already; a bag is never overwritten '
@@ -96,16 +121,19 @@ class BagRecorder:
             raise BagError(f'{parent}: cannot create the bag folder: {exc.strerror}') from None
         if not os.access(parent, os.W_OK | os.X_OK):
             raise BagError(f'{parent}: not writable, cannot record the bag there')
-        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        if compress:   # zstd-compressed MCAP chunks ("storage" compression in rosbag2 terms)
-            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        for key, value in (custom or {}).items():
-            self._writer.set_custom_data(key, value)
-        try:
-            self._writer.open()
-        except Exception as exc:  # noqa: BLE001 - rosbags raises WriterError or OSError
-            raise BagError(f'{self.path}: cannot open the bag for writing: {exc}') from None
+        self.split = split or BagSplit()
+        self._compress = compress
+        self._custom = dict(custom or {})
+        #: the topics declared: name -> (stored name, type, offered QoS), for each new file
+        self._declared: dict[str, tuple[str, str, list]] = {}
         self._connections: dict[str, Any] = {}
+        #: the files closed so far (a split bag): their metadata, and messages per topic
+        self._files: list[dict[str, Any]] = []
+        self._closed_counts: Counter = Counter()
+        self._file_start_ns: int | None = None
+        if self.split:
+            self.path.mkdir()
+        self._open_file()
         self.received: dict[str, int] = {}
         #: Messages for topics never declared (a publisher this run does not know), per topic.
         self.foreign: Counter = Counter()
@@ -113,9 +141,51 @@ class BagRecorder:
         #: the write that failed (a full disk, say): nothing more is written, the file is left
         #: as it is for :func:`repair_bag`
         self.failed: BagError | None = None
-        self._recovery = {'custom': dict(custom or {}), 'compress': compress, 'topics': {}}
+        self._recovery = {'custom': dict(custom or {}), 'compress': compress, 'topics': {},
+                          'split': {'max_bytes': self.split.max_bytes,
+                                    'max_duration_s': self.split.max_duration_s}}
         self._save_recovery()
         self._last_checkpoint = time.monotonic()
+
+    def _open_file(self) -> None:
+        """The writer of the next file: the bag itself (one file), or a staging bag whose file
+        becomes ``<bag>_<i>.mcap`` when it closes (a split bag)."""
+        where = self.path / f'.split_{len(self._files)}' if self.split else self.path
+        self._writer = Writer(where, version=9, storage_plugin=StoragePlugin.MCAP)
+        if self._compress:   # zstd-compressed MCAP chunks ("storage" compression in rosbag2 terms)
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        for key, value in self._custom.items():
+            self._writer.set_custom_data(key, value)
+        try:
+            self._writer.open()
+        except Exception as exc:  # noqa: BLE001 - rosbags raises WriterError or OSError
+            raise BagError(f'{self.path}: cannot open the bag for writing: {exc}') from None
+        self._file_start_ns = None
+        for topic, (name, msgtype, offered) in self._declared.items():
+            self._connections[topic] = self._writer.add_connection(
+                name, msgtype, typestore=TYPESTORE, offered_qos_profiles=offered)
+
+    def _next_file(self) -> None:
+        """Close the open file of a split bag (finalized: summary, index, metadata) and go on in
+        a new one."""
+        with interrupts.atomic():
+            counts = {t: self._writer.counts[c.id] for t, c in self._connections.items()}
+            staging = self._writer.path
+            try:
+                self._writer.close()
+                info = yaml.safe_load((staging / 'metadata.yaml').read_text())[
+                    'rosbag2_bagfile_information']
+                name = f'{self.path.name}_{len(self._files)}.mcap'
+                (staging / f'{staging.name}.mcap').replace(self.path / name)
+                shutil.rmtree(staging)
+            except OSError as exc:
+                raise self._fail(exc) from None
+            entry = dict(info['files'][0], path=name)
+            self._files.append({'entry': entry, 'topics': info['topics_with_message_count']})
+            self._closed_counts.update(counts)
+            self._save_recovery()
+            if not self.closed:
+                self._open_file()
 
     def add_topic(self, topic: str, msgtype: str, offered: Iterable[Qos] = ()) -> None:
         """Declare a topic before its first message (the type's definition and hash come along).
@@ -124,6 +194,7 @@ class BagRecorder:
         """
         name = topic if topic.startswith('/') else '/' + topic
         offered = list(offered)
+        self._declared[topic] = (name, msgtype, offered)
         self._connections[topic] = self._writer.add_connection(
             name, msgtype, typestore=TYPESTORE, offered_qos_profiles=offered)
         self.received[topic] = 0
@@ -143,11 +214,29 @@ class BagRecorder:
         try:
             self.received[topic] += 1
             if self.failed is None:
+                if self.split and self._split_due(log_time_ns):
+                    self._next_file()
+                    connection = self._connections[topic]
                 self._writer.write(connection, log_time_ns, data)
         except OSError as exc:
             raise self._fail(exc) from None
         finally:
             interrupts.leave()
+
+    def _split_due(self, log_time_ns: int) -> bool:
+        """Whether the message logged at ``log_time_ns`` opens a new file (the open one is full
+        or spans the duration); a file holds one message at least."""
+        if self._file_start_ns is None:
+            self._file_start_ns = log_time_ns
+            return False
+        split = self.split
+        if split.max_duration_s and \
+                log_time_ns - self._file_start_ns >= split.max_duration_s * 1e9:
+            return True
+        if split.max_bytes:
+            storage = self._writer.storage
+            return storage.bio.tell() + storage.chunk.bio.tell() >= split.max_bytes
+        return False
 
     def _fail(self, exc: OSError) -> BagError:
         """The first failed write, as one error that says what is left and how to mend it."""
@@ -192,6 +281,7 @@ class BagRecorder:
 
     def set_custom(self, key: str, value: str) -> None:
         self._writer.set_custom_data(key, value)
+        self._custom[key] = value
         self._recovery['custom'][key] = value
         self._save_recovery()
 
@@ -206,8 +296,14 @@ class BagRecorder:
             raise self._fail(exc) from None
 
     def written(self) -> dict[str, int]:
-        """Messages written per topic so far."""
-        return {t: self._writer.counts[c.id] for t, c in self._connections.items()}
+        """Messages written per topic so far (every file of a split bag)."""
+        return {t: self._closed_counts[t] + self._writer.counts[c.id]
+                for t, c in self._connections.items()}
+
+    @property
+    def files(self) -> list[str]:
+        """The bag's files closed so far (a split bag's; the one file of an unsplit bag)."""
+        return [f['entry']['path'] for f in self._files]
 
     def close(self) -> dict[str, int]:
         """Write the summary, the index and metadata.yaml; return messages written per topic."""
@@ -219,11 +315,42 @@ class BagRecorder:
                 if self.failed is not None:
                     return self._final  # left for repair_bag
                 try:
-                    self._writer.close()
+                    if self.split:
+                        self._next_file()
+                        self._write_split_metadata(counts)
+                    else:
+                        self._writer.close()
                 except OSError as exc:
                     raise self._fail(exc) from None
                 (self.path / RECOVERY_FILE).unlink(missing_ok=True)
         return self._final
+
+    def _write_split_metadata(self, counts: dict[str, int]) -> None:
+        """metadata.yaml of a split bag: every file, as rosbag2 lists them (each file's start,
+        duration and count; the topics' counts over all of them)."""
+        entries = [f['entry'] for f in self._files]
+        start = min(e['starting_time']['nanoseconds_since_epoch'] for e in entries)
+        end = max(e['starting_time']['nanoseconds_since_epoch'] + e['duration']['nanoseconds']
+                  for e in entries)
+        topics = {t['topic_metadata']['name']: t['topic_metadata']
+                  for f in self._files for t in f['topics']}
+        total = {name: counts[topic] for topic, (name, _, _) in self._declared.items()}
+        info = {
+            'version': 9, 'storage_identifier': 'mcap',
+            'relative_file_paths': [e['path'] for e in entries],
+            'duration': {'nanoseconds': end - start},
+            'starting_time': {'nanoseconds_since_epoch': start},
+            'message_count': sum(total.values()),
+            'topics_with_message_count': [{'topic_metadata': meta, 'message_count': total[name]}
+                                          for name, meta in topics.items()],
+            'compression_format': 'zstd' if self._compress else '',
+            'compression_mode': '',
+            'files': entries,
+            'custom_data': dict(self._writer.custom_data) or None,
+            'ros_distro': 'rosbags'}
+        tmp = self.path / 'metadata.yaml.tmp'
+        tmp.write_text(yaml.safe_dump({'rosbag2_bagfile_information': info}, sort_keys=False))
+        tmp.replace(self.path / 'metadata.yaml')
 
 
 # --------------------------------------------------------------------------- reading
@@ -277,6 +404,10 @@ class RecordedRun:
     #: Set when the recording holds messages that were not the run's own (why).
     invalid: str | None = None
     duration_ns: int = 0
+    #: the bag's files in order (several for a split bag), and messages per topic as its
+    #: metadata.yaml counts them (every topic, read or not)
+    files: list[str] = field(default_factory=list)
+    message_counts: dict[str, int] = field(default_factory=dict)
 
     def config(self) -> TestbenchConfig | None:
         """The configuration the bag recorded (the run's effective parameter file), or None for
@@ -308,6 +439,9 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> RecordedR
     try:
         info = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
         custom = info.get('custom_data') or {}
+        run.files = list(info.get('relative_file_paths') or [])
+        run.message_counts = {e['topic_metadata']['name'].lstrip('/'): e['message_count']
+                              for e in info.get('topics_with_message_count') or []}
         with Reader(path) as reader:
             run.params_yaml = custom.get(META_PARAMS)
             run.invalid = custom.get(META_FOREIGN)
@@ -315,9 +449,10 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> RecordedR
                 run.run_info = json.loads(custom[META_RUN])
             run.duration_ns = reader.duration
             conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+            for c in reader.connections:            # every topic's type, read or not
+                run.types[c.topic.lstrip('/')] = c.msgtype
             for c in conns:
                 key = c.topic.lstrip('/')
-                run.types[key] = c.msgtype
                 run.topics.setdefault(key, [])
                 run.log_times.setdefault(key, [])
             # (an empty list would mean every connection to rosbags)
@@ -353,16 +488,30 @@ def check_run_topics(run: RecordedRun) -> None:
 
 
 # --------------------------------------------------------------------------- repair
-def repair_bag(path: str | Path) -> dict[str, int]:
-    """Rebuild an unfinalized bag (a recorder that died) from what its MCAP file holds.
+def _bag_files(path: Path) -> list[Path]:
+    """The MCAP files of a bag folder in recording order: a split bag's ``<bag>_<i>.mcap`` by
+    ``i``, then the file a split recorder still had open (in its ``.split_<i>`` staging
+    folder); an unsplit bag's one file."""
+    def index(f: Path) -> tuple[int, str]:
+        tail = f.stem.rsplit('_', 1)[-1]
+        return (int(tail), f.name) if tail.isdigit() else (-1, f.name)
+    closed = sorted(path.glob('*.mcap'), key=index)
+    staged = sorted(path.glob('.split_*/*.mcap'), key=lambda f: index(f.parent))
+    return closed + staged
 
-    The file is read record by record up to where it ends; every whole message is written into a
-    new, finalized bag with the configuration and QoS the recorder left in ``recovery.yaml``
-    (else the interfaces table's QoS and no configuration). A finalized bag whose file was cut
-    short afterwards (it no longer reads) is rebuilt the same way, its configuration from its
-    metadata. The damaged file is kept beside it as ``<name>.mcap.unfinalized`` (and an old
-    metadata as ``metadata.yaml.damaged``); nothing is deleted. A file that is no MCAP, or holds
-    no channel, is refused and left as it is. Returns the messages recovered per topic.
+
+def repair_bag(path: str | Path) -> dict[str, int]:
+    """Rebuild an unfinalized bag (a recorder that died) from what its MCAP files hold.
+
+    Each file is read record by record up to where it ends (a split bag's files in their order,
+    the one its recorder had open last); every whole message is written, as it is read, into a
+    new, finalized bag with the configuration, QoS and split the recorder left in
+    ``recovery.yaml`` (else the interfaces table's QoS, no configuration, one file). A finalized
+    bag whose file was cut short afterwards (it no longer reads) is rebuilt the same way, its
+    configuration from its metadata. The damaged files are kept beside it as
+    ``<name>.mcap.unfinalized`` (and an old metadata as ``metadata.yaml.damaged``); nothing is
+    deleted. A file that is no MCAP, or a bag without a channel, is refused and left as it is.
+    Returns the messages recovered per topic.
     """
     from mcap.exceptions import McapError
     from mcap.records import Channel, Message, Schema
@@ -380,47 +529,55 @@ def repair_bag(path: str | Path) -> dict[str, int]:
                         'compress': bool(info.get('compression_format'))}
         else:
             raise BagError(f'{path}: reads whole; nothing to repair')
-    files = sorted(path.glob('*.mcap'))
-    if len(files) != 1:
-        raise BagError(f'{path}: expected one .mcap file to repair, found {len(files)}')
+    files = _bag_files(path)
+    if not files:
+        raise BagError(f'{path}: no .mcap file to repair')
     if (path / RECOVERY_FILE).is_file():
         recovery = yaml.safe_load((path / RECOVERY_FILE).read_text()) or {}
     known_qos = {'/' + i.key: i.qos for i in RECORDED}
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
-    messages: list[tuple[str, int, bytes]] = []
-    with files[0].open('rb') as f:
-        try:
-            for record in StreamReader(f, emit_chunks=False).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ''))
-                elif isinstance(record, Message) and record.channel_id in channels:
-                    messages.append((channels[record.channel_id][0], record.log_time,
-                                     bytes(record.data)))
-        except InvalidMagic:
-            raise BagError(f'{files[0]}: not an MCAP file (its first bytes are not MCAP\'s '
-                           'magic); nothing repaired, the file is left as it is') from None
-        except (McapError, EOFError, ValueError, OSError, struct.error):
-            pass                        # the file ends where the recorder died (or the disk)
-    if not channels:
-        raise BagError(f'{files[0]}: no channel in what the file holds; nothing to rebuild, the '
-                       'file is left as it is')
+    offered = recovery.get('topics') or {}
     staging = Path(tempfile.mkdtemp(prefix='.repair-', dir=path.parent))
     try:
         rebuilt = BagRecorder(staging / path.name, recovery.get('custom') or {},
-                              compress=bool(recovery.get('compress')))
-        offered = recovery.get('topics') or {}
-        for topic, msgtype in channels.values():
-            qos = [QosSpec(**q) for q in offered.get(topic, [])] or \
-                ([known_qos[topic]] if topic in known_qos else [])
-            rebuilt.add_topic(topic, msgtype, [q.to_rosbags() for q in qos])
-        for topic, t_ns, data in messages:
-            rebuilt.write(topic, t_ns, data)
+                              compress=bool(recovery.get('compress')),
+                              split=BagSplit(**(recovery.get('split') or {})))
+        declared: set[str] = set()
+        for file in files:
+            schemas: dict[int, str] = {}
+            channels: dict[int, str] = {}
+            with file.open('rb') as f:
+                try:
+                    for record in StreamReader(f, emit_chunks=False).records:
+                        if isinstance(record, Schema):
+                            schemas[record.id] = record.name
+                        elif isinstance(record, Channel):
+                            channels[record.id] = record.topic
+                            if record.topic not in declared:
+                                qos = [QosSpec(**q) for q in offered.get(record.topic, [])] or (
+                                    [known_qos[record.topic]] if record.topic in known_qos
+                                    else [])
+                                rebuilt.add_topic(record.topic, schemas.get(record.schema_id, ''),
+                                                  [q.to_rosbags() for q in qos])
+                                declared.add(record.topic)
+                        elif isinstance(record, Message) and record.channel_id in channels:
+                            rebuilt.write(channels[record.channel_id], record.log_time,
+                                          bytes(record.data))
+                except InvalidMagic:
+                    raise BagError(f'{file}: not an MCAP file (its first bytes are not MCAP\'s '
+                                   'magic); nothing repaired, the file is left as it is') from None
+                except (McapError, EOFError, ValueError, OSError, struct.error):
+                    pass                # the file ends where the recorder died (or the disk)
+        if not declared:
+            raise BagError(f'{path}: no channel in what the files hold; nothing to rebuild, the '
+                           'files are left as they are')
         counts = rebuilt.close()
-        original = files[0]
-        original.rename(original.with_name(original.name + '.unfinalized'))
+        for original in files:
+            # a split recorder's open file keeps the name it would have had
+            name = original.name if not original.parent.name.startswith('.split_') else \
+                f'{path.name}_{original.parent.name.rsplit("_", 1)[1]}.mcap'
+            original.rename(path / (name + '.unfinalized'))
+        for folder in path.glob('.split_*'):
+            shutil.rmtree(folder, ignore_errors=True)       # emptied: its file moved above
         if metadata.is_file():
             metadata.rename(metadata.with_name('metadata.yaml.damaged'))
         for f in (staging / path.name).iterdir():

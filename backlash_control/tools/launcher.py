@@ -618,9 +618,10 @@ def run_nodes(config: TestbenchConfig, composed: bool = False, work_dir: Path | 
 
 def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
                  bag_dir: Path | None = None, compress: bool = False, retunes=(),
-                 progress=None, live=None, keep_logs: bool = False) -> RunResult:
-    """:func:`run_nodes`, recorded into ``bag_dir`` (None: not recorded), relayed to ``live``
-    (a :class:`~.live_view.LiveView`) if given.
+                 progress=None, live=None, keep_logs: bool = False, split=None) -> RunResult:
+    """:func:`run_nodes`, recorded into ``bag_dir`` (None: not recorded; split into files as
+    ``split``, a :class:`~.bag.BagSplit`, says), relayed to ``live`` (a
+    :class:`~.live_view.LiveView`) if given.
 
     The bag is finalized whatever happens; afterwards each topic's published, received and
     written counts are printed and must agree, else :class:`~backlash_control.tools.bag.BagError`.
@@ -630,11 +631,11 @@ def run_recorded(name: str, config: TestbenchConfig, composed: bool = False,
     RetuneScheduler(retunes, config.control_period, progress, run_steps(config.node(PLANT)))
     with DomainClaim() as domain:
         return _run_recorded(name, config, composed, bag_dir, compress, retunes, progress, domain,
-                             live, keep_logs)
+                             live, keep_logs, split)
 
 
 def _run_recorded(name, config, composed, bag_dir, compress, retunes, progress,
-                  domain, live, keep_logs) -> RunResult:
+                  domain, live, keep_logs, split) -> RunResult:
     from .. import __version__
     from .bag import META_FOREIGN, META_PARAMS, META_RUN, BagError, BagRecorder
     recorder = None
@@ -645,7 +646,8 @@ def _run_recorded(name, config, composed, bag_dir, compress, retunes, progress,
                                   'mode': 'composed' if composed else 'processes',
                                   'control_period': config.control_period,
                                   'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
-                                  'backlash_control': __version__})}, compress=compress)
+                                  'backlash_control': __version__})}, compress=compress,
+                               split=split)
     run = None
     try:
         run = TestbenchRun(config, composed, None if recorder is None else recorder.path / 'logs',
@@ -664,7 +666,8 @@ def _run_recorded(name, config, composed, bag_dir, compress, retunes, progress,
     if recorder is None:
         return result
     recorder.close()
-    progress(f'recorded {recorder.path}')
+    progress(f'recorded {recorder.path}' + (f' in {len(recorder.files)} files'
+                                            if len(recorder.files) > 1 else ''))
     lost = []
     for topic, c in result.recording.items():
         ok = c['written'] == c['received'] and c['published'] in (None, c['written'])

@@ -140,12 +140,13 @@ LONG_RUN_STEPS = 100_000
 def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
                bag_dir: Path | None = None, compress: bool = False,
                retunes: Sequence = (), quiet: bool = False,
-               live=None, keep_logs: bool = False) -> tuple[Trajectory, dict]:
+               live=None, keep_logs: bool = False, split=None) -> tuple[Trajectory, dict]:
     """Run one complete configuration ``cc`` offline or over DDS; ``name`` names it in the bag
     and the report. Both paths use the same core objects, so the metrics agree to rounding.
 
     ``quiet``: report only what went wrong (a run inside a longer job); ``keep_logs``: keep the
-    nodes' logs of an unrecorded run (a recorded one keeps them in its bag).
+    nodes' logs of an unrecorded run (a recorded one keeps them in its bag); ``split``: the
+    bag's :class:`~.bag.BagSplit`.
     """
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
@@ -160,7 +161,7 @@ def run_config(name: str, cc: TestbenchConfig, mode: str = 'offline',
         result = run_recorded(name, cc, composed=(mode == 'composed'), bag_dir=bag_dir,
                               compress=compress, retunes=retunes,
                               progress=warnings_only if quiet else progress, live=live,
-                              keep_logs=keep_logs)
+                              keep_logs=keep_logs, split=split)
         traj = trajectory_from_columns(result.loop, cc.control_period,
                                        lockstep=is_lockstep(cc.node(PLANT)))
         loop_wall = result.loop_wall_s
