@@ -48,6 +48,8 @@ def parse_args(argv=None):
                    help='where the bag and the run\'s log go (out/soak)')
     p.add_argument('--params', default=str(ROOT / 'config' / 'bench.yaml'))
     p.add_argument('--no-live', action='store_true', help='no Foxglove client')
+    p.add_argument('--max-bag-size', type=int, default=0, metavar='BYTES',
+                   help='split the bag at this size, as run does (default 0: one file)')
     p.add_argument('--max-growth', type=float, default=1.0, help='MiB a minute (1)')
     p.add_argument('--max-total', type=float, default=400.0, help='MiB (400)')
     p.add_argument('--max-age-drop', type=float, default=1.0, help='points of %% (1)')
@@ -128,7 +130,8 @@ class LiveClient:
 
 
 def bag_bytes(folder: Path) -> int:
-    return sum(f.stat().st_size for f in folder.glob('*.mcap')) if folder.exists() else 0
+    """Every file of the bag (a split bag's open one is in a staging folder of its own)."""
+    return sum(f.stat().st_size for f in folder.rglob('*.mcap')) if folder.exists() else 0
 
 
 def main(argv=None) -> int:
@@ -146,6 +149,7 @@ def main(argv=None) -> int:
     cmd = [str(EXE), 'run', '--scenario', 'fig17', '--params', args.params, '--composed',
            '--json', '--bag-dir', str(bag), '--set', f'plant.scenario.duration={args.seconds!r}',
            *[a for kv in args.set for a in ('--set', kv)],
+           *(['--max-bag-size', str(args.max_bag_size)] if args.max_bag_size else []),
            *([] if args.no_live else ['--foxglove', '0'])]
     print(f'soak: {args.seconds:g} s of fig17 at {args.params} (owning layout, recorded'
           f'{"" if args.no_live else ", a live client"}), ROS_DOMAIN_ID={domain}', flush=True)
@@ -206,6 +210,7 @@ def main(argv=None) -> int:
     failures = []
     if run.returncode != 0:
         failures.append(f'the run failed (exit {run.returncode}); its log: {out / "run.log"}')
+        print(''.join((out / 'run.log').read_text().splitlines(True)[-5:]), end='')
     entry = json.loads(''.join(stdout)) if stdout and run.returncode == 0 else {}
     recording = entry.get('recording') or {}
     bad = [t for t, c in recording.items()
