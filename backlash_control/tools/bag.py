@@ -476,6 +476,23 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> RecordedR
     return run
 
 
+def raw_messages(path: str | Path, topics: Iterable[str]):
+    """The messages of ``topics`` (keys, without the leading slash) of a bag :func:`read_bag`
+    has opened, as they were recorded: ``(key, log time ns, serialized CDR)`` in log-time order,
+    one at a time (a long bag is never held in memory). Errors as :func:`read_bag`'s."""
+    path = Path(path)
+    wanted = {'/' + t.lstrip('/') for t in topics}
+    try:
+        with Reader(path) as reader:
+            conns = [c for c in reader.connections if c.topic in wanted]
+            for conn, t_ns, raw in (reader.messages(connections=conns) if conns else ()):
+                yield conn.topic.lstrip('/'), t_ns, raw
+    except Exception as exc:  # noqa: BLE001 - rosbags/mcap raise many types on a damaged file
+        what = ' '.join(str(exc).split())[:200]
+        raise BagError(f'{path}: cannot read the bag ({type(exc).__name__}: {what}); it may be '
+                       'truncated or corrupt') from None
+
+
 def check_run_topics(run: RecordedRun) -> None:
     """Raise :class:`BagError` unless the bag holds the loop's topics with the loop's types."""
     for topic, msgtype in REQUIRED_TOPICS.items():

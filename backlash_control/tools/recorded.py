@@ -12,6 +12,7 @@ from ..core.loop import COLUMNS, LoopTrace, Trajectory
 from ..core.timebase import period_ns
 from ..params import PLANT, load_config
 from ..params.specs import is_lockstep
+from ..ros import cdr
 from ..ros.interfaces import (
     GEAR_TORQUE_ESTIMATE,
     JOINT_NAMES,
@@ -26,7 +27,7 @@ from ..ros.interfaces import (
     scalar_value,
     stamp_ns,
 )
-from .bag import REQUIRED_TOPICS, BagError, check_run_topics, read_bag
+from .bag import BagError, check_run_topics, raw_messages, read_bag
 
 #: One joint_states sample as the figures need it: its stamp and the three joints' values, in
 #: :data:`JOINT_NAMES` order.
@@ -206,7 +207,7 @@ def load_recorded_run(bag: str, params: str | None = None):
 
     The configuration is the one recorded in the bag; ``params`` serves for bags without it.
     """
-    run = read_bag(bag, topics=list(REQUIRED_TOPICS) + ['parameter_events'])
+    run = read_bag(bag, topics=['parameter_events'])
     check_run_topics(run)
     if run.invalid:
         raise BagError(f'{bag}: not a valid run: the recording holds {run.invalid}'
@@ -218,8 +219,33 @@ def load_recorded_run(bag: str, params: str | None = None):
     if cc is None:
         cc = load_config(params)
     try:
-        traj = trajectory_from_topics(run.topics, cc.control_period,
-                                      lockstep=is_lockstep(cc.node(PLANT)))
+        traj = trajectory_from_columns(read_loop_columns(run), cc.control_period,
+                                       lockstep=is_lockstep(cc.node(PLANT)))
     except (ValueError, AttributeError, TypeError) as exc:
         raise BagError(f'{bag}: the loop messages do not make a run: {exc}') from None
     return run, cc, traj
+
+
+def read_loop_columns(run) -> LoopColumns:
+    """The loop topics of the bag ``run`` (a :class:`~.bag.RecordedRun` read for its metadata)
+    as columns, streamed from the file(s) and read by :mod:`..ros.cdr`: an hour's bag is read
+    into its columns (eight bytes a value), never into a list of messages. ``BagError`` when a
+    topic holds fewer messages than the metadata says."""
+    by_key = {i.key: i for i in LOOP}
+    rows = {k: np.zeros(run.message_counts.get(k, 0),
+                        dtype=JOINT_ROW if by_key[k] is JOINT_STATES else SCALAR_ROW)
+            for k in by_key}
+    readers = {k: cdr.READERS[run.types[k]] for k in by_key}
+    filled = dict.fromkeys(by_key, 0)
+    for key, _, raw in raw_messages(run.path, by_key):
+        k = filled[key]
+        if k >= len(rows[key]):
+            raise BagError(f'{run.path}: /{key} holds more messages than metadata.yaml says '
+                           f'({len(rows[key])}); the bag is corrupt')
+        rows[key][k] = loop_row(by_key[key], readers[key](bytes(raw)))
+        filled[key] = k + 1
+    for key, n in filled.items():
+        if n != len(rows[key]):
+            raise BagError(f'{run.path}: /{key} holds {n} messages, metadata.yaml says '
+                           f'{len(rows[key])}; the bag is truncated or corrupt')
+    return LoopColumns(rows)
