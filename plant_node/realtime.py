@@ -95,9 +95,10 @@ class Histogram:
 
     def quantile(self, f: float):
         """The ``f`` quantile (None when empty)."""
-        if not self.n:
-            return None
-        index = min(self.n - 1, int(f * self.n))
+        return self.value_at(min(self.n - 1, int(f * self.n))) if self.n else None
+
+    def value_at(self, index: int):
+        """The ``index``-th smallest value counted (from 0)."""
         seen = 0
         for key in sorted(self.counts):
             seen += self.counts[key]
@@ -120,7 +121,7 @@ class DurationHistogram:
         # anonymous memory, zero until touched; a memoryview's item costs a third of numpy's
         self._map = mmap.mmap(-1, 8 * bins)
         self.fine = memoryview(self._map).cast('q')
-        self.coarse: dict[int, int] = {}
+        self.coarse = Histogram()           # of the coarse bins' indices
         self.n = 0
         self.max = -math.inf
 
@@ -129,8 +130,7 @@ class DurationHistogram:
         if k < len(self.fine):
             self.fine[k] += 1
         else:
-            c = int(x / COARSE_RESOLUTION_S)
-            self.coarse[c] = self.coarse.get(c, 0) + 1
+            self.coarse.add(int(x / COARSE_RESOLUTION_S))
         self.n += 1
         if x > self.max:
             self.max = x
@@ -147,12 +147,8 @@ class DurationHistogram:
         if index < cumulative[-1]:
             k = int(np.searchsorted(cumulative, index, side='right'))
             return min(self.max, k * TIMING_RESOLUTION_S)
-        seen = int(cumulative[-1])
-        for c in sorted(self.coarse):
-            seen += self.coarse[c]
-            if seen > index:
-                return min(self.max, c * COARSE_RESOLUTION_S)
-        return self.max
+        return min(self.max, self.coarse.value_at(index - int(cumulative[-1]))
+                   * COARSE_RESOLUTION_S)
 
 
 class RunLengths:
