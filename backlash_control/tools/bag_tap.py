@@ -38,6 +38,7 @@ from ..ros.interfaces import (
     QosSpec,
 )
 from ..ros.loop_record import frames
+from .processes import LaunchError
 
 #: The loop topics whose messages carry their sample's stamp (all but the load torque, which
 #: the preflight does not publish).
@@ -61,8 +62,14 @@ class LoopSpool:
 
     def append(self, topic: str, data: bytes) -> None:
         f = self._files[topic]
-        f.write(_LENGTH.pack(len(data)))
-        f.write(data)
+        try:
+            f.write(_LENGTH.pack(len(data)))
+            f.write(data)
+        except OSError as exc:
+            raise LaunchError(f'the launcher cannot keep the loop\'s messages for the metrics in '
+                              f'{tempfile.gettempdir()}: {exc.strerror or exc} (TMPDIR chooses '
+                              'another folder); the bag, if recorded, holds the run up to here') \
+                from None
         self.counts[topic] += 1
 
     def messages(self, topic: str) -> Iterator[bytes]:
