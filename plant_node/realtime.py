@@ -63,9 +63,9 @@ def apply_levers(priority: int, cpu: int) -> dict:
     return {'sched_fifo_priority': priority, 'loop_cpu': cpu, 'refused': refused}
 
 
-#: The timing histograms: 10 ns bins (a hundredth of the microsecond the figures are printed
-#: in) up to 20 ms, coarser (1 us) above, where only a stalled period goes.
-TIMING_RESOLUTION_S = 1e-8
+#: The timing histograms: 50 ns bins (the figures are printed in microseconds) up to 20 ms,
+#: coarser (1 us) above, where only a stalled period goes.
+TIMING_RESOLUTION_S = 5e-8
 TIMING_FINE_SPAN_S = 20e-3
 COARSE_RESOLUTION_S = 1e-6
 
@@ -108,19 +108,22 @@ class Histogram:
 
 
 class DurationHistogram:
-    """Counts of durations (s) in fixed bins, for quantiles in bounded memory: 10 ns bins up to
-    :data:`TIMING_FINE_SPAN_S` (an array whose untouched pages the kernel never backs: a period's
-    spread of a few hundred microseconds touches a few hundred kilobytes), 1 us bins above. A
-    list of every period's figures grew by 7 MB a minute at 1 kHz. Quantiles as :func:`_quantile`
-    of the sorted values, to the bin (its lower edge); the maximum exactly."""
+    """Counts of durations (s) in fixed bins, for quantiles in bounded memory: 50 ns bins up to
+    :data:`TIMING_FINE_SPAN_S`, 1 us bins above. A list of every period's figures grew by 7 MB a
+    minute at 1 kHz. The fine bins are 1.6 MB of anonymous memory, backed by the kernel only
+    where touched: all of it at worst, once late periods have been spread over the 20 ms (with
+    10 ns bins that worst case was 16 MB, and an hour's soak grew towards it). Quantiles as
+    :func:`_quantile` of the sorted values, to the bin (its middle, within 25 ns); the maximum
+    exactly."""
 
     __slots__ = ('_map', 'fine', 'coarse', 'n', 'max')
 
     def __init__(self):
         bins = round(TIMING_FINE_SPAN_S / TIMING_RESOLUTION_S)
-        # anonymous memory, zero until touched; a memoryview's item costs a third of numpy's
-        self._map = mmap.mmap(-1, 8 * bins)
-        self.fine = memoryview(self._map).cast('q')
+        # anonymous memory, zero until touched; a memoryview's item costs a third of numpy's;
+        # 32-bit counts: a bin fills up after 24 days at 1 kHz
+        self._map = mmap.mmap(-1, 4 * bins)
+        self.fine = memoryview(self._map).cast('i')
         self.coarse = Histogram()           # of the coarse bins' indices
         self.n = 0
         self.max = -math.inf
@@ -143,10 +146,10 @@ class DurationHistogram:
         if not self.n:
             return None
         index = min(self.n - 1, int(f * self.n))
-        cumulative = np.cumsum(np.frombuffer(self._map, dtype=np.int64))
+        cumulative = np.cumsum(np.frombuffer(self._map, dtype=np.int32), dtype=np.int64)
         if index < cumulative[-1]:
             k = int(np.searchsorted(cumulative, index, side='right'))
-            return min(self.max, k * TIMING_RESOLUTION_S)
+            return min(self.max, (k + 0.5) * TIMING_RESOLUTION_S)
         return min(self.max, self.coarse.value_at(index - int(cumulative[-1]))
                    * COARSE_RESOLUTION_S)
 

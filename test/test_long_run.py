@@ -47,10 +47,21 @@ def test_histograms_give_the_sorted_lists_quantiles():
     s = sorted(durations)
     for f in (0.5, 0.99, 0.9999, 1.0):
         exact = _quantile(s, f)
-        bin_s = TIMING_RESOLUTION_S if exact < TIMING_FINE_SPAN_S else COARSE_RESOLUTION_S
-        assert exact - bin_s <= d.quantile(f) <= exact, f
+        if exact < TIMING_FINE_SPAN_S:                      # the bin's middle
+            assert abs(d.quantile(f) - exact) <= TIMING_RESOLUTION_S / 2 + 1e-15, f
+        else:                                               # the coarse bin's lower edge
+            assert exact - COARSE_RESOLUTION_S <= d.quantile(f) <= exact, f
     assert d.max == max(durations) and len(d) == len(durations)
     assert Histogram().quantile(0.5) is None and DurationHistogram().quantile(0.5) is None
+
+
+def test_duration_histograms_stay_small_whatever_the_late_periods():
+    """Late periods spread over the fine span touch at most its 1.6 MB (10 ns bins touched
+    towards 16 MB over an hour's soak)."""
+    d = DurationHistogram()
+    for k in range(20000):
+        d.add(k * TIMING_FINE_SPAN_S / 20000)
+    assert len(d._map) <= 2 * 2**20
 
 
 def test_period_timing_is_the_lists_figures():
