@@ -48,7 +48,9 @@ class PlantBackend(Protocol):
     def write(self, motor_torque: float, load_torque: float, enabled: bool = True) -> None:
         """Commands for the next period: motor torque (saturated by the drive) and load torque.
 
-        ``enabled=False``: the bridge is in a fault; the drive must apply no torque.
+        ``enabled=False``: the bridge is in a fault; the bench applies no torque, the motor's
+        nor the load machine's (a bench's emergency stop takes both off: a load that kept
+        pushing would spin the stopped bench up until something gave way).
         """
 
     def halt(self) -> None:
@@ -131,7 +133,9 @@ class SimBackend:
                            (self.plant.applied_torque, s.gear_torque, s.shaft_torque))
 
     def write(self, motor_torque: float, load_torque: float, enabled: bool = True) -> None:
-        self.plant.advance(motor_torque if enabled else 0.0, load_torque, self.period)
+        if not enabled:             # a fault: neither machine applies torque
+            motor_torque = load_torque = 0.0
+        self.plant.advance(motor_torque, load_torque, self.period)
 
     def halt(self) -> None:
         pass                    # the simulated bench only moves in write(), which then brakes

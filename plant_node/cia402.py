@@ -343,10 +343,11 @@ class Cia402Backend:
         """Target torque for the next period (load torque: emulated drive only), then SYNC.
 
         ``enabled=False`` sends the quick-stop controlword instead: the drive leaves OPERATION
-        ENABLED for QUICK STOP ACTIVE and applies no torque until :meth:`reset`.
+        ENABLED for QUICK STOP ACTIVE and applies no torque until :meth:`reset`; the emulated
+        load machine stops too.
         """
         cw = State402.CW_OPERATION_ENABLED if enabled else State402.CW_QUICK_STOP
-        self._send(cw, motor_torque if enabled else 0.0, load_torque)
+        self._send(cw, motor_torque if enabled else 0.0, load_torque if enabled else 0.0)
         with self._answered:
             self._syncs += 1                   # before SYNC: its answer may come at once
         self.network.sync.transmit()
