@@ -170,6 +170,8 @@ class PlantNode(GuardedNode):
         self.t0_ns: int | None = None
         self._command_age = CommandAge()
         self._period_clock: PeriodClock | None = None    # a wall-clock run's, once it runs
+        #: why the wall-clock loop ended before its last step (an exception in a period)
+        self.loop_error: str | None = None
         self._preflight = Preflight(0 if self.lockstep else round(p['preflight_s'] / self.period))
         #: the preflight's figures once it is over (:meth:`Preflight.summary`)
         self.preflight: dict | None = None
@@ -253,7 +255,8 @@ class PlantNode(GuardedNode):
             'backend': self.params['backend'], 'fault': self.safety.fault,
             'rejected_commands': c.rejected_nonfinite, 'missing_commands': c.missing,
             'limited_commands': c.limited, 'foreign_commands': c.foreign,
-            'fault_step': self.fault_step, 't0_ns': self.t0_ns, 'preflight': self.preflight,
+            'fault_step': self.fault_step, 'loop_error': self.loop_error,
+            't0_ns': self.t0_ns, 'preflight': self.preflight,
             'timing': self.timing, 'bus_load': None if load is None else load.as_dict()})
 
     def publish_status(self) -> None:
@@ -796,6 +799,11 @@ class PlantNode(GuardedNode):
         except Exception as exc:  # noqa: BLE001 - the bridge must report, not die silently
             if not self.context.ok():
                 return            # shutting down (SIGINT/SIGTERM): nothing left to publish to
+            # said and kept whatever was latched before: a fault already there keeps its place
+            # as the fault, and the run must still say why it ended before its last step
+            self.loop_error = (f'loop stopped at step {self.step} of {self.signals.steps}: '
+                               f'{type(exc).__name__}: {exc}')
+            self.get_logger().error(f'the {self.loop_error}')
             self.safety.trip(f'bridge error: {type(exc).__name__}: {exc}')
         finally:
             # before the summaries: over a long run they hold the GIL for a tenth of a second

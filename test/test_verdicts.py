@@ -86,6 +86,37 @@ def test_a_run_that_stalls_says_so_and_exits_2(spawn):
     assert 'the run stalled at step' in err and 'no message for 20 s' in err, err[-3000:]
 
 
+def _runaway(spawn, *sets):
+    """fig17 at 500 Hz on the wall clock with a load torque far above the motor's limit."""
+    return spawn.run([EXE, 'run', '--scenario', 'fig17', '--no-record', '--preflight', '0',
+                      '--set', 'plant.backend=sim_realtime', '--set', '*.control_period=0.002',
+                      '--set', 'plant.watchdog_periods=1000000',
+                      '--set', 'plant.allow_unstable_start=true',
+                      '--set', 'plant.scenario.disturbance_torque=200.0',
+                      '--set', 'plant.scenario.duration=3.0',
+                      *[a for kv in sets for a in ('--set', kv)]], timeout=240)
+
+
+@pytest.mark.ros
+def test_a_loop_that_ends_on_an_error_says_where_and_a_trip_stops_the_load(spawn):
+    """A load the motor cannot hold runs the bench away. Without a speed limit the simulated
+    bench diverges and a period of the bridge's loop raises: the run says where its loop stopped
+    and why (exit 3), never "run complete" and counts that do not add up. With the speed limit
+    the bridge trips at 1000 rad/s, and a tripped bench applies no torque, the load machine's
+    included: it coasts to the run's end instead of spinning up until the simulation gives way
+    (an hour's soak once ended that way, in silence, 70 s after a trip)."""
+    res = _runaway(spawn, 'plant.speed_limit=1.0e9')
+    assert res.returncode == 3, res.stderr[-3000:]
+    line = next(x for x in res.stderr.splitlines() if "the bridge's loop stopped at step" in x)
+    assert 'of 1500: SimulationError: the simulated bench diverged' in line, line
+    assert line.endswith('zero torque from there on')
+    assert 'Traceback' not in res.stderr
+    res = _runaway(spawn)
+    assert res.returncode == 3, res.stderr[-3000:]
+    assert 'FAULT in fig17: the bridge tripped at step' in res.stderr
+    assert 'overspeed' in res.stderr and 'loop stopped' not in res.stderr, res.stderr[-3000:]
+
+
 @pytest.mark.ros
 def test_a_rate_the_chain_cannot_hold_is_said_after_its_preflight(spawn):
     """A watchdog of one period at 10 kHz: no Python chain answers within 0.1 ms, so the run

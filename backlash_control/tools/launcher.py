@@ -227,6 +227,14 @@ class TestbenchRun:
             self.invalid = 'another publisher on motor_torque_command'
             raise InvalidRunError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}'
                                   + self._refused_text() + '. The run is not valid.')
+        if self.status.get('loop_error'):
+            # the bridge's loop ended early on an error (a simulated bench that diverged after a
+            # trip, say): said as the run's end, not as the counts that do not add up after it
+            fault = self.status.get('fault')
+            raise TrippedRunError(f'the bridge\'s {self.status["loop_error"]}'
+                                  + (f' (latched before: {fault})' if fault and not
+                                     fault.startswith('bridge error') else '')
+                                  + '; zero torque from there on')
         failed = {n: c for n, c in codes.items() if c not in (0, None)}
         if failed:
             raise LaunchError('the run completed but ' + ', '.join(
