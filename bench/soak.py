@@ -15,8 +15,10 @@ figure drifted:
 
 - memory: every process together grows by at most ``--max-growth`` MiB a minute after the first
   minute (least squares), and stays under ``--max-total`` MiB;
-- age 1: the last minute's fraction is not lower than the first's by more than
-  ``--max-age-drop`` (points of a per cent);
+- age 1: the last quarter of the minutes is not lower than the first quarter by more than
+  ``--max-age-drop`` (points of a per cent; single minutes move by several on a shared machine);
+- the bench did not trip (a trip is said, with its step and reason; the run goes on at zero
+  torque and the rest is still measured);
 - the bag: every topic's counts agree (the run itself refuses a bag that does not).
 """
 from __future__ import annotations
@@ -208,10 +210,17 @@ def main(argv=None) -> int:
     log.close()
     time.sleep(0.5)
     failures = []
-    if run.returncode != 0:
+    text = ''.join(stdout)
+    entry = json.loads(text) if text.strip().startswith('{') else {}   # a tripped run's too
+    fault = (entry.get('bridge') or {}).get('fault')
+    if fault:
+        # a machine event on the bench (a noisy neighbour starving the chain past the
+        # watchdog); the run goes on at zero torque, its memory and counts still measured
+        print(f'\nthe bench tripped at step {entry["bridge"].get("fault_step")}: {fault}')
+        failures.append(f'the bench tripped: {fault}')
+    elif run.returncode != 0:
         failures.append(f'the run failed (exit {run.returncode}); its log: {out / "run.log"}')
         print(''.join((out / 'run.log').read_text().splitlines(True)[-5:]), end='')
-    entry = json.loads(''.join(stdout)) if stdout and run.returncode == 0 else {}
     recording = entry.get('recording') or {}
     bad = [t for t, c in recording.items()
            if c['written'] != c['received'] or c['published'] not in (None, c['written'])]
@@ -238,9 +247,14 @@ def main(argv=None) -> int:
         failures.append(f'memory peaked at {peak:.1f} MiB')
     ages = [r['age_one'] for r in rows if r.get('age_one') is not None]
     if len(ages) >= 2:
-        drop = (ages[0] - ages[-1]) * 100
-        print(f'age 1: {ages[0] * 100:.2f} % in the first minute, {ages[-1] * 100:.2f} % in the '
-              f'last ({drop:+.2f} points lower; bound {args.max_age_drop:g})')
+        # a drift, not one noisy minute: the first quarter of the minutes against the last
+        # (the first minute and the last when there are fewer than eight)
+        q = max(1, len(ages) // 4)
+        first, last = sum(ages[:q]) / q * 100, sum(ages[-q:]) / q * 100
+        drop = first - last
+        print(f'age 1: {first:.2f} % over the first {q} row(s), {last:.2f} % over the last '
+              f'{q} ({drop:+.2f} points lower; bound {args.max_age_drop:g}); per row '
+              f'{min(ages) * 100:.2f}-{max(ages) * 100:.2f} %')
         if drop > args.max_age_drop:
             failures.append(f'the age-1 fraction fell by {drop:.2f} points')
     if not args.no_live:
