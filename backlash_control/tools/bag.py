@@ -329,9 +329,12 @@ class BagRecorder:
         """metadata.yaml of a split bag: every file, as rosbag2 lists them (each file's start,
         duration and count; the topics' counts over all of them)."""
         entries = [f['entry'] for f in self._files]
-        start = min(e['starting_time']['nanoseconds_since_epoch'] for e in entries)
+        # a file without a message (a bag that recorded nothing) has no time of its own
+        timed = [e for e in entries if e['message_count']] or [
+            {'starting_time': {'nanoseconds_since_epoch': 0}, 'duration': {'nanoseconds': 0}}]
+        start = min(e['starting_time']['nanoseconds_since_epoch'] for e in timed)
         end = max(e['starting_time']['nanoseconds_since_epoch'] + e['duration']['nanoseconds']
-                  for e in entries)
+                  for e in timed)
         topics = {t['topic_metadata']['name']: t['topic_metadata']
                   for f in self._files for t in f['topics']}
         total = {name: counts[topic] for topic, (name, _, _) in self._declared.items()}
