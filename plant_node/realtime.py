@@ -269,6 +269,7 @@ class PeriodTiming:
         if self.ticks < 2:
             return {}
         periods, late, busy = self.periods, self.lateness, self.work
+        assert self.first_tick is not None and self.last_tick is not None   # two ticks at least
         span = self.last_tick - self.first_tick
         return {'period_target_s': period, 'period_p50_s': periods.quantile(0.5),
                 'period_p99_s': periods.quantile(0.99), 'period_max_s': periods.max,

@@ -3,6 +3,8 @@ messages republished, one block re-run on its recorded inputs, and the bag itsel
 ``bag repair``)."""
 from __future__ import annotations
 
+from typing import Any
+
 from ..core.metrics import BACKLASH_BAND_EDGE, run_metrics
 from ..core.timebase import run_steps
 from ..errors import BacklashControlError
@@ -138,7 +140,7 @@ def cmd_bag(args) -> int:
             print_json({'bag': str(args.bag), 'messages': counts})
         return 0
     run = read_bag(args.bag, topics=[])     # the counts are the metadata's: no message read
-    info = {'bag': str(run.path), 'duration_s': run.duration_ns * 1e-9,
+    info: dict[str, Any] = {'bag': str(run.path), 'duration_s': run.duration_ns * 1e-9,
             'messages': {t: run.message_counts.get(t, 0) for t in run.types},
             'types': run.types, 'files': run.files,
             'run': run.run_info, 'valid': run.invalid is None, 'invalid': run.invalid}

@@ -141,7 +141,8 @@ class BagRecorder:
         #: the write that failed (a full disk, say): nothing more is written, the file is left
         #: as it is for :func:`repair_bag`
         self.failed: BagError | None = None
-        self._recovery = {'custom': dict(custom or {}), 'compress': compress, 'topics': {},
+        self._recovery: dict[str, Any] = {'custom': dict(custom or {}), 'compress': compress,
+                                          'topics': {},
                           'split': {'max_bytes': self.split.max_bytes,
                                     'max_duration_s': self.split.max_duration_s}}
         self._save_recovery()
@@ -234,7 +235,7 @@ class BagRecorder:
                 log_time_ns - self._file_start_ns >= split.max_duration_s * 1e9:
             return True
         if split.max_bytes:
-            storage = self._writer.storage
+            storage: Any = self._writer.storage        # rosbags' MCAP writer: file, pending chunk
             return storage.bio.tell() + storage.chunk.bio.tell() >= split.max_bytes
         return False
 
@@ -537,7 +538,7 @@ def repair_bag(path: str | Path) -> dict[str, int]:
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import InvalidMagic, StreamReader
     path = Path(path)
-    recovery = {}
+    recovery: dict[str, Any] = {}
     metadata = path / 'metadata.yaml'
     if metadata.is_file():
         try:
@@ -600,8 +601,8 @@ def repair_bag(path: str | Path) -> dict[str, int]:
             shutil.rmtree(folder, ignore_errors=True)       # emptied: its file moved above
         if metadata.is_file():
             metadata.rename(metadata.with_name('metadata.yaml.damaged'))
-        for f in (staging / path.name).iterdir():
-            shutil.move(str(f), path / f.name)
+        for rebuilt_file in (staging / path.name).iterdir():
+            shutil.move(str(rebuilt_file), path / rebuilt_file.name)
         (path / RECOVERY_FILE).unlink(missing_ok=True)
     finally:
         shutil.rmtree(staging, ignore_errors=True)

@@ -124,8 +124,10 @@ def trajectory_from_columns(loop: LoopColumns, period: float,
             'shaft_torque': eff[:, 2]}
     for c in names:
         cols[c] = loop.rows[c]['value'][:n]
-    traj = Trajectory({c: None if cols.get(c) is None else np.ascontiguousarray(cols[c])
-                       for c in COLUMNS}, info or {})
+    # a wall-clock run's controller columns are None until as_on_the_wall_clock fills them
+    columns: dict[str, Any] = {c: None if cols.get(c) is None else np.ascontiguousarray(cols[c])
+                               for c in COLUMNS}
+    traj = Trajectory(columns, info or {})
     return traj if lockstep else as_on_the_wall_clock(traj)
 
 
