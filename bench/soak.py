@@ -232,14 +232,19 @@ def main(argv=None) -> int:
     if bad:
         failures.append(f'the bag\'s counts disagree on {", ".join(bad)}')
     samples = sampler.samples
-    peak = max(s.total_mb for s in samples) if samples else float('nan')   # the read-back too
-    # while the run ran (its last row): not the read-back at its end, nor the nodes' exit
-    since, until = min(60.0, args.seconds / 2), rows[-1]['t_s'] if rows else float('inf')
+    # while the run ran, every process of it up: not the launcher's read-back at the end (the
+    # run's columns and metrics, which grow with the run's length), nor the nodes' exit
+    width = max((len(s.by_process) for s in samples), default=0)
+    running = [s for s in samples if len(s.by_process) == width]
+    since, until = min(60.0, args.seconds / 2), running[-1].t_s if running else float('inf')
+    peak = max(s.total_mb for s in running) if running else float('nan')
+    at_end = max((s.total_mb for s in samples if s.t_s > until), default=float('nan'))
     growth = slope_mb_per_min(samples, since, until)
-    print(f'memory: peak {peak:.1f} MiB for all processes together, growth after the first '
-          f'minute {growth:+.2f} MiB a minute (bound {args.max_growth:g}, total under '
-          f'{args.max_total:g})')
-    for name in rows[-1]['memory'] if rows else ():
+    print(f'memory: peak {peak:.1f} MiB for all processes together while the run ran, growth '
+          f'after the first minute {growth:+.2f} MiB a minute (bound {args.max_growth:g}, total '
+          f'under {args.max_total:g}); {at_end:.1f} MiB while the launcher read the run back')
+    names = max((s.by_process for s in running), key=len, default={})
+    for name in names:
         print(f'  {name:<28} {slope_mb_per_min(samples, since, until, name):+.2f} MiB a minute')
     if growth > args.max_growth:
         failures.append(f'memory grows by {growth:.2f} MiB a minute')
@@ -260,6 +265,7 @@ def main(argv=None) -> int:
     if not args.no_live:
         print(f'live view: the client got {live.messages} messages')
     (out / 'soak.json').write_text(json.dumps({'rows': rows, 'peak_mb': peak,
+                                               'read_back_mb': at_end,
                                                'growth_mb_per_min': growth,
                                                'failures': failures}, indent=1))
     for f in failures:
