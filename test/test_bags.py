@@ -19,7 +19,8 @@ from backlash_control.params import PLANT, load_config
 from backlash_control.params.scenarios import CASE_NAMES, case_config
 from backlash_control.params.wiring import simulate
 from backlash_control.ros.interfaces import LOOP
-from backlash_control.tools.bag import BagError, read_bag, repair_bag
+from backlash_control.tools.bag import BagError, read_bag
+from backlash_control.tools.bag_repair import repair_bag
 from conftest import (
     CONFIG,
     ROOT,

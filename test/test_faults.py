@@ -11,7 +11,8 @@ import time
 import numpy as np
 import pytest
 
-from backlash_control.tools.bag import BagError, BagRecorder, read_bag, repair_bag
+from backlash_control.tools.bag import BagError, BagRecorder, read_bag
+from backlash_control.tools.bag_repair import repair_bag
 from conftest import (
     CONFIG,
     ROOT,

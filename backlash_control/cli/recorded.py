@@ -29,7 +29,7 @@ def cmd_report(args) -> int:
         raise BagError(f'{args.bag}: the bag holds no complete step')
     metrics = run_metrics(traj, cc.node(PLANT))
     info = run.run_info
-    from ..tools.bag import parameter_changes
+    from ..tools.parameter_events import parameter_changes
     entry = {**case_entry(info.get('scenario', 'unknown'), cc, info.get('mode', 'bag'),
                           traj.steps, metrics), 'bag': str(run.path)}
     entry['parameter_changes'] = parameter_changes(
@@ -132,7 +132,8 @@ def cmd_whatif(args) -> int:
 
 
 def cmd_bag(args) -> int:
-    from ..tools.bag import read_bag, repair_bag
+    from ..tools.bag import read_bag
+    from ..tools.bag_repair import repair_bag
     if args.action == 'repair':
         counts = repair_bag(args.bag)
         progress(f'repaired {args.bag}: ' + ', '.join(f'{t} {n}' for t, n in counts.items()))

@@ -14,8 +14,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import struct
-import tempfile
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -30,7 +28,7 @@ from rosbags.typesys import Stores, get_typestore
 from .. import interrupts
 from ..errors import BacklashControlError
 from ..params import TestbenchConfig, load_config
-from ..ros.interfaces import LOOP, RECORDED, QosSpec
+from ..ros.interfaces import LOOP, QosSpec
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -39,7 +37,7 @@ META_PARAMS = 'backlash_control.params'         # effective parameter file of th
 META_RUN = 'backlash_control.run'               # JSON: scenario, steps, period, mode, ...
 META_FOREIGN = 'backlash_control.foreign'       # JSON: messages from publishers not of this run
 
-#: Beside an unfinished bag: what :func:`repair_bag` needs that only metadata.yaml would hold.
+#: Beside an unfinished bag: what :func:`~.bag_repair.repair_bag` needs (metadata.yaml's part).
 RECOVERY_FILE = 'recovery.yaml'
 #: How often (s of wall time) the recorder puts what it holds into the file: a writer killed
 #: with SIGKILL loses at most this much.
@@ -139,7 +137,7 @@ class BagRecorder:
         self.foreign: Counter = Counter()
         self.closed = False
         #: the write that failed (a full disk, say): nothing more is written, the file is left
-        #: as it is for :func:`repair_bag`
+        #: as it is for :func:`~.bag_repair.repair_bag`
         self.failed: BagError | None = None
         self._recovery: dict[str, Any] = {'custom': dict(custom or {}), 'compress': compress,
                                           'topics': {},
@@ -256,7 +254,7 @@ class BagRecorder:
         """Put the messages held in memory into the file (a chunk) and flush it, every
         :data:`CHECKPOINT_S` or :data:`CHECKPOINT_BYTES`, whichever comes first, or at once with
         ``force``: a recorder killed with SIGKILL then loses only the last moments, and
-        :func:`repair_bag` rebuilds the rest.
+        :func:`~.bag_repair.repair_bag` rebuilds the rest.
 
         rosbags keeps up to 1 MiB of messages in memory before it writes a chunk; this closes the
         pending chunk early through its MCAP storage (``storage.close_chunk``), when it has one.
@@ -358,40 +356,6 @@ class BagRecorder:
 
 
 # --------------------------------------------------------------------------- reading
-_PARAMETER_FIELDS = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
-                     5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
-                     8: 'double_array_value', 9: 'string_array_value'}
-
-
-def parameter_value(msg) -> Any:
-    """The Python value of an rcl_interfaces/ParameterValue (rclpy's or rosbags' message)."""
-    field_name = _PARAMETER_FIELDS.get(msg.type)
-    if field_name is None:
-        return None
-    value = getattr(msg, field_name)
-    return value if msg.type <= 4 else [v.item() if hasattr(v, 'item') else v for v in value]
-
-
-def parameter_changes(events: list, log_times: list[int],
-                      initial: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Every changed parameter in recorded /parameter_events: time (s), node, name, old, new.
-
-    ``initial`` gives each node's parameters at the start (the recorded configuration), so the
-    first change of a parameter has its old value too.
-    """
-    current = {node: dict(params) for node, params in initial.items()}
-    out = []
-    for event, t_ns in zip(events, log_times):
-        node = event.node.lstrip('/')
-        values = current.setdefault(node, {})
-        for p in event.changed_parameters:
-            new = parameter_value(p.value)
-            out.append({'time': t_ns * 1e-9, 'node': node, 'name': p.name,
-                        'old': values.get(p.name), 'new': new})
-            values[p.name] = new
-    return out
-
-
 @dataclass
 class RecordedRun:
     """A bag read back: messages per topic (rosbags message objects), log times, configuration.
@@ -506,104 +470,3 @@ def check_run_topics(run: RecordedRun) -> None:
         if run.types[topic] not in ACCEPTED_TYPES[topic]:
             raise BagError(f'{run.path}: topic /{topic} has type {run.types[topic]}, '
                            f'expected {msgtype}')
-
-
-# --------------------------------------------------------------------------- repair
-def _bag_files(path: Path) -> list[Path]:
-    """The MCAP files of a bag folder in recording order: a split bag's ``<bag>_<i>.mcap`` by
-    ``i``, then the file a split recorder still had open (in its ``.split_<i>`` staging
-    folder); an unsplit bag's one file."""
-    def index(f: Path) -> tuple[int, str]:
-        tail = f.stem.rsplit('_', 1)[-1]
-        return (int(tail), f.name) if tail.isdigit() else (-1, f.name)
-    closed = sorted(path.glob('*.mcap'), key=index)
-    staged = sorted(path.glob('.split_*/*.mcap'), key=lambda f: index(f.parent))
-    return closed + staged
-
-
-def repair_bag(path: str | Path) -> dict[str, int]:
-    """Rebuild an unfinalized bag (a recorder that died) from what its MCAP files hold.
-
-    Each file is read record by record up to where it ends (a split bag's files in their order,
-    the one its recorder had open last); every whole message is written, as it is read, into a
-    new, finalized bag with the configuration, QoS and split the recorder left in
-    ``recovery.yaml`` (else the interfaces table's QoS, no configuration, one file). A finalized
-    bag whose file was cut short afterwards (it no longer reads) is rebuilt the same way, its
-    configuration from its metadata. The damaged files are kept beside it as
-    ``<name>.mcap.unfinalized`` (and an old metadata as ``metadata.yaml.damaged``); nothing is
-    deleted. A file that is no MCAP, or a bag without a channel, is refused and left as it is.
-    Returns the messages recovered per topic.
-    """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import InvalidMagic, StreamReader
-    path = Path(path)
-    recovery: dict[str, Any] = {}
-    metadata = path / 'metadata.yaml'
-    if metadata.is_file():
-        try:
-            read_bag(path)
-        except BagError:     # finalized, then damaged (a copy cut short): rebuild it too
-            info = (yaml.safe_load(metadata.read_text()) or {}).get(
-                'rosbag2_bagfile_information') or {}
-            recovery = {'custom': info.get('custom_data') or {},
-                        'compress': bool(info.get('compression_format'))}
-        else:
-            raise BagError(f'{path}: reads whole; nothing to repair')
-    files = _bag_files(path)
-    if not files:
-        raise BagError(f'{path}: no .mcap file to repair')
-    if (path / RECOVERY_FILE).is_file():
-        recovery = yaml.safe_load((path / RECOVERY_FILE).read_text()) or {}
-    known_qos = {'/' + i.key: i.qos for i in RECORDED}
-    offered = recovery.get('topics') or {}
-    staging = Path(tempfile.mkdtemp(prefix='.repair-', dir=path.parent))
-    try:
-        rebuilt = BagRecorder(staging / path.name, recovery.get('custom') or {},
-                              compress=bool(recovery.get('compress')),
-                              split=BagSplit(**(recovery.get('split') or {})))
-        declared: set[str] = set()
-        for file in files:
-            schemas: dict[int, str] = {}
-            channels: dict[int, str] = {}
-            with file.open('rb') as f:
-                try:
-                    for record in StreamReader(f, emit_chunks=False).records:
-                        if isinstance(record, Schema):
-                            schemas[record.id] = record.name
-                        elif isinstance(record, Channel):
-                            channels[record.id] = record.topic
-                            if record.topic not in declared:
-                                qos = [QosSpec(**q) for q in offered.get(record.topic, [])] or (
-                                    [known_qos[record.topic]] if record.topic in known_qos
-                                    else [])
-                                rebuilt.add_topic(record.topic, schemas.get(record.schema_id, ''),
-                                                  [q.to_rosbags() for q in qos])
-                                declared.add(record.topic)
-                        elif isinstance(record, Message) and record.channel_id in channels:
-                            rebuilt.write(channels[record.channel_id], record.log_time,
-                                          bytes(record.data))
-                except InvalidMagic:
-                    raise BagError(f'{file}: not an MCAP file (its first bytes are not MCAP\'s '
-                                   'magic); nothing repaired, the file is left as it is') from None
-                except (McapError, EOFError, ValueError, OSError, struct.error):
-                    pass                # the file ends where the recorder died (or the disk)
-        if not declared:
-            raise BagError(f'{path}: no channel in what the files hold; nothing to rebuild, the '
-                           'files are left as they are')
-        counts = rebuilt.close()
-        for original in files:
-            # a split recorder's open file keeps the name it would have had
-            name = original.name if not original.parent.name.startswith('.split_') else \
-                f'{path.name}_{original.parent.name.rsplit("_", 1)[1]}.mcap'
-            original.rename(path / (name + '.unfinalized'))
-        for folder in path.glob('.split_*'):
-            shutil.rmtree(folder, ignore_errors=True)       # emptied: its file moved above
-        if metadata.is_file():
-            metadata.rename(metadata.with_name('metadata.yaml.damaged'))
-        for rebuilt_file in (staging / path.name).iterdir():
-            shutil.move(str(rebuilt_file), path / rebuilt_file.name)
-        (path / RECOVERY_FILE).unlink(missing_ok=True)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    return {t.lstrip('/'): n for t, n in counts.items()}

@@ -13,7 +13,7 @@ from typing import Any
 
 from ..errors import BacklashControlError
 from ..params.files import load_yaml
-from .bag import parameter_value
+from .parameter_events import parameter_value
 
 SERVICE_TIMEOUT_S = 10.0
 #: A read unanswered this long (s) is sent again (see :meth:`ParamClient._wait`).

@@ -35,9 +35,9 @@ from .bag import (
     BagError,
     BagRecorder,
     default_bag_dir,
-    parameter_changes,
     read_bag,
 )
+from .parameter_events import parameter_changes
 from .replay import LOCKSTEP_NODES, node_outputs, replay_lockstep
 
 OPEN_LOOP_NOTE = ('open loop: the inputs are the recorded ones and the plant does not react to '
