@@ -68,10 +68,6 @@ class LoopColumns:
         """The columns of message lists by topic key (a bag read back)."""
         return cls({i.key: rows_of(i, topics.get(i.key, ())) for i in LOOP})
 
-    def __len__(self) -> int:
-        """Whole steps: the fewest messages of any topic."""
-        return min(len(r) for r in self.rows.values())
-
 
 def rows_of(iface, messages: Iterable, count: int | None = None) -> np.ndarray:
     """The rows of ``messages`` of topic ``iface`` (``count`` of them, if known: no list kept)."""
