@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import socket
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import NoReturn, Protocol, runtime_checkable
 
 from backlash_control.core.plant import ThreeInertiaPlant
 
@@ -87,13 +87,20 @@ class Unconfigured:
     def hardware_id(self) -> str:
         return self._hardware_id
 
-    def enable(self) -> None:
+    def _refuse(self) -> NoReturn:
         raise RuntimeError('the bridge is not configured (lifecycle configure first)')
 
-    read = connect = enable
+    def enable(self) -> None:
+        self._refuse()
+
+    def connect(self) -> None:
+        self._refuse()
+
+    def read(self) -> Measurement:
+        self._refuse()
 
     def write(self, motor_torque: float, load_torque: float, enabled: bool = True) -> None:
-        self.enable()
+        self._refuse()
 
     def halt(self) -> None:
         pass

@@ -12,10 +12,13 @@ per-variable path.
 from __future__ import annotations
 
 import math
+import subprocess
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import canopen
+from canopen.pdo.base import PdoMap
 from canopen.profiles.p402 import BaseNode402, State402
 
 from backlash_control.core.model import PlantModel
@@ -33,6 +36,9 @@ from .drive_dictionary import (
     drive_object_dictionary,
 )
 from .pdo_codec import PdoCodec
+
+if TYPE_CHECKING:
+    from .udp_can import UdpLoopbackBus
 
 
 class DriveError(BacklashControlError):
@@ -95,7 +101,7 @@ class Cia402Backend:
         self.pdo_path = 'canopen (not enabled yet)'
         self._rpdo: PdoCodec | None = None
         self._tpdos: dict[int, PdoCodec] = {}     # cob id -> codec, while the struct path runs
-        self._tpdo_maps: dict[int, object] = {}   # cob id -> canopen's map of each enabled TPDO
+        self._tpdo_maps: dict[int, PdoMap] = {}   # cob id -> canopen's map of each enabled TPDO
         self._last_cob: int | None = None         # the TPDO that answers a SYNC last
         self._subscribed: list[tuple[int, object]] = []
         self._answered = threading.Condition()    # the drive's answer (its last TPDO) to a SYNC
@@ -107,14 +113,15 @@ class Cia402Backend:
         self.network = canopen.Network()
         self.emulator_network = None
         self.emulator = None
-        self.emulator_process = None
+        self.emulator_process: subprocess.Popen[bytes] | None = None
         try:
             if interface == UDP_INTERFACE:
                 from .udp_can import UdpLoopbackBus
-                self.network = canopen.Network(UdpLoopbackBus(channel if not emulate else '0'))
+                udp = UdpLoopbackBus(channel if not emulate else '0')
+                self.network = canopen.Network(udp)
                 self.network.connect()
                 if emulate:
-                    self._start_emulator_process(model, node_id, substeps, rigid_gear,
+                    self._start_emulator_process(udp, model, node_id, substeps, rigid_gear,
                                                  rt_priority, pdo_codec)
                     emulate = False
             else:
@@ -140,14 +147,14 @@ class Cia402Backend:
         self.transitions: list[str] = []
         self._connected = False
 
-    def _start_emulator_process(self, model: PlantModel, node_id: int, substeps: int,
-                                rigid_gear: bool, rt_priority: int, pdo_codec: str) -> None:
-        """The emulated drive as a process of its own on the UDP bus; wait for its hello."""
+    def _start_emulator_process(self, bus: UdpLoopbackBus, model: PlantModel, node_id: int,
+                                substeps: int, rigid_gear: bool, rt_priority: int,
+                                pdo_codec: str) -> None:
+        """The emulated drive as a process of its own on the UDP bus ``bus``; wait for its
+        hello."""
         import dataclasses
         import json
-        import subprocess
         import sys
-        bus = self.network.bus
         args = [sys.executable, '-m', 'plant_node.emulated_drive', '--peer', str(bus.port),
                 '--node-id', str(node_id), '--period', repr(self.period),
                 '--substeps', str(substeps), '--model',
@@ -230,7 +237,9 @@ class Cia402Backend:
         """After bring-up: the drive's mapping is known; the cyclic frames skip canopen's PDO maps
         where a codec can carry them. The drive's last TPDO answers a SYNC either way."""
         d, net = self.drive, self.network
-        tpdos = [m for _, m in sorted(d.tpdo.map.items()) if m.enabled]
+        maps = d.tpdo.map
+        assert maps is not None, "canopen builds a TPDO's maps with it"
+        tpdos = [m for _, m in sorted(maps.items()) if m.enabled]
         if not tpdos:
             raise DriveError('CiA 402: the drive maps no TPDO (positions and statusword are '
                              'read from TPDO1-3)')

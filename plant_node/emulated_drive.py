@@ -52,6 +52,8 @@ class EmulatedDrive:
         self.node.rpdo.read(from_od=True)
         #: what the drive transmits, by object index (the TPDOs carry these)
         self.tx = {v.index: 0 for i in (1, 2, 3) for v in self.node.tpdo[i].map}
+        self._rx: PdoCodec | None = None
+        self._tx: list[PdoCodec] | None = None
         if pdo_codec == 'struct':
             rpdo = self.node.rpdo[1]
             self._rx = PdoCodec.from_map(rpdo)
@@ -59,7 +61,6 @@ class EmulatedDrive:
             network.unsubscribe(rpdo.cob_id, rpdo.on_message)
             network.subscribe(rpdo.cob_id, self._on_rpdo_frame)
         else:
-            self._rx, self._tx = None, None
             self.node.rpdo[1].add_callback(self._on_rpdo)
         network.subscribe(0x80, self._on_sync)
         self.plant = ThreeInertiaPlant(model, substeps=substeps, rigid_gear=rigid_gear)
@@ -92,8 +93,10 @@ class EmulatedDrive:
         self._received(pdo_map[0x6040].raw, pdo_map[0x6071].raw, pdo_map[EMULATED_LOAD_TORQUE].raw)
 
     def _on_rpdo_frame(self, can_id, data, timestamp) -> None:
+        rx = self._rx
+        assert rx is not None, 'subscribed with the struct codec only'
         try:
-            values = dict(zip(self._rx.indices, self._rx.unpack(data)))
+            values = dict(zip(rx.indices, rx.unpack(data)))
         except ValueError:
             return                           # not a frame of this mapping: a drive ignores it
         self._received(values[0x6040], values[0x6071], values[EMULATED_LOAD_TORQUE])
@@ -191,7 +194,10 @@ def main(argv=None) -> int:
                   args.pdo_codec)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
-    threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
+    def lifeline() -> None:         # stdin closes when the bridge's process goes
+        sys.stdin.read()
+        done.set()
+    threading.Thread(target=lifeline, daemon=True).start()
     bus.hello()
     done.wait()
     network.disconnect()

@@ -28,6 +28,9 @@ class GuardedNode(LifecycleNode):
     Subclasses implement :meth:`callback_failed` (trip, zero torque, say it)."""
 
     _guarding = False
+    #: the services whose callbacks are guarded already, by id (:meth:`guard_services` may run
+    #: again after more were created)
+    _guarded_services: frozenset[int] = frozenset()
 
     def callback_failed(self, where: str, exc: Exception) -> None:
         raise NotImplementedError
@@ -53,7 +56,7 @@ class GuardedNode(LifecycleNode):
     def create_service(self, srv_type, srv_name, callback, *args, **kwargs):
         guarded = self.guarded_callback(f'{srv_name} service', callback)
         service = super().create_service(srv_type, srv_name, guarded, *args, **kwargs)
-        service._guarded = True
+        self._guarded_services = self._guarded_services | {id(service)}
         return service
 
     def create_timer(self, timer_period_sec, callback, *args, **kwargs):
@@ -65,15 +68,17 @@ class GuardedNode(LifecycleNode):
         ``change_state`` refuses a transition the current state does not have, with its
         reason, before rclpy's state machine raises on it."""
         self._guarding = True
+        guarded = set(self._guarded_services)
         change_state = getattr(self, '_service_change_state', None)
         for service in self.services:
-            if getattr(service, '_guarded', False):
+            if id(service) in guarded:
                 continue
             callback = service.callback
             if service is change_state:
                 callback = self._refusing_unknown_transitions(callback)
             service.callback = self.guarded_callback(f'{service.srv_name} service', callback)
-            service._guarded = True
+            guarded.add(id(service))
+        self._guarded_services = frozenset(guarded)
 
     def _refusing_unknown_transitions(self, change_state: Callable) -> Callable:
         def call(request, response):

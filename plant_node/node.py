@@ -299,7 +299,7 @@ class PlantNode(GuardedNode):
         if clock is None or not clock.timing.ticks or self.step < 0:
             return []
         timing, ages = clock.timing, self._command_age.histogram
-        return [('periods', timing.ticks), ('loop_s', timing.last_tick - timing.first_tick),
+        return [('periods', timing.ticks), ('loop_s', timing.span_s),
                 ('age_known_periods', ages.n), ('age_one_periods', ages.counts.get(1, 0))]
 
     def _report_fault(self) -> None:

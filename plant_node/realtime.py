@@ -263,14 +263,20 @@ class PeriodTiming:
         self.lateness = DurationHistogram()
         self.work = DurationHistogram()
 
+    @property
+    def span_s(self) -> float:
+        """Seconds from the first tick to the last (0 before the first)."""
+        if self.first_tick is None or self.last_tick is None:
+            return 0.0
+        return self.last_tick - self.first_tick
+
     def summary(self, period: float) -> dict:
         """Achieved period and jitter (p50/p99/max, s), missed deadlines, and the time one
         period's work (sample out, command in) took (p50/p99, s)."""
         if self.ticks < 2:
             return {}
         periods, late, busy = self.periods, self.lateness, self.work
-        assert self.first_tick is not None and self.last_tick is not None   # two ticks at least
-        span = self.last_tick - self.first_tick
+        span = self.span_s
         return {'period_target_s': period, 'period_p50_s': periods.quantile(0.5),
                 'period_p99_s': periods.quantile(0.99), 'period_max_s': periods.max,
                 'jitter_p50_s': late.quantile(0.5), 'jitter_p99_s': late.quantile(0.99),

@@ -61,7 +61,7 @@ class UdpLoopbackBus(can.BusABC):
     def hello(self) -> None:
         """Tell the peer where this side listens (it learns the address from the datagram)."""
         if self._peer is not None:
-            self._sendto(_HELLO, 1.0)
+            self._sendto(_HELLO, self._peer, 1.0)
 
     def wait_for_peer(self, timeout: float) -> bool:
         """Wait until a datagram (a hello or a frame) has told this side its peer."""
@@ -71,22 +71,24 @@ class UdpLoopbackBus(can.BusABC):
         return self._peer is not None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self._peer is None:
+        peer = self._peer
+        if peer is None:
             raise can.CanOperationError('backlash_udp: no peer yet (it has not said hello)')
         flags = ((_EXTENDED if msg.is_extended_id else 0) | (_REMOTE if msg.is_remote_frame else 0)
                  | (_ERROR if msg.is_error_frame else 0))
         data = bytes(msg.data)
-        self._sendto(_HEADER.pack(time.time(), msg.arbitration_id, flags, msg.dlc) + data,
+        self._sendto(_HEADER.pack(time.time(), msg.arbitration_id, flags, msg.dlc) + data, peer,
                      1.0 if timeout is None else timeout)
 
-    def _sendto(self, packet: bytes, timeout: float) -> None:
-        """Send on the non-blocking socket, waiting up to ``timeout`` s for room to send."""
+    def _sendto(self, packet: bytes, peer: tuple[str, int], timeout: float) -> None:
+        """Send to ``peer`` on the non-blocking socket, waiting up to ``timeout`` s for room to
+        send."""
         try:
-            self._sock.sendto(packet, self._peer)
+            self._sock.sendto(packet, peer)
         except BlockingIOError:
             if not select.select([], [self._sock], [], timeout)[1]:
                 raise can.CanOperationError('backlash_udp: send buffer full') from None
-            self._sock.sendto(packet, self._peer)
+            self._sock.sendto(packet, peer)
 
     def _recv_internal(self, timeout: float | None):
         ready, _, _ = select.select([self._sock], [], [], timeout)

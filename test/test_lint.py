@@ -1,11 +1,11 @@
-"""Code that checks itself: the type checker on the core and the parameters, clean."""
+"""Code that checks itself: the type checker on every package directory, clean."""
 import subprocess
 import sys
 
 from conftest import ROOT
 
 
-def test_mypy_is_clean_on_the_core_and_the_parameters(tmp_path):
+def test_mypy_is_clean_on_every_package_directory(tmp_path):
     res = subprocess.run([sys.executable, '-m', 'mypy', '--config-file', str(ROOT / 'setup.cfg'),
                           '--cache-dir', str(tmp_path / 'mypy')],
                          cwd=ROOT, capture_output=True, text=True, timeout=600)

@@ -39,7 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     # every command's --help: what it does, an example, and what its exit status means
     helps = {a.dest: a.help for a in sub._choices_actions}
     for name, command in sub.choices.items():
-        command.description = helps[name][0].upper() + helps[name][1:] + '.'
+        said = helps[name] or name
+        command.description = said[0].upper() + said[1:] + '.'
         command.epilog = ('example:\n' + ''.join(f'  {line}\n' for line in EXAMPLES[name])
                           + '\n' + exit_codes_text())
         command.formatter_class = argparse.RawDescriptionHelpFormatter
@@ -72,14 +73,17 @@ EXAMPLES = {
 }
 
 
+class _LineHandler(logging.StreamHandler):
+    """The command line's handler of the tools' log: installed once however often asked."""
+
+
 def show_progress() -> None:
     """The tools' progress and warnings (logger ``backlash_control``) on standard error, one
     line each, as the command line has always shown them."""
     log = logging.getLogger('backlash_control')
-    if not any(getattr(h, 'backlash_control', False) for h in log.handlers):
-        handler = logging.StreamHandler(sys.stderr)
+    if not any(isinstance(h, _LineHandler) for h in log.handlers):
+        handler = _LineHandler(sys.stderr)
         handler.setFormatter(logging.Formatter('%(message)s'))
-        handler.backlash_control = True       # type: ignore[attr-defined]  (ours, once)
         log.addHandler(handler)
     log.setLevel(logging.INFO)
     log.propagate = False

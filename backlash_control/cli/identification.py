@@ -133,12 +133,12 @@ KPF_NEEDS = ('J_motor', 'J_gear', 'K_gear', 'c_gear', 'J_load', 'K_shaft')
 def cmd_identify(args) -> int:
     from ..core.identification import Experiment, identify
     from ..params.identified import identified_params_text
-    experiments, prior = [], None
+    experiments, priors = [], []
     for bag in args.bags:
         run, cc, traj = load_recorded_run(bag)
         experiments.append(Experiment(traj, cc.node(PLANT), str(bag)))
-        prior = prior or cc.model
-    result = identify(experiments, prior)
+        priors.append(cc.model)
+    result = identify(experiments, priors[0])      # the first bag's model: argparse wants one
     template = Path(args.params) if args.params else default_params_file()
     try:
         template_text = template.read_text()

@@ -75,13 +75,14 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     d = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.kind], description=text,
                             read_only=spec.read_only)
     # ROS ranges are closed; open bounds (J > 0) are enforced by the validation instead.
-    closed = (spec.low is not None and spec.high is not None and not spec.low_open
-              and not spec.high_open)
-    if closed and spec.kind == 'double':
-        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
-                                                     to_value=float(spec.high), step=0.0)]
-    elif closed and spec.kind == 'integer':
-        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=0)]
+    low, high = spec.low, spec.high
+    if low is None or high is None or spec.low_open or spec.high_open:
+        return d
+    if spec.kind == 'double':
+        d.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high),
+                                                     step=0.0)]
+    elif spec.kind == 'integer':
+        d.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
     return d
 
 
@@ -184,6 +185,8 @@ class BlockNode(Node):
 
     #: What the block does, in its /diagnostics status name.
     TASK = 'block'
+    #: The lockstep pairing of a block with two inputs (set before :meth:`pair_scalar`).
+    pairing: Pairing | None = None
 
     def __init__(self, kind: str, retune: Callable[[Any, dict], None], **kwargs):
         super().__init__(kind, **kwargs)
@@ -288,7 +291,7 @@ class BlockNode(Node):
                                 throttle_duration_sec=1.0)
 
     def publish_diagnostics(self) -> None:
-        pairing = getattr(self, 'pairing', None)
+        pairing = self.pairing
         troubles = {'malformed_dropped': self.counts['malformed_dropped'],
                     'refused_inputs': self.counts['refused_inputs'],
                     'unpaired_dropped': pairing.mismatches if pairing else 0,
@@ -311,13 +314,16 @@ class BlockNode(Node):
     def pair_scalar(self, iface: Interface, name: str) -> None:
         """Subscribe to the scalar topic ``iface``; each value goes to ``self.pairing`` as
         ``name`` under its sample's stamp (a malformed message is reported and dropped)."""
+        pairing = self.pairing
+        assert pairing is not None, 'a block sets its pairing before it pairs its inputs'
+
         def callback(msg) -> None:
             try:
                 value = scalar_value(iface, msg)
             except ValueError as exc:
                 self.dropped_malformed(f'malformed message dropped: {exc}')
                 return
-            self.pairing.put(name, stamp_ns(msg), value)
+            pairing.put(name, stamp_ns(msg), value)
         self.loop_input(iface, callback)
 
     def report_mismatch(self, text: str) -> None:
@@ -365,15 +371,18 @@ class ScalarPublisher:
     serializes a message before ``publish`` returns, so the next sample may overwrite it."""
 
     def __init__(self, node: Node, iface: Interface, sealer: Sealer):
+        scalar = iface.scalar
+        if scalar is None:
+            raise ValueError(f'{iface.key} carries no scalar of a sample')
         self.publisher = loop_publisher(node, iface)
         self._msg = scalar_message(iface, 0.0, Time())
-        self._values = getattr(self._msg, iface.scalar.field)
+        self._values = getattr(self._msg, scalar.field)
         self._stamp = self._msg.header.stamp
         self._header = self._msg.header
         self._sealer = sealer
         self._topic = iface.key
-        self._names = (iface.scalar.joint,)
-        self._is_velocity = iface.scalar.field == 'velocity'
+        self._names = (scalar.joint,)
+        self._is_velocity = scalar.field == 'velocity'
 
     def get_subscription_count(self) -> int:
         return self.publisher.get_subscription_count()
@@ -383,8 +392,8 @@ class ScalarPublisher:
         sec, nanosec = divmod(stamp, 1_000_000_000)
         self._stamp.sec, self._stamp.nanosec = sec, nanosec
         self._values[0] = value
-        value = (self._values[0],)           # as the message holds it (a float64)
-        velocity, effort = (value, ()) if self._is_velocity else ((), value)
+        held = (self._values[0],)            # as the message holds it (a float64)
+        velocity, effort = (held, ()) if self._is_velocity else ((), held)
         self._header.frame_id = self._sealer.frame_id(self._topic, sec, nanosec, self._names, (),
                                                       velocity, effort)
         self.publisher.publish(self._msg)

@@ -62,7 +62,9 @@ def spin_owning(nodes: list) -> None:
         if stopping():
             plant.stop_loop()
     plant.own_the_period(idle)
-    batches = loop_record.BatchSender(plant, loop_record.installed())
+    record = loop_record.installed()
+    assert record is not None, 'compose() installs the loop record'
+    batches = loop_record.BatchSender(plant, record)
     services = ServiceHost(nodes)
     services.start()
     try:

@@ -15,6 +15,7 @@ from __future__ import annotations
 from typing import Callable, Iterable, Mapping
 
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 
 from .clocks import steady_timer
 from .interfaces import LOOP, Interface
@@ -25,7 +26,7 @@ MATCHED_KEY = 'matched_subscribers '
 POLL_S = 0.02
 
 
-def _published(node: Node) -> list[tuple[Interface, object]]:
+def _published(node: Node) -> list[tuple[Interface, Publisher]]:
     """The loop interfaces ``node`` publishes, with its publisher of each."""
     by_name = {p.topic_name: p for p in node.publishers}
     return [(i, by_name[node.resolve_topic_name(i.topic)]) for i in LOOP

@@ -264,7 +264,7 @@ class BagRecorder:
             return
         storage = getattr(self._writer, 'storage', None)
         chunk = getattr(storage, 'chunk', None)
-        if chunk is None or not hasattr(storage, 'close_chunk'):
+        if storage is None or chunk is None or not hasattr(storage, 'close_chunk'):
             return
         if not force and now - self._last_checkpoint < CHECKPOINT_S \
                 and chunk.bio.tell() < CHECKPOINT_BYTES:

@@ -276,7 +276,7 @@ class BagTap:
 
     # ------------------------------------------------------------------ the nothing-lost check
     @staticmethod
-    def published_counts(steps_done: int, lockstep: bool) -> dict[str, int | None]:
+    def published_counts(steps_done: int, lockstep: bool) -> dict[str, int]:
         """Messages published per recorded topic, where the lockstep protocol fixes the number.
 
         The plant publishes one sample per step and every other loop node one message per sample;
@@ -285,7 +285,7 @@ class BagTap:
         """
         if not lockstep:
             return {i.topic: steps_done for i in LOOP if i.publisher == PLANT}
-        counts: dict[str, int | None] = {i.topic: steps_done for i in LOOP}
+        counts = {i.topic: steps_done for i in LOOP}
         counts[CLOCK.topic] = steps_done
         return counts
 

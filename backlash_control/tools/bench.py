@@ -216,7 +216,8 @@ def _call(node, executor, service: str, timeout: float, kind=None):
     """The answer of ``service`` (a ``std_srvs/srv/Trigger`` unless ``kind`` says otherwise) to
     an empty request; :class:`BenchError` when it does not appear or answer within ``timeout``."""
     if kind is None:
-        from std_srvs.srv import Trigger as kind
+        from std_srvs.srv import Trigger
+        kind = Trigger
     client = node.create_client(kind, service)
     try:
         _wait_for(client.service_is_ready, executor, timeout,

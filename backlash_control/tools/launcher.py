@@ -19,6 +19,7 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -49,6 +50,9 @@ from .retune import Retune, RetuneScheduler
 from .session import DomainClaim
 
 if TYPE_CHECKING:
+    from rclpy.executors import Executor
+    from rclpy.task import Future
+
     from .recorded import LoopColumns
 
 __all__ = ['LaunchError', 'Retune', 'RunResult', 'TestbenchRun', 'run_nodes', 'run_recorded']
@@ -90,7 +94,7 @@ class TestbenchRun:
 
     def __init__(self, config: TestbenchConfig, composed: bool = False,
                  work_dir: Path | None = None, recorder=None, progress=None,
-                 retunes: list[Retune] = (), domain: DomainClaim | None = None, live=None,
+                 retunes: Sequence[Retune] = (), domain: DomainClaim | None = None, live=None,
                  keep_logs: bool = False):
         plant = config.node(PLANT)
         refusal = start_refusal(config)
@@ -135,11 +139,29 @@ class TestbenchRun:
         self.matches: dict[str, int] = {}  # loop topic -> subscribers its publisher matched
         self.domain = domain
         self._owns_domain = domain is None     # claimed (and released) by run() itself
+        #: the launcher node's executor, from :meth:`_create_launcher_node` on
+        self.executor: Executor | None = None
+        self._tick: Future | None = None
         #: Why the recording is not this run alone (foreign publishers), once that is known.
         self.invalid: str | None = None
         self._preflight_said = False
 
     # ------------------------------------------------------------------ public
+
+    @property
+    def _claim(self) -> DomainClaim:
+        assert self.domain is not None, 'run() claims its domain before anything uses it'
+        return self.domain
+
+    @property
+    def domain_id(self) -> int:
+        """The run's ROS_DOMAIN_ID (claimed when it starts)."""
+        return self._claim.domain
+
+    @property
+    def _executor(self) -> Executor:
+        assert self.executor is not None, 'the launcher node is created before it is spun'
+        return self.executor
     def run(self) -> RunResult:
         """The run; its folder of node logs (when not a bag's) is removed after a good one unless
         ``keep_logs``, and kept and named after one that failed."""
@@ -167,8 +189,8 @@ class TestbenchRun:
         params_file = write_params_file(self.config, self.work_dir / 'params.yaml')
         if self._owns_domain:
             self.domain = DomainClaim()
-        self.progress(f'ROS_DOMAIN_ID={self.domain.domain}' + (
-            '' if self.domain.chosen_by_user else
+        self.progress(f'ROS_DOMAIN_ID={self.domain_id}' + (
+            '' if self._claim.chosen_by_user else
             ' (the first one no other run on this host holds; export it to reach these nodes)'))
         env = dds_environment()
         env[LIFELINE_ENV] = str(os.getpid())
@@ -211,9 +233,9 @@ class TestbenchRun:
                 n.destroy_node()
             rclpy.try_shutdown(context=self.context)
             if self._owns_domain:
-                self.domain.release()
+                self._claim.release()
         if self.invalid is not None:
-            raise InvalidRunError(f'{self.invalid} (ROS_DOMAIN_ID={self.domain.domain}). The run '
+            raise InvalidRunError(f'{self.invalid} (ROS_DOMAIN_ID={self.domain_id}). The run '
                                   'is not valid: its topics carry messages that are not its own'
                                   + self._refused_text() + '.')
         foreign = self.tap.foreign_messages()
@@ -221,11 +243,11 @@ class TestbenchRun:
             self.invalid = 'messages from another publisher: ' + json.dumps(foreign)
             raise InvalidRunError('messages that are not this run\'s arrived on ' + ', '.join(
                 f'{t} ({n})' for t, n in sorted(foreign.items())) + ': another publisher on '
-                f'ROS_DOMAIN_ID={self.domain.domain}; the run is not valid')
+                f'ROS_DOMAIN_ID={self.domain_id}; the run is not valid')
         if self.status.get('foreign_commands') or (self.status.get('fault') or '').startswith(
                 'foreign '):        # refused its commands, or tripped when it matched
             self.invalid = 'another publisher on motor_torque_command'
-            raise InvalidRunError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}'
+            raise InvalidRunError(f'another publisher on ROS_DOMAIN_ID={self.domain_id}'
                                   + self._refused_text() + '. The run is not valid.')
         if self.status.get('loop_error'):
             # the bridge's loop ended early on an error (a simulated bench that diverged after a
@@ -266,7 +288,7 @@ class TestbenchRun:
         came out as pybind11's "Unable to convert call argument" RuntimeError, a traceback instead
         of an interrupted run."""
         with interrupts.atomic():
-            self.executor.spin_once(timeout_sec=timeout_sec)
+            self._executor.spin_once(timeout_sec=timeout_sec)
 
     def _spin_housekeeping(self) -> None:
         """Every event until the next housekeeping tick (signals held, as :meth:`_spin`), in the
@@ -274,9 +296,9 @@ class TestbenchRun:
         of its speed. The tick is a timer's (HOUSEKEEPING_S): the executor's own timeout is not
         looked at while events keep coming, and a long lockstep run never returned."""
         from rclpy.task import Future
-        self._tick = Future()
+        tick = self._tick = Future()
         with interrupts.atomic():
-            self.executor.spin_until_future_complete(self._tick, timeout_sec=1.0)
+            self._executor.spin_until_future_complete(tick, timeout_sec=1.0)
 
     def _on_tick(self) -> None:
         if self._tick is not None and not self._tick.done():
@@ -291,8 +313,8 @@ class TestbenchRun:
         self.launcher = node
         self.tap.subscribe(node)
         self.start_client = node.create_client(Trigger, '/plant/start')
-        self.executor = make_executor(self.context)
-        self.executor.add_node(node)
+        executor = self.executor = make_executor(self.context)
+        executor.add_node(node)
         self._tick = None
         steady_timer(node, HOUSEKEEPING_S, self._on_tick)
 
@@ -333,7 +355,7 @@ class TestbenchRun:
             self.nodes = [entry.load()(context=self.context, parameter_overrides=sim_time)
                           for entry in NODE_TABLE]
             for n in self.nodes:
-                self.executor.add_node(n)
+                self._executor.add_node(n)
             self.executables = {entry.name: 'composed' for entry in NODE_TABLE}
             return
         self.processes.start(NODE_TABLE, ros_args, env)
@@ -382,10 +404,10 @@ class TestbenchRun:
             # end, so that the bag holds all that happened, and fails then (run()).
             if self.invalid is None:
                 self.progress(f'warning: another publisher on ROS_DOMAIN_ID='
-                              f'{self.domain.domain}: {where}; this run will not be valid')
+                              f'{self.domain_id}: {where}; this run will not be valid')
             self.invalid = f'another publisher on the loop topics: {where}'
             return
-        raise LaunchError(f'another publisher on ROS_DOMAIN_ID={self.domain.domain}: {where}. Is '
+        raise LaunchError(f'another publisher on ROS_DOMAIN_ID={self.domain_id}: {where}. Is '
                           'another testbench running there (with ROS_DOMAIN_ID unset a run takes '
                           'a free domain)? The plant was not started.')
 
@@ -446,7 +468,7 @@ class TestbenchRun:
         self._t_run = time.monotonic()
 
     def _apply_retunes(self, step: int) -> None:
-        self.scheduler.apply(step, self.launcher, self.executor, self.tap,
+        self.scheduler.apply(step, self.launcher, self._executor, self.tap,
                              check=lambda: self._check_processes('during a retune'))
 
     def _watch(self) -> None:
@@ -515,7 +537,7 @@ class TestbenchRun:
             self._check_graph()            # the stranger by name, where the graph knows it now
         if self.invalid is not None or (fault or '').startswith('foreign '):
             what = self.invalid or 'another publisher on the loop topics'
-            return InvalidRunError(f'{what} (ROS_DOMAIN_ID={self.domain.domain}); the run '
+            return InvalidRunError(f'{what} (ROS_DOMAIN_ID={self.domain_id}); the run '
                                    f'stopped at step {count} of {steps}' + self._refused_text()
                                    + '. The run is not valid.')
         if fault:
@@ -619,7 +641,7 @@ def preflight_text(preflight: dict, period: float) -> str:
 
 
 def run_nodes(config: TestbenchConfig, composed: bool = False, work_dir: Path | None = None,
-              progress=None, recorder=None, retunes: list[Retune] = ()) -> RunResult:
+              progress=None, recorder=None, retunes: Sequence[Retune] = ()) -> RunResult:
     """Run one configured scenario over DDS; raise :class:`LaunchError` naming a failed node."""
     return TestbenchRun(config, composed, work_dir, recorder, progress, retunes).run()
 

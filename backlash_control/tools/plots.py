@@ -141,7 +141,9 @@ def _response_axes(axs, name: str, traj: Trajectory, title: str, torque_limit: f
 def _load_step(traj: Trajectory) -> float | None:
     """When the load torque first steps (s), or None for a run without one."""
     load = traj['load_torque']
-    moved = np.flatnonzero(load != load[0]) if len(load) else []
+    if not len(load):
+        return None
+    moved = np.flatnonzero(load != load[0])
     return float(traj['time'][moved[0]]) if len(moved) else None
 
 

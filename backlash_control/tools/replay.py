@@ -24,7 +24,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import AbstractSet, Any, Callable
 
 from rosbags.rosbag2 import Reader
 
@@ -190,7 +190,7 @@ class ReplayResult:
 
 
 # --------------------------------------------------------------------------- reading
-def _read_messages(bag, wanted: set[str] | None, skip: set[str] = frozenset()):
+def _read_messages(bag, wanted: set[str] | None, skip: AbstractSet[str] = frozenset()):
     """(connections, [(topic, log time ns, raw)], bag start ns) of the wanted topics."""
     read_bag(bag, topics=[])          # validates the bag (metadata, readable) before anything
     with Reader(bag) as reader:

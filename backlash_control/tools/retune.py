@@ -64,8 +64,8 @@ class RetuneScheduler:
         self.period = period
         self.schedule = sorted(((step_index(r.time, period), r) for r in retunes),
                                key=lambda sr: sr[0])
-        late = [r for k, r in self.schedule if steps is not None and k >= steps]
-        if late:
+        late = [] if steps is None else [r for k, r in self.schedule if k >= steps]
+        if late and steps is not None:
             raise LaunchError(f'--retune at {late[0].time:g} s ({late[0].node}.{late[0].name}): '
                               f'the run ends at {steps * period:g} s (step {steps}); it would '
                               'never happen')

@@ -191,7 +191,8 @@ def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = No
     config = study.config()
     if benches is None:      # all drawn and checked before anything runs
         benches = draw_benches(config, study.spreads(), study.samples, study.seed)
-    found = {c: _trusted_chunk(folder, *c, study, log) for c in study.chunks()}
+    found: dict[tuple[int, int], list | None] = {c: _trusted_chunk(folder, *c, study, log)
+                                                 for c in study.chunks()}
     todo = [c for c, rows in found.items() if rows is None]
     done = study.samples - sum(b - a for a, b in todo)
     if done:
@@ -217,7 +218,9 @@ def run(study: Study, folder: Path, workers: int = 0, scheduler: str | None = No
                                             study.margins))
     metrics: list = []
     for chunk in study.chunks():
-        metrics.extend(found[chunk])
+        rows = found[chunk]
+        assert rows is not None, 'every chunk was run above'
+        metrics.extend(rows)
     return report(study, config, benches, metrics, nominal, folder)
 
 

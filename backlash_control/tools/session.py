@@ -7,6 +7,7 @@ from __future__ import annotations
 import fcntl
 import os
 import tempfile
+from collections.abc import MutableMapping
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -51,9 +52,9 @@ class DomainClaim:
     a file per domain: the kernel drops it when the run's process ends, however it ends.
     """
 
-    def __init__(self, env: dict[str, str] | None = None):
-        env = os.environ if env is None else env
-        self._env = env
+    def __init__(self, env: MutableMapping[str, str] | None = None):
+        self._env: MutableMapping[str, str] = os.environ if env is None else env
+        env = self._env
         chosen = env.get('ROS_DOMAIN_ID', '').strip()
         self.chosen_by_user = bool(chosen)
         LOCK_DIR.mkdir(parents=True, exist_ok=True)
@@ -69,10 +70,11 @@ class DomainClaim:
                     f'host (pid {self._holder(domain)}); wait for it, choose another domain, or '
                     'unset ROS_DOMAIN_ID to take a free one')
         else:
-            domain = next((d for d in DOMAINS if self._try(d)), None)
-            if domain is None:
+            free = next((d for d in DOMAINS if self._try(d)), None)
+            if free is None:
                 raise BacklashControlError(f'no free ROS domain among {DOMAINS.start}-'
                                            f'{DOMAINS.stop - 1}: too many runs on this host')
+            domain = free
         self.domain = domain
         env['ROS_DOMAIN_ID'] = str(domain)
 

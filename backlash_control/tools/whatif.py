@@ -93,7 +93,7 @@ def _config(recorded, params: str | None, overrides: dict, node: str):
 
 
 def _series(iface, messages) -> dict[int, float]:
-    out = {}
+    out: dict[int, float] = {}
     for m in messages:
         out.setdefault(stamp_ns(m), scalar_value(iface, m))
     return out
@@ -210,7 +210,7 @@ def _comparisons(node: str, recorded: dict, answers: dict, period: float) -> tup
         cmp, t, rec, wif = _compare(o, _series(o, recorded[o.key]), _series(o, answers[o.key]),
                                     period)
         comparisons[o.key] = cmp
-        curves[o.key] = (t, rec, wif, o.scalar.unit)
+        curves[o.key] = (t, rec, wif, o.scalar.unit if o.scalar else '')
     return comparisons, curves
 
 
@@ -227,8 +227,10 @@ def whatif_report(bag: str | Path) -> WhatIfResult:
         raise BagError(f'{bag}: a what-if of {node} on {source}, which is no longer there to '
                        'compare with')
     original = read_bag(source)
-    comparisons, _ = _comparisons(node, original.topics, recorded.topics,
-                                  recorded.config().control_period)
+    config = recorded.config()
+    if config is None:
+        raise BagError(f'{bag}: no backlash_control configuration recorded in the what-if bag')
+    comparisons, _ = _comparisons(node, original.topics, recorded.topics, config.control_period)
     return WhatIfResult(str(source), node, info.get('changes', {}), info.get('samples', 0), 0,
                         comparisons, str(bag), open_loop=info.get('open_loop', True))
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -370,7 +370,7 @@ def industrial_friction(config: TestbenchConfig) -> dict[str, float]:
 
 
 #: What the sensitivity sweep varies: (label, overrides for a configuration).
-SENSITIVITY = (
+SENSITIVITY: tuple[tuple[str, Callable[[TestbenchConfig], dict]], ...] = (
     ('as configured', lambda c: {}),
     ('observer: the other form', lambda c: {OBSERVER: {'discretization': next(
         f for f in DISCRETIZATIONS if f != c.node(OBSERVER)['discretization'])}}),
@@ -390,7 +390,7 @@ SENSITIVITY = (
 
 def sensitivity(config: TestbenchConfig) -> list[dict]:
     """The paper's claims under variations of sampling, observer and mesh (offline)."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     designs: dict[str, dict] = {}     # a variation of the bench alone keeps the design
     for label, overrides in SENSITIVITY:
         try:
