@@ -14,6 +14,7 @@ One step k (t_k = k Tc), in the order the distributed run follows too:
 """
 from __future__ import annotations
 
+from array import array
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
@@ -163,17 +164,21 @@ class Trajectory:
 
 
 class TrajectoryRecorder:
-    """Collects one row per step; ``finish()`` turns them into a :class:`Trajectory`."""
+    """Collects one row per step (the :data:`COLUMNS`' values, floats); ``finish()`` turns them
+    into a :class:`Trajectory`. The rows go into one buffer of doubles, eight bytes a value (a
+    list of tuples of floats takes 528 bytes a step, 1.9 GB for an hour at 1 kHz), and the
+    trajectory's columns are views of it, not copies."""
 
     def __init__(self):
-        self._rows: list[tuple] = []
+        self._values = array('d')
 
     def add(self, *row: float) -> None:
-        self._rows.append(row)
+        self._values.extend(row)
 
     def finish(self, info: dict[str, Any] | None = None) -> Trajectory:
-        data = np.array(self._rows, dtype=float).reshape(-1, len(COLUMNS))
-        return Trajectory({c: data[:, i].copy() for i, c in enumerate(COLUMNS)}, info or {})
+        data = np.frombuffer(self._values, dtype=float).reshape(-1, len(COLUMNS))
+        self._values = array('d')        # the trajectory owns the buffer now
+        return Trajectory({c: data[:, i] for i, c in enumerate(COLUMNS)}, info or {})
 
 
 def run_loop(plant: ThreeInertiaPlant, observer: GearTorqueObserver, pid: TwoDofPid,
