@@ -120,9 +120,9 @@ def trajectory_from_columns(loop: LoopColumns, period: float,
             'shaft_torque': eff[:, 2]}
     for c in names:
         cols[c] = loop.rows[c]['value'][:n]
-    # a wall-clock run's controller columns are None until as_on_the_wall_clock fills them
-    columns: dict[str, Any] = {c: None if cols.get(c) is None else np.ascontiguousarray(cols[c])
-                               for c in COLUMNS}
+    # Views of the columns, not copies: an hour's run is read back once. A wall-clock run's
+    # controller columns are None until as_on_the_wall_clock fills them.
+    columns: dict[str, Any] = {c: cols.get(c) for c in COLUMNS}
     traj = Trajectory(columns, info or {})
     return traj if lockstep else as_on_the_wall_clock(traj)
 
@@ -131,11 +131,10 @@ def as_on_the_wall_clock(traj: Trajectory) -> Trajectory:
     """``traj`` as a wall-clock recording has it: the command column is the torque the bridge
     applied over each period (the next sample's motor effort); the controllers' messages do not
     belong to a step, so the estimate and the torque reference are NaN."""
-    n = traj.steps
     cols = dict(traj.columns)
     cols['motor_torque_command'] = np.append(cols['applied_torque_prev'][1:], np.nan)
-    cols['gear_torque_estimate'] = np.full(n, np.nan)
-    cols['torque_reference'] = np.full(n, np.nan)
+    unknown = np.broadcast_to(np.nan, traj.steps)      # read-only, no memory of its own
+    cols['gear_torque_estimate'] = cols['torque_reference'] = unknown
     return Trajectory(cols, dict(traj.info))
 
 
