@@ -88,6 +88,31 @@ def test_the_account_names_who_missed_what():
     assert ok.losses() == [] and 'every one acknowledged by /gear_torque_observer' in ok.summary()
 
 
+def test_a_replay_reads_its_bag_a_pass_at_a_time():
+    """A replay holds no list of the bag's messages (an hour's bag is 21 million): each pass
+    reads the bag again, in log-time order, from the offset on, the counts known before."""
+    from rosbags.rosbag2 import Reader
+
+    from backlash_control.tools.bag import BagError
+    from backlash_control.tools.replay import Recording, recording
+    with Reader(BAG) as reader:
+        listed = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()
+                  if c.topic in ('/joint_states', '/clock')]
+        start = reader.start_time
+    rec = recording(BAG, {'/joint_states', '/clock'})
+    assert isinstance(rec, Recording) and len(rec) == len(listed)
+    assert list(rec) == listed and list(rec) == listed          # a second pass, the same
+    assert rec.span_s == pytest.approx((listed[-1][1] - listed[0][1]) * 1e-9)
+    offset = listed[len(listed) // 2][1] - start
+    later = recording(BAG, {'/joint_states'}, start_offset_ns=offset)
+    expected = [m for m in listed if m[0] == '/joint_states' and m[1] - start >= offset]
+    assert later.counts == {'/joint_states': len(expected)} and list(later) == expected
+    with pytest.raises(BagError, match='outside the bag'):
+        recording(BAG, None, start_offset_ns=10**12)
+    with pytest.raises(BagError, match='no topic /nope'):
+        recording(BAG, {'/nope'})
+
+
 # ------------------------------------------------------------------ paced replay over DDS
 @pytest.mark.parametrize('rate', [1, 10])
 def test_the_readme_replay_loses_nothing(spawn, tmp_path, recorded, rate):

@@ -24,7 +24,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import AbstractSet, Any, Callable
+from typing import AbstractSet, Any, Callable, Iterator
 
 from rosbags.rosbag2 import Reader
 
@@ -190,8 +190,50 @@ class ReplayResult:
 
 
 # --------------------------------------------------------------------------- reading
-def _read_messages(bag, wanted: set[str] | None, skip: AbstractSet[str] = frozenset()):
-    """(connections, [(topic, log time ns, raw)], bag start ns) of the wanted topics."""
+class Recording:
+    """The messages of a bag's wanted topics from ``start_ns`` on, in log-time order, as
+    ``(topic, log time ns, raw)`` with ``reseal`` applied: read from the bag afresh for each
+    pass, a chunk at a time, never all in memory (an hour's bag replays in a minute's memory).
+
+    ``connections``: the bag's connections replayed; ``counts``: the messages per topic from
+    ``start_ns`` on; ``span_s``: the log time from the first message to the last one read so
+    far (s)."""
+
+    def __init__(self, bag, connections: list, start_ns: int, counts: dict[str, int],
+                 reseal: Callable[[str, bytes], bytes] = lambda topic, raw: raw):
+        self.bag = bag
+        self.connections = connections
+        self.start_ns = start_ns
+        self.counts = counts
+        self.reseal = reseal
+        self.span_s = 0.0
+
+    def __len__(self) -> int:
+        return sum(self.counts.values())
+
+    def __iter__(self) -> Iterator[tuple[str, int, bytes]]:
+        topics = {c.topic for c in self.connections}
+        first: int | None = None
+        with Reader(self.bag) as reader:
+            conns = [c for c in reader.connections if c.topic in topics]
+            messages = reader.messages(connections=conns, start=self.start_ns)
+            while True:
+                try:
+                    c, t, raw = next(messages)
+                except StopIteration:
+                    return
+                except Exception as exc:  # noqa: BLE001 - rosbags raises per storage
+                    raise BagError(f'{self.bag}: cannot read the bag ({exc})') from None
+                first = t if first is None else first
+                self.span_s = max(self.span_s, (t - first) * 1e-9)
+                yield c.topic, t, self.reseal(c.topic, bytes(raw))
+
+
+def recording(bag, wanted: set[str] | None, skip: AbstractSet[str] = frozenset(),
+              start_offset_ns: int = 0) -> Recording:
+    """The :class:`Recording` of the ``wanted`` topics of ``bag`` (None: all) but ``skip``, from
+    ``start_offset_ns`` after the bag's start on. Raises :class:`BagError` for a topic the bag
+    does not hold, an offset outside it, or nothing to replay."""
     read_bag(bag, topics=[])          # validates the bag (metadata, readable) before anything
     with Reader(bag) as reader:
         missing = (wanted or set()) - {c.topic for c in reader.connections}
@@ -202,12 +244,23 @@ def _read_messages(bag, wanted: set[str] | None, skip: AbstractSet[str] = frozen
                  and c.topic not in skip]
         if not conns:
             raise BagError(f'{bag}: nothing to replay')
-        try:
-            messages = [(c.topic, t, bytes(raw)) for c, t,
-                        raw in reader.messages(connections=conns)]
-        except Exception as exc:  # noqa: BLE001
-            raise BagError(f'{bag}: cannot read the bag ({exc})') from None
-        return conns, messages, reader.start_time
+        # rosbags' duration runs to 1 ns after the last message
+        start_ns, span_ns = reader.start_time, max(0, reader.duration - 1)
+        if not 0 <= start_offset_ns <= span_ns:
+            raise BagError(f'{bag}: --start-offset {start_offset_ns * 1e-9:g} s is outside the '
+                           f'bag (0 .. {span_ns * 1e-9:.6g} s)')
+        counts = {c.topic: 0 for c in conns}
+        for c in conns:
+            counts[c.topic] += c.msgcount
+    rec = Recording(bag, conns, start_ns + start_offset_ns, counts)
+    if start_offset_ns:              # what is left after the offset: one pass to count it
+        rec.counts = dict.fromkeys(counts, 0)
+        for topic, _, _ in rec:
+            rec.counts[topic] += 1
+        rec.span_s = 0.0
+    if not len(rec):
+        raise BagError(f'{bag}: nothing to replay')
+    return rec
 
 
 # --------------------------------------------------------------------------- paced replay
@@ -227,32 +280,23 @@ def replay(bag: str | Path, rate: float = 1.0, loop: bool = False, topics=None,
     if not ack_timeout > 0:
         raise BacklashControlError(f'--ack-timeout must be positive, got {ack_timeout}')
     wanted = None if topics is None else {'/' + t.lstrip('/') for t in topics}
-    conns, messages, start_ns = _read_messages(bag, wanted, {'/clock'} if clock else set())
-    if not messages:
-        raise BagError(f'{bag}: nothing to replay')
-    if not (start_offset >= 0 and start_offset * 1e9 <= messages[-1][1] - start_ns):
-        raise BagError(f'{bag}: --start-offset {start_offset:g} s is outside the bag '
-                       f'(0 .. {(messages[-1][1] - start_ns) * 1e-9:.6g} s)')
-    offset_ns = round(start_offset * 1e9)
-    reseal = sealed_for(token, {c.topic: c.msgtype for c in conns})
-    messages = [(t, ns, reseal(t, data)) for t, ns, data in messages
-                if ns - start_ns >= offset_ns]
+    if not start_offset >= 0:
+        raise BagError(f'{bag}: --start-offset must be 0 or more, got {start_offset:g}')
+    messages = recording(bag, wanted, {'/clock'} if clock else set(), round(start_offset * 1e9))
+    messages.reseal = sealed_for(token, {c.topic: c.msgtype for c in messages.connections})
     with tool_session('testbench_replay') as (node, executor):
-        return _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeout,
-                        progress)
+        return _publish(node, executor, messages, rate, loop, clock, wait, ack_timeout, progress)
 
 
-def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeout,
+def _publish(node, executor, messages: Recording, rate, loop, clock, wait, ack_timeout,
              progress) -> ReplayResult:
     from rclpy.duration import Duration
     from rosgraph_msgs.msg import Clock
 
     pubs = {c.topic: node.create_publisher(_message_class(c.msgtype), c.topic,
-                                           _qos_for(c).to_rclpy()) for c in conns}
+                                           _qos_for(c).to_rclpy()) for c in messages.connections}
     clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
-    per_topic = {t: 0 for t in pubs}
-    for topic, _, _ in messages:
-        per_topic[topic] += 1
+    per_topic = messages.counts
     accounts = {t: TopicAccount(t, n, waited_s=wait) for t, n in per_topic.items()}
     deadline = time.monotonic() + wait
     # every subscriber the graph shows matched (a volatile one loses what comes before)
@@ -298,11 +342,10 @@ def _publish(node, executor, conns, messages, rate, loop, clock, wait, ack_timeo
             a.unacknowledged_by = sorted({s.name for s in a.subscribers.values()
                                           if s.reliable and s.left is None})
     look()
-    span = (messages[-1][1] - messages[0][1]) * 1e-9
-    return ReplayResult(accounts, span * max(1, passes), wall, rate, interrupted)
+    return ReplayResult(accounts, messages.span_s * max(1, passes), wall, rate, interrupted)
 
 
-def _paced(messages, pubs, accounts, per_topic, rate, loop, clock_pub, look,
+def _paced(messages: Recording, pubs, accounts, per_topic, rate, loop, clock_pub, look,
            ack_timeout) -> int:
     """Publish ``messages`` paced by ``rate`` (again and again with ``loop``), counting into
     ``accounts`` and looking at the graph now and then; returns the passes completed."""
@@ -313,9 +356,10 @@ def _paced(messages, pubs, accounts, per_topic, rate, loop, clock_pub, look,
     next_look = time.monotonic() + GRAPH_POLL_S
     passes = 0
     while True:
-        t0_bag = messages[0][1]
+        t0_bag: int | None = None
         t0_wall = time.perf_counter()
         for topic, t_ns, data in messages:
+            t0_bag = t_ns if t0_bag is None else t0_bag
             delay = t0_wall + (t_ns - t0_bag) * 1e-9 / rate - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
@@ -387,8 +431,8 @@ def recorded_samples(bag, node: str) -> tuple[list[tuple[int, int, dict[str, byt
     or with unstamped (std_msgs/Float64) inputs."""
     inputs = node_inputs(node)
     wanted = {'/' + i.key for i in inputs}
-    conns, messages, _ = _read_messages(bag, wanted)
-    types = {c.topic: c.msgtype for c in conns}
+    messages = recording(bag, wanted)
+    types = {c.topic: c.msgtype for c in messages.connections}
     for i in inputs:
         if types['/' + i.key] != i.type:
             raise BagError(f'{bag}: /{i.key} is recorded as {types["/" + i.key]}, not {i.type} '
