@@ -16,7 +16,9 @@ figure drifted:
 - memory: every process together grows by at most ``--max-growth`` MiB a minute after the first
   minute (least squares), and stays under ``--max-total`` MiB;
 - age 1: the last quarter of the minutes is not lower than the first quarter by more than
-  ``--max-age-drop`` (points of a per cent; single minutes move by several on a shared machine);
+  ``--max-age-drop`` (points of a per cent) and by more than two standard errors of that
+  difference (single minutes move by several points on a shared machine: a drop within its own
+  noise is no drift);
 - the bench did not trip (a trip is said, with its step and reason; the run goes on at zero
   torque and the rest is still measured);
 - the bag: every topic's counts agree (the run itself refuses a bag that does not).
@@ -34,7 +36,7 @@ import time
 from pathlib import Path
 
 from backlash_control.tools.session import DomainClaim, tool_session
-from backlash_control.tools.soak import MemorySampler, slope_mb_per_min
+from backlash_control.tools.soak import MemorySampler, quarter_drift, slope_mb_per_min
 
 ROOT = Path(__file__).resolve().parents[1]
 EXE = Path(sys.executable).parent / 'backlash-testbench'
@@ -250,18 +252,18 @@ def main(argv=None) -> int:
         failures.append(f'memory grows by {growth:.2f} MiB a minute')
     if peak > args.max_total:
         failures.append(f'memory peaked at {peak:.1f} MiB')
-    ages = [r['age_one'] for r in rows if r.get('age_one') is not None]
+    # the minutes of the run (every process up), not the launcher's read-back after it
+    ages = [r['age_one'] * 100 for r in rows
+            if r.get('age_one') is not None and len(r['memory']) == width]
     if len(ages) >= 2:
         # a drift, not one noisy minute: the first quarter of the minutes against the last
-        # (the first minute and the last when there are fewer than eight)
-        q = max(1, len(ages) // 4)
-        first, last = sum(ages[:q]) / q * 100, sum(ages[-q:]) / q * 100
-        drop = first - last
-        print(f'age 1: {first:.2f} % over the first {q} row(s), {last:.2f} % over the last '
-              f'{q} ({drop:+.2f} points lower; bound {args.max_age_drop:g}); per row '
-              f'{min(ages) * 100:.2f}-{max(ages) * 100:.2f} %')
-        if drop > args.max_age_drop:
-            failures.append(f'the age-1 fraction fell by {drop:.2f} points')
+        d = quarter_drift(ages)
+        print(f'age 1: {d.first:.2f} % over the first {d.minutes} row(s), {d.last:.2f} % over '
+              f'the last {d.minutes} ({d.drop:+.2f} points lower, standard error '
+              f'{d.standard_error:.2f}; a drift: more than {args.max_age_drop:g} and than two '
+              f'standard errors); per row {min(ages):.2f}-{max(ages):.2f} %')
+        if d.drifted(args.max_age_drop):
+            failures.append(f'the age-1 fraction fell by {d.drop:.2f} points')
     if not args.no_live:
         print(f'live view: the client got {live.messages} messages')
     (out / 'soak.json').write_text(json.dumps({'rows': rows, 'peak_mb': peak,

@@ -13,7 +13,7 @@ from backlash_control.ros import cdr
 from backlash_control.ros.interfaces import JOINT_STATES, LOOP, scalar_message
 from backlash_control.tools.bag_tap import LoopSpool
 from backlash_control.tools.recorded import LoopColumns, trajectory_from_columns
-from backlash_control.tools.soak import MemorySampler, slope_mb_per_min
+from backlash_control.tools.soak import MemorySampler, quarter_drift, slope_mb_per_min
 from conftest import ROOT, bin_path
 from plant_node.realtime import (
     COARSE_RESOLUTION_S,
@@ -103,6 +103,23 @@ def test_ages_are_run_length_encoded_as_they_come():
     s = age.summary()
     assert s['command_age_runs'] == run_lengths(values)
     assert s['command_age_one_fraction'] == (values[4:].count(1)) / len(values[4:])
+
+
+def test_a_drift_is_a_drop_beyond_the_minutes_own_noise():
+    """The soak's age-1 check: a shared machine's minutes spread by several points; a drop of
+    the last quarter within two standard errors of the difference is noise, a steady fall is
+    not, and on a quiet machine the bound alone decides."""
+    rng = random.Random(11)
+    noisy = [90 + rng.gauss(0, 7) for _ in range(60)]
+    d = quarter_drift(noisy)
+    assert d.minutes == 15 and d.standard_error > 1.5 and not d.drifted(1.0)
+    falling = [95 - 0.2 * k + rng.gauss(0, 1) for k in range(60)]
+    assert quarter_drift(falling).drifted(1.0)
+    quiet = [99.0] * 30 + [97.5] * 30
+    assert quarter_drift(quiet).standard_error == 0 and quarter_drift(quiet).drifted(1.0)
+    assert quarter_drift([99.0, 98.5]).drop == 0.5 and not quarter_drift([99.0, 98.5]).drifted(1)
+    with pytest.raises(ValueError):
+        quarter_drift([99.0])
 
 
 def _joint_state(k: int):

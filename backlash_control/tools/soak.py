@@ -1,11 +1,13 @@
 """A long run measured: the resident memory of a run's processes while it runs, sampled from
 ``/proc`` (Linux), and its slope — what ``make soak`` prints minute by minute and what the
-memory test bounds. No rclpy: the figures of the bridge come from its ``/diagnostics`` counts
-(``periods``, ``loop_s``, ``age_known_periods``, ``age_one_periods``), which the caller hears.
+memory test bounds — and whether a per-minute figure drifted. No rclpy: the figures of the
+bridge come from its ``/diagnostics`` counts (``periods``, ``loop_s``, ``age_known_periods``,
+``age_one_periods``), which the caller hears.
 """
 from __future__ import annotations
 
 import os
+import statistics
 import threading
 import time
 from dataclasses import dataclass, field
@@ -133,3 +135,33 @@ def slope_mb_per_min(samples: list[MemorySample], since_s: float = 0.0,
     t = np.array([s.t_s for s in chosen])
     y = np.array([s.total_mb if process is None else s.by_process[process] for s in chosen])
     return float(np.polyfit(t, y, 1)[0] * 60.0)
+
+
+@dataclass(frozen=True)
+class QuarterDrift:
+    """How a per-minute figure moved over a long run: the mean of its first quarter of minutes
+    (``first``), of its last quarter (``last``), ``drop`` = first - last, and the standard error
+    of that difference from the minutes' own spread (``standard_error``; 0 with one minute a
+    quarter). A drop within two standard errors is the machine's noise, not a drift."""
+
+    first: float
+    last: float
+    drop: float
+    standard_error: float
+    minutes: int
+
+    def drifted(self, bound: float) -> bool:
+        """Whether the figure fell by more than ``bound`` and by more than its noise."""
+        return self.drop > max(bound, 2.0 * self.standard_error)
+
+
+def quarter_drift(values: list[float]) -> QuarterDrift:
+    """:class:`QuarterDrift` of ``values`` (one a minute, two at least); the first and the last
+    value when there are fewer than eight."""
+    if len(values) < 2:
+        raise ValueError('a drift needs two minutes at least')
+    q = max(1, len(values) // 4)
+    head, tail = values[:q], values[-q:]
+    se = (statistics.variance(head) / q + statistics.variance(tail) / q) ** 0.5 if q > 1 else 0.0
+    first, last = statistics.fmean(head), statistics.fmean(tail)
+    return QuarterDrift(first, last, first - last, se, q)
