@@ -239,7 +239,7 @@ def test_a_foreign_publisher_is_refused_with_one_line(spawn):
 def test_pairing_is_by_sample_whatever_arrives():
     """Item 12: pairs by stamp; strangers, duplicates and late messages are reported, and the
     pairing of every later step is untouched."""
-    from backlash_control.ros.block_node import Pairing
+    from backlash_control.ros.pairing import Pairing
     done, said = [], []
     p = Pairing(('reference', 'estimate'), lambda k, **v: done.append((k, v['reference'],
                                                                        v['estimate'])),

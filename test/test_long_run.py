@@ -15,17 +15,16 @@ from backlash_control.tools.bag_tap import LoopSpool
 from backlash_control.tools.recorded import LoopColumns, trajectory_from_columns
 from backlash_control.tools.soak import MemorySampler, quarter_drift, slope_mb_per_min
 from conftest import ROOT, bin_path
-from plant_node.realtime import (
+from plant_node.histograms import (
     COARSE_RESOLUTION_S,
     TIMING_FINE_SPAN_S,
     TIMING_RESOLUTION_S,
-    CommandAge,
     DurationHistogram,
     Histogram,
-    PeriodTiming,
     RunLengths,
-    _quantile,
+    sorted_quantile,
 )
+from plant_node.realtime import CommandAge, PeriodTiming
 
 EXE = bin_path('backlash-testbench')
 
@@ -38,7 +37,7 @@ def test_histograms_give_the_sorted_lists_quantiles():
         h.add(a)
     s = sorted(ages)
     for f in (0.0, 0.5, 0.99, 0.9999, 1.0):
-        assert h.quantile(f) == _quantile(s, f)             # exact for integers
+        assert h.quantile(f) == sorted_quantile(s, f)             # exact for integers
     # durations: a period's spread, a stall beyond the fine bins, to the 10 ns bin
     durations = [1e-3 + rng.gauss(0, 3e-5) for _ in range(20000)] + [0.25, 0.031]
     d = DurationHistogram()
@@ -46,7 +45,7 @@ def test_histograms_give_the_sorted_lists_quantiles():
         d.add(x)
     s = sorted(durations)
     for f in (0.5, 0.99, 0.9999, 1.0):
-        exact = _quantile(s, f)
+        exact = sorted_quantile(s, f)
         if exact < TIMING_FINE_SPAN_S:                      # the bin's middle
             assert abs(d.quantile(f) - exact) <= TIMING_RESOLUTION_S / 2 + 1e-15, f
         else:                                               # the coarse bin's lower edge
@@ -83,8 +82,8 @@ def test_period_timing_is_the_lists_figures():
         timing.lateness.add(lateness)
     s = timing.summary(1e-3)
     periods = sorted(b - a for a, b in zip(ticks, ticks[1:]))
-    assert f'{s["period_p50_s"] * 1e6:.0f}' == f'{_quantile(periods, 0.5) * 1e6:.0f}'
-    assert f'{s["jitter_p99_s"] * 1e6:.0f}' == f'{_quantile(sorted(late), 0.99) * 1e6:.0f}'
+    assert f'{s["period_p50_s"] * 1e6:.0f}' == f'{sorted_quantile(periods, 0.5) * 1e6:.0f}'
+    assert f'{s["jitter_p99_s"] * 1e6:.0f}' == f'{sorted_quantile(sorted(late), 0.99) * 1e6:.0f}'
     assert s['jitter_max_s'] == max(late) and s['periods'] == 3000
     assert s['achieved_rate_hz'] == pytest.approx(2999 / (ticks[-1] - ticks[0]), rel=1e-12)
 

@@ -94,7 +94,7 @@ def test_a_replay_reads_its_bag_a_pass_at_a_time():
     from rosbags.rosbag2 import Reader
 
     from backlash_control.tools.bag import BagError
-    from backlash_control.tools.replay import Recording, recording
+    from backlash_control.tools.bag_stream import Recording, recording
     with Reader(BAG) as reader:
         listed = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()
                   if c.topic in ('/joint_states', '/clock')]

@@ -13,9 +13,10 @@ import sys
 from ..errors import InputError
 from ..params.specs import COMPENSATOR
 from ..params.wiring import build_compensator, retune_compensator
-from .block_node import BlockNode, Pairing, ScalarPublisher
+from .block_node import BlockNode, ScalarPublisher
 from .executable import node_main
 from .interfaces import GEAR_TORQUE_ESTIMATE, MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE
+from .pairing import Pairing
 
 
 class GearTorqueCompensatorNode(BlockNode):

@@ -13,9 +13,10 @@ import sys
 from ..errors import InputError
 from ..params.specs import CONTROLLER
 from ..params.wiring import build_controller, retune_controller
-from .block_node import BlockNode, Pairing, ScalarPublisher
+from .block_node import BlockNode, ScalarPublisher
 from .executable import node_main
 from .interfaces import JOINT_STATES, SPEED_REFERENCE, TORQUE_REFERENCE, joint_sample, stamp_ns
+from .pairing import Pairing
 
 
 class SpeedControllerNode(BlockNode):
