@@ -146,8 +146,6 @@ class TestbenchRun:
         self.invalid: str | None = None
         self._preflight_said = False
 
-    # ------------------------------------------------------------------ public
-
     @property
     def _claim(self) -> DomainClaim:
         assert self.domain is not None, 'run() claims its domain before anything uses it'
@@ -162,6 +160,8 @@ class TestbenchRun:
     def _executor(self) -> Executor:
         assert self.executor is not None, 'the launcher node is created before it is spun'
         return self.executor
+
+    # ------------------------------------------------------------------ public
     def run(self) -> RunResult:
         """The run; its folder of node logs (when not a bag's) is removed after a good one unless
         ``keep_logs``, and kept and named after one that failed."""
