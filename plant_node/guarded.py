@@ -11,6 +11,7 @@ nothing.
 from __future__ import annotations
 
 import functools
+import weakref
 from typing import Any, Callable
 
 from lifecycle_msgs.msg import Transition
@@ -28,9 +29,6 @@ class GuardedNode(LifecycleNode):
     Subclasses implement :meth:`callback_failed` (trip, zero torque, say it)."""
 
     _guarding = False
-    #: the services whose callbacks are guarded already, by id (:meth:`guard_services` may run
-    #: again after more were created)
-    _guarded_services: frozenset[int] = frozenset()
 
     def callback_failed(self, where: str, exc: Exception) -> None:
         raise NotImplementedError
@@ -56,29 +54,37 @@ class GuardedNode(LifecycleNode):
     def create_service(self, srv_type, srv_name, callback, *args, **kwargs):
         guarded = self.guarded_callback(f'{srv_name} service', callback)
         service = super().create_service(srv_type, srv_name, guarded, *args, **kwargs)
-        self._guarded_services = self._guarded_services | {id(service)}
+        self._guarded().add(service)
         return service
 
     def create_timer(self, timer_period_sec, callback, *args, **kwargs):
         guarded = self.guarded_callback(f'timer {getattr(callback, "__name__", "")}', callback)
         return super().create_timer(timer_period_sec, guarded, *args, **kwargs)
 
+    def _guarded(self) -> weakref.WeakSet:
+        """The services whose callbacks are guarded already (:meth:`guard_services` may run
+        again after more were created; rclpy creates some before this class's code runs)."""
+        try:
+            return self._guarded_set
+        except AttributeError:
+            self._guarded_set: weakref.WeakSet = weakref.WeakSet()
+            return self._guarded_set
+
     def guard_services(self) -> None:
         """Guard the services rclpy creates in the node's own construction (parameters, lifecycle);
         ``change_state`` refuses a transition the current state does not have, with its
         reason, before rclpy's state machine raises on it."""
         self._guarding = True
-        guarded = set(self._guarded_services)
+        guarded = self._guarded()
         change_state = getattr(self, '_service_change_state', None)
         for service in self.services:
-            if id(service) in guarded:
+            if service in guarded:
                 continue
             callback = service.callback
             if service is change_state:
                 callback = self._refusing_unknown_transitions(callback)
             service.callback = self.guarded_callback(f'{service.srv_name} service', callback)
-            guarded.add(id(service))
-        self._guarded_services = frozenset(guarded)
+            guarded.add(service)
 
     def _refusing_unknown_transitions(self, change_state: Callable) -> Callable:
         def call(request, response):
