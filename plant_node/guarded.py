@@ -63,7 +63,7 @@ class GuardedNode(LifecycleNode):
 
     def _guarded(self) -> weakref.WeakSet:
         """The services whose callbacks are guarded already (:meth:`guard_services` may run
-        again after more were created; rclpy creates some before this class's code runs)."""
+        again after more were created; rclpy creates some inside the node's own construction)."""
         try:
             return self._guarded_set
         except AttributeError:
