@@ -205,7 +205,6 @@ class TestbenchRun:
         rclpy.init(args=['backlash-testbench'] + (ros_args[:3] if self.composed and not self.owning
                                                   else []),
                    context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.executor = None
         codes: dict[str, int | None] = {}
         try:
             self._create_launcher_node()
@@ -315,7 +314,6 @@ class TestbenchRun:
         self.start_client = node.create_client(Trigger, '/plant/start')
         executor = self.executor = make_executor(self.context)
         executor.add_node(node)
-        self._tick = None
         steady_timer(node, HOUSEKEEPING_S, self._on_tick)
 
     def _on_status(self, data: bytes) -> None:
